@@ -1,0 +1,3 @@
+from msmctl.cli.main import main
+
+main()

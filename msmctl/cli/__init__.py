@@ -1,0 +1,1 @@
+"""Command-line interface: ``main.py`` holds the typer app, one file per command."""

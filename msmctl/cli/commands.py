@@ -1,0 +1,2 @@
+"""Imports every command module so each registers itself on the app (one line each)."""
+# ruff: noqa: F401
