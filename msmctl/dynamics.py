@@ -1,0 +1,355 @@
+"""Linear blocks of the loop: actuator dynamics G(s), sensor filter F(s), delay, discretisation.
+
+Continuous models are :class:`control.TransferFunction` objects (thesis eq. 2.5 and 3.1);
+:class:`DiscreteLTI` turns a continuous SISO transfer function into float64 state-space arrays
+at the run's sampling rate, and the numba step functions :func:`lti_step` and
+:func:`delay_step` advance one sample over caller-owned state arrays, so the simulation
+kernel and the hardware loop run exactly the same arithmetic.
+
+Sample-timing convention (used by every block here): at sample ``k`` a step function first
+returns the output from the current state, then advances the state with the input of sample
+``k``. A strictly proper block discretised by zero-order hold therefore answers to inputs
+up to ``k - 1`` only, which is what a real sampled loop sees.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from msmctl._numba import njit
+from msmctl.errors import SpecError
+
+if TYPE_CHECKING:  # python-control is imported lazily: it is slow to import
+    import control
+
+#: input (dead-time) delay of the actuator, s (eq. 2.5)
+ACTUATOR_DELAY_S = 0.002
+#: moving mass of the actuator, kg (section 2.1)
+ACTUATOR_MASS_KG = 0.0015
+#: numerator and denominator of G(s) without the delay, from current (A) to displacement (m)
+ACTUATOR_NUM = (45.57,)
+ACTUATOR_DEN = (1.0, 737.9, 5.439e5)
+#: cut-off of the sensor's second-order low-pass filter, Hz (eq. 3.1)
+SENSOR_FILTER_HZ = 10.0
+
+_METHODS = {"zoh": "zoh", "tustin": "bilinear"}
+
+
+# -- continuous models -------------------------------------------------------------------
+def actuator_tf(normalised: bool = False) -> control.TransferFunction:
+    """Actuator dynamics G(s) of eq. 2.5, without the 2 ms input delay.
+
+    Parameters
+    ----------
+    normalised : bool
+        If true, scale the numerator to unit DC gain (the "hysteresis in series with
+        normalised G" plant of thesis section 5.2, where the hysteresis model carries the
+        static gain).
+
+    Returns
+    -------
+    control.TransferFunction
+        ``45.57 / (s^2 + 737.9 s + 5.439e5)`` (m/A), or ``5.439e5 / (...)`` if normalised.
+        The delay is :data:`ACTUATOR_DELAY_S`, kept apart because it is exact in samples.
+    """
+    import control
+
+    num = [ACTUATOR_DEN[-1]] if normalised else list(ACTUATOR_NUM)
+    return control.tf(num, list(ACTUATOR_DEN))
+
+
+def sensor_filter_tf(cutoff_hz: float = SENSOR_FILTER_HZ) -> control.TransferFunction:
+    """Second-order low-pass filter F(s) = 1 / (1 + s / w_g)^2 of eq. 3.1.
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        Cut-off frequency f_g in Hz; ``w_g = 2 pi f_g``.
+
+    Returns
+    -------
+    control.TransferFunction
+        Unit-DC-gain filter with a double real pole at ``-w_g``.
+    """
+    import control
+
+    if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+        raise ValueError(f"cutoff_hz: expected a positive frequency in Hz, got {cutoff_hz!r}")
+    wg = 2.0 * math.pi * cutoff_hz
+    return control.tf([wg * wg], [1.0, 2.0 * wg, wg * wg])
+
+
+def actuator_physical_parameters(
+    mass: float = ACTUATOR_MASS_KG, tf: control.TransferFunction | None = None
+) -> dict[str, float]:
+    """Stiffness, damping, natural frequency and damping ratio from G's denominator (eq. 2.6).
+
+    The actuator is a mass-spring-damper ``m x'' + d x' + k x = force``, so the denominator
+    ``s^2 + a1 s + a0`` of G gives ``k = m a0``, ``d = m a1``, ``omega_n = sqrt(a0)`` and
+    ``zeta = a1 / (2 sqrt(a0))``.
+
+    Parameters
+    ----------
+    mass : float
+        Moving mass in kg (thesis: 0.0015 kg).
+    tf : control.TransferFunction, optional
+        A second-order transfer function; defaults to :func:`actuator_tf`.
+
+    Returns
+    -------
+    dict
+        ``{"k": N/m, "d": N s/m, "omega_n": rad/s, "zeta": 1}``.
+    """
+    if not (math.isfinite(mass) and mass > 0):
+        raise ValueError(f"mass: expected a positive mass in kg, got {mass!r}")
+    _, den = _siso_coefficients(actuator_tf() if tf is None else tf)
+    if den.size != 3:
+        raise ValueError(f"tf: expected a second-order denominator, got order {den.size - 1}")
+    a1, a0 = float(den[1] / den[0]), float(den[2] / den[0])
+    if a0 <= 0:
+        raise ValueError("tf: the denominator has no oscillatory mass-spring form (a0 <= 0)")
+    omega_n = math.sqrt(a0)
+    return {"k": mass * a0, "d": mass * a1, "omega_n": omega_n, "zeta": a1 / (2.0 * omega_n)}
+
+
+def _siso_coefficients(tf) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator (descending powers, leading zeros stripped) of a SISO TF."""
+    if getattr(tf, "ninputs", 1) != 1 or getattr(tf, "noutputs", 1) != 1:
+        raise ValueError("tf: expected a single-input single-output transfer function")
+    if getattr(tf, "dt", 0) not in (0, None):
+        raise ValueError("tf: expected a continuous-time transfer function (dt = 0)")
+    num = np.trim_zeros(np.atleast_1d(np.asarray(tf.num[0][0], dtype=np.float64)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(tf.den[0][0], dtype=np.float64)), "f")
+    if den.size == 0:
+        raise ValueError("tf: the denominator is zero")
+    if num.size == 0:
+        num = np.zeros(1)
+    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+        raise ValueError("tf: coefficients must be finite")
+    return num, den
+
+
+# -- discretisation ----------------------------------------------------------------------
+class DiscreteLTI:
+    """A continuous SISO transfer function discretised at ``fs`` as float64 state space.
+
+    The default method is zero-order hold: the coil current (and any block input) is held
+    constant between samples, as the DAC and the current amplifier do, so the discrete
+    model is exact at the sample instants for piecewise-constant inputs. ``"tustin"``
+    (bilinear) is offered for filters that were implemented that way.
+
+    Parameters
+    ----------
+    tf : control.TransferFunction
+        Continuous-time, proper SISO transfer function (``dt = 0``). A pure gain (order 0)
+        gives empty ``A``, ``B``, ``C`` and ``D = gain``.
+    fs : float
+        Sampling rate in Hz.
+    method : {"zoh", "tustin"}
+        Discretisation method.
+
+    Attributes
+    ----------
+    A : numpy.ndarray
+        ``(n, n)`` state matrix.
+    B, C : numpy.ndarray
+        ``(n,)`` input and output vectors.
+    D : float
+        Feedthrough.
+    order : int
+        ``n``.
+    """
+
+    def __init__(self, tf: control.TransferFunction, fs: float, method: str = "zoh") -> None:
+        from scipy import signal
+
+        if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
+            raise ValueError(f"fs: expected a positive sampling rate in Hz, got {fs!r}")
+        if method not in _METHODS:
+            raise ValueError(f"method: expected one of {sorted(_METHODS)}, got {method!r}")
+        num, den = _siso_coefficients(tf)
+        if num.size > den.size:
+            raise ValueError("tf: improper transfer function (numerator order > denominator)")
+        self.fs = float(fs)
+        self.method = method
+        n = den.size - 1
+        if n == 0:
+            a = np.zeros((0, 0))
+            b = np.zeros((0, 1))
+            c = np.zeros((1, 0))
+            d = np.array([[num[-1] / den[0]]])
+        else:
+            a, b, c, d = signal.tf2ss(num, den)
+            a, b, c, d, _ = signal.cont2discrete((a, b, c, d), 1.0 / self.fs, _METHODS[method])
+        self.A = np.ascontiguousarray(a, dtype=np.float64)
+        self.B = np.ascontiguousarray(np.reshape(b, -1), dtype=np.float64)
+        self.C = np.ascontiguousarray(np.reshape(c, -1), dtype=np.float64)
+        self.D = float(np.reshape(d, -1)[0])
+        self.order = n
+
+    @property
+    def Ts(self) -> float:
+        """Sampling period in s."""
+        return 1.0 / self.fs
+
+    def new_state(self, u0: float = 0.0) -> np.ndarray:
+        """A fresh state vector: zeros, or the steady state for a constant input ``u0``.
+
+        Parameters
+        ----------
+        u0 : float
+            Constant input the block has been at rest under (0 gives the zero state).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(n,)`` float64 state, to be mutated in place by :func:`lti_step`.
+        """
+        if u0 == 0.0 or self.order == 0:
+            return np.zeros(self.order)
+        return np.linalg.solve(np.eye(self.order) - self.A, self.B * u0)
+
+    def dc_gain(self) -> float:
+        """Static gain ``C (I - A)^-1 B + D`` of the discrete model."""
+        if self.order == 0:
+            return self.D
+        return float(self.C @ np.linalg.solve(np.eye(self.order) - self.A, self.B) + self.D)
+
+    def simulate(self, u: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
+        """Run :func:`lti_step` over an input array (a convenience for Python callers).
+
+        Parameters
+        ----------
+        u : array_like
+            1-D input samples.
+        x : numpy.ndarray, optional
+            State to start from and update in place; a fresh zero state by default.
+
+        Returns
+        -------
+        numpy.ndarray
+            Output samples, same length as ``u``.
+        """
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if u.ndim != 1:
+            raise ValueError(f"u: expected a 1-D array, got shape {u.shape}")
+        if x is None:
+            x = self.new_state()
+        out = np.empty_like(u)
+        _lti_run(self.A, self.B, self.C, self.D, x, u, out)
+        return out
+
+
+@njit
+def lti_step(A, B, C, D, x, u):
+    """One sample of a discrete state-space block: ``y = C x + D u``, then ``x <- A x + B u``.
+
+    ``x`` is updated in place (no allocation); returns ``y``. Works for order 0 (pure gain).
+    """
+    n = x.shape[0]
+    y = D * u
+    for i in range(n):
+        y += C[i] * x[i]
+    # A x needs the old x in every row: two passes keep it allocation-free for n <= 4,
+    # the orders used here; larger blocks fall back to a temporary.
+    if n == 1:
+        x[0] = A[0, 0] * x[0] + B[0] * u
+    elif n == 2:
+        x0 = x[0]
+        x1 = x[1]
+        x[0] = A[0, 0] * x0 + A[0, 1] * x1 + B[0] * u
+        x[1] = A[1, 0] * x0 + A[1, 1] * x1 + B[1] * u
+    elif n > 2:
+        xn = A @ x
+        for i in range(n):
+            x[i] = xn[i] + B[i] * u
+    return y
+
+
+@njit
+def _lti_run(A, B, C, D, x, u, out):
+    for k in range(u.shape[0]):
+        out[k] = lti_step(A, B, C, D, x, u[k])
+
+
+# -- delay -------------------------------------------------------------------------------
+def delay_samples(delay_s: float, fs: float, key: str | None = None) -> int:
+    """The delay as an exact whole number of samples at ``fs``.
+
+    Parameters
+    ----------
+    delay_s : float
+        Delay in s (>= 0).
+    fs : float
+        Sampling rate in Hz.
+    key : str, optional
+        Spec key path to name in the error (e.g. ``"plant.dynamics.delay"``).
+
+    Returns
+    -------
+    int
+        ``delay_s * fs`` when it is a whole number within 1e-9 (relative).
+
+    Raises
+    ------
+    SpecError
+        If the delay is negative, not finite, or not a whole number of samples.
+    """
+    if not (math.isfinite(fs) and fs > 0):
+        raise SpecError(f"fs must be a positive sampling rate in Hz, got {fs!r}", key=key)
+    if not (math.isfinite(delay_s) and delay_s >= 0):
+        raise SpecError(f"delay must be a finite time >= 0 s, got {delay_s!r}", key=key)
+    exact = delay_s * fs
+    n = round(exact)
+    if abs(exact - n) > 1e-9 * max(1.0, abs(exact)):
+        raise SpecError(
+            f"delay {delay_s:g} s is not a whole number of samples at fs = {fs:g} Hz "
+            f"({exact:.6g} samples)",
+            key=key,
+        )
+    return int(n)
+
+
+class DelayLine:
+    """State for :func:`delay_step`: a ring buffer of ``n`` samples.
+
+    Parameters
+    ----------
+    delay_s : float
+        Delay in s; must be a whole number of samples (see :func:`delay_samples`).
+    fs : float
+        Sampling rate in Hz.
+    """
+
+    def __init__(self, delay_s: float, fs: float) -> None:
+        self.n = delay_samples(delay_s, fs)
+
+    def new_state(self, u0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(buf, pos)``: the ring buffer filled with ``u0`` and a 1-element int64 index.
+
+        A zero delay gives a length-0 buffer, which :func:`delay_step` passes through.
+        """
+        return np.full(self.n, float(u0)), np.zeros(1, dtype=np.int64)
+
+
+@njit
+def delay_step(buf, pos, u):
+    """Delay ``u`` by ``len(buf)`` samples: return the sample stored ``len(buf)`` steps ago.
+
+    ``buf`` (float64, length d) and ``pos`` (int64, length 1) are updated in place. A
+    length-0 buffer means no delay: ``u`` is returned unchanged.
+    """
+    n = buf.shape[0]
+    if n == 0:
+        return u
+    p = pos[0]
+    out = buf[p]
+    buf[p] = u
+    p += 1
+    if p == n:
+        p = 0
+    pos[0] = p
+    return out
