@@ -184,4 +184,3 @@ def decode(data: bytes | bytearray | memoryview) -> Message | DecodeError:
     else:
         return DecodeError.KIND
     return Message(kind, run_id, seq, a, b)
-
