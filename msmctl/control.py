@@ -1,0 +1,269 @@
+"""Controllers: PI by Bode synthesis (thesis section 3.2, eq. 3.2-3.3) and its discrete step.
+
+Design: for the open loop ``L(s) = R(s) G(s) F(s) exp(-s tau)`` with ``R(s) = kp + ki / s``,
+eq. 3.2 asks for ``|L(j w_a)| = 1`` and ``pi + arg L(j w_a) = phi_m``. Both together say
+``L(j w_a) = exp(j (phi_m - pi))``, so ``R(j w_a) = exp(j (phi_m - pi)) / P(j w_a)`` with
+``P = G F exp(-s tau)``, and since ``R(j w) = kp - j ki / w``: ``kp = Re R(j w_a)``,
+``ki = -w_a Im R(j w_a)``. The achieved crossover and margins are then *measured* from the
+loop's frequency response on a dense grid, with the delay exact (``exp(-j w tau)``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from msmctl._numba import njit
+
+if TYPE_CHECKING:
+    import control
+
+#: eq. 3.3 and its design point (section 3.2)
+THESIS_BANDWIDTH_RAD_S = 31.4
+THESIS_PHASE_MARGIN_DEG = 80.0
+
+
+@dataclass(frozen=True)
+class PIDesign:
+    """A PI regulator ``R(s) = kp + ki / s`` and the margins its loop achieves.
+
+    Attributes
+    ----------
+    kp : float
+        Proportional gain (A/m).
+    ki : float
+        Integral gain (A/(m s)).
+    crossover_rad_s : float
+        Measured gain-crossover frequency of ``L = R G F exp(-s tau)``, rad/s.
+    phase_margin_deg : float
+        Measured phase margin at that crossover, degrees.
+    gain_margin_db : float
+        Measured gain margin at the first phase crossover (-180 deg), dB; ``inf`` if none.
+    """
+
+    kp: float
+    ki: float
+    crossover_rad_s: float
+    phase_margin_deg: float
+    gain_margin_db: float
+
+    def tf(self) -> control.TransferFunction:
+        """The regulator as a python-control transfer function ``(kp s + ki) / s``."""
+        import control
+
+        return control.tf([self.kp, self.ki], [1.0, 0.0])
+
+    def as_dict(self) -> dict[str, float]:
+        """The five figures as a plain dict (the ``design-pi --json`` document)."""
+        return {
+            "kp": self.kp,
+            "ki": self.ki,
+            "crossover_rad_s": self.crossover_rad_s,
+            "phase_margin_deg": self.phase_margin_deg,
+            "gain_margin_db": self.gain_margin_db,
+        }
+
+
+def _freqresp(tf, w: np.ndarray) -> np.ndarray:
+    """Complex frequency response of a SISO continuous transfer function at ``w`` (rad/s)."""
+    num = np.asarray(tf.num[0][0], dtype=np.float64)
+    den = np.asarray(tf.den[0][0], dtype=np.float64)
+    s = 1j * np.asarray(w, dtype=np.float64)
+    return np.polyval(num, s) / np.polyval(den, s)
+
+
+def design_pi(
+    plant_tf: control.TransferFunction,
+    filter_tf: control.TransferFunction | None,
+    bandwidth: float = THESIS_BANDWIDTH_RAD_S,
+    phase_margin_deg: float = THESIS_PHASE_MARGIN_DEG,
+    delay: float = 0.002,
+) -> PIDesign:
+    """PI regulator by Bode synthesis (eq. 3.2), with measured crossover and margins.
+
+    Parameters
+    ----------
+    plant_tf : control.TransferFunction
+        Continuous SISO plant G(s) without its delay (e.g. :func:`msmctl.dynamics.actuator_tf`).
+    filter_tf : control.TransferFunction or None
+        Sensor filter F(s) in the feedback path; ``None`` for no filter.
+    bandwidth : float
+        Desired crossover ``w_a`` in rad/s (thesis: 31.4 rad/s, i.e. 5 Hz).
+    phase_margin_deg : float
+        Desired phase margin ``phi_m`` in degrees (thesis: 80).
+    delay : float
+        Plant input delay ``tau`` in s (thesis: 0.002).
+
+    Returns
+    -------
+    PIDesign
+        Gains and the crossover / margins measured on the delayed loop.
+
+    Raises
+    ------
+    ValueError
+        For non-positive or non-finite arguments, or when no PI with ``kp > 0``, ``ki >= 0``
+        reaches the requested phase margin at ``w_a`` (a PI only adds 0 to -90 degrees).
+    """
+    for name, v in (("bandwidth", bandwidth), ("phase_margin_deg", phase_margin_deg)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: expected a positive number, got {v!r}")
+    if not phase_margin_deg < 180:
+        raise ValueError(f"phase_margin_deg: expected less than 180, got {phase_margin_deg!r}")
+    if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
+        raise ValueError(f"delay: expected a time >= 0 s, got {delay!r}")
+    for name, tf in (("plant_tf", plant_tf), ("filter_tf", filter_tf)):
+        if tf is not None and (tf.ninputs != 1 or tf.noutputs != 1 or tf.dt not in (0, None)):
+            raise ValueError(f"{name}: expected a continuous-time SISO transfer function")
+
+    def loop_without_r(w):
+        p = _freqresp(plant_tf, w) * np.exp(-1j * np.asarray(w) * delay)
+        return p if filter_tf is None else p * _freqresp(filter_tf, w)
+
+    p = complex(loop_without_r(np.array([bandwidth]))[0])
+    if not (np.isfinite(p) and abs(p) > 0):
+        raise ValueError(f"bandwidth: the plant's response at {bandwidth:g} rad/s is 0 or infinite")
+    r = np.exp(1j * math.radians(phase_margin_deg - 180.0)) / p
+    kp, ki = r.real, -bandwidth * r.imag
+    if kp <= 0 or ki < -1e-12 * abs(kp) * bandwidth:
+        need = math.degrees(np.angle(r))
+        raise ValueError(
+            f"bandwidth/phase_margin_deg: no PI reaches {phase_margin_deg:g} deg of phase "
+            f"margin at {bandwidth:g} rad/s: the loop phase there is "
+            f"{math.degrees(np.angle(p)):.1f} deg and the regulator would have to add "
+            f"{need:.1f} deg (a PI adds between -90 and 0 deg); lower the bandwidth or margin"
+        )
+    ki = max(ki, 0.0)
+    wc, pm, gm = loop_margins(lambda w: (kp - 1j * ki / w) * loop_without_r(w), bandwidth)
+    return PIDesign(float(kp), float(ki), wc, pm, gm)
+
+
+def loop_margins(loop, w_hint: float, decades: float = 4.0, points_per_decade: int = 2000):
+    """Gain crossover, phase margin and gain margin of an open loop given as ``loop(w)``.
+
+    The response is evaluated on a log grid ``w_hint * 10**[-decades, decades]``, crossings
+    are bracketed on the grid and refined by Brent's method. The phase is unwrapped along
+    the grid (dense enough for a 2 ms delay up to ``1e4 w_hint`` rad/s at the default
+    density). Where there are several gain crossovers the one with the smallest phase
+    margin is reported (as python-control does); the gain margin is the smallest over all
+    phase crossovers (-180 deg + k 360 deg).
+
+    Parameters
+    ----------
+    loop : callable
+        ``loop(w) -> complex array``, the open-loop frequency response at ``w`` rad/s.
+    w_hint : float
+        A frequency near the crossover, rad/s; centres the grid.
+    decades : float
+        Half-width of the grid in decades.
+    points_per_decade : int
+        Grid density.
+
+    Returns
+    -------
+    tuple of float
+        ``(crossover_rad_s, phase_margin_deg, gain_margin_db)``; ``nan`` crossover and
+        phase margin if ``|L|`` never crosses 1, ``inf`` gain margin if the phase never
+        reaches -180 deg.
+    """
+    from scipy.optimize import brentq
+
+    w = w_hint * np.logspace(-decades, decades, int(2 * decades * points_per_decade) + 1)
+    lw = loop(w)
+    mag = np.log(np.abs(lw))
+    phase = np.unwrap(np.angle(lw))
+
+    def phase_at(x: float) -> float:
+        # continue the unwrapped branch of the nearest grid point
+        i = min(np.searchsorted(w, x), w.size - 1)
+        a = float(np.angle(loop(np.array([x]))[0]))
+        return a + 2 * math.pi * round((phase[i] - a) / (2 * math.pi))
+
+    crossings = []
+    for i in np.flatnonzero(np.sign(mag[:-1]) != np.sign(mag[1:])):
+        wc = brentq(lambda x: float(np.log(np.abs(loop(np.array([x]))[0]))), w[i], w[i + 1],
+                    xtol=1e-12 * w[i], rtol=1e-14)
+        crossings.append((math.degrees(math.pi + phase_at(wc)), wc))
+    pm, wc = min(crossings) if crossings else (math.nan, math.nan)
+
+    gm = math.inf
+    shifted = (phase + math.pi) / (2 * math.pi)  # integer at phase crossovers
+    k = np.floor(shifted)
+    for i in np.flatnonzero(k[:-1] != k[1:]):
+        target = max(k[i], k[i + 1]) * 2 * math.pi - math.pi
+        wp = brentq(lambda x, t=target: phase_at(x) - t, w[i], w[i + 1],
+                    xtol=1e-12 * w[i], rtol=1e-14)
+        gm = min(gm, -20.0 * math.log10(abs(complex(loop(np.array([wp]))[0]))))
+    return float(wc), float(pm), float(gm)
+
+
+@njit
+def pi_step(kp, ki, Ts, u_lo, u_hi, state, e, u_other):
+    """One sample of the discrete PI with anti-windup; returns the feedback current ``u_fb``.
+
+    Discretisation: forward-Euler integrator, ``u_fb[k] = kp e[k] + I[k]`` and
+    ``I[k+1] = I[k] + ki Ts e[k]``, with ``I = state[0]`` (A), updated in place.
+
+    Anti-windup by conditional integration: the total current ``u_other + u_fb`` (feedforward
+    plus feedback, before the limiter) is checked against ``[u_lo, u_hi]``; while it is
+    beyond a limit and ``e`` would push it further (``e > 0`` above ``u_hi``, ``e < 0``
+    below ``u_lo``; this assumes a positive plant gain, as current to displacement is) the
+    integrator holds. ``u_fb`` itself is returned unlimited: the caller applies the
+    limiter to the total. Infinite limits give a plain PI.
+    """
+    integ = state[0]
+    u_fb = kp * e + integ
+    u_tot = u_other + u_fb
+    if not ((u_tot > u_hi and e > 0.0) or (u_tot < u_lo and e < 0.0)):
+        state[0] = integ + ki * Ts * e
+    return u_fb
+
+
+@njit
+def saturate(u, u_lo, u_hi):
+    """Clip ``u`` to ``[u_lo, u_hi]`` (the current-control interface's limits)."""
+    if u > u_hi:
+        return u_hi
+    if u < u_lo:
+        return u_lo
+    return u
+
+
+class DiscretePI:
+    """Parameters and state of :func:`pi_step` for a run at ``fs``.
+
+    Parameters
+    ----------
+    kp, ki : float
+        Gains (e.g. from :func:`design_pi`).
+    fs : float
+        Sampling rate in Hz.
+    u_lo, u_hi : float
+        Current limits in A (thesis: 0 and 5).
+    """
+
+    def __init__(self, kp: float, ki: float, fs: float, u_lo: float = 0.0, u_hi: float = 5.0):
+        for name, v in (("kp", kp), ("ki", ki)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a finite gain >= 0, got {v!r}")
+        if not (math.isfinite(fs) and fs > 0):
+            raise ValueError(f"fs: expected a positive sampling rate in Hz, got {fs!r}")
+        if not u_lo < u_hi:
+            raise ValueError(f"u_lo, u_hi: expected u_lo < u_hi, got {u_lo!r}, {u_hi!r}")
+        self.kp, self.ki, self.fs = float(kp), float(ki), float(fs)
+        self.u_lo, self.u_hi = float(u_lo), float(u_hi)
+
+    @property
+    def Ts(self) -> float:
+        """Sampling period in s."""
+        return 1.0 / self.fs
+
+    def new_state(self, integrator: float = 0.0) -> np.ndarray:
+        """A fresh state array ``[I]`` (A), mutated in place by :func:`pi_step`."""
+        return np.array([float(integrator)])
+
+
+# --- inversion-free feedforward ---
