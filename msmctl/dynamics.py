@@ -10,6 +10,14 @@ Sample-timing convention (used by every block here): at sample ``k`` a step func
 returns the output from the current state, then advances the state with the input of sample
 ``k``. A strictly proper block discretised by zero-order hold therefore answers to inputs
 up to ``k - 1`` only, which is what a real sampled loop sees.
+
+Closed-loop recipe for one sample ``k`` (plant G with a delay of ``d`` samples, D = 0)::
+
+    x_k = lti_output(Gc, 0.0, xg, 0.0)            # displacement from inputs <= k - 1
+    ... sensor, controller -> u_k ...
+    lti_update(Ga, Gb, xg, delay_step(buf, pos, u_k))   # plant sees u_{k-d}
+
+which is exact at the sample instants for a current held between samples (ZOH).
 """
 
 from __future__ import annotations
@@ -244,17 +252,25 @@ class DiscreteLTI:
 
 
 @njit
-def lti_step(A, B, C, D, x, u):
-    """One sample of a discrete state-space block: ``y = C x + D u``, then ``x <- A x + B u``.
+def lti_output(C, D, x, u):
+    """Output ``C x + D u`` of a discrete state-space block from its current state (no update).
 
-    ``x`` is updated in place (no allocation); returns ``y``. Works for order 0 (pure gain).
+    In a feedback loop the plant's output at sample ``k`` is needed before its input of
+    sample ``k`` exists: call ``lti_output`` with ``u = 0`` for a strictly proper block
+    (``D == 0``, as ZOH gives for G), then :func:`lti_update` once the input is known.
     """
-    n = x.shape[0]
     y = D * u
-    for i in range(n):
+    for i in range(x.shape[0]):
         y += C[i] * x[i]
-    # A x needs the old x in every row: two passes keep it allocation-free for n <= 4,
-    # the orders used here; larger blocks fall back to a temporary.
+    return y
+
+
+@njit
+def lti_update(A, B, x, u):
+    """Advance the state in place: ``x <- A x + B u``."""
+    n = x.shape[0]
+    # A x needs the old x in every row: unrolled (allocation-free) for the orders used
+    # here (0-2); larger blocks fall back to a temporary
     if n == 1:
         x[0] = A[0, 0] * x[0] + B[0] * u
     elif n == 2:
@@ -266,6 +282,17 @@ def lti_step(A, B, C, D, x, u):
         xn = A @ x
         for i in range(n):
             x[i] = xn[i] + B[i] * u
+
+
+@njit
+def lti_step(A, B, C, D, x, u):
+    """One sample of a discrete state-space block: ``y = C x + D u``, then ``x <- A x + B u``.
+
+    ``x`` is updated in place (no allocation up to order 2); returns ``y``. Works for
+    order 0 (pure gain: empty arrays, ``y = D u``).
+    """
+    y = lti_output(C, D, x, u)
+    lti_update(A, B, x, u)
     return y
 
 

@@ -14,7 +14,9 @@ from msmctl.dynamics import (
     actuator_tf,
     delay_samples,
     delay_step,
+    lti_output,
     lti_step,
+    lti_update,
     sensor_filter_tf,
 )
 from msmctl.errors import SpecError
@@ -188,3 +190,15 @@ def test_delay_step_shifts_by_d(d):
 def test_delay_line_initial_value():
     buf, pos = DelayLine(0.002, FS).new_state(u0=1.5)
     assert [delay_step(buf, pos, 0.0) for _ in range(5)] == [1.5, 1.5, 1.5, 1.5, 0.0]
+
+
+def test_output_and_update_split_equals_step():
+    g = DiscreteLTI(actuator_tf(), FS)
+    x1, x2 = g.new_state(), g.new_state()
+    u = np.sin(np.arange(50) * 0.3)
+    for v in u:
+        y1 = lti_step(g.A, g.B, g.C, g.D, x1, v)
+        y2 = lti_output(g.C, g.D, x2, v)
+        lti_update(g.A, g.B, x2, v)
+        assert y1 == y2
+    assert np.array_equal(x1, x2)
