@@ -1,0 +1,280 @@
+"""Numba kernels of the hysteresis models, and the one dispatcher the closed loop calls.
+
+Every model is flattened into ``(kind, params_f, params_i, state_f, state_i)`` (see
+``base.py``); :func:`hyst_step` advances any of them by one sample. The layouts below are
+private to this module and the model classes that build them.
+
+Layouts
+-------
+``KIND_PREISACH_RELAY``
+    ``params_f = [scale, offset, alpha(L), beta(L), weights(L)]``, ``params_i = [L]``,
+    ``state_f = gamma(L)`` (relay states +-1), ``state_i`` empty.
+``KIND_PREISACH_FAST``
+    ``params_f = [scale, offset, total, T((na+1)*(nb+1)), A(na), B(nb)]`` with ``A`` / ``B``
+    the sorted distinct alpha / beta values and ``T[a, b]`` the summed weight of the relays
+    whose alpha rank is ``< a`` and beta rank is ``< b`` (a cumulative, Everett-style table);
+    ``params_i = [na, nb, uniform_a, uniform_b, cap]``;
+    ``state_f = Y(cap)`` (output at each stack entry), ``state_i = [k, C(cap), P(cap),
+    S(cap)]`` (top index, then per entry the chain index ``p + s`` and the ranks ``p``, ``s``).
+``KIND_PIECEWISE``
+    ``params_f = [rise_u(nr), rise_y(nr), fall_u(nd), fall_y(nd)]`` (knots of the two
+    envelope curves, flat outside), ``params_i = [nr, nd]``, ``state_f = [y]``.
+``KIND_KP``
+    ``params_f = [offset, alpha(m), beta(m), weights(m), widths(m)]``, ``params_i = [m]``,
+    ``state_f = g(m)`` (operator outputs in [-1, 1]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from msmctl._numba import njit
+
+KIND_PREISACH_RELAY = 0
+KIND_PREISACH_FAST = 1
+KIND_PIECEWISE = 2
+KIND_KP = 3
+
+#: chain index of the two stack sentinels of the fast evaluator
+FAST_SENTINEL_MAX = np.int64(2**62)
+FAST_SENTINEL_MIN = np.int64(-1)
+#: entries of ``state_i`` before the per-entry arrays (just the top index ``k``)
+FAST_HEADER_I = 1
+#: leading entries of ``params_f`` of the fast evaluator (scale, offset, total)
+FAST_HEADER_F = 3
+
+
+# --- relays ---------------------------------------------------------------------------
+@njit
+def relay_step(alpha, beta, state, x):
+    """Apply the relay rule of eq. 2.7 / 2.14 to every relay, in place.
+
+    ``x <= beta`` switches to -1 first, else ``x >= alpha`` switches to +1, else the relay
+    keeps its state; so a relay with ``alpha == beta == x`` goes to -1.
+
+    Parameters
+    ----------
+    alpha, beta : numpy.ndarray
+        Up and down thresholds (A), same length.
+    state : numpy.ndarray
+        Relay states (+-1, float64 or int8), mutated in place.
+    x : float
+        Input sample (A).
+    """
+    for i in range(state.shape[0]):
+        if x <= beta[i]:
+            state[i] = -1
+        elif x >= alpha[i]:
+            state[i] = 1
+
+
+@njit
+def _preisach_relay_step(params_f, params_i, state_f, x):
+    n = params_i[0]
+    alpha = params_f[2 : 2 + n]
+    beta = params_f[2 + n : 2 + 2 * n]
+    weights = params_f[2 + 2 * n : 2 + 3 * n]
+    relay_step(alpha, beta, state_f, x)
+    acc = 0.0
+    for i in range(n):
+        acc += weights[i] * state_f[i]
+    return params_f[1] + params_f[0] * acc
+
+
+# --- fast Preisach evaluator ----------------------------------------------------------
+@njit
+def _count_le(vals, n, uniform, x):
+    """How many of the sorted ``vals[:n]`` are ``<= x``."""
+    if x < vals[0]:
+        return 0
+    if x >= vals[n - 1]:
+        return n
+    if uniform:
+        # O(1) guess from the even spacing, then exact correction for float edges
+        g = int((x - vals[0]) / ((vals[n - 1] - vals[0]) / (n - 1))) + 1
+        g = min(max(g, 1), n - 1)
+        while g < n and vals[g] <= x:
+            g += 1
+        while g > 0 and vals[g - 1] > x:
+            g -= 1
+        return g
+    lo, hi = 0, n  # invariant: vals[lo-1] <= x < vals[hi]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if vals[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit
+def _count_lt(vals, n, uniform, x):
+    """How many of the sorted ``vals[:n]`` are ``< x``."""
+    if x <= vals[0]:
+        return 0
+    if x > vals[n - 1]:
+        return n
+    if uniform:
+        g = int((x - vals[0]) / ((vals[n - 1] - vals[0]) / (n - 1))) + 1
+        g = min(max(g, 1), n - 1)
+        while g < n and vals[g] < x:
+            g += 1
+        while g > 0 and vals[g - 1] >= x:
+            g -= 1
+        return g
+    lo, hi = 0, n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if vals[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit
+def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
+    """One sample of the Preisach model by the stack of dominant extrema.
+
+    An input ``x`` acts on the relays only through ``p`` = #alpha values ``<= x`` (relays
+    of alpha rank ``< p`` may switch up) and ``s`` = #beta values ``< x`` (relays of beta
+    rank ``>= s`` switch down, first). Both grow with ``x``, so ``c = p + s`` orders the
+    inputs exactly as the relays see them, and the stack runs on ``c``. Rising from the
+    minimum ``m`` on top to ``x`` switches up the relays of rank ``(< p, [s_m, s))``;
+    falling from the maximum ``M`` switches down those of rank ``(< p_M, [s, s_M))``.
+    """
+    na = params_i[0]
+    nb = params_i[1]
+    cap = params_i[4]
+    t0 = FAST_HEADER_F
+    nt = nb + 1
+    avals = params_f[t0 + (na + 1) * nt : t0 + (na + 1) * nt + na]
+    bvals = params_f[t0 + (na + 1) * nt + na : t0 + (na + 1) * nt + na + nb]
+    p = _count_le(avals, na, params_i[2] != 0, x)
+    s = _count_lt(bvals, nb, params_i[3] != 0, x)
+    c = p + s
+    o_c = FAST_HEADER_I
+    o_p = o_c + cap
+    o_s = o_p + cap
+    k = state_i[0]
+    if c == state_i[o_c + k]:
+        return params_f[1] + params_f[0] * state_f[k]
+    if c > state_i[o_c + k]:
+        if k % 2 == 0:  # top is the maximum of the current rise: extend it
+            k -= 1
+        while c >= state_i[o_c + k - 1]:  # wiping out: drop (min, max) pairs exceeded
+            k -= 2
+        sm = state_i[o_s + k]
+        y = state_f[k] + 2.0 * (params_f[t0 + p * nt + s] - params_f[t0 + p * nt + sm])
+    else:
+        if k % 2 == 1:  # top is the minimum of the current fall: extend it
+            k -= 1
+        while c <= state_i[o_c + k - 1]:
+            k -= 2
+        pm = state_i[o_p + k]
+        sm = state_i[o_s + k]
+        y = state_f[k] - 2.0 * (params_f[t0 + pm * nt + sm] - params_f[t0 + pm * nt + s])
+    k += 1
+    state_i[0] = k
+    state_i[o_c + k] = c
+    state_i[o_p + k] = p
+    state_i[o_s + k] = s
+    state_f[k] = y
+    return params_f[1] + params_f[0] * y
+
+
+# --- piecewise actuator ---------------------------------------------------------------
+@njit
+def _interp_flat(xs, ys, n, x):
+    """Piecewise-linear curve through ``(xs, ys)`` (``xs`` increasing), flat outside."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    j = 1
+    while xs[j] < x:
+        j += 1
+    return ys[j - 1] + (ys[j] - ys[j - 1]) * (x - xs[j - 1]) / (xs[j] - xs[j - 1])
+
+
+@njit
+def _piecewise_step(params_f, params_i, state_f, x):
+    nr = params_i[0]
+    nd = params_i[1]
+    rise = _interp_flat(params_f[0:nr], params_f[nr : 2 * nr], nr, x)
+    o = 2 * nr
+    fall = _interp_flat(params_f[o : o + nd], params_f[o + nd : o + 2 * nd], nd, x)
+    y = min(fall, max(rise, state_f[0]))
+    state_f[0] = y
+    return y
+
+
+# --- Krasnosel'skii-Pokrovskii --------------------------------------------------------
+@njit
+def kp_operator_step(alpha, beta, width, g, x):
+    """Next output of one KP operator: ``min(Rdown(x), max(Rup(x), g))``.
+
+    ``Rup`` rises from -1 at ``alpha - width`` to +1 at ``alpha``; ``Rdown`` rises from -1
+    at ``beta`` to +1 at ``beta + width``. With ``width == 0`` this is the relay rule with
+    the same precedence (``x <= beta`` wins).
+    """
+    if width > 0.0:
+        rup = min(1.0, max(-1.0, 1.0 + 2.0 * (x - alpha) / width))
+        rdown = min(1.0, max(-1.0, -1.0 + 2.0 * (x - beta) / width))
+    else:
+        rup = 1.0 if x >= alpha else -1.0
+        rdown = -1.0 if x <= beta else 1.0
+    return min(rdown, max(rup, g))
+
+
+@njit
+def _kp_step(params_f, params_i, state_f, x):
+    m = params_i[0]
+    acc = params_f[0]
+    for i in range(m):
+        g = kp_operator_step(
+            params_f[1 + i], params_f[1 + m + i], params_f[1 + 3 * m + i], state_f[i], x
+        )
+        state_f[i] = g
+        acc += params_f[1 + 2 * m + i] * g
+    return acc
+
+
+# --- dispatch -------------------------------------------------------------------------
+@njit
+def hyst_step(kind, params_f, params_i, state_f, state_i, u):
+    """Advance one hysteresis model by one input sample and return its output.
+
+    Parameters
+    ----------
+    kind : int
+        One of the ``KIND_*`` codes.
+    params_f, params_i : numpy.ndarray
+        float64 / int64 parameters built by the model class (read only).
+    state_f, state_i : numpy.ndarray
+        float64 / int64 state, mutated in place.
+    u : float
+        Input sample (A).
+
+    Returns
+    -------
+    float
+        The model output (scale and offset applied); NaN for an unknown ``kind``.
+    """
+    if kind == KIND_PREISACH_FAST:
+        return _preisach_fast_step(params_f, params_i, state_f, state_i, u)
+    if kind == KIND_PREISACH_RELAY:
+        return _preisach_relay_step(params_f, params_i, state_f, u)
+    if kind == KIND_PIECEWISE:
+        return _piecewise_step(params_f, params_i, state_f, u)
+    if kind == KIND_KP:
+        return _kp_step(params_f, params_i, state_f, u)
+    return np.nan
+
+
+@njit
+def hyst_apply(kind, params_f, params_i, state_f, state_i, u_arr, out):
+    """Run :func:`hyst_step` over ``u_arr``, writing the outputs into ``out``."""
+    for j in range(u_arr.shape[0]):
+        out[j] = hyst_step(kind, params_f, params_i, state_f, state_i, u_arr[j])
