@@ -1,0 +1,365 @@
+"""Host backend over UDP: the controller runs here, paced by the target's samples.
+
+:func:`run_udp` sends START, then for each SAMPLE ``k`` it calls the controller step once and
+answers with COMMAND ``k``, clamped to the spec's current limits (themselves checked against
+the rated range). It ends when the target sends STOP or the last sample arrived, on silence
+from the target (0 A, STOP, status ``failed``) and on Ctrl-C (0 A, STOP, status
+``interrupted``); in every case it returns the signals recorded so far and the metrics.
+
+Metrics: loop latency (SAMPLE received -> COMMAND sent, host clock) p50/p99/max; deadline
+misses (latency above ``deadline``, default half a period so the two transits fit in the
+other half); lost samples (gaps in ``seq``); late samples (one-way delay more than one period
+above the smallest seen, the clocks' offset being unknown); out-of-order (``seq`` not above
+the last one) and malformed datagrams, dropped.
+
+The controller is any object with ``reset()`` and ``step(k, r, y_meas) -> (u, y)``: ``u`` the
+current (A) before clamping, ``y`` the filtered measurement it fed back (m).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from msmctl.backends import protocol as proto
+from msmctl.safety import HOST_TIMEOUT_PERIODS, check_current_limits
+
+
+class Controller(Protocol):
+    """What :func:`run_udp` needs of a controller."""
+
+    def reset(self) -> None:
+        """Return to the initial state."""
+
+    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
+        """Return ``(u, y)``: the current (A) for sample ``k`` and the filtered output (m)."""
+
+
+class PIStandIn:
+    """STAND-IN controller until ``msmctl.loop``'s controller step exists.
+
+    Discrete PI on the raw measurement (no filter, no feedforward):
+    ``u = u0 + kp e + ki Ts sum(e)``.
+
+    Parameters
+    ----------
+    kp : float
+        Proportional gain (A/m).
+    ki : float
+        Integral gain (A/(m s)).
+    fs : float
+        Sampling rate (Hz).
+    u0 : float
+        Offset current (A).
+    """
+
+    def __init__(self, kp: float = 5e3, ki: float = 3e6, fs: float = 2000.0, u0: float = 0.0):
+        if not fs > 0:
+            raise ValueError(f"fs: must be > 0 Hz, got {fs}")
+        self.kp, self.ki, self.ts, self.u0 = float(kp), float(ki), 1.0 / float(fs), float(u0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the integrator."""
+        self._integral = 0.0
+
+    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
+        """One PI step on the error ``r - y_meas``."""
+        e = r - y_meas
+        self._integral += self.ki * self.ts * e
+        return self.u0 + self.kp * e + self._integral, y_meas
+
+
+@dataclass
+class UdpRun:
+    """The outcome of :func:`run_udp`.
+
+    Attributes
+    ----------
+    status : str
+        ``"ok"``, ``"failed"`` or ``"interrupted"``.
+    reason : str
+        Why the run ended (empty when ``ok``).
+    signals : dict of str to ndarray
+        One entry per sample up to the last one received: ``t`` (s), ``r``, ``y_meas``,
+        ``y`` (m; NaN where the sample was lost), ``u`` (A, held over lost samples),
+        ``received`` (bool), ``latency`` (s, NaN where lost), ``t_target`` (s).
+    units : dict of str to str
+        Units of each signal.
+    metrics : dict of str to float
+        Latency percentiles (s), counters, and the run's sizes.
+    """
+
+    status: str
+    reason: str
+    signals: dict[str, np.ndarray]
+    units: dict[str, str]
+    metrics: dict[str, float]
+
+
+UNITS = {
+    "t": "s",
+    "r": "m",
+    "y_meas": "m",
+    "y": "m",
+    "u": "A",
+    "received": "1",
+    "latency": "s",
+    "t_target": "s",
+}
+
+
+def parse_target(text: str) -> tuple[str, int]:
+    """Parse ``HOST:PORT`` into ``(host, port)``; raises ``ValueError`` naming ``--target``."""
+    host, sep, port = str(text).rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--target: expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def run_udp(
+    target: str | tuple[str, int],
+    r: np.ndarray,
+    fs: float,
+    controller: Controller,
+    *,
+    limits: tuple[float, float] = (0.0, 5.0),
+    timeout_periods: float = HOST_TIMEOUT_PERIODS,
+    start_timeout: float = 2.0,
+    deadline: float | None = None,
+    run_id: int | None = None,
+) -> UdpRun:
+    """Run one closed-loop experiment against a target over UDP.
+
+    Parameters
+    ----------
+    target : str or (str, int)
+        The target's address, ``"HOST:PORT"`` or a tuple.
+    r : ndarray
+        Reference displacement (m), one sample per period; the run lasts ``len(r) / fs``.
+    fs : float
+        Sampling rate (Hz).
+    controller : Controller
+        Called once per received sample.
+    limits : (float, float)
+        Current limits (A); must lie within the rated range, every command is clamped to them.
+    timeout_periods : float
+        Silence from the target longer than this many periods fails the run.
+    start_timeout : float
+        Time (s) to wait for the target's ACK of START and first sample.
+    deadline : float, optional
+        Latency budget (s) per sample; default ``0.5 / fs``.
+    run_id : int, optional
+        Identifier sent in START (default: random).
+
+    Returns
+    -------
+    UdpRun
+        Status, reason, signals and metrics.
+    """
+    addr = parse_target(target) if isinstance(target, str) else (str(target[0]), int(target[1]))
+    lo, hi = check_current_limits(*limits, key="limits")
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    if r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)):
+        raise ValueError("r: expected a non-empty 1-D array of finite values")
+    if not (math.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs: must be a positive number of Hz, got {fs}")
+    if not timeout_periods > 0:
+        raise ValueError(f"timeout_periods: must be > 0, got {timeout_periods}")
+    n = r.size
+    ts = 1.0 / fs
+    deadline_ns = int((0.5 * ts if deadline is None else deadline) * 1e9)
+    silence_ns = int(timeout_periods * ts * 1e9)
+    if run_id is None:
+        run_id = int.from_bytes(os.urandom(4), "little")
+
+    sig_u = np.zeros(n)
+    sig_y = np.full(n, np.nan)
+    sig_ym = np.full(n, np.nan)
+    sig_lat = np.full(n, np.nan)
+    sig_tt = np.full(n, np.nan)
+    got = np.zeros(n, dtype=bool)
+    c = dict(
+        lost=0,
+        late=0,
+        out_of_order=0,
+        malformed=0,
+        foreign=0,
+        deadline_misses=0,
+        clamped=0,
+        unreachable=0,
+    )
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.connect(addr)  # the kernel drops datagrams from anyone else
+    buf = bytearray(2048)
+    view = memoryview(buf)
+    status, reason = "ok", ""
+    last = -1  # newest sample seq handled
+    u_last = 0.0
+    min_offset = None
+    controller.reset()
+
+    def send(data: bytes) -> None:
+        try:
+            sock.send(data)
+        except OSError:
+            c["unreachable"] += 1
+
+    def safe_stop(code: int) -> None:
+        # coil off first, then end the run on the target
+        send(proto.encode_command(run_id, last + 1, 0.0, time.perf_counter_ns()))
+        send(proto.encode_stop(run_id, code))
+
+    gc_was = gc.isenabled()
+    gc.disable()  # no collector pauses inside the real-time loop
+    try:
+        status, reason = _start(sock, buf, run_id, fs, n * ts, start_timeout, send)
+        if status == "ok":
+            last_heard = time.perf_counter_ns()
+            first = True
+            while True:
+                wait = (start_timeout * 1e9 if first else silence_ns) - (
+                    time.perf_counter_ns() - last_heard
+                )
+                if wait <= 0:
+                    if last >= n - 1 - timeout_periods:
+                        c["lost"] += n - 1 - last  # trailing samples lost, STOP lost too
+                        break
+                    waited = (time.perf_counter_ns() - last_heard) * 1e-6
+                    status = "failed"
+                    reason = (
+                        f"no sample from the target for {waited:.1f} ms (timeout "
+                        f"{silence_ns * 1e-6:.1f} ms) after sample {last} of {n}"
+                    )
+                    safe_stop(proto.STOP_TIMEOUT)
+                    break
+                sock.settimeout(wait * 1e-9)
+                try:
+                    nb = sock.recv_into(buf)
+                except TimeoutError:
+                    continue
+                except ConnectionError:  # ICMP: nobody at the target's port (yet)
+                    c["unreachable"] += 1
+                    time.sleep(min(wait * 1e-9, ts))
+                    continue
+                t_recv = time.perf_counter_ns()
+                msg = proto.decode(view[:nb])
+                if isinstance(msg, proto.DecodeError):
+                    c["malformed"] += 1
+                    continue
+                if msg.run_id != run_id:
+                    c["foreign"] += 1
+                    continue
+                if msg.kind == proto.STOP:
+                    if last < n - 1:
+                        c["lost"] += n - 1 - last
+                        if last < n - 1 - timeout_periods:
+                            status, reason = "failed", f"target stopped the run at sample {last}"
+                    break
+                if msg.kind != proto.SAMPLE:
+                    continue
+                k = msg.seq
+                if k <= last or k >= n:
+                    c["out_of_order"] += 1
+                    continue
+                # the controller and the command: the time-critical part
+                uc, y = controller.step(k, r[k], msg.b)
+                u = lo if not uc >= lo else hi if uc > hi else uc  # NaN -> lo
+                send(proto.encode_command(run_id, k, u, t_recv))
+                t_sent = time.perf_counter_ns()
+                # bookkeeping, after the command is out
+                if u != uc:
+                    c["clamped"] += 1
+                if k > last + 1:
+                    c["lost"] += k - last - 1
+                    sig_u[last + 1 : k] = u_last
+                lat = t_sent - t_recv
+                if lat > deadline_ns:
+                    c["deadline_misses"] += 1
+                offset = t_recv - msg.a
+                if min_offset is None or offset < min_offset:
+                    min_offset = offset
+                elif offset - min_offset > ts * 1e9:
+                    c["late"] += 1
+                sig_u[k], sig_y[k], sig_ym[k] = u, y, msg.b
+                sig_lat[k], sig_tt[k], got[k] = lat * 1e-9, msg.a * 1e-9, True
+                last, u_last, last_heard, first = k, u, t_recv, False
+                if k == n - 1:
+                    break
+            if status == "ok":
+                send(proto.encode_command(run_id, last + 1, 0.0, time.perf_counter_ns()))
+                send(proto.encode_stop(run_id, proto.STOP_DONE))
+    except KeyboardInterrupt:
+        status, reason = "interrupted", f"interrupted by the user after sample {last}"
+        safe_stop(proto.STOP_USER)
+    except BaseException:
+        safe_stop(proto.STOP_FAULT)
+        raise
+    finally:
+        if gc_was:
+            gc.enable()
+        sock.close()
+
+    m = last + 1
+    lat = sig_lat[:m][got[:m]]
+    metrics = {
+        "n_samples": float(n),
+        "n_received": float(got[:m].sum()),
+        "latency_p50": float(np.percentile(lat, 50)) if lat.size else math.nan,
+        "latency_p99": float(np.percentile(lat, 99)) if lat.size else math.nan,
+        "latency_max": float(lat.max()) if lat.size else math.nan,
+        "deadline": deadline_ns * 1e-9,
+        "deadline_miss_ratio": c["deadline_misses"] / lat.size if lat.size else math.nan,
+        **{k: float(v) for k, v in c.items()},
+    }
+    signals = {
+        "t": np.arange(m) * ts,
+        "r": r[:m].copy(),
+        "y_meas": sig_ym[:m],
+        "y": sig_y[:m],
+        "u": sig_u[:m],
+        "received": got[:m],
+        "latency": sig_lat[:m],
+        "t_target": sig_tt[:m],
+    }
+    return UdpRun(status, reason, signals, dict(UNITS), metrics)
+
+
+def _start(sock, buf, run_id, fs, duration, start_timeout, send) -> tuple[str, str]:
+    """Send START until the target ACKs it (resent every 0.1 s, up to ``start_timeout``)."""
+    t_end = time.monotonic() + start_timeout
+    start = proto.encode_start(run_id, fs, duration)
+    while True:
+        left = t_end - time.monotonic()
+        if left <= 0:
+            return "failed", f"no answer to START from the target within {start_timeout} s"
+        send(start)
+        t_resend = time.monotonic() + min(0.1, left)
+        while (wait := t_resend - time.monotonic()) > 0:
+            sock.settimeout(wait)
+            try:
+                nb = sock.recv_into(buf)
+            except TimeoutError:
+                break
+            except ConnectionError:
+                time.sleep(min(wait, 0.01))
+                break
+            msg = proto.decode(memoryview(buf)[:nb])
+            if (
+                isinstance(msg, proto.Message)
+                and msg.kind == proto.ACK
+                and msg.run_id == run_id
+                and msg.a[0] == proto.START
+            ):
+                if msg.a[1] == proto.ACK_OK:
+                    return "ok", ""
+                what = "busy with another run" if msg.a[1] == proto.ACK_BUSY else "refused"
+                return "failed", f"target {what}: START(fs={fs} Hz, duration={duration} s)"
