@@ -1,2 +1,3 @@
 """Imports every command module so each registers itself on the app (one line each)."""
 # ruff: noqa: F401
+from msmctl.cli import target
