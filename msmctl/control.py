@@ -106,7 +106,8 @@ def design_pi(
     ------
     ValueError
         For non-positive or non-finite arguments, or when no PI with ``kp > 0``, ``ki >= 0``
-        reaches the requested phase margin at ``w_a`` (a PI only adds 0 to -90 degrees).
+        reaches the requested phase margin at ``w_a`` (a PI only adds 0 to -90 degrees);
+        the message gives the reachable range.
     """
     for name, v in (("bandwidth", bandwidth), ("phase_margin_deg", phase_margin_deg)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -129,12 +130,12 @@ def design_pi(
     r = np.exp(1j * math.radians(phase_margin_deg - 180.0)) / p
     kp, ki = r.real, -bandwidth * r.imag
     if kp <= 0 or ki < -1e-12 * abs(kp) * bandwidth:
-        need = math.degrees(np.angle(r))
+        lag = math.degrees(np.angle(p))
         raise ValueError(
             f"bandwidth/phase_margin_deg: no PI reaches {phase_margin_deg:g} deg of phase "
-            f"margin at {bandwidth:g} rad/s: the loop phase there is "
-            f"{math.degrees(np.angle(p)):.1f} deg and the regulator would have to add "
-            f"{need:.1f} deg (a PI adds between -90 and 0 deg); lower the bandwidth or margin"
+            f"margin at {bandwidth:g} rad/s: the rest of the loop has {lag:.1f} deg of phase "
+            f"there and a PI adds between -90 and 0 deg, so the phase margin can only be "
+            f"between {max(180.0 + lag - 90.0, 0.0):.1f} and {180.0 + lag:.1f} deg"
         )
     ki = max(ki, 0.0)
     wc, pm, gm = loop_margins(lambda w: (kp - 1j * ki / w) * loop_without_r(w), bandwidth)
