@@ -1,3 +1,5 @@
 """Imports every command module so each registers itself on the app (one line each)."""
 # ruff: noqa: F401
+from msmctl.cli import run
+from msmctl.cli import validate
 from msmctl.cli import target

@@ -1,0 +1,84 @@
+"""``msmctl run SPEC``: validate, expand the grid, run every point, store its run file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from msmctl.cli.main import app, fail
+
+
+class _RichReporter:
+    """Progress bars (one per run) on stderr."""
+
+    def __init__(self, console) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
+                            TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
+                            console=console, transient=False)
+        self.task = None
+
+    def start(self, index: int, count: int, label: str) -> None:
+        self.task = self.bar.add_task(f"[{index + 1}/{count}] {label}", total=None)
+
+    def progress(self, done: int, total: int) -> None:
+        self.bar.update(self.task, completed=done, total=total)
+
+    def finish(self, outcome) -> None:
+        self.bar.update(self.task, description=f"{self.bar.tasks[-1].description} "
+                        f"{outcome.status}")
+
+
+def _table(execution, console) -> None:
+    from rich.table import Table
+
+    table = Table(title="msmctl run")
+    for col in ("run", "status", "y_pp", "realtime x", "file"):
+        table.add_column(col, overflow="fold")
+    for r in execution.runs:
+        y_pp = r.metrics.get("y_pp")
+        rtf = r.metrics.get("realtime_factor")
+        table.add_row(r.label, r.status + (f" ({r.message})" if r.message else ""),
+                      f"{y_pp:.4g}" if isinstance(y_pp, float) else "-",
+                      f"{rtf:.3g}" if isinstance(rtf, float) else "-", r.file)
+    console.print(table)
+
+
+@app.command()
+def run(
+    spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
+                                                   "(value parsed as YAML).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Output directory "
+                                             "(default results/<name>).")] = None,
+    json_: Annotated[bool, typer.Option("--json", help="Print one JSON document on "
+                                        "stdout.")] = False,
+) -> None:
+    """Run an experiment spec and write one HDF5 run file per grid point."""
+    from rich.console import Console
+
+    from msmctl.errors import SpecError
+    from msmctl.experiments import execute, prepare
+
+    try:
+        runs = prepare(spec, set_ or [])
+    except SpecError as exc:
+        fail(exc.one_line())
+    err = Console(stderr=True)
+    reporter = _RichReporter(err)
+    with reporter.bar:
+        execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs)
+    if json_:
+        typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
+        _table(execution, err)
+    else:
+        _table(execution, Console())
+    for r in execution.runs:
+        if r.status != "completed":
+            typer.echo(f"msmctl: {r.status}: {r.file}: {r.message}", err=True)
+    if execution.exit_code:
+        raise typer.Exit(execution.exit_code)

@@ -1,0 +1,271 @@
+"""Experiment kinds and the runner that executes a spec file.
+
+An experiment kind is a function ``(spec, *, progress) -> RunResult`` registered in
+:data:`EXPERIMENTS` under its spec's ``kind``; :func:`execute` is the typed function behind
+``msmctl run`` (and ``make run``): load and validate every grid point, build every model once
+to catch bad parameters before anything runs, then run each point and store its file.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from pydantic import BaseModel
+
+from msmctl.config import (
+    KPSpec,
+    PiecewiseSpec,
+    PreisachSpec,
+    RunConfig,
+    StoredModelSpec,
+    load_runs,
+)
+from msmctl.errors import SpecError
+from msmctl.store import RunResult
+
+Progress = Callable[[int, int], None]
+
+
+# --------------------------------------------------------------------------- config -> objects
+def build_model(spec: Any, *, seed: int = 0):
+    """Build the hysteresis model a model spec describes.
+
+    Parameters
+    ----------
+    spec : PreisachSpec | PiecewiseSpec | KPSpec | StoredModelSpec
+        The validated model spec.
+    seed : int
+        The run's seed, used by a random Preisach density without its own ``seed``.
+
+    Returns
+    -------
+    msmctl.hysteresis.base.HysteresisModel
+    """
+    import msmctl.hysteresis as hyst
+
+    if isinstance(spec, PreisachSpec):
+        if spec.alpha is not None:
+            return hyst.Preisach(np.asarray(spec.alpha), np.asarray(spec.beta),
+                                 np.asarray(spec.weights), scale=spec.scale, offset=spec.offset)
+        density = np.asarray(spec.density) if isinstance(spec.density, list) else spec.density
+        extra = {k: getattr(spec, k) for k in ("centre", "width") if getattr(spec, k) is not None}
+        return hyst.Preisach.grid(n=spec.n, lo=spec.lo, hi=spec.hi, density=density,
+                                  seed=spec.seed if spec.seed is not None else seed,
+                                  scale=spec.scale, offset=spec.offset, **extra)
+    if isinstance(spec, PiecewiseSpec):
+        kwargs = {k: getattr(spec, k) for k in ("rise_thresholds", "rise_levels",
+                                                 "fall_thresholds", "fall_levels")
+                  if getattr(spec, k) is not None}
+        return hyst.PiecewiseActuator(**kwargs)
+    if isinstance(spec, KPSpec):
+        return hyst.KP(np.asarray(spec.alpha), np.asarray(spec.beta), np.asarray(spec.weights),
+                       np.asarray(spec.widths), offset=spec.offset)
+    if isinstance(spec, StoredModelSpec):
+        from msmctl.store import read_model
+
+        return read_model(spec.from_)
+    raise TypeError(f"not a model spec: {type(spec).__name__}")
+
+
+_MODEL_SPECS = (PreisachSpec, PiecewiseSpec, KPSpec, StoredModelSpec)
+
+
+def _model_specs(node: Any, path: str = "") -> Iterable[tuple[str, Any]]:
+    """Every model spec inside a validated spec, with its dotted key path."""
+    if isinstance(node, _MODEL_SPECS):
+        yield path, node
+    elif isinstance(node, BaseModel):
+        for name in type(node).model_fields:
+            yield from _model_specs(getattr(node, name), f"{path}.{name}" if path else name)
+    elif isinstance(node, list | tuple):
+        for i, item in enumerate(node):
+            yield from _model_specs(item, f"{path}.{i}")
+
+
+def preflight(run: RunConfig, shown: str) -> None:
+    """Build every model of a run once, so bad parameters are reported before any run."""
+    for path, spec in _model_specs(run.spec):
+        try:
+            build_model(spec, seed=run.spec.seed)
+        except (ValueError, TypeError) as exc:
+            note = f" (grid point {run.label})" if run.params else ""
+            raise SpecError(f"{exc}{note}", file=shown, key=path) from None
+
+
+# --------------------------------------------------------------------------- experiment kinds
+def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
+    """Open-loop response of a hysteresis model to an input signal (thesis section 2.3).
+
+    Signals: ``t`` (s), ``u`` (the input's units), ``y`` (the model's output units).
+    Metrics: sample count, input and output ranges, final output, relay count (Preisach),
+    wall time and real-time factor of the model evaluation.
+    """
+    from msmctl.backends.sim import run_open_loop
+    from msmctl.signals import generate, time_vector
+
+    model = build_model(spec.model, seed=spec.seed)
+    n = spec.sim.n_samples
+    fs = spec.sim.fs
+    u = generate(spec.input, fs, n, seed=spec.seed, stream=1)
+    start = time.perf_counter()
+    out = run_open_loop(model, u, fs, progress=progress)
+    wall = time.perf_counter() - start
+    k = out.n_done
+    t = time_vector(fs, n)[:k]
+    y = out.y
+    metrics: dict[str, float | str] = {"n_samples": k, "duration_s": k / fs,
+                                       "wall_time_s": wall}
+    if k:
+        metrics.update(u_min=float(u[:k].min()), u_max=float(u[:k].max()),
+                       y_min=float(y.min()), y_max=float(y.max()),
+                       y_pp=float(y.max() - y.min()), y_final=float(y[-1]))
+    if wall > 0 and k:
+        metrics["realtime_factor"] = (k / fs) / wall
+    relays = getattr(model, "alpha", None)
+    if relays is not None:
+        metrics["n_relays"] = int(np.size(relays))
+    units = getattr(model, "output_units", "m")
+    return RunResult(
+        signals={"t": (t, "s"), "u": (u[:k], spec.input.units), "y": (y, units)},
+        metrics=metrics, model=model, status=out.status, message=out.message,
+    )
+
+
+#: experiment ``kind`` -> function(spec, *, progress) -> RunResult; add new kinds here
+EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
+    "hysteresis": run_hysteresis,
+}
+
+
+# --------------------------------------------------------------------------- the runner
+class Reporter(Protocol):
+    """What :func:`execute` tells its caller while it runs (the CLI draws progress bars)."""
+
+    def start(self, index: int, count: int, label: str) -> None: ...
+    def progress(self, done: int, total: int) -> None: ...
+    def finish(self, outcome: RunOutcome) -> None: ...
+
+
+@dataclass
+class RunOutcome:
+    """One executed run, as the summary table and ``--json`` show it."""
+
+    file: str
+    status: str
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+    config_hash: str
+    label: str
+    message: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict (non-finite metrics become strings)."""
+        def clean(v: Any) -> Any:
+            if isinstance(v, float) and not np.isfinite(v):
+                return str(v)
+            return v
+
+        return {"file": self.file, "status": self.status, "params": self.params,
+                "metrics": {k: clean(v) for k, v in self.metrics.items()},
+                "config_hash": self.config_hash, "message": self.message}
+
+
+@dataclass
+class Execution:
+    """All runs of one ``msmctl run``; ``interrupted`` if Ctrl-C stopped it."""
+
+    runs: list[RunOutcome] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        """130 if interrupted, 1 if a run failed, else 0 (diverged runs are results)."""
+        if self.interrupted:
+            return 130
+        return 1 if any(r.status == "failed" for r in self.runs) else 0
+
+
+def prepare(spec_path: str | Path, sets: Iterable[str] = ()) -> list[RunConfig]:
+    """Load, expand and validate a spec and build its models; raises :class:`SpecError`."""
+    runs = load_runs(spec_path, sets)
+    for run in runs:
+        if run.spec.kind not in EXPERIMENTS:
+            raise SpecError(f"no experiment function for kind {run.spec.kind!r}",
+                            file=str(spec_path), key="kind")
+        preflight(run, str(spec_path))
+    return runs
+
+
+def run_file_path(run: RunConfig, out_dir: Path) -> Path:
+    """``<out_dir>/<label>-<hash8>.h5``."""
+    return out_dir / f"{run.label}-{run.config_hash[:8]}.h5"
+
+
+def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
+            *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None
+            ) -> Execution:
+    """Run every grid point of a spec and write one run file each.
+
+    Parameters
+    ----------
+    spec_path : path-like
+        The YAML spec.
+    sets : iterable of str
+        ``key.path=value`` overrides.
+    out : path-like, optional
+        Output directory (default ``results/<name>``).
+    reporter : Reporter, optional
+        Receives progress.
+    runs : list of RunConfig, optional
+        Already prepared runs (skips :func:`prepare`).
+
+    Returns
+    -------
+    Execution
+        The outcomes; stops early (``interrupted``) on Ctrl-C, after saving the partial run.
+
+    Raises
+    ------
+    SpecError
+        For bad input, before any run starts or any file is written.
+    """
+    from msmctl.store import write_run
+
+    runs = prepare(spec_path, sets) if runs is None else runs
+    result = Execution()
+    for index, run in enumerate(runs):
+        spec = run.spec
+        out_dir = Path(out) if out is not None else Path("results") / spec.name
+        path = run_file_path(run, out_dir)
+        if reporter is not None:
+            reporter.start(index, len(runs), run.label)
+        interrupted = False
+        try:
+            res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None)
+        except KeyboardInterrupt:
+            res = RunResult(status="interrupted", message="interrupted before any sample ran")
+            interrupted = True
+        except Exception as exc:  # a bug or an unforeseen input: record it, go on
+            res = RunResult(status="failed", message=f"{type(exc).__name__}: {exc}")
+        interrupted = interrupted or res.status == "interrupted"
+        try:
+            write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
+                      seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
+                      name=spec.name, params=run.params)
+        except KeyboardInterrupt:
+            interrupted = True
+        outcome = RunOutcome(file=str(path), status=res.status, params=run.params,
+                             metrics=dict(res.metrics), config_hash=run.config_hash,
+                             label=run.label, message=res.message)
+        result.runs.append(outcome)
+        if reporter is not None:
+            reporter.finish(outcome)
+        if interrupted:
+            result.interrupted = True
+            break
+    return result

@@ -1,0 +1,270 @@
+"""The one HDF5 reader and writer of run files.
+
+Layout of a run file (``results/<name>/<label>-<hash8>.h5``)::
+
+    /                      attributes: msmctl_version, schema_version, created (ISO 8601, UTC),
+                           git_commit (sha, "+dirty" appended if the tree had changes;
+                           "unknown" outside a checkout), git_dirty, seed, status
+                           (completed | diverged | failed | interrupted), message, kind,
+                           name, config_hash (sha256 of the resolved spec), params (JSON of
+                           the grid point), python_version, numpy_version, numba_version,
+                           scipy_version, control_version, h5py_version
+    /config                scalar UTF-8 string dataset: the fully resolved spec as YAML
+    /signals/<name>        1-D float64 datasets, attribute ``units`` (at least t, u, y)
+    /metrics               attributes only: one per metric (float or string)
+    /model                 datasets and attributes of the model's ``to_arrays()``, plus the
+                           attribute ``class`` (e.g. "Preisach"); absent if no model
+
+Files are written to a hidden temporary name in the target directory and moved into place
+with ``os.replace``, so a crash never leaves a half-written run file.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STATUSES = ("completed", "diverged", "failed", "interrupted")
+
+
+@dataclass
+class RunResult:
+    """What an experiment returns.
+
+    Attributes
+    ----------
+    signals : dict
+        name -> (1-D array, units), e.g. ``{"t": (t, "s"), "u": (u, "A"), "y": (y, "m")}``.
+    metrics : dict
+        name -> float or str.
+    model : HysteresisModel or None
+        The model to store in the ``model`` group.
+    status : str
+        completed | diverged | failed | interrupted.
+    message : str
+        Why a run did not complete (e.g. "non-finite output at t = 1.2345 s").
+    """
+
+    signals: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
+    metrics: dict[str, float | str] = field(default_factory=dict)
+    model: Any = None
+    status: str = "completed"
+    message: str = ""
+
+
+@dataclass
+class RunRecord:
+    """A run file read back: :func:`read_run`."""
+
+    path: Path
+    attrs: dict[str, Any]
+    config: str
+    signals: dict[str, tuple[np.ndarray, str]]
+    metrics: dict[str, Any]
+    model: Any = None
+    model_arrays: tuple[dict[str, np.ndarray], dict[str, Any]] | None = None
+
+    @property
+    def status(self) -> str:
+        """The run's status attribute."""
+        return str(self.attrs.get("status"))
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The grid point's values."""
+        return json.loads(self.attrs.get("params", "{}"))
+
+
+@lru_cache(maxsize=1)
+def git_commit() -> tuple[str, bool | None]:
+    """``(sha, dirty)`` of the checkout msmctl is imported from; ``("unknown", None)``
+    outside a checkout or without git."""
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=10, check=True).stdout.strip()
+        status = subprocess.run(["git", "-C", str(here), "status", "--porcelain",
+                                 "--untracked-files=no"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "unknown", None
+    return (sha or "unknown"), bool(status.strip())
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    from msmctl import __version__
+
+    out = {"msmctl_version": __version__, "python_version": platform.python_version()}
+    for dist, key in (("numpy", "numpy"), ("numba", "numba"), ("scipy", "scipy"),
+                      ("control", "control"), ("h5py", "h5py")):
+        try:
+            out[f"{key}_version"] = md.version(dist)
+        except md.PackageNotFoundError:
+            out[f"{key}_version"] = "unknown"
+    return out
+
+
+def _attr_value(value: Any) -> Any:
+    if value is None:
+        return "none"
+    if isinstance(value, bool | int | float | str | np.generic):
+        return value
+    return json.dumps(value, default=str)
+
+
+def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
+              config_hash: str, seed: int, schema_version: int, kind: str = "",
+              name: str = "", params: dict[str, Any] | None = None) -> Path:
+    """Write one run file atomically (temporary name, then ``os.replace``).
+
+    Parameters
+    ----------
+    path : path-like
+        Destination; its directory is created if needed.
+    result : RunResult
+        Signals, metrics, model and status.
+    config_text : str
+        The fully resolved spec as YAML.
+    config_hash : str
+        sha256 of the resolved spec (``msmctl.config.config_hash``).
+    seed, schema_version, kind, name, params
+        Stored as root attributes (``params`` as JSON).
+
+    Returns
+    -------
+    pathlib.Path
+        The written file.
+    """
+    import h5py
+
+    if result.status not in STATUSES:
+        raise ValueError(f"status: expected one of {STATUSES}, got {result.status!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    sha, dirty = git_commit()
+    try:
+        with h5py.File(tmp, "w") as f:
+            a = f.attrs
+            a.update(_versions())
+            a["schema_version"] = schema_version
+            a["created"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+            a["git_commit"] = sha + ("+dirty" if dirty else "")
+            a["git_dirty"] = "unknown" if dirty is None else bool(dirty)
+            a["seed"] = seed
+            a["status"] = result.status
+            a["message"] = result.message
+            a["kind"] = kind
+            a["name"] = name
+            a["config_hash"] = config_hash
+            a["params"] = json.dumps(params or {}, default=str, sort_keys=True)
+            f.create_dataset("config", data=config_text, dtype=h5py.string_dtype("utf-8"))
+            sig = f.create_group("signals")
+            for key, (values, units) in result.signals.items():
+                ds = sig.create_dataset(key, data=np.asarray(values, dtype=np.float64))
+                ds.attrs["units"] = units
+            met = f.create_group("metrics")
+            for key, value in result.metrics.items():
+                met.attrs[key] = _attr_value(value)
+            if result.model is not None:
+                datasets, attrs = result.model.to_arrays()
+                grp = f.create_group("model")
+                grp.attrs["class"] = type(result.model).__name__
+                for key, value in attrs.items():
+                    grp.attrs[key] = _attr_value(value)
+                for key, value in datasets.items():
+                    grp.create_dataset(key, data=np.asarray(value))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def model_class(name: str) -> type:
+    """The hysteresis model class stored under ``name`` in a run file's ``model`` group."""
+    import msmctl.hysteresis as hyst
+
+    cls = getattr(hyst, name, None)
+    if not isinstance(cls, type):
+        raise ValueError(f"model.class: unknown hysteresis model class {name!r}")
+    return cls
+
+
+def read_model_arrays(f: Any) -> tuple[str, dict[str, np.ndarray], dict[str, Any]] | None:
+    """``(class name, datasets, attrs)`` of an open file's ``model`` group, or None."""
+    if "model" not in f:
+        return None
+    grp = f["model"]
+    attrs = {k: _plain(v) for k, v in grp.attrs.items()}
+    cls = str(attrs.pop("class", ""))
+    return cls, {k: grp[k][()] for k in grp}, attrs
+
+
+def read_model(path: str | os.PathLike) -> Any:
+    """Rebuild the hysteresis model stored in a run file (``model: {from: path}``)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            found = read_model_arrays(f)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the run file ({exc})") from None
+    if found is None:
+        raise ValueError(f"{path}: the run file has no model group")
+    cls, datasets, attrs = found
+    return model_class(cls).from_arrays(datasets, attrs)
+
+
+def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
+    """Read a run file: attributes, config text, signals, metrics and model.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read or is not a run file.
+    """
+    import h5py
+
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = {k: _plain(v) for k, v in f.attrs.items()}
+            if "config" not in f or "signals" not in f:
+                raise ValueError(f"{path}: not an msmctl run file (no config or signals)")
+            config = _plain(f["config"][()])
+            signals = {k: (ds[()], str(_plain(ds.attrs.get("units", ""))))
+                       for k, ds in f["signals"].items()}
+            metrics = {k: _plain(v) for k, v in f["metrics"].attrs.items()} \
+                if "metrics" in f else {}
+            found = read_model_arrays(f)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the run file ({exc})") from None
+    model = None
+    arrays = None
+    if found is not None:
+        cls, datasets, mattrs = found
+        arrays = (datasets, mattrs)
+        if load_model:
+            model = model_class(cls).from_arrays(datasets, mattrs)
+    return RunRecord(path=path, attrs=attrs, config=config, signals=signals, metrics=metrics,
+                     model=model, model_arrays=arrays)
