@@ -128,7 +128,8 @@ class Preisach(HysteresisModel):
     ----------
     alpha, beta : array_like
         Up / down thresholds (A) of the ``L`` relays, ``beta <= alpha`` elementwise (up to
-        float rounding of a few ulps, as on the diagonal of the thesis mesh).
+        float rounding, ``16 eps max|threshold|``, as on the diagonal of the thesis mesh,
+        where such a relay behaves as ``alpha == beta``: ``x <= beta`` wins).
     weights : array_like
         Relay weights ``mu_i``, length ``L``.
     state : array_like, optional
@@ -176,7 +177,7 @@ class Preisach(HysteresisModel):
         if w.size != a.size:
             raise ValueError(f"weights: expected {a.size} values (len(alpha)), got {w.size}")
         # allow float rounding on the diagonal (linspace(hi, lo) vs linspace(lo, hi))
-        tol = 4.0 * np.spacing(np.maximum(np.abs(a), np.abs(b)))
+        tol = 16.0 * np.finfo(np.float64).eps * max(np.abs(a).max(), np.abs(b).max())
         bad = np.flatnonzero(b - a > tol)
         if bad.size:
             i = int(bad[0])

@@ -1,0 +1,67 @@
+"""Slow, obviously correct reference implementations (pure Python / numpy, no numba).
+
+Every fast path in msmctl is compared against one of these. Sections per concept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# --- hysteresis ---------------------------------------------------------------------------
+
+
+def naive_relays(alpha, beta, u, state=None):
+    """Relay states after each input: eq. 2.7, ``x <= beta`` checked first.
+
+    Returns an array of shape ``(len(u), len(alpha))``.
+    """
+    alpha = [float(a) for a in alpha]
+    beta = [float(b) for b in beta]
+    gamma = [-1.0] * len(alpha) if state is None else [float(s) for s in state]
+    rows = []
+    for x in u:
+        x = float(x)
+        for i in range(len(gamma)):
+            if x <= beta[i]:
+                gamma[i] = -1.0
+            elif x >= alpha[i]:
+                gamma[i] = 1.0
+        rows.append(list(gamma))
+    return np.array(rows).reshape(len(rows), len(alpha))
+
+
+def naive_preisach(alpha, beta, weights, u, state=None, scale=1.0, offset=0.0):
+    """Preisach output ``offset + scale * sum_i mu_i gamma_i`` by the plain relay loop."""
+    g = naive_relays(alpha, beta, u, state)
+    return np.array([offset + scale * sum(w * s for w, s in zip(weights, row)) for row in g])
+
+
+def naive_piecewise(rise_u, rise_y, fall_u, fall_y, u):
+    """``y_k = min(D(u_k), max(R(u_k), y_{k-1}))``, ``y_0 = 0``, curves by ``np.interp``."""
+    y = 0.0
+    out = []
+    for x in u:
+        r = float(np.interp(x, rise_u, rise_y))
+        d = float(np.interp(x, fall_u, fall_y))
+        y = min(d, max(r, y))
+        out.append(y)
+    return np.array(out)
+
+
+def naive_kp(alpha, beta, weights, widths, u, offset=0.0):
+    """Sum of KP operators, each written out branch by branch."""
+    g = [-1.0] * len(alpha)
+    out = []
+    for x in u:
+        for i in range(len(g)):
+            a, b, w = alpha[i], beta[i], widths[i]
+            if w == 0:
+                up = 1.0 if x >= a else -1.0
+                down = -1.0 if x <= b else 1.0
+            else:
+                # rising ramp: -1 at a - w, +1 at a; falling ramp: -1 at b, +1 at b + w
+                up = -1.0 if x <= a - w else (1.0 if x >= a else -1.0 + 2.0 * (x - (a - w)) / w)
+                down = -1.0 if x <= b else (1.0 if x >= b + w else -1.0 + 2.0 * (x - b) / w)
+            g[i] = min(down, max(up, g[i]))
+        out.append(offset + sum(wi * gi for wi, gi in zip(weights, g)))
+    return np.array(out)
