@@ -33,7 +33,8 @@ def naive_relays(alpha, beta, u, state=None):
 def naive_preisach(alpha, beta, weights, u, state=None, scale=1.0, offset=0.0):
     """Preisach output ``offset + scale * sum_i mu_i gamma_i`` by the plain relay loop."""
     g = naive_relays(alpha, beta, u, state)
-    return np.array([offset + scale * sum(w * s for w, s in zip(weights, row)) for row in g])
+    sums = [sum(w * s for w, s in zip(weights, row, strict=True)) for row in g]
+    return np.array([offset + scale * total for total in sums])
 
 
 def naive_piecewise(rise_u, rise_y, fall_u, fall_y, u):
@@ -63,5 +64,5 @@ def naive_kp(alpha, beta, weights, widths, u, offset=0.0):
                 up = -1.0 if x <= a - w else (1.0 if x >= a else -1.0 + 2.0 * (x - (a - w)) / w)
                 down = -1.0 if x <= b else (1.0 if x >= b + w else -1.0 + 2.0 * (x - b) / w)
             g[i] = min(down, max(up, g[i]))
-        out.append(offset + sum(wi * gi for wi, gi in zip(weights, g)))
+        out.append(offset + sum(wi * gi for wi, gi in zip(weights, g, strict=True)))
     return np.array(out)

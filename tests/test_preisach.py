@@ -3,6 +3,8 @@ Preisach properties (wiping out, congruency, rate independence)."""
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -100,7 +102,9 @@ def test_fast_matches_relay_loop_on_grids(n, density, seed, lo, hi, data):
 @given(
     pairs=st.lists(
         # unevenly spaced values, so the rank search takes the binary-search path
-        st.tuples(st.sampled_from([0.5, 1.0, 1.7, 2.0, 3.1]), st.sampled_from([0.5, 0.9, 2.5, 3.1])),
+        st.tuples(
+            st.sampled_from([0.5, 1.0, 1.7, 2.0, 3.1]), st.sampled_from([0.5, 0.9, 2.5, 3.1])
+        ),
         min_size=1,
         max_size=15,
     ),
@@ -189,7 +193,7 @@ def _refine(u):
 def test_rate_independence(evaluator):
     m = Preisach.grid(n=15, density="random", seed=9, evaluator=evaluator)
     knots = [0.0, 4.0, 1.0, 3.0, 2.0, 5.0, 0.5, 2.5]
-    coarse = np.concatenate([np.linspace(a, b, 23)[:-1] for a, b in zip(knots, knots[1:])])
+    coarse = np.concatenate([np.linspace(a, b, 23)[:-1] for a, b in pairwise(knots)])
     fine = _refine(_refine(coarse))
     yc = m.apply(coarse)
     m.reset()
