@@ -367,9 +367,10 @@ class TargetEmulator:
                     if f.drop_in and rng.random() < f.drop_in:
                         st.injected["drop_in"] += 1
                         continue
-                    if msg.seq <= last_cmd_seq or msg.seq >= k:
+                    if msg.seq < last_cmd_seq or msg.seq >= k:
                         st.out_of_order += 1  # older than one applied, or answers no sample
                         continue
+                    # the same seq again is the host's re-sent (0 A) final word: newest wins
                     st.commands += 1
                     if msg.seq < k - 1:
                         st.late_commands += 1
@@ -381,6 +382,10 @@ class TargetEmulator:
                 elif msg.kind == proto.START:
                     self._send(proto.encode_ack(msg.run_id, proto.START, proto.ACK_BUSY), addr)
             if stopped or self._stop.is_set():
+                # a stopped run ends with one recorded tick at 0 A: the coil is off
+                x, y = self.plant.step(k, 0.0)
+                u_rec[k], x_rec[k], y_rec[k], tick_rec[k] = 0.0, x, y, now - t0
+                k += 1
                 status = "stopped"
                 break
             # 2. watchdog, 3. clamp
@@ -415,8 +420,7 @@ class TargetEmulator:
                     st.injected["garbage"] += 1
                     self._send(rng.bytes(int(rng.integers(1, 64))), host)
             k += 1
-        # the run is over: coil off, tell the host (three times, in case of drops)
-        self.plant.step(min(k, n - 1), 0.0)
+        # the run is over, tell the host (three times, in case of drops)
         if status == "done" and not silent:
             for _ in range(3):
                 self._send(proto.encode_stop(run_id, proto.STOP_DONE), host)

@@ -94,7 +94,8 @@ class UdpRun:
     units : dict of str to str
         Units of each signal.
     metrics : dict of str to float
-        Latency percentiles (s), counters, and the run's sizes.
+        Latency percentiles (s), counters, the run's sizes, and ``silent_for`` (s): how
+        long the target had been silent when the host gave up (0 unless it did).
     """
 
     status: str
@@ -205,6 +206,7 @@ def run_udp(
     last = -1  # newest sample seq handled
     u_last = 0.0
     min_offset = None
+    silent_for = 0.0  # s from the last sample to the decision to fail
     controller.reset()
 
     def send(data: bytes) -> None:
@@ -215,7 +217,7 @@ def run_udp(
 
     def safe_stop(code: int) -> None:
         # coil off first, then end the run on the target
-        send(proto.encode_command(run_id, last + 1, 0.0, time.perf_counter_ns()))
+        send(proto.encode_command(run_id, max(last, 0), 0.0, time.perf_counter_ns()))
         send(proto.encode_stop(run_id, code))
 
     gc_was = gc.isenabled()
@@ -234,6 +236,7 @@ def run_udp(
                         c["lost"] += n - 1 - last  # trailing samples lost, STOP lost too
                         break
                     waited = (time.perf_counter_ns() - last_heard) * 1e-6
+                    silent_for = waited * 1e-3
                     status = "failed"
                     reason = (
                         f"no sample from the target for {waited:.1f} ms (timeout "
@@ -295,7 +298,7 @@ def run_udp(
                 if k == n - 1:
                     break
             if status == "ok":
-                send(proto.encode_command(run_id, last + 1, 0.0, time.perf_counter_ns()))
+                send(proto.encode_command(run_id, max(last, 0), 0.0, time.perf_counter_ns()))
                 send(proto.encode_stop(run_id, proto.STOP_DONE))
     except KeyboardInterrupt:
         status, reason = "interrupted", f"interrupted by the user after sample {last}"
@@ -317,6 +320,7 @@ def run_udp(
         "latency_p99": float(np.percentile(lat, 99)) if lat.size else math.nan,
         "latency_max": float(lat.max()) if lat.size else math.nan,
         "deadline": deadline_ns * 1e-9,
+        "silent_for": silent_for,
         "deadline_miss_ratio": c["deadline_misses"] / lat.size if lat.size else math.nan,
         **{k: float(v) for k, v in c.items()},
     }
