@@ -99,6 +99,9 @@ class Sensor:
         """
         if not (isinstance(n, (int, np.integer)) and n >= 0):
             raise ValueError(f"n: expected a sample count >= 0, got {n!r}")
+        if seed is None or isinstance(seed, bool):
+            # runs must be reproducible: no entropy-seeded generators
+            raise ValueError("seed: expected an explicit integer seed, got None")
         rng = np.random.default_rng(seed)
         if self.noise_std == 0.0:
             return np.zeros(n)

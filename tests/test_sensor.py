@@ -24,8 +24,10 @@ def test_laser_preset_noise_statistics_and_seeding():
     assert np.array_equal(n, np.random.default_rng(7).normal(0.0, 8e-6, 20000))
 
 
-def test_noiseless_sensor_draws_zeros():
+def test_noiseless_sensor_draws_zeros_and_seed_is_required():
     assert np.array_equal(Sensor(fs=FS).noise(5, seed=1), np.zeros(5))
+    with pytest.raises(ValueError, match="seed"):
+        Sensor.laser().noise(5, seed=None)
 
 
 def test_filter_equals_python_control_on_noiseless_step():
