@@ -503,9 +503,39 @@ class HysteresisExperiment(ExperimentBase):
     input: SignalSpec
 
 
+def _default_plant() -> PlantSpec:
+    return PlantSpec(hysteresis=PiecewiseSpec())
+
+
+class TrackingExperiment(ExperimentBase):
+    """Closed-loop position control (thesis ch. 3 and 5): a reference in metres, a plant
+    (default: the actuator's staircase hysteresis + normalised G + 2 ms delay), the laser
+    sensor, and a controller in mode feedback, feedforward or both.
+
+    ``window: [t0, t1]`` (s) is where MSE, RMSE and the maximum error are taken (default:
+    the whole run); energy is always over the whole run. ``controller.feedforward.model``
+    left out means the plant's own hysteresis model (the thesis's sections 5.2-5.3).
+    """
+
+    kind: Literal["tracking"]
+    plant: PlantSpec = Field(default_factory=_default_plant)
+    sensor: SensorSpec = Field(default_factory=SensorSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    reference: SignalSpec
+    window: Window | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> TrackingExperiment:
+        _check_pair(self.window, "window")
+        if self.reference.units != "m":
+            raise ValueError("reference.units: a tracking reference is a displacement, "
+                             f"expected 'm', got {self.reference.units!r}")
+        return self
+
+
 # Add new kinds here (and their functions to msmctl.experiments.EXPERIMENTS).
 ExperimentSpec = Annotated[
-    Union[HysteresisExperiment],  # noqa: UP007 (Union, so that one member is still a union)
+    Union[HysteresisExperiment, TrackingExperiment],  # noqa: UP007
     Field(discriminator="kind"),
 ]
 _SPEC_ADAPTER: TypeAdapter = TypeAdapter(ExperimentSpec)
@@ -702,23 +732,50 @@ def _error_path(loc: Sequence[Any], data: Any) -> str:
     return ".".join(parts)
 
 
+_EXPECTED = {
+    "int_parsing": "expected an integer", "int_type": "expected an integer",
+    "int_from_float": "expected an integer", "float_parsing": "expected a number",
+    "float_type": "expected a number", "string_type": "expected a string",
+    "bool_parsing": "expected true or false", "bool_type": "expected true or false",
+    "list_type": "expected a list", "tuple_type": "expected a list",
+    "dict_type": "expected a mapping", "model_type": "expected a mapping",
+    "model_attributes_type": "expected a mapping",
+}
+_BOUNDS = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="),
+           "less_than": ("lt", "<"), "less_than_equal": ("le", "<=")}
+
+
 def _describe(err: dict) -> str:
     kind = err["type"]
-    msg = _MESSAGES.get(kind)
-    if msg is None:
+    ctx = err.get("ctx") or {}
+    if kind == "missing" and err["loc"] and isinstance(err["loc"][-1], int):
+        msg = "expected a list of two numbers [low, high]"
+    elif kind in _MESSAGES:
+        msg = _MESSAGES[kind]
+    elif kind in _EXPECTED:
+        msg = _EXPECTED[kind]
+    elif kind in _BOUNDS:
+        key, op = _BOUNDS[kind]
+        msg = f"expected a number {op} {ctx.get(key)}"
+    elif kind == "string_pattern_mismatch":
+        msg = f"expected a string matching {ctx.get('pattern')}"
+    elif kind == "literal_error":
+        msg = f"expected {ctx.get('expected', 'one of the allowed values')}"
+    elif kind in ("too_short", "too_long"):
+        msg = err["msg"].replace("List should have", "expected")
+        msg = msg.replace("Tuple should have", "expected").split(" after validation")[0]
+    elif kind == "union_tag_not_found":
+        msg = f"expected a {ctx.get('discriminator', 'type')} key"
+    else:
         msg = err["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
-        elif msg.startswith("Assertion failed, "):
-            msg = msg[len("Assertion failed, "):]
-        else:
-            msg = "expected: " + msg[0].lower() + msg[1:] if msg else "invalid value"
+        for prefix in ("Value error, ", "Assertion failed, "):
+            if msg.startswith(prefix):
+                msg = msg[len(prefix):]
+        if msg.startswith("Input should be "):
+            msg = "expected " + msg[len("Input should be "):]
     if kind not in ("missing", "extra_forbidden", "value_error", "union_tag_not_found") and \
             "input" in err and not isinstance(err["input"], dict | list):
         msg += f" (got {err['input']!r})"
-    if kind == "union_tag_not_found":
-        ctx = err.get("ctx") or {}
-        msg = f"expected a {ctx.get('discriminator', 'type')} key"
     return msg
 
 
@@ -746,10 +803,16 @@ def validate_spec(data: Any, shown: str, *, origin: dict[str, str] | None = None
         err = _union_first(errors)[0]
         path = _error_path(err["loc"], data)
         msg = _describe(err)
-        if err["type"] == "union_tag_invalid" or (err["type"] == "union_tag_not_found"):
+        if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
             ctx = err.get("ctx") or {}
             disc = str(ctx.get("discriminator", "")).strip("'")
-            if disc and not disc.startswith("_"):
+            if disc.startswith("_model_tag"):
+                disc = "type"
+                if err["type"] == "union_tag_not_found":
+                    msg = "expected a type key (preisach, piecewise, kp) or a from key"
+            elif disc.startswith("_"):
+                disc = ""
+            if disc:
                 path = _join(path, disc)
             if "expected_tags" in ctx:
                 msg = f"expected one of {ctx['expected_tags']}"

@@ -1,0 +1,121 @@
+"""HDF5 run files: layout, round trip, model reload, atomic writes."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from msmctl import __version__
+from msmctl.hysteresis import KP, PiecewiseActuator, Preisach
+from msmctl.store import RunResult, git_commit, read_model, read_run, write_run
+
+
+def _result(model=None, status="completed"):
+    t = np.arange(100) / 2000.0
+    u = 2.5 + 2.5 * np.sin(2 * np.pi * 20 * t)
+    y = model.apply(u) if model is not None else u * 2
+    return RunResult(signals={"t": (t, "s"), "u": (u, "A"), "y": (y, "1")},
+                     metrics={"y_pp": float(np.ptp(y)), "note": "ok"}, model=model,
+                     status=status, message="")
+
+
+def _write(path, result, **kw):
+    args = dict(config_text="name: x\n", config_hash="ab" * 32, seed=5, schema_version=1,
+                kind="hysteresis", name="x", params={"model.n": 5})
+    args.update(kw)
+    return write_run(path, result, **args)
+
+
+def test_layout_attributes_and_round_trip(tmp_path):
+    model = Preisach.grid(n=6, density="random", seed=2)
+    res = _result(model)
+    path = _write(tmp_path / "sub" / "run.h5", res)
+    with h5py.File(path, "r") as f:
+        a = f.attrs
+        for key in ("msmctl_version", "schema_version", "created", "git_commit", "git_dirty",
+                    "seed", "status", "config_hash", "numpy_version", "numba_version",
+                    "scipy_version", "control_version"):
+            assert key in a, key
+        assert a["msmctl_version"] == __version__
+        assert a["status"] == "completed" and a["seed"] == 5
+        dt.datetime.fromisoformat(a["created"])  # ISO 8601
+        assert f["signals/u"].attrs["units"] == "A"
+        assert f["signals/y"].dtype == np.float64
+        assert set(f["model"]) >= {"alpha", "beta", "weights"}
+        assert f["model"].attrs["class"] == "Preisach"
+    rec = read_run(path)
+    for key, (values, units) in res.signals.items():
+        assert np.array_equal(rec.signals[key][0], values)
+        assert rec.signals[key][1] == units
+    assert rec.metrics == {"y_pp": res.metrics["y_pp"], "note": "ok"}
+    assert rec.config == "name: x\n"
+    assert rec.params == {"model.n": 5}
+    assert rec.status == "completed"
+
+
+@pytest.mark.parametrize("make", [
+    lambda: Preisach.grid(n=7, density="gaussian"),
+    lambda: PiecewiseActuator(),
+    lambda: KP.actuator_staircase(),
+], ids=["preisach", "piecewise", "kp"])
+def test_stored_model_reloads_to_bit_identical_outputs(tmp_path, make):
+    model = make()
+    path = _write(tmp_path / "run.h5", RunResult(model=model))
+    u = np.random.default_rng(0).uniform(0, 5, 3000)
+    for loaded in (read_run(path).model, read_model(path)):
+        assert type(loaded) is type(model)
+        model.reset()
+        assert np.array_equal(loaded.apply(u), model.apply(u))
+
+
+def test_write_is_atomic_no_partial_file_on_error(tmp_path):
+    class Broken:
+        def to_arrays(self):
+            raise RuntimeError("boom")
+
+    res = _result(None)
+    res.model = Broken()
+    target = tmp_path / "run.h5"
+    with pytest.raises(RuntimeError):
+        _write(target, res)
+    assert list(tmp_path.iterdir()) == []  # neither the run file nor a temporary one
+
+
+def test_overwrite_replaces_whole_file(tmp_path):
+    target = tmp_path / "run.h5"
+    _write(target, _result(Preisach.grid(n=4)))
+    _write(target, _result(None, status="diverged"))
+    rec = read_run(target)
+    assert rec.status == "diverged" and rec.model is None
+    assert [p.name for p in tmp_path.iterdir()] == ["run.h5"]
+
+
+def test_bad_status_and_unreadable_files(tmp_path):
+    with pytest.raises(ValueError, match="status"):
+        _write(tmp_path / "a.h5", _result(None, status="weird"))
+    bogus = tmp_path / "bogus.h5"
+    bogus.write_text("not hdf5")
+    with pytest.raises(ValueError, match="cannot read"):
+        read_run(bogus)
+    with h5py.File(tmp_path / "empty.h5", "w"):
+        pass
+    with pytest.raises(ValueError, match="not an msmctl run file"):
+        read_run(tmp_path / "empty.h5")
+    with pytest.raises(ValueError, match="no model group"):
+        read_model(_write(tmp_path / "nomodel.h5", _result(None)))
+
+
+def test_git_commit_is_a_sha_or_unknown():
+    sha, dirty = git_commit()
+    assert sha == "unknown" or (len(sha) == 40 and int(sha, 16) >= 0)
+    assert dirty in (True, False, None)
+
+
+def test_params_attribute_is_json(tmp_path):
+    path = _write(tmp_path / "p.h5", _result(None), params={"input": {"type": "sine"}})
+    with h5py.File(path, "r") as f:
+        assert json.loads(f.attrs["params"]) == {"input": {"type": "sine"}}
