@@ -4,3 +4,4 @@ from msmctl.cli import run
 from msmctl.cli import validate
 from msmctl.cli import target
 from msmctl.cli import design_pi
+from msmctl.cli import sweep
