@@ -68,6 +68,11 @@ def run(
         runs = prepare(spec, set_ or [])
     except SpecError as exc:
         fail(exc.one_line())
+    except KeyboardInterrupt:  # nothing has run yet: nothing to save
+        if json_:
+            typer.echo(json.dumps({"runs": []}))
+        typer.echo("msmctl: interrupted before any run started", err=True)
+        raise typer.Exit(130) from None
     err = Console(stderr=True)
     reporter = _RichReporter(err)
     with reporter.bar:
