@@ -46,7 +46,9 @@ def _check_grid(alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     b = _as_1d("beta", beta, a.shape[0])
     if a.shape[0] == 0:
         raise ValueError("alpha: the grid has no relays")
-    if np.any(a < b):
+    # float rounding on the thesis mesh's diagonal (linspace(hi, lo) vs linspace(lo, hi))
+    tol = 16.0 * np.finfo(np.float64).eps * max(float(np.abs(a).max()), float(np.abs(b).max()))
+    if np.any(b - a > tol):
         raise ValueError("alpha, beta: every relay needs alpha >= beta (Preisach half-plane)")
     return a, b
 

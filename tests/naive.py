@@ -66,3 +66,40 @@ def naive_kp(alpha, beta, weights, widths, u, offset=0.0):
             g[i] = min(down, max(up, g[i]))
         out.append(offset + sum(wi * gi for wi, gi in zip(weights, g, strict=True)))
     return np.array(out)
+
+
+# --- identification -----------------------------------------------------------------------
+
+
+def naive_recursive_identify(alpha, beta, u, y, initial_weight=1e-9):
+    """Direct recursive identification, the obvious O(L) way per sample (eqs. 4.1-4.6).
+
+    Every relay is updated from the full state vector each sample; the switched set is the
+    relays whose state changed; each gets ``sign * e / (2 A)``. Returns the weights.
+    """
+    alpha = np.asarray(alpha, dtype=float)
+    beta = np.asarray(beta, dtype=float)
+    w = np.full(alpha.size, float(initial_weight))
+    s = -np.ones(alpha.size)
+    for k, x in enumerate(u):
+        new = np.where(x <= beta, -1.0, np.where(x >= alpha, 1.0, s))
+        if k > 0:
+            sw = np.flatnonzero(new != s)
+            if sw.size:
+                e = (y[k] - y[k - 1]) - np.sum((new[sw] - s[sw]) * w[sw])
+                w[sw] += new[sw] * e / (2.0 * sw.size)
+        s = new
+    return w
+
+
+def naive_filter(num_den_blocks, delay, v):
+    """Series of scipy ``lfilter`` blocks (discrete ``(b, a)``) plus an input delay in
+    samples, starting at rest under ``v[0]``."""
+    from scipy.signal import lfilter, lfiltic
+
+    x = np.concatenate([np.full(delay, v[0]), v[: len(v) - delay]]) if delay else np.asarray(v)
+    for b, a in num_den_blocks:
+        dc = np.sum(b) / np.sum(a)
+        zi = lfiltic(b, a, np.full(len(a), dc * x[0]), np.full(len(b), x[0]))
+        x = lfilter(b, a, x, zi=zi)[0]
+    return x
