@@ -55,7 +55,54 @@ class Plant(Protocol):
         """Prepare a run of ``n`` samples at ``fs`` Hz (allocate state, draw noise)."""
 
     def step(self, k: int, u: float) -> tuple[float, float]:
-        """Return ``(x, y_meas)`` (m) at tick ``k``, then advance one period with ``u`` (A)."""
+        """Advance over the last period with ``u`` (A; not at ``k = 0``), then measure.
+
+        Returns ``(x, y_meas)`` (m) at tick ``k``. ``u`` is the host's answer to SAMPLE
+        ``k - 1``, so ``x_k`` depends on currents up to ``k - 1`` exactly as in
+        :func:`msmctl.loop.simulate`: the wire adds no sample of delay when on time.
+        """
+
+
+class LoopPlant:
+    """The real plant: :class:`msmctl.loop.Plant` (H -> delay -> G) plus the laser.
+
+    Parameters
+    ----------
+    plant : msmctl.loop.Plant
+        The actuator blocks; reset at every START.
+    noise : float
+        Standard deviation of the laser noise (m).
+    quantisation : float
+        Reading step (m), 0 for none.
+    seed : int
+        Seed of the noise, drawn in Python at START (kernels draw no random numbers).
+    """
+
+    def __init__(self, plant, noise: float = 0.0, quantisation: float = 0.0, seed: int = 0):
+        if not (noise >= 0 and quantisation >= 0):
+            raise ValueError("plant: noise and quantisation must be >= 0")
+        self.plant, self.noise, self.q, self.seed = plant, float(noise), float(quantisation), seed
+        self._noise = np.zeros(1)
+
+    def reset(self, fs: float, n: int) -> None:
+        """Fresh plant state and the run's noise."""
+        if abs(fs - self.plant.fs) > 1e-9 * fs:
+            raise ValueError(f"START fs {fs} Hz differs from the plant's {self.plant.fs} Hz")
+        # one throw-away step so numba compiles or loads now, not inside the first period
+        self.plant.reset()
+        self.step(1, 0.0)
+        self.plant.reset()
+        rng = np.random.default_rng(self.seed)
+        self._noise = rng.normal(0.0, self.noise, n) if self.noise > 0 else np.zeros(n)
+
+    def step(self, k: int, u: float) -> tuple[float, float]:
+        """See :meth:`Plant.step`; calls ``msmctl.loop``'s plant step functions."""
+        from msmctl.loop import measure
+
+        if k > 0:
+            self.plant.advance(u)
+        x = self.plant.output()
+        return x, measure(x, self._noise[k % self._noise.shape[0]], self.q)
 
 
 class FirstOrderPlant:
@@ -91,11 +138,10 @@ class FirstOrderPlant:
         self._noise = rng.normal(0.0, self.noise, n) if self.noise > 0 else np.zeros(n)
 
     def step(self, k: int, u: float) -> tuple[float, float]:
-        """Measure at tick ``k`` (noise index ``k`` modulo the run), then advance with ``u``."""
-        x = self._x
-        y = x + self._noise[k % self._noise.shape[0]]
-        self._x = self._a * x + (1.0 - self._a) * self.gain * u
-        return x, y
+        """Advance with ``u`` (not at ``k = 0``), then measure (noise index ``k``)."""
+        if k > 0:
+            self._x = self._a * self._x + (1.0 - self._a) * self.gain * u
+        return self._x, self._x + self._noise[k % self._noise.shape[0]]
 
 
 def make_plant(text: str | None) -> Plant:
@@ -339,6 +385,8 @@ class TargetEmulator:
         current = 0.0  # newest commanded current (A)
         last_cmd_seq = -1
         last_cmd_tick = -1  # START counts as heard at tick -1
+        last_cmd_ns = time.perf_counter_ns()
+        wd_ns = self.watchdog_periods * period
         tripped = False
         status = "done"
         lo, hi = RATED_CURRENT
@@ -375,6 +423,7 @@ class TargetEmulator:
                     if msg.seq < k - 1:
                         st.late_commands += 1
                     last_cmd_seq, last_cmd_tick, current = msg.seq, k, msg.a
+                    last_cmd_ns = now
                 elif msg.kind == proto.STOP:
                     stopped = True
                 elif msg.kind == proto.HEARTBEAT:
@@ -389,7 +438,9 @@ class TargetEmulator:
                 status = "stopped"
                 break
             # 2. watchdog, 3. clamp
-            if k - last_cmd_tick > self.watchdog_periods:
+            # silent for N ticks *and* N periods of time: the catch-up burst of ticks after
+            # a stall of this process (commands queued meanwhile) is no silence of the host
+            if k - last_cmd_tick > self.watchdog_periods and now - last_cmd_ns > wd_ns:
                 u = 0.0
                 st.watchdog_periods += 1
                 if not tripped:

@@ -77,6 +77,28 @@ class PIStandIn:
         return self.u0 + self.kp * e + self._integral, y_meas
 
 
+class LoopController:
+    """The real controller: :class:`msmctl.loop.Controller` (F, PI, feedforward, limiter).
+
+    Its :meth:`step` calls ``msmctl.loop.controller_step`` -- the same numba step function
+    as the simulation kernel -- and returns the filtered measurement beside the current.
+    """
+
+    def __init__(self, controller) -> None:
+        self.controller = controller
+
+    def reset(self) -> None:
+        """Fresh filter, integrator and feedforward state (after a warm-up step)."""
+        self.controller.reset()
+        self.controller.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
+        self.controller.reset()
+
+    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
+        """One controller sample: ``(u, y)``."""
+        u = self.controller.step(r, y_meas)
+        return u, self.controller.out[0]
+
+
 @dataclass
 class UdpRun:
     """The outcome of :func:`run_udp`.
