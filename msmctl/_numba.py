@@ -2,11 +2,45 @@
 
 ``cache=True`` so a second process compiles nothing; no ``fastmath``: relay switching at
 thresholds must not depend on reordered arithmetic; ``nogil`` so kernels can run in threads.
+
+numba's on-disk cache is keyed by the source file of the *outer* function only: a change
+in a kernel it calls from another module would leave a stale cached loop behind. So,
+unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in a directory named by a
+hash of every source file of the package (``~/.cache/msmctl/numba/<hash>``): any change
+to msmctl gets a fresh cache, and processes of the same version share one (numba's cache
+writes are safe across concurrent processes).
 """
 
 from __future__ import annotations
 
-import numba
+import hashlib
+import os
+import sys
+from pathlib import Path
+
+
+def _source_hash() -> str:
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> str:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "msmctl", "numba", _source_hash())
+
+
+if "NUMBA_CACHE_DIR" not in os.environ:
+    os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
+    if "numba" in sys.modules:  # imported before us: make it re-read the environment
+        from numba.core import config as _config
+
+        _config.reload_config()
+
+import numba  # noqa: E402
 
 JIT_OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 

@@ -136,9 +136,17 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
     )
 
 
+def run_tracking(spec: Any, *, progress: Progress | None = None) -> RunResult:
+    """Closed-loop tracking (thesis ch. 3 and 5); see :mod:`msmctl.tracking`."""
+    from msmctl.tracking import run_tracking as run
+
+    return run(spec, progress=progress)
+
+
 #: experiment ``kind`` -> function(spec, *, progress) -> RunResult; add new kinds here
 EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
     "hysteresis": run_hysteresis,
+    "tracking": run_tracking,
 }
 
 

@@ -158,7 +158,7 @@ def max_slope(model: HysteresisModel, u_lo: float = 0.0, u_hi: float = 5.0) -> f
     """Steepest average slope of the model's major loop over one :func:`slope_window`.
 
     The model (a fresh copy of its state) is driven from ``u_lo`` up to ``u_hi`` and back,
-    in steps of a tenth of the window; the slope is the largest output change over any
+    in steps of a hundredth of the window; the slope is the largest output change over any
     input interval of one window, divided by the window.
 
     Returns
@@ -167,7 +167,7 @@ def max_slope(model: HysteresisModel, u_lo: float = 0.0, u_hi: float = 5.0) -> f
         Output units (m for displacement models) per A.
     """
     win = slope_window(model)
-    du = win / 10.0
+    du = win / 100.0
     n = int(math.ceil((u_hi - u_lo) / du)) + 1
     up = np.linspace(u_lo, u_hi, n)
     u = np.concatenate([up, up[::-1]])

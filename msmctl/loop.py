@@ -31,6 +31,7 @@ from msmctl.control import pi_step, saturate
 from msmctl.dynamics import delay_step, lti_output, lti_step, lti_update
 from msmctl.feedforward import ff_step
 from msmctl.hysteresis._kernels import hyst_step
+from msmctl.sensor import measure
 
 #: plant "kind" for a linear plant: no hysteresis block, G sees the current itself
 KIND_LINEAR = -1
@@ -56,15 +57,6 @@ def plant_advance(kind, pf, pi, sf, si, gA, gB, gx, dbuf, dpos, u):
     h = u if kind == KIND_LINEAR else hyst_step(kind, pf, pi, sf, si, u)
     lti_update(gA, gB, gx, delay_step(dbuf, dpos, h))
     return h
-
-
-@njit
-def measure(x, noise_k, q):
-    """The laser reading: ``x + noise``, rounded to a step ``q`` (``q = 0``: no rounding)."""
-    v = x + noise_k
-    if q > 0.0:
-        v = q * np.floor(v / q + 0.5)
-    return v
 
 
 @njit

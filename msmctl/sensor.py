@@ -141,6 +141,18 @@ class Sensor:
 
 
 @njit
+def measure(x_true, noise_k, q):
+    """The laser reading ``Q(x_true + noise_k)``, ``Q(v) = q floor(v / q + 1/2)`` (``q = 0``: none).
+
+    The target emulator (plant side of the wire) calls this alone; the host filters.
+    """
+    v = x_true + noise_k
+    if q > 0.0:
+        v = q * np.floor(v / q + 0.5)
+    return v
+
+
+@njit
 def sensor_step(noise_k, q, fA, fB, fC, fD, fx, x_true):
     """One sample of the sensor; returns ``(y_meas, y_filtered)``.
 
@@ -149,9 +161,7 @@ def sensor_step(noise_k, q, fA, fB, fC, fD, fx, x_true):
     (filter state ``fx`` updated in place). With a strictly proper ZOH filter the filtered
     output lags the reading by one sample, as a sampled implementation does.
     """
-    v = x_true + noise_k
-    if q > 0.0:
-        v = q * np.floor(v / q + 0.5)
+    v = measure(x_true, noise_k, q)
     return v, lti_step(fA, fB, fC, fD, fx, v)
 
 

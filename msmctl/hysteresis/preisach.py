@@ -33,12 +33,13 @@ def _float_vector(name: str, value: Any) -> np.ndarray:
     return arr
 
 
-def _is_uniform(vals: np.ndarray) -> bool:
-    """Whether sorted ``vals`` are close enough to evenly spaced for the O(1) rank guess."""
-    if vals.size < 3:
-        return vals.size == 2
+def _inverse_spacing(vals: np.ndarray) -> float:
+    """``1 / spacing`` of sorted ``vals`` if evenly spaced (O(1) rank guess), else 0."""
+    if vals.size < 2:
+        return 0.0
+    step = (vals[-1] - vals[0]) / (vals.size - 1)
     grid = np.linspace(vals[0], vals[-1], vals.size)
-    return bool(np.max(np.abs(vals - grid)) <= 1e-6 * (vals[-1] - vals[0]) / (vals.size - 1))
+    return float(1.0 / step) if np.max(np.abs(vals - grid)) <= 1e-6 * step else 0.0
 
 
 def grid_thresholds(n: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +152,10 @@ class Preisach(HysteresisModel):
         ``"fast"`` or ``"relay"``.
     """
 
-    output_units = "1"
+    @property
+    def output_units(self) -> str:
+        """``"1"`` for the plain weighted relay sum, ``"m"`` once scale/offset map it to metres."""
+        return "1" if (self.scale == 1.0 and self.offset == 0.0) else "m"
 
     def __init__(
         self,
@@ -263,11 +267,12 @@ class Preisach(HysteresisModel):
         np.add.at(cell, (ia + 1, ib + 1), self.weights)
         table = cell.cumsum(axis=0).cumsum(axis=1)  # table[a, b]: ranks < a and < b
         total = float(self.weights.sum())
-        pf = np.concatenate([[self.scale, self.offset, total], table.ravel(), avals, bvals])
+        head = [self.scale, self.offset, total, _inverse_spacing(avals), _inverse_spacing(bvals)]
+        pf = np.concatenate([head, table.ravel(), avals, bvals])
         # the stack holds alternating extrema with distinct chain indices in 0..na+nb,
         # plus two sentinels and the slot being written
         cap = na + nb + 4
-        pi = np.array([na, nb, _is_uniform(avals), _is_uniform(bvals), cap], dtype=np.int64)
+        pi = np.array([na, nb, cap], dtype=np.int64)
         self._ranks = (ia.astype(np.int64), ib.astype(np.int64))
         return pf, pi
 
@@ -280,12 +285,12 @@ class Preisach(HysteresisModel):
         """Fresh state arrays: relay states, or the fast evaluator's two-sentinel stack."""
         if self.evaluator == "relay":
             return self._state0.copy(), np.zeros(0, dtype=np.int64)
-        cap = int(self._params[1][4])
+        cap = int(self._params[1][2])
         state_f = np.zeros(cap)
         state_i = np.zeros(K.FAST_HEADER_I + 3 * cap, dtype=np.int64)
         state_i[0] = 1  # top: the minimum sentinel
-        state_i[K.FAST_HEADER_I + 0] = K.FAST_SENTINEL_MAX
-        state_i[K.FAST_HEADER_I + 1] = K.FAST_SENTINEL_MIN
+        state_i[K.FAST_HEADER_I + 0] = K.FAST_SENTINEL_MAX  # entry 0: c
+        state_i[K.FAST_HEADER_I + 3] = K.FAST_SENTINEL_MIN  # entry 1: c
         state_f[1] = -float(self.weights.sum())  # output of the all -1 state
         return state_f, state_i
 
@@ -295,12 +300,11 @@ class Preisach(HysteresisModel):
         if self.evaluator == "relay":
             return self.state_f.copy()
         # replaying the stack's extrema gives the same relay states as the full history
-        cap = int(self._params[1][4])
         ia, ib = self._ranks
         gamma = -np.ones(self.alpha.size)
-        o = K.FAST_HEADER_I
         for k in range(2, int(self.state_i[0]) + 1):
-            p, s = self.state_i[o + cap + k], self.state_i[o + 2 * cap + k]
+            o = K.FAST_HEADER_I + 3 * k
+            p, s = self.state_i[o + 1], self.state_i[o + 2]
             gamma[ib >= s] = -1.0
             gamma[(ib < s) & (ia < p)] = 1.0
         return gamma

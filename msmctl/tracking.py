@@ -1,0 +1,210 @@
+"""The ``tracking`` experiment kind: position control of the actuator (thesis ch. 3 and 5).
+
+Config -> blocks (:class:`msmctl.loop.Plant`, :class:`msmctl.loop.Controller`) -> one run
+of the closed-loop kernel on the simulation backend (or of the paced UDP loop on hardware)
+-> signals and metrics:
+
+* ``mse_m2`` / ``rmse_m`` / ``max_abs_error_m`` of ``r - x`` over ``window`` (the true
+  displacement in simulation; on hardware, where ``x`` is unknown, the laser reading
+  ``y_meas``; the metric ``error_signal`` says which),
+* ``energy_A2s`` = sum of ``u^2 dt`` over the whole run (eq. 5.1),
+* the feedforward's loop gain ``K h s_max`` and whether it is beyond the discrete
+  stability limit (2): such runs are flagged, not refused.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from msmctl.store import RunResult
+
+#: chunk of samples between progress reports and Ctrl-C checks
+CHUNK = 20_000
+
+
+def design_gains(spec: Any) -> tuple[float, float, dict[str, float]]:
+    """PI gains of a spec: given directly, or by Bode synthesis (eq. 3.2) on its plant.
+
+    The synthesis uses the plant's *linear* dynamics G (not normalised) and the sensor
+    filter F, as the thesis did (eq. 3.3).
+    """
+    from msmctl.config import PIGains
+
+    pi = spec.controller.pi
+    if isinstance(pi, PIGains):
+        return float(pi.kp), float(pi.ki), {}
+    import control as ct
+
+    from msmctl.control import design_pi
+    from msmctl.dynamics import sensor_filter_tf
+
+    dyn = spec.plant.dynamics
+    G = ct.tf(list(dyn.num), list(dyn.den))
+    F = sensor_filter_tf(spec.sensor.filter_hz) if spec.sensor.filter_hz else ct.tf([1], [1])
+    d = design_pi(G, F, bandwidth=pi.bandwidth, phase_margin_deg=pi.phase_margin_deg,
+                  delay=dyn.delay)
+    info = {"pi_crossover_rad_s": d.crossover_rad_s, "pi_phase_margin_deg": d.phase_margin_deg,
+            "pi_gain_margin_db": d.gain_margin_db}
+    return d.kp, d.ki, info
+
+
+def build_blocks(spec: Any, *, shown: str | None = None):
+    """Plant, controller and feedforward of a tracking spec.
+
+    Returns
+    -------
+    plant : msmctl.loop.Plant
+    controller : msmctl.loop.Controller
+    info : dict
+        Design figures (PI margins, feedforward loop gain) for the run's metrics.
+    """
+    import control as ct
+
+    from msmctl.control import DiscretePI
+    from msmctl.errors import SpecError
+    from msmctl.experiments import build_model
+    from msmctl.feedforward import STABILITY_LIMIT, Feedforward
+    from msmctl.loop import Controller, Plant
+    from msmctl.safety import check_current_limits
+    from msmctl.sensor import Sensor
+
+    fs = spec.sim.fs
+    u_lo, u_hi = check_current_limits(*spec.plant.current_limits, file=shown,
+                                      key="plant.current_limits")
+    dyn = spec.plant.dynamics
+    hyst = build_model(spec.plant.hysteresis, seed=spec.seed) if spec.plant.hysteresis else None
+    G = ct.tf(list(dyn.num), list(dyn.den))
+    if dyn.normalise:
+        G = G / float(ct.dcgain(G))
+    plant = Plant(hyst, G, dyn.delay, fs)
+
+    sensor = Sensor(fs=fs, noise_std=float(spec.sensor.noise_std),
+                    quantisation=spec.sensor.quantisation, filter_hz=spec.sensor.filter_hz)
+    mode = spec.controller.mode
+    info: dict[str, float] = {}
+    pi = None
+    if mode in ("feedback", "both"):
+        kp, ki, info = design_gains(spec)
+        pi = DiscretePI(kp, ki, fs, u_lo, u_hi)
+        info.update(pi_kp=kp, pi_ki=ki)
+    ff = None
+    if mode in ("feedforward", "both"):
+        ffs = spec.controller.feedforward
+        if ffs.model is not None:
+            model = build_model(ffs.model, seed=spec.seed)
+        elif hyst is not None:
+            # the thesis (sections 5.2-5.3) feeds forward with the plant's own model
+            model = build_model(spec.plant.hysteresis, seed=spec.seed)
+        else:
+            raise SpecError("a feedforward on a linear plant needs a model",
+                            file=shown, key="controller.feedforward.model")
+        ff = Feedforward(model, ffs.K, fs, ffs.substeps, u_lo, u_hi)
+        gain = ff.loop_gain()
+        info.update(ff_K=ffs.K, ff_substeps=ffs.substeps, ff_max_slope=ff.max_slope(),
+                    ff_loop_gain=gain, ff_stability_limit=STABILITY_LIMIT,
+                    ff_beyond_stability_limit=int(gain > STABILITY_LIMIT))
+    controller = Controller(mode, sensor, pi, ff, fs, u_lo, u_hi)
+    return plant, controller, info
+
+
+def tracking_metrics(t: np.ndarray, r: np.ndarray, x: np.ndarray, u: np.ndarray, fs: float,
+                     window: tuple[float, float] | None) -> dict[str, float]:
+    """MSE (m^2), RMSE (m), max |error| (m) of ``r - x`` over ``window``; energy (A^2 s).
+
+    The window is closed, ``t0 <= t <= t1`` (the thesis's [46, 48] s); ``None`` means the
+    whole run. Energy is eq. 5.1, ``sum u^2 / fs`` over every sample.
+    """
+    t0, t1 = (float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0) \
+        if window is None else window
+    sel = (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
+    out = {"window_t0_s": float(t0), "window_t1_s": float(t1),
+           "window_samples": int(sel.sum()), "energy_A2s": float(np.sum(u * u) / fs)}
+    if sel.any():
+        e = r[sel] - x[sel]
+        mse = float(np.mean(e * e))
+        out.update(mse_m2=mse, rmse_m=float(np.sqrt(mse)),
+                   max_abs_error_m=float(np.max(np.abs(e))))
+    else:
+        out.update(mse_m2=float("nan"), rmse_m=float("nan"), max_abs_error_m=float("nan"))
+    return out
+
+
+def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str | None = None,
+                 shown: str | None = None) -> RunResult:
+    """Run a tracking spec on the simulation (``sim``) or hardware (``udp``) backend."""
+    from msmctl.loop import SIGNAL_UNITS, run_closed_loop
+    from msmctl.signals import generate
+
+    fs = spec.sim.fs
+    n = spec.sim.n_samples
+    r = generate(spec.reference, fs, n, seed=spec.seed, stream=1)
+    plant, controller, info = build_blocks(spec, shown=shown)
+    if backend == "udp":
+        return _run_on_target(spec, r, controller, info, target)
+
+    noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
+        if controller.sensor.noise_std > 0 else np.zeros(n)
+    q = float(spec.sensor.quantisation)
+    parts: list[dict[str, np.ndarray]] = []
+    status, message = "completed", ""
+    start = time.perf_counter()
+    done = 0
+    try:
+        while done < n:
+            stop = min(done + CHUNK, n)
+            sig, k = run_closed_loop(plant, controller, r[done:stop], noise[done:stop], q)
+            parts.append(sig)
+            if k < stop - done:
+                at = done + k
+                status, message = "diverged", f"non-finite or runaway state at t = {at / fs:.6g} s"
+                done = at
+                break
+            done = stop
+            if progress is not None:
+                progress(done, n)
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t = {done / fs:.6g} s"
+    wall = time.perf_counter() - start
+    signals = {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0)
+               for k in SIGNAL_UNITS}
+    signals["t"] = np.arange(signals["r"].size) / fs
+    metrics: dict[str, Any] = dict(info)
+    metrics.update(tracking_metrics(signals["t"], signals["r"], signals["x"], signals["u"], fs,
+                                    tuple(spec.window) if spec.window else None))
+    metrics.update(error_signal="x", n_samples=int(signals["t"].size), wall_time_s=wall,
+                   realtime_factor=(signals["t"].size / fs) / wall if wall > 0 else float("nan"))
+    if info.get("ff_beyond_stability_limit"):
+        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
+                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
+        message = f"{message}; {note}" if message else note
+    model = controller.ff.model if controller.ff is not None else None
+    return RunResult(signals={k: (v, SIGNAL_UNITS[k]) for k, v in signals.items()},
+                     metrics=metrics, model=model, status=status, message=message)
+
+
+def _run_on_target(spec, r, controller, info, target) -> RunResult:
+    """The same controller, paced by a real-time target over UDP."""
+    from msmctl.backends.udp import run_udp
+    from msmctl.errors import SpecError
+
+    if not target:
+        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
+    fs = spec.sim.fs
+    res = run_udp(target, r, fs, controller, limits=(controller.u_lo, controller.u_hi))
+    signals = dict(res.signals)
+    t = signals.get("t", np.arange(len(signals.get("r", []))) / fs)
+    metrics: dict[str, Any] = dict(info)
+    metrics.update(res.metrics)
+    y_meas = signals.get("y_meas", np.zeros(0))
+    rr = signals.get("r", r[: y_meas.size])
+    metrics.update(tracking_metrics(t, rr, y_meas, signals.get("u", np.zeros(0)), fs,
+                                    tuple(spec.window) if spec.window else None))
+    metrics["error_signal"] = "y_meas"
+    units = {"t": "s", "r": "m", "u": "A", "u_ff": "A", "u_fb": "A", "y_meas": "m", "y": "m",
+             "y_model": "m", "latency": "s"}
+    return RunResult(signals={k: (np.asarray(v), units.get(k, "1")) for k, v in signals.items()},
+                     metrics=metrics, model=controller.ff.model if controller.ff else None,
+                     status=res.status, message=res.reason or "")
