@@ -1082,8 +1082,12 @@ class KPFit:
         self.skip = int(skip)
         self.max_nfev = int(max_nfev)
 
+    def _model(self, vec):
+        # the optimiser's vector is KP.to_vector() followed by the offset
+        return self.start_.from_vector(vec[:-1], offset=float(vec[-1]))
+
     def _simulate(self, vec, u):
-        m = self.start_.from_vector(vec)
+        m = self._model(vec)
         m.reset()
         out = m.apply(u)
         if self.path is not None:
@@ -1098,17 +1102,20 @@ class KPFit:
 
         u, y = _check_uy(u, y)
         self.start_ = KP.actuator_staircase() if self.start is None else self.start
-        v0 = np.asarray(self.start_.to_vector(), dtype=np.float64)
+        v0 = np.concatenate([self.start_.to_vector(), [self.start_.offset]])
         sl = slice(self.skip, None, self.step)
         scale = float(np.ptp(y)) or 1.0
 
         def resid(v):
-            return (self._simulate(v, u)[sl] - y[sl]) / scale
+            try:
+                return (self._simulate(v, u)[sl] - y[sl]) / scale
+            except ValueError:  # a step left the valid region (beta + width > alpha)
+                return np.full(y[sl].shape[0], 10.0)
 
-        x_scale = np.where(np.abs(v0) > 0, np.abs(v0), 1.0)
+        x_scale = np.where(np.abs(v0) > 0, np.abs(v0), scale)
         res = least_squares(resid, v0, x_scale=x_scale, max_nfev=self.max_nfev,
                             diff_step=1e-3)
-        self.model_ = self.start_.from_vector(res.x)
+        self.model_ = self._model(res.x)
         self.cost_ = float(np.sqrt(np.mean(res.fun ** 2)) * scale)
         self.nfev_ = int(res.nfev)
         return self

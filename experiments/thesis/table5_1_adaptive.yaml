@@ -1,0 +1,36 @@
+# Thesis Table 5.1 (section 5.1): 30 s of online identification with a random input on a
+# smooth (gaussian-density) Preisach plant, then tracking with the identified model as the
+# feedforward (K in 1e2..1e7), MSE over [46, 48] s of a 50 s run. adaptive: true keeps the
+# identifier running during control (msmctl.identification.ident_step in the loop kernel).
+schema_version: 1
+name: table5_1_adaptive
+kind: identification
+description: Thesis Table 5.1, adaptive feedforward after 30 s of online identification.
+seed: 5
+sim:
+  fs: 2000.0
+  duration: 50.0
+model:
+  include: hysteresis/thesis_mesh35.yaml
+  density: gaussian
+plant:
+  dynamics: null
+sensor:
+  include: sensor/ideal.yaml
+  filter_hz: null
+identifier:
+  method: recursive
+  mesh: {n: 35, lo: 0.001, hi: 4.99}
+  initial_weight: 1.0e-9
+  duration: 30.0                # identification phase (s)
+  adaptive: false               # true: keep adapting while the controller runs
+excitation:
+  - {type: smoothed_random, label: smoothed_random, low: 0.0, high: 5.0, hold: 0.25,
+     cutoff_hz: 4.0, units: A}
+control:                        # second phase, run by msmctl/loop.py
+  controller: {mode: feedforward, feedforward: {gain: 1000.0}}
+  reference: {include: signals/sine_0_5A.yaml}
+  window: [46.0, 48.0]
+validation: {duration: 20.0, seed: 12345}
+grid:
+  control.controller.feedforward.gain: [1.0e2, 1.0e3, 1.0e4, 1.0e5, 1.0e7]
