@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from naive import naive_preisach, naive_relays
 
 from msmctl._numba import njit
-from msmctl.hysteresis import Preisach
+from msmctl.hysteresis import KP, PiecewiseActuator, Preisach
 from msmctl.hysteresis._kernels import (
     KIND_PREISACH_FAST,
     KIND_PREISACH_RELAY,
@@ -220,20 +220,34 @@ def test_scale_offset_and_saturation():
     np.testing.assert_allclose(y, [1e-5, 2.1e-4, 1e-5], rtol=0, atol=1e-18)
 
 
-def test_hyst_step_inside_njit_with_two_instances():
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: Preisach.grid(n=17, density="random", seed=3),
+        lambda: Preisach.grid(n=9, density="gaussian", evaluator="relay"),
+        lambda: PiecewiseActuator(),
+        lambda: KP.actuator_staircase(),
+    ],
+)
+def test_hyst_step_inside_njit_with_two_instances(make):
+    # the closed loop calls hyst_step per sample, on two instances with their own state;
+    # apply() may use a fused loop: both must give the same bits
     @njit
     def run_two(kind, pf, pi, sf1, si1, sf2, si2, u, out1, out2):
         for j in range(u.shape[0]):
             out1[j] = hyst_step(kind, pf, pi, sf1, si1, u[j])
             out2[j] = hyst_step(kind, pf, pi, sf2, si2, 5.0 - u[j])
 
-    m = Preisach.grid(n=7, density="random", seed=3)
-    u = np.linspace(0, 5, 50)
-    o1, o2 = np.empty(50), np.empty(50)
+    m = make()
+    rng = np.random.default_rng(8)
+    u = np.concatenate([np.linspace(0, 5, 50), rng.uniform(0, 5, 300), [2.5] * 3])
+    o1, o2 = np.empty(u.size), np.empty(u.size)
     sf1, si1 = m.initial_state()
     sf2, si2 = m.initial_state()
     run_two(m.kind, *m.kernel_params(), sf1, si1, sf2, si2, u, o1, o2)
     np.testing.assert_array_equal(o1, m.apply(u))
+    np.testing.assert_array_equal(sf1, m.state_f)
+    np.testing.assert_array_equal(si1, m.state_i)
     m.reset()
     np.testing.assert_array_equal(o2, m.apply(5.0 - u))
 

@@ -10,12 +10,13 @@ Layouts
     ``params_f = [scale, offset, alpha(L), beta(L), weights(L)]``, ``params_i = [L]``,
     ``state_f = gamma(L)`` (relay states +-1), ``state_i`` empty.
 ``KIND_PREISACH_FAST``
-    ``params_f = [scale, offset, total, T((na+1)*(nb+1)), A(na), B(nb)]`` with ``A`` / ``B``
-    the sorted distinct alpha / beta values and ``T[a, b]`` the summed weight of the relays
-    whose alpha rank is ``< a`` and beta rank is ``< b`` (a cumulative, Everett-style table);
-    ``params_i = [na, nb, uniform_a, uniform_b, cap]``;
-    ``state_f = Y(cap)`` (output at each stack entry), ``state_i = [k, C(cap), P(cap),
-    S(cap)]`` (top index, then per entry the chain index ``p + s`` and the ranks ``p``, ``s``).
+    ``params_f = [scale, offset, total, ia, ib, T((na+1)*(nb+1)), A(na), B(nb)]`` with
+    ``A`` / ``B`` the sorted distinct alpha / beta values, ``ia`` / ``ib`` their inverse
+    spacing if evenly spaced (else 0), and ``T[a, b]`` the summed weight of the relays whose
+    alpha rank is ``< a`` and beta rank is ``< b`` (a cumulative, Everett-style table);
+    ``params_i = [na, nb, cap]``; ``state_f = Y(cap)`` (output at each stack entry),
+    ``state_i = [k, (c, p, s) * cap]`` (top index, then per entry the chain index
+    ``p + s`` and the ranks ``p``, ``s``).
 ``KIND_PIECEWISE``
     ``params_f = [rise_u(nr), rise_y(nr), fall_u(nd), fall_y(nd)]`` (knots of the two
     envelope curves, flat outside), ``params_i = [nr, nd]``, ``state_f = [y]``.
@@ -40,8 +41,9 @@ FAST_SENTINEL_MAX = np.int64(2**62)
 FAST_SENTINEL_MIN = np.int64(-1)
 #: entries of ``state_i`` before the per-entry arrays (just the top index ``k``)
 FAST_HEADER_I = 1
-#: leading entries of ``params_f`` of the fast evaluator (scale, offset, total)
-FAST_HEADER_F = 3
+#: leading entries of ``params_f`` of the fast evaluator
+#: (scale, offset, total, 1/spacing of A or 0, 1/spacing of B or 0)
+FAST_HEADER_F = 5
 
 
 # --- relays ---------------------------------------------------------------------------
@@ -82,58 +84,60 @@ def _preisach_relay_step(params_f, params_i, state_f, x):
 
 
 # --- fast Preisach evaluator ----------------------------------------------------------
-@njit
-def _count_le(vals, n, uniform, x):
-    """How many of the sorted ``vals[:n]`` are ``<= x``."""
-    if x < vals[0]:
+@njit(inline="always")  # inlined so the hot loop has no call overhead
+def _count_le(pf, off, n, inv_step, x):
+    """How many of the sorted ``pf[off : off + n]`` are ``<= x``.
+
+    ``inv_step > 0`` marks evenly spaced values: an O(1) guess from the spacing, then an
+    exact correction for float edges; otherwise a binary search. No slices, so no
+    reference counting per sample.
+    """
+    if x < pf[off]:
         return 0
-    if x >= vals[n - 1]:
+    if x >= pf[off + n - 1]:
         return n
-    if uniform:
-        # O(1) guess from the even spacing, then exact correction for float edges
-        g = int((x - vals[0]) / ((vals[n - 1] - vals[0]) / (n - 1))) + 1
-        g = min(max(g, 1), n - 1)
-        while g < n and vals[g] <= x:
+    if inv_step > 0.0:
+        g = min(max(int((x - pf[off]) * inv_step) + 1, 1), n - 1)
+        while g < n and pf[off + g] <= x:
             g += 1
-        while g > 0 and vals[g - 1] > x:
+        while g > 0 and pf[off + g - 1] > x:
             g -= 1
         return g
     lo, hi = 0, n  # invariant: vals[lo-1] <= x < vals[hi]
     while lo < hi:
-        mid = (lo + hi) // 2
-        if vals[mid] <= x:
+        mid = (lo + hi) >> 1
+        if pf[off + mid] <= x:
             lo = mid + 1
         else:
             hi = mid
     return lo
 
 
-@njit
-def _count_lt(vals, n, uniform, x):
-    """How many of the sorted ``vals[:n]`` are ``< x``."""
-    if x <= vals[0]:
+@njit(inline="always")  # inlined so the hot loop has no call overhead
+def _count_lt(pf, off, n, inv_step, x):
+    """How many of the sorted ``pf[off : off + n]`` are ``< x`` (see :func:`_count_le`)."""
+    if x <= pf[off]:
         return 0
-    if x > vals[n - 1]:
+    if x > pf[off + n - 1]:
         return n
-    if uniform:
-        g = int((x - vals[0]) / ((vals[n - 1] - vals[0]) / (n - 1))) + 1
-        g = min(max(g, 1), n - 1)
-        while g < n and vals[g] < x:
+    if inv_step > 0.0:
+        g = min(max(int((x - pf[off]) * inv_step) + 1, 1), n - 1)
+        while g < n and pf[off + g] < x:
             g += 1
-        while g > 0 and vals[g - 1] >= x:
+        while g > 0 and pf[off + g - 1] >= x:
             g -= 1
         return g
     lo, hi = 0, n
     while lo < hi:
-        mid = (lo + hi) // 2
-        if vals[mid] < x:
+        mid = (lo + hi) >> 1
+        if pf[off + mid] < x:
             lo = mid + 1
         else:
             hi = mid
     return lo
 
 
-@njit
+@njit(inline="always")  # inlined so the hot loop has no call overhead
 def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
     """One sample of the Preisach model by the stack of dominant extrema.
 
@@ -143,45 +147,93 @@ def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
     inputs exactly as the relays see them, and the stack runs on ``c``. Rising from the
     minimum ``m`` on top to ``x`` switches up the relays of rank ``(< p, [s_m, s))``;
     falling from the maximum ``M`` switches down those of rank ``(< p_M, [s, s_M))``.
+    Stack entry ``j`` is a maximum for even ``j``, a minimum for odd ``j``; entries 0 and
+    1 are sentinels (``+inf`` and the all -1 state).
     """
     na = params_i[0]
     nb = params_i[1]
-    cap = params_i[4]
-    t0 = FAST_HEADER_F
     nt = nb + 1
-    avals = params_f[t0 + (na + 1) * nt : t0 + (na + 1) * nt + na]
-    bvals = params_f[t0 + (na + 1) * nt + na : t0 + (na + 1) * nt + na + nb]
-    p = _count_le(avals, na, params_i[2] != 0, x)
-    s = _count_lt(bvals, nb, params_i[3] != 0, x)
+    t0 = FAST_HEADER_F
+    off_a = t0 + (na + 1) * nt
+    p = _count_le(params_f, off_a, na, params_f[3], x)
+    s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
     c = p + s
-    o_c = FAST_HEADER_I
-    o_p = o_c + cap
-    o_s = o_p + cap
     k = state_i[0]
-    if c == state_i[o_c + k]:
+    o = FAST_HEADER_I + 3 * k  # entry j lives at state_i[1 + 3j : 4 + 3j] = (c, p, s)
+    if c == state_i[o]:
         return params_f[1] + params_f[0] * state_f[k]
-    if c > state_i[o_c + k]:
-        if k % 2 == 0:  # top is the maximum of the current rise: extend it
+    if c > state_i[o]:
+        if (k & 1) == 0:  # top is the maximum of the current rise: extend it
             k -= 1
-        while c >= state_i[o_c + k - 1]:  # wiping out: drop (min, max) pairs exceeded
+        while c >= state_i[FAST_HEADER_I + 3 * (k - 1)]:  # wiping out: drop (min, max) pairs
             k -= 2
-        sm = state_i[o_s + k]
-        y = state_f[k] + 2.0 * (params_f[t0 + p * nt + s] - params_f[t0 + p * nt + sm])
+        sm = state_i[FAST_HEADER_I + 3 * k + 2]
+        row = t0 + p * nt
+        y = state_f[k] + 2.0 * (params_f[row + s] - params_f[row + sm])
     else:
-        if k % 2 == 1:  # top is the minimum of the current fall: extend it
+        if (k & 1) == 1:  # top is the minimum of the current fall: extend it
             k -= 1
-        while c <= state_i[o_c + k - 1]:
+        while c <= state_i[FAST_HEADER_I + 3 * (k - 1)]:
             k -= 2
-        pm = state_i[o_p + k]
-        sm = state_i[o_s + k]
-        y = state_f[k] - 2.0 * (params_f[t0 + pm * nt + sm] - params_f[t0 + pm * nt + s])
+        row = t0 + state_i[FAST_HEADER_I + 3 * k + 1] * nt
+        y = state_f[k] - 2.0 * (
+            params_f[row + state_i[FAST_HEADER_I + 3 * k + 2]] - params_f[row + s]
+        )
     k += 1
+    o = FAST_HEADER_I + 3 * k
     state_i[0] = k
-    state_i[o_c + k] = c
-    state_i[o_p + k] = p
-    state_i[o_s + k] = s
+    state_i[o] = c
+    state_i[o + 1] = p
+    state_i[o + 2] = s
     state_f[k] = y
     return params_f[1] + params_f[0] * y
+
+
+@njit
+def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
+    """:func:`_preisach_fast_step` over a whole input array, with the top index in a
+    register: the same arithmetic in the same order (so bit-identical outputs), but about
+    three times faster than calling the step per sample. Keep the two in step."""
+    na = params_i[0]
+    nb = params_i[1]
+    nt = nb + 1
+    t0 = FAST_HEADER_F
+    off_a = t0 + (na + 1) * nt
+    k = state_i[0]
+    for j in range(u_arr.shape[0]):
+        x = u_arr[j]
+        p = _count_le(params_f, off_a, na, params_f[3], x)
+        s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
+        c = p + s
+        o = FAST_HEADER_I + 3 * k
+        if c == state_i[o]:
+            out[j] = params_f[1] + params_f[0] * state_f[k]
+            continue
+        if c > state_i[o]:
+            if (k & 1) == 0:
+                k -= 1
+            while c >= state_i[FAST_HEADER_I + 3 * (k - 1)]:
+                k -= 2
+            sm = state_i[FAST_HEADER_I + 3 * k + 2]
+            row = t0 + p * nt
+            y = state_f[k] + 2.0 * (params_f[row + s] - params_f[row + sm])
+        else:
+            if (k & 1) == 1:
+                k -= 1
+            while c <= state_i[FAST_HEADER_I + 3 * (k - 1)]:
+                k -= 2
+            row = t0 + state_i[FAST_HEADER_I + 3 * k + 1] * nt
+            y = state_f[k] - 2.0 * (
+                params_f[row + state_i[FAST_HEADER_I + 3 * k + 2]] - params_f[row + s]
+            )
+        k += 1
+        o = FAST_HEADER_I + 3 * k
+        state_i[o] = c
+        state_i[o + 1] = p
+        state_i[o + 2] = s
+        state_f[k] = y
+        out[j] = params_f[1] + params_f[0] * y
+    state_i[0] = k
 
 
 # --- piecewise actuator ---------------------------------------------------------------
@@ -276,5 +328,19 @@ def hyst_step(kind, params_f, params_i, state_f, state_i, u):
 @njit
 def hyst_apply(kind, params_f, params_i, state_f, state_i, u_arr, out):
     """Run :func:`hyst_step` over ``u_arr``, writing the outputs into ``out``."""
-    for j in range(u_arr.shape[0]):
-        out[j] = hyst_step(kind, params_f, params_i, state_f, state_i, u_arr[j])
+    # one loop per kind (same results as calling hyst_step) so each loop body is inlined
+    n = u_arr.shape[0]
+    if kind == KIND_PREISACH_FAST:
+        _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out)
+    elif kind == KIND_PREISACH_RELAY:
+        for j in range(n):
+            out[j] = _preisach_relay_step(params_f, params_i, state_f, u_arr[j])
+    elif kind == KIND_PIECEWISE:
+        for j in range(n):
+            out[j] = _piecewise_step(params_f, params_i, state_f, u_arr[j])
+    elif kind == KIND_KP:
+        for j in range(n):
+            out[j] = _kp_step(params_f, params_i, state_f, u_arr[j])
+    else:
+        for j in range(n):
+            out[j] = np.nan

@@ -1,0 +1,96 @@
+"""Throughput of the Preisach evaluators (samples/s) and their real-time factor at 2 kHz.
+
+Run: ``.venv/bin/python benchmarks/bench_preisach.py [--repeats 5]``. Prints the fast
+evaluator at n = 35 and n = 1000, the numba relay loop at n = 35 and a plain per-sample
+vectorised numpy evaluation at n = 35 (``np.where`` over all relays per sample), each the
+median of several repeats after a warm-up, plus the ratio fast / numpy at n = 35.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from msmctl.hysteresis import Preisach
+
+FS = 2000.0
+
+
+def test_input(n_samples: int) -> np.ndarray:
+    """A 2 kHz test current: a slow full-range sine with a fast small dither (many reversals)."""
+    t = np.arange(n_samples) / FS
+    return 2.5 + 2.4 * np.sin(2 * np.pi * 1.0 * t) + 0.05 * np.sin(2 * np.pi * 370.0 * t)
+
+
+def numpy_per_sample(model: Preisach, u: np.ndarray) -> np.ndarray:
+    """The obvious vectorised evaluation: every relay, every sample, in numpy."""
+    alpha, beta, w = model.alpha, model.beta, model.weights
+    gamma = -np.ones(alpha.size)
+    out = np.empty(u.size)
+    for k, x in enumerate(u):
+        gamma = np.where(x <= beta, -1.0, np.where(x >= alpha, 1.0, gamma))
+        out[k] = w @ gamma
+    return out
+
+
+def median_rate(run, n_samples: int, repeats: int) -> float:
+    """Median samples/s of ``run()`` over ``repeats`` timed calls."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - t0)
+    return n_samples / statistics.median(times)
+
+
+def main() -> None:
+    """Time the evaluators and print one line per case."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+
+    m35 = Preisach.grid(n=35, density="random", seed=0, evaluator="fast")
+    r35 = Preisach.grid(n=35, density="random", seed=0, evaluator="relay")
+    t0 = time.perf_counter()
+    m1000 = Preisach.grid(n=1000, density="random", seed=0, evaluator="fast")
+    build = time.perf_counter() - t0
+
+    cases = [
+        ("fast   n=35   (630 relays)", m35, 2_000_000),
+        ("fast   n=1000 (500500 relays)", m1000, 2_000_000),
+        ("relay  n=35   (630 relays)", r35, 200_000),
+        ("numpy  n=35   (630 relays)", None, 4_000),
+    ]
+    # warm-up: compile (or load from the cache) and check the evaluators agree
+    u_chk = test_input(4_000)
+    y_fast, y_relay = m35.apply(u_chk), r35.apply(u_chk)
+    y_np = numpy_per_sample(r35, u_chk)
+    m1000.apply(u_chk[:10])
+    d_relay, d_np = np.abs(y_fast - y_relay).max(), np.abs(y_fast - y_np).max()
+    print(f"agreement n=35: |fast-relay| {d_relay:.1e}, |fast-numpy| {d_np:.1e}")
+    print(f"n=1000 model (table {(1001**2 * 8) / 1e6:.0f} MB) built in {build:.2f} s")
+
+    rates = {}
+    for name, model, n_samples in cases:
+        u = test_input(n_samples)
+        if model is None:
+            rates[name] = median_rate(lambda u=u: numpy_per_sample(r35, u), n_samples, args.repeats)
+        else:
+
+            def run(model=model, u=u):
+                model.reset()
+                model.apply(u)
+
+            rates[name] = median_rate(run, n_samples, args.repeats)
+        rate = rates[name]
+        print(f"{name:32s} {rate:14,.0f} samples/s  {rate / FS:12,.1f} x real time at 2 kHz")
+    fast, numpy_rate = rates[cases[0][0]], rates[cases[3][0]]
+    print(f"fast / numpy at n=35: {fast / numpy_rate:,.0f}x (target >= 100x)")
+    print(f"fast at n=1000: {rates[cases[1][0]] / FS:,.0f}x real time (target >= 1000x)")
+
+
+if __name__ == "__main__":
+    main()
