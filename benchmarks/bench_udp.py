@@ -4,7 +4,7 @@ Prints deadline misses (% of samples whose command left more than half a period 
 sample arrived), p50/p99/max loop latency (us, SAMPLE received -> COMMAND sent), and lost,
 late and out-of-order datagrams. Targets on this machine: misses < 0.1 %, p99 < 250 us.
 
-    .venv/bin/python benchmarks/bench_udp.py [--seconds 60] [--fs 2000]
+    .venv/bin/python benchmarks/bench_udp.py [--seconds 60] [--fs 2000] [--timeout-periods 5]
 """
 
 from __future__ import annotations
@@ -22,6 +22,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--fs", type=float, default=2000.0)
+    ap.add_argument(
+        "--timeout-periods",
+        type=float,
+        default=5.0,
+        help="host silence timeout; on a shared machine one 2.5 ms stall ends a 5-period run",
+    )
     args = ap.parse_args()
     fs = args.fs
     n = round(fs * args.seconds)
@@ -30,7 +36,9 @@ def main() -> None:
     # STAND-IN controller and plant until msmctl.loop's step functions exist
     with TargetProcess(max_runs=1, idle_timeout=args.seconds + 30) as tp:
         t0 = time.perf_counter()
-        res = run_udp(("127.0.0.1", tp.port), r, fs, PIStandIn(fs=fs))
+        res = run_udp(
+            ("127.0.0.1", tp.port), r, fs, PIStandIn(fs=fs), timeout_periods=args.timeout_periods
+        )
         wall = time.perf_counter() - t0
         runs = tp.join(30.0)
     m = res.metrics
