@@ -533,9 +533,78 @@ class TrackingExperiment(ExperimentBase):
         return self
 
 
+class MeshSpec(Block):
+    """A Preisach mesh of Appendix A.1: ``n`` (L = n(n+1)/2 relays), thresholds ``lo..hi`` (A)."""
+
+    n: Annotated[int, Field(ge=1, le=2000)] = 35
+    lo: float = 0.001
+    hi: float = 4.99
+
+    @model_validator(mode="after")
+    def _range(self) -> MeshSpec:
+        if not self.lo < self.hi:
+            raise ValueError(f"lo, hi: expected lo < hi, got lo={self.lo}, hi={self.hi}")
+        return self
+
+
+class IdentifierSpec(Block):
+    """How to identify: ``method`` (recursive: eqs. 4.1-4.6 online, through the sensor's
+    filter when there is one; recursive_unfiltered: the thesis's filtered data against an
+    unfiltered model; nnls: offline non-negative least squares; kp: offline KP fit), the
+    mesh, and the estimator's settings (left out: the estimator's defaults)."""
+
+    method: Literal["recursive", "recursive_unfiltered", "nnls", "kp"] = "recursive"
+    mesh: MeshSpec = Field(default_factory=MeshSpec)
+    initial_weight: NonNegFloat | None = None
+    gain: PosFloat | None = None
+    eps: PosFloat | None = None
+    offset_gain: NonNegFloat | None = None
+    step: Annotated[int, Field(ge=1)] | None = None
+    through_path: bool = True
+    duration: PosFloat | None = None
+    adaptive: bool = False
+
+
+class IdentPlantSpec(Block):
+    """What lies between the hysteresis and the sensor: ``dynamics`` (null: nothing)."""
+
+    dynamics: DynamicsSpec | None = Field(default_factory=DynamicsSpec)
+
+
+class ValidationSpec(Block):
+    """The held-out validation input: its ``duration`` (s) and ``seed``."""
+
+    duration: PosFloat = 20.0
+    seed: Annotated[int, Field(ge=0)] = 12345
+
+
+class ControlPhaseSpec(Block):
+    """Control with the identified model as the feedforward (Table 5.1)."""
+
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    reference: SignalSpec
+    window: Window | None = None
+
+
+class IdentificationExperiment(ExperimentBase):
+    """Hysteresis identification (thesis ch. 4): a true ``model`` measured through
+    ``plant.dynamics`` and the ``sensor``, excited by the concatenated ``excitation``
+    segments (each ``sim.duration`` long unless the segment is shorter), identified by
+    ``identifier``, validated on a held-out input; optionally followed by ``control``."""
+
+    kind: Literal["identification"]
+    model: ModelSpec
+    plant: IdentPlantSpec = Field(default_factory=IdentPlantSpec)
+    sensor: SensorSpec = Field(default_factory=SensorSpec)
+    identifier: IdentifierSpec = Field(default_factory=IdentifierSpec)
+    excitation: Annotated[list[SignalSpec], Field(min_length=1, max_length=64)]
+    validation: ValidationSpec = Field(default_factory=ValidationSpec)
+    control: ControlPhaseSpec | None = None
+
+
 # Add new kinds here (and their functions to msmctl.experiments.EXPERIMENTS).
 ExperimentSpec = Annotated[
-    Union[HysteresisExperiment, TrackingExperiment],  # noqa: UP007
+    Union[HysteresisExperiment, TrackingExperiment, IdentificationExperiment],  # noqa: UP007
     Field(discriminator="kind"),
 ]
 _SPEC_ADAPTER: TypeAdapter = TypeAdapter(ExperimentSpec)

@@ -143,10 +143,18 @@ def run_tracking(spec: Any, *, progress: Progress | None = None) -> RunResult:
     return run(spec, progress=progress)
 
 
+def run_identification(spec: Any, *, progress: Progress | None = None) -> RunResult:
+    """Hysteresis identification (thesis ch. 4, Table 5.1); see :mod:`msmctl.ident_experiments`."""
+    from msmctl.ident_experiments import run_identification_spec
+
+    return run_identification_spec(spec, progress=progress)
+
+
 #: experiment ``kind`` -> function(spec, *, progress) -> RunResult; add new kinds here
 EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
     "hysteresis": run_hysteresis,
     "tracking": run_tracking,
+    "identification": run_identification,
 }
 
 

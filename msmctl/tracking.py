@@ -186,25 +186,44 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
 
 
 def _run_on_target(spec, r, controller, info, target) -> RunResult:
-    """The same controller, paced by a real-time target over UDP."""
-    from msmctl.backends.udp import run_udp
+    """The same controller, paced by a real-time target over UDP.
+
+    On hardware the true displacement is unknown: the metrics use the laser reading
+    ``y_meas`` (``error_signal``), and samples lost on the wire are left out of them.
+    """
+    from msmctl.backends.udp import LoopController, run_udp
     from msmctl.errors import SpecError
 
     if not target:
         raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
     fs = spec.sim.fs
-    res = run_udp(target, r, fs, controller, limits=(controller.u_lo, controller.u_hi))
-    signals = dict(res.signals)
-    t = signals.get("t", np.arange(len(signals.get("r", []))) / fs)
+    res = run_udp(target, r, fs, LoopController(controller),
+                  limits=(controller.u_lo, controller.u_hi))
+    sig = {k: np.asarray(v) for k, v in res.signals.items()}
+    n = sig["t"].size if "t" in sig else 0
     metrics: dict[str, Any] = dict(info)
-    metrics.update(res.metrics)
-    y_meas = signals.get("y_meas", np.zeros(0))
-    rr = signals.get("r", r[: y_meas.size])
-    metrics.update(tracking_metrics(t, rr, y_meas, signals.get("u", np.zeros(0)), fs,
-                                    tuple(spec.window) if spec.window else None))
-    metrics["error_signal"] = "y_meas"
-    units = {"t": "s", "r": "m", "u": "A", "u_ff": "A", "u_fb": "A", "y_meas": "m", "y": "m",
-             "y_model": "m", "latency": "s"}
-    return RunResult(signals={k: (np.asarray(v), units.get(k, "1")) for k, v in signals.items()},
-                     metrics=metrics, model=controller.ff.model if controller.ff else None,
-                     status=res.status, message=res.reason or "")
+    metrics.update({f"udp_{k}" if not k.startswith("udp_") else k: v
+                    for k, v in res.metrics.items()})
+    ok = np.isfinite(sig["y_meas"]) if n else np.zeros(0, dtype=bool)
+    metrics.update(tracking_metrics(sig["t"][ok], sig["r"][ok], sig["y_meas"][ok],
+                                    sig["u"], fs, tuple(spec.window) if spec.window else None))
+    metrics.update(error_signal="y_meas", n_samples=int(n))
+    status = {"ok": "completed"}.get(res.status, res.status)
+    units = {**res.units}
+    signals = {k: (v.astype(np.float64), units.get(k, "1")) for k, v in sig.items()}
+    return RunResult(signals=signals, metrics=metrics,
+                     model=controller.ff.model if controller.ff else None,
+                     status=status, message=res.reason or "")
+
+
+def target_plant(spec: Any):
+    """The plant side of a tracking spec for the UDP target emulator: actuator + laser.
+
+    Returns a :class:`msmctl.backends.target.LoopPlant` over :class:`msmctl.loop.Plant`, with
+    the spec's sensor noise (same seed as the simulation) and quantisation.
+    """
+    from msmctl.backends.target import LoopPlant
+
+    plant, controller, _ = build_blocks(spec)
+    return LoopPlant(plant, noise=float(controller.sensor.noise_std),
+                     quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)

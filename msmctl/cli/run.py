@@ -33,18 +33,32 @@ class _RichReporter:
                         f"{outcome.status}")
 
 
+#: metrics the summary table shows when any run has them: (key, column header)
+HEADLINE_METRICS = (
+    ("rmse_m", "RMSE [m]"),
+    ("energy_A2s", "energy [A^2 s]"),
+    ("val_nrmse", "val NRMSE [1]"),
+    ("val_rmse_m", "val RMSE [m]"),
+    ("y_pp", "y p-p"),
+    ("realtime_factor", "x real time"),
+)
+
+
 def _table(execution, console) -> None:
     from rich.table import Table
 
+    shown = [(k, h) for k, h in HEADLINE_METRICS
+             if any(isinstance(r.metrics.get(k), float | int) for r in execution.runs)]
     table = Table(title="msmctl run")
-    for col in ("run", "status", "y_pp", "realtime x", "file"):
+    for col in ("run", "status", *(h for _, h in shown), "file"):
         table.add_column(col, overflow="fold")
     for r in execution.runs:
-        y_pp = r.metrics.get("y_pp")
-        rtf = r.metrics.get("realtime_factor")
-        table.add_row(r.label, r.status + (f" ({r.message})" if r.message else ""),
-                      f"{y_pp:.4g}" if isinstance(y_pp, float) else "-",
-                      f"{rtf:.3g}" if isinstance(rtf, float) else "-", r.file)
+        cells = []
+        for key, _ in shown:
+            v = r.metrics.get(key)
+            cells.append(f"{v:.4g}" if isinstance(v, float | int) else "-")
+        table.add_row(r.label, r.status + (f" ({r.message})" if r.message else ""), *cells,
+                      r.file)
     console.print(table)
 
 
