@@ -136,11 +136,14 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
     )
 
 
-def run_tracking(spec: Any, *, progress: Progress | None = None) -> RunResult:
+def run_tracking(spec: Any, *, progress: Progress | None = None, backend: str = "sim",
+                 target: str | None = None, timeout_periods: float | None = None
+                 ) -> RunResult:
     """Closed-loop tracking (thesis ch. 3 and 5); see :mod:`msmctl.tracking`."""
     from msmctl.tracking import run_tracking as run
 
-    return run(spec, progress=progress)
+    return run(spec, progress=progress, backend=backend, target=target,
+               timeout_periods=timeout_periods)
 
 
 def run_identification(spec: Any, *, progress: Progress | None = None) -> RunResult:
@@ -156,6 +159,9 @@ EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
     "tracking": run_tracking,
     "identification": run_identification,
 }
+#: kinds that can run on the hardware (udp) backend
+HARDWARE_KINDS = ("tracking",)
+BACKENDS = ("sim", "udp")
 
 
 # --------------------------------------------------------------------------- the runner
@@ -206,10 +212,25 @@ class Execution:
         return 1 if any(r.status == "failed" for r in self.runs) else 0
 
 
-def prepare(spec_path: str | Path, sets: Iterable[str] = ()) -> list[RunConfig]:
+def prepare(spec_path: str | Path, sets: Iterable[str] = (), backend: str = "sim"
+            ) -> list[RunConfig]:
     """Load, expand and validate a spec and build its models; raises :class:`SpecError`."""
+    from msmctl.safety import check_current_limits
+
+    if backend not in BACKENDS:
+        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}",
+                        key="--backend")
     runs = load_runs(spec_path, sets)
     for run in runs:
+        if backend != "sim" and run.spec.kind not in HARDWARE_KINDS:
+            raise SpecError(f"kind {run.spec.kind!r} runs on the simulation backend only "
+                            f"(hardware: {', '.join(HARDWARE_KINDS)})", file=str(spec_path),
+                            key="kind")
+        plant = getattr(run.spec, "plant", None)
+        if plant is not None and hasattr(plant, "current_limits"):
+            # safety: no spec may ask for more than the actuator's rated current
+            check_current_limits(*plant.current_limits, file=str(spec_path),
+                                 key="plant.current_limits")
         if run.spec.kind not in EXPERIMENTS:
             raise SpecError(f"no experiment function for kind {run.spec.kind!r}",
                             file=str(spec_path), key="kind")
@@ -223,8 +244,9 @@ def run_file_path(run: RunConfig, out_dir: Path) -> Path:
 
 
 def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
-            *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None
-            ) -> Execution:
+            *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
+            backend: str = "sim", target: str | None = None,
+            timeout_periods: float | None = None) -> Execution:
     """Run every grid point of a spec and write one run file each.
 
     Parameters
@@ -252,7 +274,9 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
     """
     from msmctl.store import write_run
 
-    runs = prepare(spec_path, sets) if runs is None else runs
+    runs = prepare(spec_path, sets, backend) if runs is None else runs
+    hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods} \
+        if backend != "sim" else {}
     result = Execution()
     for index, run in enumerate(runs):
         spec = run.spec
@@ -262,7 +286,8 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
             reporter.start(index, len(runs), run.label)
         interrupted = False
         try:
-            res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None)
+            res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,
+                                         **hw)
         except KeyboardInterrupt:
             res = RunResult(status="interrupted", message="interrupted before any sample ran")
             interrupted = True

@@ -133,7 +133,7 @@ def tracking_metrics(t: np.ndarray, r: np.ndarray, x: np.ndarray, u: np.ndarray,
 
 
 def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str | None = None,
-                 shown: str | None = None) -> RunResult:
+                 timeout_periods: float | None = None, shown: str | None = None) -> RunResult:
     """Run a tracking spec on the simulation (``sim``) or hardware (``udp``) backend."""
     from msmctl.loop import SIGNAL_UNITS, run_closed_loop
     from msmctl.signals import generate
@@ -143,7 +143,7 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
     r = generate(spec.reference, fs, n, seed=spec.seed, stream=1)
     plant, controller, info = build_blocks(spec, shown=shown)
     if backend == "udp":
-        return _run_on_target(spec, r, controller, info, target)
+        return _run_on_target(spec, r, controller, info, target, timeout_periods)
 
     noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
         if controller.sensor.noise_std > 0 else np.zeros(n)
@@ -185,7 +185,7 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
                      metrics=metrics, model=model, status=status, message=message)
 
 
-def _run_on_target(spec, r, controller, info, target) -> RunResult:
+def _run_on_target(spec, r, controller, info, target, timeout_periods=None) -> RunResult:
     """The same controller, paced by a real-time target over UDP.
 
     On hardware the true displacement is unknown: the metrics use the laser reading
@@ -197,8 +197,11 @@ def _run_on_target(spec, r, controller, info, target) -> RunResult:
     if not target:
         raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
     fs = spec.sim.fs
+    from msmctl.safety import HOST_TIMEOUT_PERIODS
+
     res = run_udp(target, r, fs, LoopController(controller),
-                  limits=(controller.u_lo, controller.u_hi))
+                  limits=(controller.u_lo, controller.u_hi),
+                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS)
     sig = {k: np.asarray(v) for k, v in res.signals.items()}
     n = sig["t"].size if "t" in sig else 0
     metrics: dict[str, Any] = dict(info)

@@ -153,14 +153,31 @@ def make_plant(text: str | None) -> Plant:
     if text is None:
         return FirstOrderPlant()
     name, _, opts = text.partition(":")
+    if name.endswith((".yaml", ".yml")):
+        return spec_plant(text)
     if name != "first-order":
-        # TODO(loop.py): a spec path -> the real plant step (hysteresis -> G_n -> delay -> noise)
         raise ValueError(
-            f"--plant: unknown plant {text!r} (available: 'first-order[:gain=..,tau=..,"
-            "noise=..,seed=..]'; spec-built plants need msmctl.loop's plant step)"
+            f"--plant: unknown plant {text!r} (available: a tracking spec file, or "
+            "'first-order[:gain=..,tau=..,noise=..,seed=..]')"
         )
     kw = _parse_kv(opts, "--plant", {"gain": float, "tau": float, "noise": float, "seed": int})
     return FirstOrderPlant(**kw)
+
+
+def spec_plant(path: str) -> LoopPlant:
+    """The plant side (actuator + laser) of a tracking spec file: its first run's blocks.
+
+    The same builder as the simulation backend (:func:`msmctl.tracking.target_plant`), so
+    the emulator's plant is the simulated one, bit for bit.
+    """
+    from msmctl.config import load_runs
+    from msmctl.tracking import target_plant
+
+    runs = load_runs(path)
+    spec = runs[0].spec
+    if spec.kind != "tracking":
+        raise ValueError(f"--plant: {path}: expected a tracking spec, got kind {spec.kind!r}")
+    return target_plant(spec)
 
 
 def _parse_kv(text: str, arg: str, types: dict[str, type]) -> dict[str, object]:

@@ -71,6 +71,14 @@ def run(
                                              "(default results/<name>).")] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON document on "
                                         "stdout.")] = False,
+    backend: Annotated[str, typer.Option("--backend", help="sim (numba simulation) or udp "
+                                         "(a real-time target over UDP).")] = "sim",
+    target: Annotated[str | None, typer.Option("--target", help="HOST:PORT of the target "
+                                               "(udp backend).")] = None,
+    timeout_periods: Annotated[float, typer.Option(
+        "--timeout-periods", min=1, max=1000,
+        help="udp: silence from the target longer than this many periods stops the run "
+        "at 0 A.")] = 5.0,
 ) -> None:
     """Run an experiment spec and write one HDF5 run file per grid point."""
     from rich.console import Console
@@ -79,9 +87,17 @@ def run(
     from msmctl.experiments import execute, prepare
 
     try:
-        runs = prepare(spec, set_ or [])
+        runs = prepare(spec, set_ or [], backend)
+        if backend == "udp":
+            from msmctl.backends.udp import parse_target
+
+            if not target:
+                raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
+            parse_target(target)
     except SpecError as exc:
         fail(exc.one_line())
+    except ValueError as exc:
+        fail(str(exc))
     except KeyboardInterrupt:  # nothing has run yet: nothing to save
         if json_:
             typer.echo(json.dumps({"runs": []}))
@@ -90,7 +106,8 @@ def run(
     err = Console(stderr=True)
     reporter = _RichReporter(err)
     with reporter.bar:
-        execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs)
+        execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs,
+                            backend=backend, target=target, timeout_periods=timeout_periods)
     if json_:
         typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
         _table(execution, err)

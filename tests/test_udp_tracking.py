@@ -1,0 +1,96 @@
+"""`msmctl run --backend udp`: the same tracking spec against the target emulator on loopback."""
+
+import json
+import textwrap
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from msmctl.backends.target import TargetProcess
+from msmctl.cli.main import app
+from msmctl.store import read_run
+
+SPEC = """\
+name: udp-tracking
+kind: tracking
+sim: {fs: 2000, duration: 2}
+plant: {include: plant/thesis_actuator.yaml}
+sensor: {include: sensor/ideal.yaml}
+controller: {include: controller/thesis_pi.yaml}
+reference: {type: sine, units: m, amplitude: 5.0e-5, offset: 1.0e-4, frequency: 0.5}
+window: [1.0, 2.0]
+"""
+
+
+@pytest.fixture
+def spec(tmp_path):
+    path = tmp_path / "udp.yaml"
+    path.write_text(SPEC)
+    return path
+
+
+def _run(*args):
+    res = CliRunner().invoke(app, ["run", *map(str, args), "--json"])
+    assert res.exit_code == 0, res.output
+    (run,) = json.loads(res.stdout)["runs"]
+    return run
+
+
+def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
+    sim = _run(spec, "--out", tmp_path / "sim")
+    with TargetProcess(plant=str(spec), max_runs=1, idle_timeout=20.0) as tp:
+        hw = _run(spec, "--out", tmp_path / "udp", "--backend", "udp",
+                  "--target", f"127.0.0.1:{tp.port}", "--timeout-periods", "100")
+        (tr,) = tp.join(20.0)
+    assert hw["status"] == "completed", hw["message"]
+    m = hw["metrics"]
+    assert m["error_signal"] == "y_meas" and m["udp_lost"] == 0
+    stats = tr.stats
+    if m["rmse_m"] >= 1.5 * sim["metrics"]["rmse_m"] and (stats.watchdog_trips or
+                                                          stats.overruns > 40):
+        pytest.skip(f"machine too loaded to keep real time: {stats.overruns} overruns")
+    assert m["rmse_m"] < 1.5 * sim["metrics"]["rmse_m"]
+    # the run file holds the hardware run's signals with units, and the metrics recompute
+    rec = read_run(hw["file"])
+    t, r, y = (rec.signals[k][0] for k in ("t", "r", "y_meas"))
+    assert rec.signals["u"][1] == "A" and rec.signals["y_meas"][1] == "m"
+    sel = (t >= 1.0) & (t <= 2.0) & np.isfinite(y)
+    assert np.sqrt(np.mean((r[sel] - y[sel]) ** 2)) == pytest.approx(m["rmse_m"], rel=1e-12)
+    assert np.all((rec.signals["u"][0] >= 0.0) & (rec.signals["u"][0] <= 5.0))
+
+
+def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
+    # nothing listens on this loopback port: START is never answered
+    res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
+                                   "127.0.0.1:9", "--out", str(tmp_path), "--json"])
+    assert res.exit_code == 1
+    (run,) = json.loads(res.stdout)["runs"]
+    assert run["status"] == "failed"
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--backend", "udp"], "--target"),
+    (["--backend", "udp", "--target", "nowhere"], "HOST:PORT"),
+    (["--backend", "tcp"], "backend"),
+    (["--set", "plant.current_limits=[0, 6]"], "rated range"),
+])
+def test_bad_hardware_arguments_and_unsafe_limits_are_refused(spec, tmp_path, args, needle):
+    res = CliRunner().invoke(app, ["run", str(spec), "--out", str(tmp_path), *args])
+    assert res.exit_code == 2
+    assert needle in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("*.h5"))
+
+
+def test_open_loop_kinds_are_refused_on_hardware(tmp_path):
+    spec = tmp_path / "h.yaml"
+    spec.write_text(textwrap.dedent("""\
+        name: h
+        kind: hysteresis
+        sim: {fs: 2000, duration: 0.1}
+        model: {type: piecewise}
+        input: {type: sine, amplitude: 2.5, offset: 2.5, frequency: 1}
+    """))
+    res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
+                                   "127.0.0.1:9"])
+    assert res.exit_code == 2 and "simulation backend only" in res.stderr
