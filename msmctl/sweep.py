@@ -12,10 +12,10 @@ results land on disk as they finish and a killed sweep leaves only whole files. 
 compiles -- or loads from numba's cache -- the kernels once. On Dask the workers must see the
 output directory at the same path (a shared or local file system).
 
-numba cache: msmctl keeps numba's default (``cache=True`` writes beside the sources in
-``__pycache__``; numba falls back to a per-user cache directory by itself when that is not
-writable, and ``NUMBA_CACHE_DIR`` is honoured when set). numba writes cache files to a
-temporary name and renames them into place, so concurrent processes are safe.
+numba cache: the directory :mod:`msmctl._numba` chooses (``NUMBA_CACHE_DIR``, per user and
+per source version unless the user set it) is inherited by the spawned workers through the
+environment; numba writes cache files to a temporary name and renames them into place, so
+concurrent processes are safe. Dask workers import msmctl and choose the same way.
 
 Resume
 ------
@@ -49,6 +49,8 @@ TASK_MIN_SAMPLES = 400_000
 TASKS_PER_WORKER = 3
 #: the environment variable naming a Dask scheduler
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+#: a temporary run file untouched this long (s) is left over from a killed process
+STALE_TEMP_S = 60.0
 
 
 # --------------------------------------------------------------------------- outcomes
@@ -266,10 +268,18 @@ def chunk_runs(runs: Sequence[RunConfig], workers: int) -> list[list[RunConfig]]
     return [list(runs[i:i + size]) for i in range(0, len(runs), size)]
 
 
-def _worker_init() -> None:
+#: true while a pool worker executes a task (its parent-death watchdog waits for it)
+_BUSY = False
+
+
+def _worker_init(parent: int) -> None:
     """Pool worker set-up: the parent handles Ctrl-C; SIGTERM stops the current run cleanly
-    (execute records it as interrupted and the store removes its temporary file)."""
+    (execute records it as interrupted and the store removes its temporary file); a
+    watchdog thread does the same when the parent dies (e.g. SIGKILL), so no worker is left
+    behind."""
     import signal
+    import threading
+    import time
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -278,6 +288,40 @@ def _worker_init() -> None:
 
     signal.signal(signal.SIGTERM, _stop)
 
+    def _watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.25)
+        if _BUSY:
+            os.kill(os.getpid(), signal.SIGTERM)  # stop and store the run in progress
+            for _ in range(300):  # at most 30 s
+                if not _BUSY:
+                    break
+                time.sleep(0.1)
+        os._exit(1)
+
+    threading.Thread(target=_watch, daemon=True, name="msmctl-parent-watchdog").start()
+
+
+def remove_stale_temporaries(out_dir: str | os.PathLike, age_s: float = STALE_TEMP_S
+                             ) -> list[Path]:
+    """Delete hidden temporary run files (``.<name>.h5.<pid>.tmp``) older than ``age_s``.
+
+    :func:`msmctl.store.write_run` writes a file in one go and renames it, so a temporary
+    untouched for a minute belongs to a killed process (SIGKILL, power loss).
+    """
+    import time
+
+    now = time.time()
+    removed = []
+    for path in Path(out_dir).glob(".*.h5.*.tmp"):
+        try:
+            if now - path.stat().st_mtime > age_s:
+                path.unlink()
+                removed.append(path)
+        except OSError:
+            continue
+    return removed
+
 
 def run_task(chunk: list[RunConfig], out_dir: str) -> list[RunOutcome]:
     """Worker side of one task: run and store every run of ``chunk`` in order.
@@ -285,9 +329,14 @@ def run_task(chunk: list[RunConfig], out_dir: str) -> list[RunOutcome]:
     Uses :func:`msmctl.experiments.execute`, so a run file from a sweep is the same file
     ``msmctl run`` writes.
     """
+    global _BUSY
     from msmctl.experiments import execute
 
-    return execute("", out=Path(out_dir), runs=chunk).runs
+    _BUSY = True
+    try:
+        return execute("", out=Path(out_dir), runs=chunk).runs
+    finally:
+        _BUSY = False
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
@@ -311,7 +360,8 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
     out_dir : path-like
         Output directory (created); on Dask it must be visible to every worker.
     workers : int, optional
-        Local pool size (default ``os.cpu_count()``); ignored with a scheduler.
+        Local pool size (default ``os.cpu_count()``; 1 runs in this process, without a
+        pool); ignored with a scheduler.
     scheduler : str, optional
         Dask scheduler address; default ``$DASK_SCHEDULER_ADDRESS``; neither: local pool.
     reporter : SweepReporter, optional
@@ -329,6 +379,7 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
     address = scheduler_address(scheduler)
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)
     done: dict[int, SweepOutcome] = {}
     todo: list[int] = []
     for i, run in enumerate(runs):
@@ -368,7 +419,9 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
 
     if chunks:
         try:
-            if address is None:
+            if address is None and n_workers == 1:
+                _run_inline(chunks, str(out), collect)
+            elif address is None:
                 _run_local(chunks, str(out), min(n_workers, len(chunks)), collect)
             else:
                 _run_dask(chunks, str(out), address, collect)
@@ -380,12 +433,27 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
     return sweep
 
 
+def _run_inline(chunks, out: str, collect) -> None:
+    """One worker: run the tasks in this process (no start-up cost; Ctrl-C is handled by
+    :func:`msmctl.experiments.execute`, which stores the interrupted run)."""
+    for chunk in chunks:
+        try:
+            result = run_task(chunk, out)
+        except Exception as exc:  # noqa: BLE001 (recorded as the task's failure)
+            collect(chunk, exc)
+            continue
+        collect(chunk, result)
+        if any(r.status == "interrupted" for r in result):
+            raise KeyboardInterrupt
+
+
 def _run_local(chunks, out: str, workers: int, collect) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                               initializer=_worker_init, initargs=(os.getpid(),))
     futures = {pool.submit(run_task, chunk, out): chunk for chunk in chunks}
     try:
         for fut in as_completed(futures):
