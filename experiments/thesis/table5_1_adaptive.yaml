@@ -1,6 +1,6 @@
 # Thesis Table 5.1 (section 5.1): 30 s of online identification with a random input on a
 # smooth (gaussian-density) Preisach plant, then tracking with the identified model as the
-# feedforward (K in 1e2..1e7), MSE over [46, 48] s of a 50 s run. adaptive: true keeps the
+# feedforward (K in 1e2..1e7), MSE (m^2) over [46, 48] s of a 50 s run. adaptive: true keeps the
 # identifier running during control (msmctl.identification.ident_step in the loop kernel).
 schema_version: 1
 name: table5_1_adaptive
@@ -10,9 +10,11 @@ seed: 5
 sim:
   fs: 2000.0
   duration: 50.0
-model:
+model:                          # smooth plant: 0..0.22 mm (output = 1.1e-4 (1 + sum w gamma))
   include: hysteresis/thesis_mesh35.yaml
   density: gaussian
+  scale: 1.1e-4
+  offset: 1.1e-4
 plant:
   dynamics: null
 sensor:
@@ -28,9 +30,9 @@ excitation:
   - {type: smoothed_random, label: smoothed_random, low: 0.0, high: 5.0, hold: 0.25,
      cutoff_hz: 4.0, units: A}
 control:                        # second phase, run by msmctl/loop.py
-  controller: {mode: feedforward, feedforward: {gain: 1000.0}}
-  reference: {include: signals/sine_0_5A.yaml}
+  controller: {mode: feedforward, feedforward: {K: 1000.0}}
+  reference: {include: references/sine_0_22mm.yaml}   # metres, 0.5 Hz
   window: [46.0, 48.0]
 validation: {duration: 20.0, seed: 12345}
 grid:
-  control.controller.feedforward.gain: [1.0e2, 1.0e3, 1.0e4, 1.0e5, 1.0e7]
+  control.controller.feedforward.K: [1.0e2, 1.0e3, 1.0e4, 1.0e5, 1.0e7]
