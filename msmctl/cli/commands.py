@@ -5,3 +5,4 @@ from msmctl.cli import validate
 from msmctl.cli import target
 from msmctl.cli import design_pi
 from msmctl.cli import sweep
+from msmctl.cli import report
