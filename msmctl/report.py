@@ -434,7 +434,7 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
                            "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
                            "name": "thesis loop (eq. 3.3)"}
     plt = _plt()
-    w = np.logspace(-1, 5, 600)
+    w = np.logspace(-1, 4, 2000)
     s = 1j * w
     paths = []
     for i, loop in enumerate(list(loops.values())[:4]):
