@@ -273,6 +273,7 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         For bad input, before any run starts or any file is written.
     """
     from msmctl.store import write_run
+    from msmctl.sweep import cached_outcome
 
     runs = prepare(spec_path, sets, backend) if runs is None else runs
     hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods} \
@@ -284,6 +285,12 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         path = run_file_path(run, out_dir)
         if reporter is not None:
             reporter.start(index, len(runs), run.label)
+        hit = cached_outcome(run, out_dir) if not hw else None  # resume by config hash
+        if hit is not None:
+            result.runs.append(hit)
+            if reporter is not None:
+                reporter.finish(hit)
+            continue
         interrupted = False
         try:
             res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,

@@ -275,3 +275,17 @@ def test_sweep_k_bad_input_is_one_line(tmp_path, cli, args, fragment):
     assert result.exit_code == 2, result.output
     assert fragment in result.output
     assert "Traceback" not in result.output
+
+
+def test_msmctl_run_into_a_sweep_directory_recomputes_nothing(local_sweep, cli, monkeypatch):
+    from msmctl import experiments
+
+    spec, out, _ = local_sweep
+
+    def boom(*args, **kwargs):
+        raise AssertionError("a simulation was started")
+
+    monkeypatch.setitem(experiments.EXPERIMENTS, "hysteresis", boom)
+    result = cli("run", spec, "--out", out, "--json")
+    assert result.exit_code == 0, result.output
+    assert [r["cached"] for r in json.loads(result.stdout)["runs"]] == [True] * 8
