@@ -626,10 +626,35 @@ def _read_yaml(path: Path, shown: str) -> Any:
     return parse_yaml(text, shown)
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats: ``1e6`` and ``1.0e6`` are numbers.
+
+    YAML 1.1 (PyYAML's default) wants a sign in the exponent and reads ``1.0e6`` as a
+    string, which would leave strings in grid parameters and run-file attributes.
+    """
+
+
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:float"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_FLOAT_12 = re.compile(r"""^(?:
+    [-+]?(?:[0-9][0-9_]*)?\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+  | [-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
+  | [-+]?\.(?:inf|Inf|INF)
+  | \.(?:nan|NaN|NAN))$""", re.X)
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+
+
+def load_yaml(text: str) -> Any:
+    """Parse YAML text with :class:`_Loader` (safe, YAML 1.2 floats)."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
+
+
 def parse_yaml(text: str, shown: str) -> Any:
     """Parse YAML text; a syntax error becomes a :class:`SpecError` with line and column."""
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else None
@@ -729,7 +754,7 @@ def parse_override(text: str, shown: str) -> tuple[str, Any]:
     if not sep or not key:
         raise SpecError(f"--set {text!r}: expected key.path=value", file=shown)
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = load_yaml(raw) if raw.strip() else None
     except yaml.YAMLError:
         raise SpecError(f"--set: cannot parse the value {raw!r} as YAML", file=shown,
                         key=key) from None
