@@ -3,6 +3,11 @@
 ``cache=True`` so a second process compiles nothing; no ``fastmath``: relay switching at
 thresholds must not depend on reordered arithmetic; ``nogil`` so kernels can run in threads.
 
+Step functions that other kernels call every sample are declared ``@njit(inline="always")``:
+numba does not inline calls between jitted functions by itself, and a call costs 40-80 ns,
+twenty times the arithmetic of a second-order filter step (measured: 85 ns against 5 ns per
+sample for ``lti_update``).
+
 numba's on-disk cache is keyed by the source file of the *outer* function only: a change
 in a kernel it calls from another module would leave a stale cached loop behind. So,
 unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in a directory named by a

@@ -201,7 +201,7 @@ def loop_margins(loop, w_hint: float, decades: float = 4.0, points_per_decade: i
     return float(wc), float(pm), float(gm)
 
 
-@njit
+@njit(inline="always")
 def pi_step(kp, ki, Ts, u_lo, u_hi, state, e, u_other):
     """One sample of the discrete PI with anti-windup; returns the feedback current ``u_fb``.
 
@@ -223,7 +223,7 @@ def pi_step(kp, ki, Ts, u_lo, u_hi, state, e, u_other):
     return u_fb
 
 
-@njit
+@njit(inline="always")
 def saturate(u, u_lo, u_hi):
     """Clip ``u`` to ``[u_lo, u_hi]`` (the current-control interface's limits)."""
     if u > u_hi:

@@ -251,7 +251,7 @@ class DiscreteLTI:
         return out
 
 
-@njit
+@njit(inline="always")
 def lti_output(C, D, x, u):
     """Output ``C x + D u`` of a discrete state-space block from its current state (no update).
 
@@ -259,32 +259,46 @@ def lti_output(C, D, x, u):
     sample ``k`` exists: call ``lti_output`` with ``u = 0`` for a strictly proper block
     (``D == 0``, as ZOH gives for G), then :func:`lti_update` once the input is known.
     """
+    n = x.shape[0]
+    # unrolled for the orders used here: a loop of two is 8x slower per sample, because
+    # its vector load of x cannot be forwarded from the two scalar stores of lti_update
+    if n == 2:
+        return D * u + C[0] * x[0] + C[1] * x[1]
+    if n == 1:
+        return D * u + C[0] * x[0]
     y = D * u
-    for i in range(x.shape[0]):
+    for i in range(n):
         y += C[i] * x[i]
     return y
 
 
-@njit
+@njit(inline="always")
 def lti_update(A, B, x, u):
-    """Advance the state in place: ``x <- A x + B u``."""
+    """Advance the state in place: ``x <- A x + B u`` (no allocation up to order 4)."""
     n = x.shape[0]
-    # A x needs the old x in every row: unrolled (allocation-free) for the orders used
-    # here (0-2); larger blocks fall back to a temporary
-    if n == 1:
-        x[0] = A[0, 0] * x[0] + B[0] * u
-    elif n == 2:
+    # A x needs the old x in every row: unrolled (allocation-free) for the orders used here
+    if n == 2:
         x0 = x[0]
         x1 = x[1]
         x[0] = A[0, 0] * x0 + A[0, 1] * x1 + B[0] * u
         x[1] = A[1, 0] * x0 + A[1, 1] * x1 + B[1] * u
-    elif n > 2:
+    elif n == 1:
+        x[0] = A[0, 0] * x[0] + B[0] * u
+    elif n == 3:
+        x0, x1, x2 = x[0], x[1], x[2]
+        for i in range(3):
+            x[i] = A[i, 0] * x0 + A[i, 1] * x1 + A[i, 2] * x2 + B[i] * u
+    elif n == 4:
+        x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+        for i in range(4):
+            x[i] = A[i, 0] * x0 + A[i, 1] * x1 + A[i, 2] * x2 + A[i, 3] * x3 + B[i] * u
+    elif n > 4:
         xn = A @ x
         for i in range(n):
             x[i] = xn[i] + B[i] * u
 
 
-@njit
+@njit(inline="always")
 def lti_step(A, B, C, D, x, u):
     """One sample of a discrete state-space block: ``y = C x + D u``, then ``x <- A x + B u``.
 
@@ -362,7 +376,7 @@ class DelayLine:
         return np.full(self.n, float(u0)), np.zeros(1, dtype=np.int64)
 
 
-@njit
+@njit(inline="always")
 def delay_step(buf, pos, u):
     """Delay ``u`` by ``len(buf)`` samples: return the sample stored ``len(buf)`` steps ago.
 

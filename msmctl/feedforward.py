@@ -36,7 +36,7 @@ from msmctl.hysteresis.base import HysteresisModel
 STABILITY_LIMIT = 2.0
 
 
-@njit
+@njit(inline="always")
 def ff_step(K, h, substeps, u_lo, u_hi, kind, pf, pi, sf, si, ff_state, r):
     """One sample of the inversion-free feedforward; returns ``u_ff`` (A).
 

@@ -41,13 +41,13 @@ DIVERGED_M = 1.0
 MODES = ("feedback", "feedforward", "both")
 
 
-@njit
+@njit(inline="always")
 def plant_output(gC, gx):
     """Displacement ``x_k`` (m) from the plant state (G strictly proper: no feedthrough)."""
     return lti_output(gC, 0.0, gx, 0.0)
 
 
-@njit
+@njit(inline="always")
 def plant_advance(kind, pf, pi, sf, si, gA, gB, gx, dbuf, dpos, u):
     """Advance the plant with current ``u`` (A): ``H(u)`` -> delay -> ``G`` state update.
 
@@ -59,7 +59,7 @@ def plant_advance(kind, pf, pi, sf, si, gA, gB, gx, dbuf, dpos, u):
     return h
 
 
-@njit
+@njit(inline="always")
 def controller_step(
     use_fb, use_ff, r, y_meas,
     fA, fB, fC, fD, fx,

@@ -140,7 +140,7 @@ class Sensor:
         return y_meas, y
 
 
-@njit
+@njit(inline="always")
 def measure(x_true, noise_k, q):
     """The laser reading ``Q(x_true + noise_k)``, ``Q(v) = q floor(v / q + 1/2)`` (``q = 0``: none).
 
@@ -152,7 +152,7 @@ def measure(x_true, noise_k, q):
     return v
 
 
-@njit
+@njit(inline="always")
 def sensor_step(noise_k, q, fA, fB, fC, fD, fx, x_true):
     """One sample of the sensor; returns ``(y_meas, y_filtered)``.
 

@@ -47,7 +47,7 @@ FAST_HEADER_F = 5
 
 
 # --- relays ---------------------------------------------------------------------------
-@njit
+@njit(inline="always")
 def relay_step(alpha, beta, state, x):
     """Apply the relay rule of eq. 2.7 / 2.14 to every relay, in place.
 
@@ -70,7 +70,7 @@ def relay_step(alpha, beta, state, x):
             state[i] = 1
 
 
-@njit
+@njit(inline="always")
 def _preisach_relay_step(params_f, params_i, state_f, x):
     n = params_i[0]
     alpha = params_f[2 : 2 + n]
@@ -237,7 +237,7 @@ def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
 
 
 # --- piecewise actuator ---------------------------------------------------------------
-@njit
+@njit(inline="always")
 def _interp_flat(xs, ys, n, x):
     """Piecewise-linear curve through ``(xs, ys)`` (``xs`` increasing), flat outside."""
     if x <= xs[0]:
@@ -250,7 +250,7 @@ def _interp_flat(xs, ys, n, x):
     return ys[j - 1] + (ys[j] - ys[j - 1]) * (x - xs[j - 1]) / (xs[j] - xs[j - 1])
 
 
-@njit
+@njit(inline="always")
 def _piecewise_step(params_f, params_i, state_f, x):
     nr = params_i[0]
     nd = params_i[1]
@@ -263,7 +263,7 @@ def _piecewise_step(params_f, params_i, state_f, x):
 
 
 # --- Krasnosel'skii-Pokrovskii --------------------------------------------------------
-@njit
+@njit(inline="always")
 def kp_operator_step(alpha, beta, width, g, x):
     """Next output of one KP operator: ``min(Rdown(x), max(Rup(x), g))``.
 
@@ -280,7 +280,7 @@ def kp_operator_step(alpha, beta, width, g, x):
     return min(rdown, max(rup, g))
 
 
-@njit
+@njit(inline="always")
 def _kp_step(params_f, params_i, state_f, x):
     m = params_i[0]
     acc = params_f[0]
@@ -294,7 +294,7 @@ def _kp_step(params_f, params_i, state_f, x):
 
 
 # --- dispatch -------------------------------------------------------------------------
-@njit
+@njit(inline="always")
 def hyst_step(kind, params_f, params_i, state_f, state_i, u):
     """Advance one hysteresis model by one input sample and return its output.
 
