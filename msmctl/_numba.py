@@ -11,8 +11,8 @@ sample for ``lti_update``).
 numba's on-disk cache is keyed by the source file of the *outer* function only: a change
 in a kernel it calls from another module would leave a stale cached loop behind. So,
 unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in a directory named by a
-hash of every source file of the package (``~/.cache/msmctl/numba/<hash>``): any change
-to msmctl gets a fresh cache, and processes of the same version share one (numba's cache
+hash of the package's kernel source files (``~/.cache/msmctl/numba/<hash>``): any change
+to a kernel gets a fresh cache, and processes of the same version share one (numba's cache
 writes are safe across concurrent processes).
 """
 
@@ -25,11 +25,14 @@ from pathlib import Path
 
 
 def _source_hash() -> str:
+    """Hash of the package's kernel sources: the files that define jitted functions."""
     root = Path(__file__).resolve().parent
     h = hashlib.sha1()
     for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
+        text = path.read_bytes()
+        if b"@njit" in text:  # only kernel modules can leave a stale compiled loop behind
+            h.update(str(path.relative_to(root)).encode())
+            h.update(text)
     return h.hexdigest()[:16]
 
 

@@ -1,48 +1,71 @@
-"""`make run`: run the thesis specs through the same function as ``msmctl run``.
+"""`make run`: every thesis spec on the simulation backend, then the report.
 
-Writes under ``results/<name>/`` and prints one summary line per run.
+Each spec under ``experiments/thesis/`` runs through the parallel, resumable sweep engine
+(the K lists of the tuning and adaptive specs are grid axes), into
+``results/<spec name>/``; a repeated ``make run`` recomputes nothing already done. Then
+``msmctl report results`` writes ``results/report.md``, ``results/tables/`` and
+``results/figures/``.
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import time
 from pathlib import Path
 
-#: the thesis specs `make run` reproduces, relative to the repository root
-THESIS_SPECS = (
-    "experiments/thesis/fig2_9_hysteresis.yaml",
-    "experiments/thesis/fig2_10_mesh.yaml",
-)
+ROOT = Path(__file__).resolve().parent.parent
+THESIS_DIR = ROOT / "experiments" / "thesis"
 
 
-def main(specs: tuple[str, ...] = THESIS_SPECS, results: str = "results") -> int:
-    """Run each spec with :func:`msmctl.experiments.execute`; return the worst exit code."""
+def thesis_specs() -> list[Path]:
+    """The thesis specs, in order (figures of chapter 2 first, tables of chapter 5 last)."""
+    return sorted(THESIS_DIR.glob("*.yaml"))
+
+
+def _line(outcome) -> str:
+    m = outcome.metrics
+    parts = []
+    for key, fmt in (("rmse_m", "RMSE {:.3g} m"), ("energy_A2s", "E {:.4g} A^2 s"),
+                     ("val_nrmse", "val NRMSE {:.3g}"), ("val_rmse_m", "val RMSE {:.3g} m"),
+                     ("y_pp", "y p-p {:.4g}")):
+        if isinstance(m.get(key), float | int):
+            parts.append(fmt.format(m[key]))
+    cached = " (cached)" if getattr(outcome, "cached", False) else ""
+    return f"  {outcome.status:<11} {outcome.label[:48]:<48} {'  '.join(parts)}{cached}"
+
+
+def main(specs: list[Path] | None = None, results: str | os.PathLike = "results",
+         workers: int | None = None) -> int:
+    """Run each spec, then the report; return the worst exit code (2 for a bad spec)."""
     from msmctl.errors import SpecError
-    from msmctl.experiments import execute
+    from msmctl.experiments import prepare
+    from msmctl.report import write_report
+    from msmctl.sweep import run_sweep
 
-    root = Path(__file__).resolve().parent.parent
+    results = Path(results)
     worst = 0
-    for rel in specs:
-        spec = root / rel
-        name = spec.stem
+    start = time.perf_counter()
+    for spec in specs or thesis_specs():
         try:
-            execution = execute(spec, out=Path(results) / name)
+            runs = prepare(spec)
         except SpecError as exc:
             print(f"msmctl: error: {exc.one_line()}", file=sys.stderr)
             worst = max(worst, 2)
             continue
-        print(f"{rel}: {len(execution.runs)} runs")
-        for r in execution.runs:
-            m = r.metrics
-            extra = ""
-            if "n_relays" in m:
-                extra = f"L={m['n_relays']:4d}  y_pp={m.get('y_pp', float('nan')):.4f}  "
-            rtf = m.get("realtime_factor")
-            rtf_text = f"{rtf:8.0f}x real time" if isinstance(rtf, float) else ""
-            print(f"  {r.status:<11} {r.label:<28} {extra}{rtf_text}  {r.file}")
-        worst = max(worst, execution.exit_code)
-        if execution.interrupted:
-            break
+        t0 = time.perf_counter()
+        sweep = run_sweep(runs, results / runs[0].spec.name, workers=workers)
+        print(f"{spec.relative_to(ROOT)}: {len(sweep.runs)} runs in "
+              f"{time.perf_counter() - t0:.1f} s ({sweep.n_cached} cached)")
+        for outcome in sweep.runs:
+            print(_line(outcome))
+        worst = max(worst, sweep.exit_code)
+        if sweep.interrupted:
+            return 130
+    report = write_report(results)
+    print(f"report: {report.report}  ({time.perf_counter() - start:.0f} s in all)")
+    for problem in report.problems:
+        print(f"  note: {problem}")
     return worst
 
 
