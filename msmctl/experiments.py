@@ -112,6 +112,8 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
     n = spec.sim.n_samples
     fs = spec.sim.fs
     u = generate(spec.input, fs, n, seed=spec.seed, stream=1)
+    # compile (or load from cache) on a throw-away copy, so wall time is evaluation only
+    build_model(spec.model, seed=spec.seed).apply(u[:2])
     start = time.perf_counter()
     out = run_open_loop(model, u, fs, progress=progress)
     wall = time.perf_counter() - start

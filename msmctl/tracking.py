@@ -148,6 +148,9 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
     noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
         if controller.sensor.noise_std > 0 else np.zeros(n)
     q = float(spec.sensor.quantisation)
+    # compile (or load from cache) on throw-away blocks, so wall time is simulation only
+    warm_plant, warm_ctrl, _ = build_blocks(spec, shown=shown)
+    run_closed_loop(warm_plant, warm_ctrl, r[:2], noise[:2], q)
     parts: list[dict[str, np.ndarray]] = []
     status, message = "completed", ""
     start = time.perf_counter()

@@ -119,7 +119,7 @@ def test_ctrl_c_saves_partial_run_as_interrupted_and_exits_130(cli, tmp_path, mo
 
     def apply(self, u):
         calls["n"] += 1
-        if calls["n"] == 3:
+        if calls["n"] == 4:  # call 1 is the compile warm-up; chunks 1 and 2 complete
             raise KeyboardInterrupt
         return real_apply(self, u)
 
