@@ -166,6 +166,49 @@ def _relay_states(alpha, beta, state, u, out):
             out[k, i] = np.int8(s)
 
 
+@njit
+def _relay_history_keys(alpha, beta, state, u, c, keys, ever):
+    # keys[i] = sum_k gamma_i(k) c_k: equal bits for equal state histories (same sums in
+    # the same order), distinct ones differ unless c conspires; ever[i]: switched at all
+    for k in range(u.shape[0]):
+        x = u[k]
+        ck = c[k]
+        for i in range(alpha.shape[0]):
+            s = _relay_rule(alpha[i], beta[i], state[i], x)
+            if k > 0 and s != state[i]:
+                ever[i] = 1
+            state[i] = s
+            keys[i] += s * ck
+
+
+def relay_groups(alpha, beta, u, state=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Group the relays whose state histories over ``u`` are identical.
+
+    Such relays have identical regressors: no data from ``u`` can tell their weights
+    apart, only their sum. Fitting one column per group shrinks a fine mesh to the
+    distinct histories the excitation produces (a few hundred for n = 100..200).
+
+    Returns
+    -------
+    rep : numpy.ndarray
+        Index of one representative relay per group.
+    group : numpy.ndarray
+        Group number of each relay (``rep[group[i]]`` behaves like relay ``i``).
+    switched : numpy.ndarray
+        Boolean per relay: switched at least once after the first sample.
+    """
+    a, b = _check_grid(alpha, beta)
+    u = _as_1d("u", u)
+    st = -np.ones(a.shape[0]) if state is None else _as_1d("state", state, a.shape[0]).copy()
+    # a fixed irrational sequence (not random numbers) as the hash coefficients
+    c = np.cos(np.arange(u.shape[0]) * 0.6180339887498949 + 0.3) + 1.7
+    keys = np.zeros(a.shape[0])
+    ever = np.zeros(a.shape[0], dtype=np.int8)
+    _relay_history_keys(a, b, st, u, c, keys, ever)
+    _, rep, group = np.unique(keys, return_index=True, return_inverse=True)
+    return rep.astype(np.int64), group.astype(np.int64), ever.astype(bool)
+
+
 def relay_states(alpha, beta, u, state=None) -> np.ndarray:
     """Relay states over an input record (the regressors of a Preisach model).
 
@@ -971,10 +1014,17 @@ class PreisachNNLS(_PreisachEstimatorBase):
         Keep every ``step``-th sample as a regression row (bounded memory).
     skip : int
         Samples dropped at the start (filter transient from rest).
+    merge : bool
+        Fit one column per group of relays with identical state histories
+        (:func:`relay_groups`) and share the group's weight equally among its relays:
+        the same least-squares problem without its indistinguishable columns, so a fine
+        mesh costs only its distinct columns.
 
     Attributes
     ----------
     weights_, offset_ : as for the online identifiers
+    n_columns_ : int
+        Columns of the regression (distinct switched histories when merging).
     n_unswitched_ : int
     switched_ : numpy.ndarray
     residual_rms_ : float
@@ -982,8 +1032,9 @@ class PreisachNNLS(_PreisachEstimatorBase):
     """
 
     def __init__(self, alpha, beta, path: LinearPath | None = None, step: int = 10,
-                 skip: int = 0) -> None:
+                 skip: int = 0, merge: bool = True) -> None:
         self._init_grid(alpha, beta, 0.0, None, None)
+        self.merge = bool(merge)
         if path is not None and not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath or None")
         if int(step) != step or step < 1:
@@ -1011,25 +1062,44 @@ class PreisachNNLS(_PreisachEstimatorBase):
         from scipy.optimize import lsq_linear
 
         u, y = _check_uy(u, y)
-        phi, sw = self.regressors(u)
+        if self.merge:
+            rep, group, sw = relay_groups(self.alpha, self.beta, u)
+            # one column per switched group; unswitched relays are constant columns
+            cols = rep[sw[rep]]
+            sub = (self.alpha[cols], self.beta[cols])
+            if self.path is None:
+                phi = relay_states(*sub, u)[:: self.step].astype(np.float64)
+            else:
+                phi = filtered_relay_regressors(*sub, u, self.path, self.step)
+        else:
+            phi, sw = self.regressors(u)
+            cols = np.nonzero(sw)[0]
+            phi = phi[:, cols]
         yr = y[:: self.step]
         r0 = (self.skip + self.step - 1) // self.step
         phi, yr = phi[r0:], yr[r0:]
         if yr.shape[0] < 2:
             raise ValueError("u: record too short for the given step and skip")
-        cols = np.nonzero(sw)[0]
-        X = np.column_stack([phi[:, cols], np.full(yr.shape[0], self.path.dc_gain()
-                                                    if self.path is not None else 1.0)])
+        X = np.column_stack([phi, np.full(yr.shape[0], self.path.dc_gain()
+                                          if self.path is not None else 1.0)])
         lb = np.concatenate([np.zeros(cols.size), [-np.inf]])
         res = lsq_linear(X, yr, bounds=(lb, np.full(cols.size + 1, np.inf)), method="bvls",
                          tol=1e-12, lsmr_tol="auto")
         w = np.zeros(self.n_relays)
-        w[cols] = res.x[:-1]
+        if self.merge:
+            # share each group's weight equally (any split gives the same fit)
+            gw = np.zeros(rep.size)
+            gw[_positions(rep, cols)] = res.x[:-1]
+            size = np.bincount(group, minlength=rep.size)
+            w = np.where(sw, gw[group] / size[group], 0.0)
+        else:
+            w[cols] = res.x[:-1]
         # dropped relays sat at their initial state (-1) the whole time: weight 0, offset
         # absorbs them
         self.weights_ = w
         self._offset = float(res.x[-1])
         self.switched_ = sw
+        self.n_columns_ = int(cols.size)
         self.residual_rms_ = float(np.sqrt(np.mean((X @ res.x - yr) ** 2)))
         return self
 
@@ -1040,6 +1110,13 @@ class PreisachNNLS(_PreisachEstimatorBase):
     @property
     def n_unswitched_(self) -> int:
         return int(np.count_nonzero(~self.switched_))
+
+
+def _positions(rep: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Group numbers of the representative relays ``cols`` (a subset of ``rep``)."""
+    where = np.full(int(rep.max()) + 1 if rep.size else 0, -1, dtype=np.int64)
+    where[rep] = np.arange(rep.size)
+    return where[cols]
 
 
 class KPFit:

@@ -229,3 +229,24 @@ def test_bad_data_raise(small):
         est.fit([0.0, np.nan], [0.0, 0.0])
     with pytest.raises(ValueError, match="y:"):
         est.fit([0.0, 1.0], [0.0])
+
+
+def test_nnls_merging_identical_histories_gives_the_same_fit(small):
+    from msmctl.identification import relay_groups
+
+    model, rng = small
+    # a sine between 1.5 and 3.5 A: relays in the same cells share their histories
+    t = np.arange(4000) / FS
+    u = 2.5 - 1.0 * np.cos(2 * np.pi * 2.0 * t) * np.linspace(1.0, 0.3, t.size)
+    model.reset()
+    y = 0.2 + model.apply(u)
+    rep, group, sw = relay_groups(model.alpha, model.beta, u)
+    ref = naive_relays(model.alpha, model.beta, u)
+    for i in range(model.alpha.size):  # each relay behaves as its group's representative
+        np.testing.assert_array_equal(ref[:, i], ref[:, rep[group[i]]])
+    assert rep.size < model.alpha.size
+    a = PreisachNNLS(model.alpha, model.beta, step=1, merge=True).fit(u, y)
+    b = PreisachNNLS(model.alpha, model.beta, step=1, merge=False).fit(u, y)
+    assert a.n_columns_ < b.n_columns_ and a.n_unswitched_ == b.n_unswitched_
+    np.testing.assert_allclose(a.predict(u), b.predict(u), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.predict(u), y, rtol=0, atol=1e-9)

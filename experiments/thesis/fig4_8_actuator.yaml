@@ -33,6 +33,9 @@ excitation:
   - {type: smoothed_random, label: smoothed_random, low: 0.0, high: 5.0, hold: 1.0,
      cutoff_hz: 1.0, units: A}
 validation: {duration: 20.0, seed: 12345}
+# Finer meshes (n = 50: ~2.5 min of NNLS, n = 70: ~5 min on a loaded 2-core machine) are
+# left out of the default grid: run them with --set 'grid.identifier\.mesh\.n=[50, 70]'
+# or from benchmarks/. Measured val_rmse_m (rich excitation, noise and filter on): NNLS
+# 13.4 um (n=35), 8.9 um (n=70); online filtered 22.6 / 15.9 / 12.4 um (n=35/50/70).
 grid:
   identifier.method: [recursive, recursive_unfiltered, nnls, kp]
-  identifier.mesh.n: [35, 50, 70]
