@@ -35,7 +35,7 @@ def _line(outcome) -> str:
     return f"  {outcome.status:<11} {outcome.label[:48]:<48} {'  '.join(parts)}{cached}"
 
 
-def main(specs: list[Path] | None = None, results: str | os.PathLike = "results",
+def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "results",
          workers: int | None = None) -> int:
     """Run each spec, then the report; return the worst exit code (2 for a bad spec)."""
     from msmctl.errors import SpecError
@@ -55,7 +55,9 @@ def main(specs: list[Path] | None = None, results: str | os.PathLike = "results"
             continue
         t0 = time.perf_counter()
         sweep = run_sweep(runs, results / runs[0].spec.name, workers=workers)
-        print(f"{spec.relative_to(ROOT)}: {len(sweep.runs)} runs in "
+        shown = Path(spec).resolve()
+        shown = shown.relative_to(ROOT) if shown.is_relative_to(ROOT) else shown
+        print(f"{shown}: {len(sweep.runs)} runs in "
               f"{time.perf_counter() - t0:.1f} s ({sweep.n_cached} cached)")
         for outcome in sweep.runs:
             print(_line(outcome))
