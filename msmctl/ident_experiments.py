@@ -8,6 +8,8 @@ The functions here are what the ``identification`` experiment kind calls:
   ``{"signals", "metrics", "model", "estimator"}``.
 * :func:`validate` -- ``val_rmse``/``val_nrmse``/``val_rmse_m`` of an identified model
   against the true ``H(u)`` (before dynamics and noise) on a held-out input.
+* :func:`run_identification_spec` -- the ``identification`` experiment kind (spec ->
+  RunResult), with :func:`control_phase` and :func:`adaptive_loop` for Table 5.1.
 * :func:`fig4_2`, :func:`fig4_8`, :func:`table5_1_identification` -- the thesis's runs.
 * ``plot_*`` -- figures (matplotlib Agg, imported inside the functions).
 """
