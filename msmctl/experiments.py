@@ -139,13 +139,13 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
 
 
 def run_tracking(spec: Any, *, progress: Progress | None = None, backend: str = "sim",
-                 target: str | None = None, timeout_periods: float | None = None
-                 ) -> RunResult:
+                 target: str | None = None, timeout_periods: float | None = None,
+                 start_timeout: float | None = None) -> RunResult:
     """Closed-loop tracking (thesis ch. 3 and 5); see :mod:`msmctl.tracking`."""
     from msmctl.tracking import run_tracking as run
 
     return run(spec, progress=progress, backend=backend, target=target,
-               timeout_periods=timeout_periods)
+               timeout_periods=timeout_periods, start_timeout=start_timeout)
 
 
 def run_identification(spec: Any, *, progress: Progress | None = None) -> RunResult:
@@ -248,7 +248,8 @@ def run_file_path(run: RunConfig, out_dir: Path) -> Path:
 def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
             *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
             backend: str = "sim", target: str | None = None,
-            timeout_periods: float | None = None) -> Execution:
+            timeout_periods: float | None = None, start_timeout: float | None = None
+            ) -> Execution:
     """Run every grid point of a spec and write one run file each.
 
     Parameters
@@ -278,8 +279,8 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
     from msmctl.sweep import cached_outcome
 
     runs = prepare(spec_path, sets, backend) if runs is None else runs
-    hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods} \
-        if backend != "sim" else {}
+    hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods,
+          "start_timeout": start_timeout} if backend != "sim" else {}
     result = Execution()
     for index, run in enumerate(runs):
         spec = run.spec

@@ -133,7 +133,8 @@ def tracking_metrics(t: np.ndarray, r: np.ndarray, x: np.ndarray, u: np.ndarray,
 
 
 def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str | None = None,
-                 timeout_periods: float | None = None, shown: str | None = None) -> RunResult:
+                 timeout_periods: float | None = None, start_timeout: float | None = None,
+                 shown: str | None = None) -> RunResult:
     """Run a tracking spec on the simulation (``sim``) or hardware (``udp``) backend."""
     from msmctl.loop import SIGNAL_UNITS, run_closed_loop
     from msmctl.signals import generate
@@ -143,7 +144,8 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
     r = generate(spec.reference, fs, n, seed=spec.seed, stream=1)
     plant, controller, info = build_blocks(spec, shown=shown)
     if backend == "udp":
-        return _run_on_target(spec, r, controller, info, target, timeout_periods)
+        return _run_on_target(spec, r, controller, info, target, timeout_periods,
+                              start_timeout)
 
     noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
         if controller.sensor.noise_std > 0 else np.zeros(n)
@@ -188,7 +190,8 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
                      metrics=metrics, model=model, status=status, message=message)
 
 
-def _run_on_target(spec, r, controller, info, target, timeout_periods=None) -> RunResult:
+def _run_on_target(spec, r, controller, info, target, timeout_periods=None,
+                   start_timeout=None) -> RunResult:
     """The same controller, paced by a real-time target over UDP.
 
     On hardware the true displacement is unknown: the metrics use the laser reading
@@ -204,7 +207,8 @@ def _run_on_target(spec, r, controller, info, target, timeout_periods=None) -> R
 
     res = run_udp(target, r, fs, LoopController(controller),
                   limits=(controller.u_lo, controller.u_hi),
-                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS)
+                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS,
+                  **({"start_timeout": start_timeout} if start_timeout else {}))
     sig = {k: np.asarray(v) for k, v in res.signals.items()}
     n = sig["t"].size if "t" in sig else 0
     metrics: dict[str, Any] = dict(info)

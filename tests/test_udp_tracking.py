@@ -63,7 +63,8 @@ def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
 def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
     # nothing listens on this loopback port: START is never answered
     res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
-                                   "127.0.0.1:9", "--out", str(tmp_path), "--json"])
+                                   "127.0.0.1:9", "--start-timeout", "0.5", "--out",
+                                   str(tmp_path), "--json"])
     assert res.exit_code == 1
     (run,) = json.loads(res.stdout)["runs"]
     assert run["status"] == "failed"

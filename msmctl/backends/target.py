@@ -84,6 +84,13 @@ class LoopPlant:
         self.plant, self.noise, self.q, self.seed = plant, float(noise), float(quantisation), seed
         self._noise = np.zeros(1)
 
+    def warm_up(self) -> None:
+        """One throw-away step, so numba compiles or loads the plant's kernels now."""
+        self.plant.reset()
+        self._noise = np.zeros(2)
+        self.step(1, 0.0)
+        self.plant.reset()
+
     def reset(self, fs: float, n: int) -> None:
         """Fresh plant state and the run's noise."""
         if abs(fs - self.plant.fs) > 1e-9 * fs:
@@ -300,6 +307,11 @@ class TargetEmulator:
             # the watchdog can be made stricter, never switched off or loosened
             raise ValueError(f"watchdog_periods: must be in [1, {WATCHDOG_PERIODS}]")
         self.plant = plant if plant is not None else FirstOrderPlant()
+        warm_up = getattr(self.plant, "warm_up", None)
+        if warm_up is not None:
+            # compile (or load) the plant's kernels before the port is announced, so a
+            # fresh machine answers START within the host's start timeout
+            warm_up()
         self.faults = faults if faults is not None else Faults()
         self.watchdog_periods = int(watchdog_periods)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -155,7 +155,7 @@ def run_udp(
     *,
     limits: tuple[float, float] = (0.0, 5.0),
     timeout_periods: float = HOST_TIMEOUT_PERIODS,
-    start_timeout: float = 2.0,
+    start_timeout: float = 10.0,
     deadline: float | None = None,
     run_id: int | None = None,
 ) -> UdpRun:

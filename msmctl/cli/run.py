@@ -79,6 +79,9 @@ def run(
         "--timeout-periods", min=1, max=1000,
         help="udp: silence from the target longer than this many periods stops the run "
         "at 0 A.")] = 5.0,
+    start_timeout: Annotated[float, typer.Option(
+        "--start-timeout", min=0.1, max=600,
+        help="udp: seconds to wait for the target to acknowledge START.")] = 10.0,
 ) -> None:
     """Run an experiment spec and write one HDF5 run file per grid point."""
     from rich.console import Console
@@ -107,7 +110,8 @@ def run(
     reporter = _RichReporter(err)
     with reporter.bar:
         execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs,
-                            backend=backend, target=target, timeout_periods=timeout_periods)
+                            backend=backend, target=target, timeout_periods=timeout_periods,
+                            start_timeout=start_timeout)
     if json_:
         typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
         _table(execution, err)
