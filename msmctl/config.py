@@ -922,6 +922,8 @@ def validate_spec(data: Any, shown: str, *, origin: dict[str, str] | None = None
 
 
 def _label_value(value: Any) -> str:
+    if isinstance(value, list):  # e.g. a list of excitation segments
+        return "+".join(_label_value(v) for v in value) or "none"
     if isinstance(value, dict):
         return str(value.get("label") or value.get("type") or value.get("kind") or "block")
     if isinstance(value, float):
@@ -993,6 +995,9 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
     if not isinstance(grid, dict):
         raise SpecError("expected a mapping of dotted keys to lists of values", file=shown,
                         key="grid")
+    # a --set of a grid axis fixes that key: the axis is dropped, the set value stays
+    for key in origin:
+        grid.pop(key, None)
     keys = list(grid)
     for key in keys:
         if key in ("grid", "kind", "schema_version") or key.startswith("grid."):

@@ -198,6 +198,16 @@ class DiscreteLTI:
         self.D = float(np.reshape(d, -1)[0])
         self.order = n
 
+    @classmethod
+    def unit_delay(cls, fs: float) -> DiscreteLTI:
+        """The one-sample delay ``y_k = u_{k-1}`` (A = 0, B = C = 1, D = 0): a plant with no
+        dynamics, as a sampled loop sees it."""
+        import control
+
+        lti = cls(control.tf([1.0], [1.0]), fs)
+        lti.A, lti.B, lti.C, lti.D, lti.order = np.zeros((1, 1)), np.ones(1), np.ones(1), 0.0, 1
+        return lti
+
     @property
     def Ts(self) -> float:
         """Sampling period in s."""

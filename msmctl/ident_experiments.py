@@ -546,18 +546,11 @@ def _validation_metrics(model, true, u_val, units: str) -> dict[str, float]:
 
 
 def _hysteresis_only_plant(true, fs: float):
-    """A :class:`msmctl.loop.Plant` whose dynamics is one sample of delay, ``x_k = H(u_{k-1})``:
-    the hysteresis alone (thesis section 5.1), in the loop's advance-then-measure order."""
-    import control as ct
-
+    """A :class:`msmctl.loop.Plant` with no dynamics, ``x_k = H(u_{k-1})``: the hysteresis
+    alone (thesis section 5.1), in the loop's advance-then-measure order."""
     from msmctl.loop import Plant
 
-    plant = Plant(true, ct.tf([1.0], [1.0, 1.0]), 0.0, fs)
-    plant.G.A = np.zeros((1, 1))
-    plant.G.B = np.ones(1)
-    plant.G.C = np.ones(1)
-    plant.reset()
-    return plant
+    return Plant(true, None, 0.0, fs)
 
 
 def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, Any]:

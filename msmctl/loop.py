@@ -35,8 +35,9 @@ from msmctl.sensor import measure
 
 #: plant "kind" for a linear plant: no hysteresis block, G sees the current itself
 KIND_LINEAR = -1
-#: a displacement beyond this (m) is taken as divergence of the simulation
-DIVERGED_M = 1.0
+#: a plant output beyond this (m, or the model's units) is taken as divergence: far beyond
+#: any physical stroke, and beyond a unit-scale model's saturation at 1
+DIVERGED_M = 1e6
 
 MODES = ("feedback", "feedforward", "both")
 
@@ -133,8 +134,9 @@ class Plant:
     hysteresis : HysteresisModel or None
         ``None`` gives the linear plant (G sees the current). With a model, ``dynamics``
         should be the unit-DC-gain G (section 5.2: the model carries the static gain).
-    dynamics : control.TransferFunction
-        Continuous G(s), strictly proper.
+    dynamics : control.TransferFunction or None
+        Continuous G(s), strictly proper; ``None`` for no dynamics (the displacement is
+        the hysteresis output one sample later, as a sampled loop sees it).
     delay : float
         Input delay, s (a whole number of samples at ``fs``).
     fs : float
@@ -145,7 +147,7 @@ class Plant:
         from msmctl.dynamics import DelayLine, DiscreteLTI
 
         self.hysteresis = hysteresis
-        self.G = DiscreteLTI(dynamics, fs, "zoh")
+        self.G = DiscreteLTI.unit_delay(fs) if dynamics is None else DiscreteLTI(dynamics, fs)
         if self.G.D != 0.0:
             raise ValueError("plant.dynamics: G must be strictly proper (no feedthrough)")
         self.delay = DelayLine(delay, fs)

@@ -156,3 +156,37 @@ def test_yaml_syntax_error_has_line_and_column(tmp_path):
     with pytest.raises(SpecError) as info:
         C.load_runs(path)
     assert info.value.key.startswith("line 3, column")
+
+
+def test_set_of_a_grid_axis_fixes_that_key(tmp_path):
+    from msmctl.config import load_runs
+
+    spec = tmp_path / "g.yaml"
+    spec.write_text(
+        "name: g\nkind: hysteresis\nsim: {duration: 0.01}\n"
+        "model: {type: preisach, n: 3}\ninput: {type: sine, amplitude: 1, frequency: 1}\n"
+        "grid: {model.n: [3, 4], sim.fs: [1000, 2000]}\n"
+    )
+    runs = load_runs(spec, ["model.n=5"])
+    assert [r.spec.model.n for r in runs] == [5, 5]
+    assert [r.params for r in runs] == [{"sim.fs": 1000}, {"sim.fs": 2000}]
+
+
+def test_list_valued_grid_points_get_readable_labels(tmp_path):
+    from msmctl.config import load_runs
+
+    spec = tmp_path / "l.yaml"
+    spec.write_text(
+        "name: l\nkind: hysteresis\nsim: {duration: 0.01}\nmodel: {type: piecewise}\n"
+        "input: {type: sine, amplitude: 1, frequency: 1}\n"
+        "grid:\n  input:\n    - {type: sine, label: a, amplitude: 1, frequency: 1}\n"
+        "    - {type: step, level: 1}\n"
+    )
+    assert [r.label for r in load_runs(spec)] == ["input=a", "input=step"]
+
+
+def test_list_valued_grid_point_label_joins_its_items():
+    from msmctl.config import grid_label
+
+    point = {"excitation": [{"type": "sine", "label": "sine"}, {"type": "random_sine"}]}
+    assert grid_label(point) == "excitation=sine+random_sine"
