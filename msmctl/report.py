@@ -203,7 +203,7 @@ def reference_text(run: Run) -> str:
 # --------------------------------------------------------------------------- the thesis tables
 def _k_rows(runs: Sequence[Run], metric: str = "mse_m2") -> list[list[Any]]:
     rows = [(run_k(r), r.metrics.get(metric), r.path.name) for r in runs if run_k(r) is not None]
-    return [[f"K = {k:.0e}", v if v is not None else "-", name] for k, v, name in sorted(
+    return [[f"K = {k:.3g}", v if v is not None else "-", name] for k, v, name in sorted(
         rows, key=lambda row: row[0])]
 
 
@@ -230,10 +230,15 @@ def thesis_tables(runs: Sequence[Run]) -> tuple[list[Table], list[str]]:
     tables, notes = [], []
     t51 = named("table5_1")
     if t51:
+        rows = []
+        for adaptive in (False, True):
+            part = [r for r in t51 if bool(_get(r.config, "identifier.adaptive")) == adaptive]
+            label = "adaptive" if adaptive else "identified, then fixed"
+            rows += [[k, label, v, name] for k, v, name in _k_rows(part)]
         tables.append(Table("table5_1", "Table 5.1: Adaptive control. Mean Square Error of the "
                             "adaptive simulation comparing the different gain K",
-                            ["Feedforward integral gain [A/(m s)]", "Mean Square Error [m^2]",
-                             "run file"], _k_rows(t51)))
+                            ["Feedforward integral gain [A/(m s)]", "Identifier during control",
+                             "Mean Square Error [m^2]", "run file"], rows))
     t52 = [r for r in named("table5_2") if run_mode(r) == "both"]
     if t52:
         tables.append(Table("table5_2", "Table 5.2: Tuning. Mean Square Error of the "

@@ -34,5 +34,11 @@ control:                        # second phase, run by msmctl/loop.py
   reference: {include: references/sine_0_22mm.yaml}   # metres, 0.5 Hz
   window: [46.0, 48.0]
 validation: {duration: 20.0, seed: 12345}
+# The thesis's K (1e2 .. 1e7) acts on a unit-scale model (weights summing to 1). Here the
+# model is in metres (scale 1.1e-4 m per unit), so the same feedforward loop -- the same
+# K*h*slope per sample -- needs K / 1.1e-4: the grid below is the thesis's K divided by
+# 1.1e-4 (A per m per s). K_thesis = 1e3 is 9.09e6 here.
 grid:
-  control.controller.feedforward.K: [1.0e2, 1.0e3, 1.0e4, 1.0e5, 1.0e7]
+  control.controller.feedforward.K: [9.090909e5, 9.090909e6, 9.090909e7, 9.090909e8,
+                                     9.090909e10]
+  identifier.adaptive: [false, true]  # true: the identifier keeps adapting during control
