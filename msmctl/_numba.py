@@ -3,10 +3,13 @@
 ``cache=True`` so a second process compiles nothing; no ``fastmath``: relay switching at
 thresholds must not depend on reordered arithmetic; ``nogil`` so kernels can run in threads.
 
-Step functions that other kernels call every sample are declared ``@njit(inline="always")``:
-numba does not inline calls between jitted functions by itself, and a call costs 40-80 ns,
-twenty times the arithmetic of a second-order filter step (measured: 85 ns against 5 ns per
-sample for ``lti_update``).
+Step functions that the closed loop calls every sample are ``@njit(inline="always")``:
+numba passes each array argument as its seven struct fields, so a call to a step function
+over several state arrays costs more than its arithmetic. An inlined body must stay free
+of array slices, allocations and branchy helpers that are themselves inlined more than once
+(e.g. the piecewise model's ``_interp_flat``, left as a plain call): those put reference
+counting into the caller's loop (measured: 45-80 ns per sample instead of 6). Measured on
+the closed loop of ``benchmarks/bench_loop.py``: 107 ms before these rules, 36 ms after.
 
 numba's on-disk cache is keyed by the source file of the *outer* function only: a change
 in a kernel it calls from another module would leave a stale cached loop behind. So,

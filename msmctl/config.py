@@ -394,16 +394,26 @@ SignalSpec = Annotated[
 
 # --------------------------------------------------------------------------- closed loop blocks
 class DynamicsSpec(Block):
-    """Linear actuator dynamics G(s) = num/den with an input delay (thesis eq. 2.5).
+    """Linear actuator dynamics G(s) = num/den with an input delay (thesis eq. 2.5), at most
+    second order (coefficients in descending powers of s).
 
     ``normalise``: scale G to unit DC gain (the "hysteresis in series with normalised G"
     plant of section 5.2); left out, it is true exactly when the plant has a hysteresis.
     """
 
-    num: Annotated[list[float], Field(min_length=1)] = [45.57]
-    den: Annotated[list[float], Field(min_length=1)] = [1.0, 737.9, 5.439e5]
+    num: Annotated[list[float], Field(min_length=1, max_length=3)] = [45.57]
+    den: Annotated[list[float], Field(min_length=1, max_length=3)] = [1.0, 737.9, 5.439e5]
     delay: NonNegFloat = 0.002
     normalise: bool | None = None
+
+    @model_validator(mode="after")
+    def _proper(self) -> DynamicsSpec:
+        if len(self.num) > len(self.den):
+            raise ValueError("num: improper transfer function (more numerator coefficients "
+                             "than denominator)")
+        if self.den[0] == 0:
+            raise ValueError("den: the leading coefficient must not be 0")
+        return self
 
 
 class PlantSpec(Block):

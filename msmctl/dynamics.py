@@ -44,6 +44,9 @@ ACTUATOR_DEN = (1.0, 737.9, 5.439e5)
 SENSOR_FILTER_HZ = 10.0
 
 _METHODS = {"zoh": "zoh", "tustin": "bilinear"}
+#: state size of every block the step kernels run: G and F are second order; lower orders
+#: are zero-padded (the extra states stay 0), higher ones are refused
+KERNEL_ORDER = 2
 
 
 # -- continuous models -------------------------------------------------------------------
@@ -152,8 +155,8 @@ class DiscreteLTI:
     Parameters
     ----------
     tf : control.TransferFunction
-        Continuous-time, proper SISO transfer function (``dt = 0``). A pure gain (order 0)
-        gives empty ``A``, ``B``, ``C`` and ``D = gain``.
+        Continuous-time, proper SISO transfer function (``dt = 0``) of order 0 to 2 (the
+        step kernels run second-order blocks; G and F are second order).
     fs : float
         Sampling rate in Hz.
     method : {"zoh", "tustin"}
@@ -162,13 +165,13 @@ class DiscreteLTI:
     Attributes
     ----------
     A : numpy.ndarray
-        ``(n, n)`` state matrix.
+        ``(2, 2)`` state matrix (zero-padded below order 2: the extra states stay 0).
     B, C : numpy.ndarray
-        ``(n,)`` input and output vectors.
+        ``(2,)`` input and output vectors.
     D : float
         Feedthrough.
     order : int
-        ``n``.
+        The true order ``n`` (0, 1 or 2); ``A[:n, :n]`` etc. is the minimal realisation.
     """
 
     def __init__(self, tf: control.TransferFunction, fs: float, method: str = "zoh") -> None:
@@ -192,10 +195,21 @@ class DiscreteLTI:
         else:
             a, b, c, d = signal.tf2ss(num, den)
             a, b, c, d, _ = signal.cont2discrete((a, b, c, d), 1.0 / self.fs, _METHODS[method])
-        self.A = np.ascontiguousarray(a, dtype=np.float64)
-        self.B = np.ascontiguousarray(np.reshape(b, -1), dtype=np.float64)
-        self.C = np.ascontiguousarray(np.reshape(c, -1), dtype=np.float64)
-        self.D = float(np.reshape(d, -1)[0])
+        if n > KERNEL_ORDER:
+            raise ValueError(f"tf: order {n}; the step kernels take blocks of order at most "
+                             f"{KERNEL_ORDER} (cascade higher-order dynamics)")
+        self._set(a, np.reshape(b, -1), np.reshape(c, -1), float(np.reshape(d, -1)[0]), n)
+
+    def _set(self, a, b, c, d: float, n: int) -> None:
+        """Store the realisation zero-padded to :data:`KERNEL_ORDER` states."""
+        k = KERNEL_ORDER
+        self.A = np.zeros((k, k))
+        self.B = np.zeros(k)
+        self.C = np.zeros(k)
+        self.A[:n, :n] = a
+        self.B[:n] = b
+        self.C[:n] = c
+        self.D = float(d)
         self.order = n
 
     @classmethod
@@ -205,7 +219,7 @@ class DiscreteLTI:
         import control
 
         lti = cls(control.tf([1.0], [1.0]), fs)
-        lti.A, lti.B, lti.C, lti.D, lti.order = np.zeros((1, 1)), np.ones(1), np.ones(1), 0.0, 1
+        lti._set(np.zeros((1, 1)), np.ones(1), np.ones(1), 0.0, 1)
         return lti
 
     @property
@@ -224,17 +238,21 @@ class DiscreteLTI:
         Returns
         -------
         numpy.ndarray
-            ``(n,)`` float64 state, to be mutated in place by :func:`lti_step`.
+            ``(2,)`` float64 state (padded), to be mutated in place by :func:`lti_step`.
         """
-        if u0 == 0.0 or self.order == 0:
-            return np.zeros(self.order)
-        return np.linalg.solve(np.eye(self.order) - self.A, self.B * u0)
+        x = np.zeros(KERNEL_ORDER)
+        n = self.order
+        if u0 != 0.0 and n:
+            x[:n] = np.linalg.solve(np.eye(n) - self.A[:n, :n], self.B[:n] * u0)
+        return x
 
     def dc_gain(self) -> float:
         """Static gain ``C (I - A)^-1 B + D`` of the discrete model."""
-        if self.order == 0:
+        n = self.order
+        if n == 0:
             return self.D
-        return float(self.C @ np.linalg.solve(np.eye(self.order) - self.A, self.B) + self.D)
+        a, b, c = self.A[:n, :n], self.B[:n], self.C[:n]
+        return float(c @ np.linalg.solve(np.eye(n) - a, b) + self.D)
 
     def simulate(self, u: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
         """Run :func:`lti_step` over an input array (a convenience for Python callers).
@@ -268,44 +286,21 @@ def lti_output(C, D, x, u):
     In a feedback loop the plant's output at sample ``k`` is needed before its input of
     sample ``k`` exists: call ``lti_output`` with ``u = 0`` for a strictly proper block
     (``D == 0``, as ZOH gives for G), then :func:`lti_update` once the input is known.
+    Blocks are second order (:data:`KERNEL_ORDER`; lower orders are zero-padded).
     """
-    n = x.shape[0]
-    # unrolled for the orders used here: a loop of two is 8x slower per sample, because
-    # its vector load of x cannot be forwarded from the two scalar stores of lti_update
-    if n == 2:
-        return D * u + C[0] * x[0] + C[1] * x[1]
-    if n == 1:
-        return D * u + C[0] * x[0]
-    y = D * u
-    for i in range(n):
-        y += C[i] * x[i]
-    return y
+    return D * u + C[0] * x[0] + C[1] * x[1]
 
 
 @njit(inline="always")
 def lti_update(A, B, x, u):
-    """Advance the state in place: ``x <- A x + B u`` (no allocation up to order 4)."""
-    n = x.shape[0]
-    # A x needs the old x in every row: unrolled (allocation-free) for the orders used here
-    if n == 2:
-        x0 = x[0]
-        x1 = x[1]
-        x[0] = A[0, 0] * x0 + A[0, 1] * x1 + B[0] * u
-        x[1] = A[1, 0] * x0 + A[1, 1] * x1 + B[1] * u
-    elif n == 1:
-        x[0] = A[0, 0] * x[0] + B[0] * u
-    elif n == 3:
-        x0, x1, x2 = x[0], x[1], x[2]
-        for i in range(3):
-            x[i] = A[i, 0] * x0 + A[i, 1] * x1 + A[i, 2] * x2 + B[i] * u
-    elif n == 4:
-        x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
-        for i in range(4):
-            x[i] = A[i, 0] * x0 + A[i, 1] * x1 + A[i, 2] * x2 + A[i, 3] * x3 + B[i] * u
-    elif n > 4:
-        xn = A @ x
-        for i in range(n):
-            x[i] = xn[i] + B[i] * u
+    """Advance the state in place: ``x <- A x + B u`` (second order, allocation-free)."""
+    # branch- and loop-free on purpose: numba inlines this into the closed-loop kernel, and
+    # branches or loops here (with lti_output beside it) put reference counting into that
+    # loop: 45-80 ns per sample instead of 6 ns (measured)
+    x0 = x[0]
+    x1 = x[1]
+    x[0] = A[0, 0] * x0 + A[0, 1] * x1 + B[0] * u
+    x[1] = A[1, 0] * x0 + A[1, 1] * x1 + B[1] * u
 
 
 @njit(inline="always")
@@ -394,13 +389,13 @@ def delay_step(buf, pos, u):
     length-0 buffer means no delay: ``u`` is returned unchanged.
     """
     n = buf.shape[0]
-    if n == 0:
-        return u
-    p = pos[0]
-    out = buf[p]
-    buf[p] = u
-    p += 1
-    if p == n:
-        p = 0
-    pos[0] = p
+    out = u
+    if n > 0:  # one exit only: an early return puts reference counting into inlined loops
+        p = pos[0]
+        out = buf[p]
+        buf[p] = u
+        p += 1
+        if p == n:
+            p = 0
+        pos[0] = p
     return out

@@ -271,7 +271,8 @@ class LinearPath:
         D = 1.0
         for blk in blocks:
             # series: x1 <- A1 x1 + B1 u, v = C1 x1 + D1 u; x2 <- A2 x2 + B2 v, y = C2 x2 + D2 v
-            A2, B2, C2, D2 = blk.A, blk.B, blk.C, float(blk.D)
+            o = blk.order  # the minimal realisation: the kernels' zero padding is not needed
+            A2, B2, C2, D2 = blk.A[:o, :o], blk.B[:o], blk.C[:o], float(blk.D)
             n1, n2 = A.shape[0], A2.shape[0]
             An = np.zeros((n1 + n2, n1 + n2))
             An[:n1, :n1] = A

@@ -152,7 +152,7 @@ def measure(x_true, noise_k, q):
     return v
 
 
-@njit(inline="always")
+@njit
 def sensor_step(noise_k, q, fA, fB, fC, fD, fx, x_true):
     """One sample of the sensor; returns ``(y_meas, y_filtered)``.
 

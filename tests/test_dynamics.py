@@ -116,7 +116,9 @@ def test_tustin_matches_python_control_sample_system():
 
 def test_pure_gain_and_first_order():
     g = DiscreteLTI(control.tf([3.0], [2.0]), FS)
-    assert g.order == 0 and g.A.shape == (0, 0) and g.D == 1.5
+    # blocks are zero-padded to the kernels' second order: a gain has no live state
+    assert g.order == 0 and g.D == 1.5
+    assert g.A.shape == (2, 2) and not g.A.any() and not g.B.any() and not g.C.any()
     x = g.new_state()
     assert lti_step(g.A, g.B, g.C, g.D, x, 2.0) == 3.0
     # first order a/(s+a) under ZOH: y[k+1] = e^{-aTs} y[k] + (1 - e^{-aTs}) u[k]
@@ -127,14 +129,19 @@ def test_pure_gain_and_first_order():
     assert np.allclose(y, 1.0 - q ** np.arange(50), rtol=0, atol=1e-13)
 
 
-def test_third_order_uses_general_path():
+def test_third_order_is_refused_with_the_reason():
     tf = actuator_tf() * control.tf([100.0], [1.0, 100.0])
-    d = DiscreteLTI(tf, FS)
-    assert d.order == 3
-    n = 300
-    y = d.simulate(np.ones(n))
-    _, ref = control.step_response(tf, np.arange(n) / FS)
-    assert np.max(np.abs(y - ref)) <= 1e-9 * np.max(np.abs(ref))
+    with pytest.raises(ValueError, match="order 3"):
+        DiscreteLTI(tf, FS)
+
+
+def test_first_order_is_padded_without_changing_its_response():
+    a = 50.0
+    p = DiscreteLTI(control.tf([a], [1.0, a]), FS)
+    assert p.order == 1 and p.A.shape == (2, 2) and p.A[1, 1] == 0.0 and p.B[1] == 0.0
+    y = p.simulate(np.ones(50))
+    assert np.allclose(y, 1.0 - np.exp(-a / FS) ** np.arange(50), rtol=0, atol=1e-13)
+    assert p.dc_gain() == pytest.approx(1.0, rel=1e-12)
 
 
 def test_new_state_steady_state_and_dc_gain():

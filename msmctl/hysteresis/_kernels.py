@@ -47,7 +47,7 @@ FAST_HEADER_F = 5
 
 
 # --- relays ---------------------------------------------------------------------------
-@njit(inline="always")
+@njit
 def relay_step(alpha, beta, state, x):
     """Apply the relay rule of eq. 2.7 / 2.14 to every relay, in place.
 
@@ -70,21 +70,23 @@ def relay_step(alpha, beta, state, x):
             state[i] = 1
 
 
-@njit(inline="always")
+@njit
 def _preisach_relay_step(params_f, params_i, state_f, x):
+    # offsets, not slices: a slice is a new array, and reference counting it in every
+    # sample of an inlined loop costs more than the relays themselves
     n = params_i[0]
-    alpha = params_f[2 : 2 + n]
-    beta = params_f[2 + n : 2 + 2 * n]
-    weights = params_f[2 + 2 * n : 2 + 3 * n]
-    relay_step(alpha, beta, state_f, x)
     acc = 0.0
     for i in range(n):
-        acc += weights[i] * state_f[i]
+        if x <= params_f[2 + n + i]:
+            state_f[i] = -1.0
+        elif x >= params_f[2 + i]:
+            state_f[i] = 1.0
+        acc += params_f[2 + 2 * n + i] * state_f[i]
     return params_f[1] + params_f[0] * acc
 
 
 # --- fast Preisach evaluator ----------------------------------------------------------
-@njit(inline="always")  # inlined so the hot loop has no call overhead
+@njit(inline="always")
 def _count_le(pf, off, n, inv_step, x):
     """How many of the sorted ``pf[off : off + n]`` are ``<= x``.
 
@@ -113,7 +115,7 @@ def _count_le(pf, off, n, inv_step, x):
     return lo
 
 
-@njit(inline="always")  # inlined so the hot loop has no call overhead
+@njit(inline="always")
 def _count_lt(pf, off, n, inv_step, x):
     """How many of the sorted ``pf[off : off + n]`` are ``< x`` (see :func:`_count_le`)."""
     if x <= pf[off]:
@@ -137,7 +139,7 @@ def _count_lt(pf, off, n, inv_step, x):
     return lo
 
 
-@njit(inline="always")  # inlined so the hot loop has no call overhead
+@njit(inline="always")
 def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
     """One sample of the Preisach model by the stack of dominant extrema.
 
@@ -237,33 +239,40 @@ def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
 
 
 # --- piecewise actuator ---------------------------------------------------------------
-@njit(inline="always")
-def _interp_flat(xs, ys, n, x):
-    """Piecewise-linear curve through ``(xs, ys)`` (``xs`` increasing), flat outside."""
-    if x <= xs[0]:
-        return ys[0]
-    if x >= xs[n - 1]:
-        return ys[n - 1]
-    j = 1
-    while xs[j] < x:
-        j += 1
-    return ys[j - 1] + (ys[j] - ys[j - 1]) * (x - xs[j - 1]) / (xs[j] - xs[j - 1])
+@njit
+def _interp_flat(pf, ox, oy, n, x):
+    """Piecewise-linear curve through the knots ``pf[ox:ox+n]``, ``pf[oy:oy+n]`` (abscissae
+    increasing), flat outside. Offsets and one exit, no slices: see :func:`_piecewise_step`."""
+    if x <= pf[ox]:
+        y = pf[oy]
+    elif x >= pf[ox + n - 1]:
+        y = pf[oy + n - 1]
+    else:
+        j = 1
+        while pf[ox + j] < x:
+            j += 1
+        x0 = pf[ox + j - 1]
+        y0 = pf[oy + j - 1]
+        y = y0 + (pf[oy + j] - y0) * (x - x0) / (pf[ox + j] - x0)
+    return y
 
 
-@njit(inline="always")
+@njit
 def _piecewise_step(params_f, params_i, state_f, x):
+    # offsets into params_f rather than slices: slices are new arrays, whose reference
+    # counting in the inlined closed loop cost ~60 ns per sample
     nr = params_i[0]
     nd = params_i[1]
-    rise = _interp_flat(params_f[0:nr], params_f[nr : 2 * nr], nr, x)
+    rise = _interp_flat(params_f, 0, nr, nr, x)
     o = 2 * nr
-    fall = _interp_flat(params_f[o : o + nd], params_f[o + nd : o + 2 * nd], nd, x)
+    fall = _interp_flat(params_f, o, o + nd, nd, x)
     y = min(fall, max(rise, state_f[0]))
     state_f[0] = y
     return y
 
 
 # --- Krasnosel'skii-Pokrovskii --------------------------------------------------------
-@njit(inline="always")
+@njit
 def kp_operator_step(alpha, beta, width, g, x):
     """Next output of one KP operator: ``min(Rdown(x), max(Rup(x), g))``.
 
@@ -280,7 +289,7 @@ def kp_operator_step(alpha, beta, width, g, x):
     return min(rdown, max(rup, g))
 
 
-@njit(inline="always")
+@njit
 def _kp_step(params_f, params_i, state_f, x):
     m = params_i[0]
     acc = params_f[0]
