@@ -561,15 +561,20 @@ class IdentifierSpec(Block):
     """How to identify: ``method`` (recursive: eqs. 4.1-4.6 online, through the sensor's
     filter when there is one; recursive_unfiltered: the thesis's filtered data against an
     unfiltered model; nnls: offline non-negative least squares; kp: offline KP fit), the
-    mesh, and the estimator's settings (left out: the estimator's defaults)."""
+    mesh, and the estimator's settings (left out: the estimator's defaults). ``refine: M``
+    (nnls): fit the mesh, then again with the mesh M times finer around the relays that
+    carry more than ``refine_fraction`` (default 1 %) of the weight."""
 
     method: Literal["recursive", "recursive_unfiltered", "nnls", "kp"] = "recursive"
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+=-]{1,40}$")] | None = None
     mesh: MeshSpec = Field(default_factory=MeshSpec)
     initial_weight: NonNegFloat | None = None
     gain: PosFloat | None = None
     eps: PosFloat | None = None
     offset_gain: NonNegFloat | None = None
     step: Annotated[int, Field(ge=1)] | None = None
+    refine: Annotated[int, Field(ge=1, le=64)] | None = None
+    refine_fraction: Annotated[float, Field(ge=0, lt=1)] | None = None
     through_path: bool = True
     duration: PosFloat | None = None
     adaptive: bool = False
@@ -935,7 +940,8 @@ def _label_value(value: Any) -> str:
     if isinstance(value, list):  # e.g. a list of excitation segments
         return "+".join(_label_value(v) for v in value) or "none"
     if isinstance(value, dict):
-        return str(value.get("label") or value.get("type") or value.get("kind") or "block")
+        return str(value.get("label") or value.get("type") or value.get("kind")
+                   or value.get("method") or "block")
     if isinstance(value, float):
         return f"{value:g}"
     return str(value)

@@ -30,6 +30,7 @@ from msmctl.identification import (
     LinearPath,
     PreisachNNLS,
     RecursivePreisachIdentifier,
+    RefinedPreisachNNLS,
     ident_step,
 )
 from msmctl.loop import DIVERGED_M, controller_step, plant_advance, plant_output
@@ -189,8 +190,17 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
     elif method in ("recursive", "recursive_unfiltered"):
         est = RecursivePreisachIdentifier(alpha, beta, true_weights=tw, **opts).fit(u, y)
     elif method == "nnls":
-        est = PreisachNNLS(alpha, beta, path=path if through_path else None,
-                           **{"step": 10, "skip": 0, **opts}).fit(u, y)
+        refine = opts.pop("refine", None)
+        refine_fraction = opts.pop("refine_fraction", None)
+        nnls_kw = {"path": path if through_path else None, "step": 10, "skip": 0, **opts}
+        if refine:
+            est = RefinedPreisachNNLS(alpha, beta, subdivisions=int(refine),
+                                      **({} if refine_fraction is None
+                                         else {"fraction": refine_fraction}),
+                                      **nnls_kw).fit(u, y)
+            metrics["n_relays_coarse"] = float(alpha.size)
+        else:
+            est = PreisachNNLS(alpha, beta, **nnls_kw).fit(u, y)
         metrics["fit_residual_rms"] = est.residual_rms_
     else:
         est = KPFit(path=path if through_path else None, **{"step": 10, **opts}).fit(u, y)
@@ -408,10 +418,11 @@ METHOD_SETTINGS = {
     "recursive": ("initial_weight", "gain", "offset_gain"),
     "recursive_filtered": ("initial_weight", "gain", "eps", "offset_gain"),
     "recursive_unfiltered": ("initial_weight", "gain", "offset_gain"),
-    "nnls": ("step",),
+    "nnls": ("step", "refine", "refine_fraction"),
     "kp": ("step",),
 }
-_ALL_SETTINGS = ("initial_weight", "gain", "eps", "offset_gain", "step")
+_ALL_SETTINGS = ("initial_weight", "gain", "eps", "offset_gain", "step", "refine",
+                 "refine_fraction")
 
 
 def _dynamics_tf(dyn):

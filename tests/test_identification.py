@@ -250,3 +250,42 @@ def test_nnls_merging_identical_histories_gives_the_same_fit(small):
     assert a.n_columns_ < b.n_columns_ and a.n_unswitched_ == b.n_unswitched_
     np.testing.assert_allclose(a.predict(u), b.predict(u), rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.predict(u), y, rtol=0, atol=1e-9)
+
+
+def test_refine_relays_keeps_the_mesh_and_adds_fine_patches_around_weighted_relays():
+    from msmctl.identification import refine_relays
+
+    alpha = np.array([3.0, 3.0, 2.0])
+    beta = np.array([1.0, 2.0, 1.0])
+    a, b = refine_relays(alpha, beta, np.array([1.0, 0.0, 0.0]), spacing=1.0, subdivisions=2)
+    assert np.all(b <= a)
+    mesh = {(3.0, 1.0), (3.0, 2.0), (2.0, 1.0)}
+    # a 5x5 patch at 0.5 A around (3, 1) only: the other relays carry no weight
+    patch = {(3.0 + i / 2, 1.0 + j / 2) for i in range(-2, 3) for j in range(-2, 3)}
+    got = set(zip(a.tolist(), b.tolist(), strict=True))
+    assert got == mesh | {(x, z) for x, z in patch if z <= x}
+
+
+def test_refined_nnls_finds_off_mesh_thresholds_the_coarse_mesh_cannot():
+    from msmctl.hysteresis import Preisach
+    from msmctl.hysteresis.preisach import grid_thresholds
+    from msmctl.identification import PreisachNNLS, RefinedPreisachNNLS
+
+    # two relays whose thresholds lie between the nodes of a 6-node mesh on 0..5 A
+    true = Preisach([3.3, 4.3], [1.1, 2.4], [0.6, 0.4])
+    rng = np.random.default_rng(4)
+    levels = rng.uniform(0.0, 5.0, 400)
+    u = np.repeat(levels, 20)
+    y = true.apply(u)
+    a, b = grid_thresholds(6, 0.0, 5.0)
+    coarse = PreisachNNLS(a, b, step=1).fit(u, y)
+    fine = RefinedPreisachNNLS(a, b, step=1, subdivisions=10).fit(u, y)
+    u_val = np.repeat(rng.uniform(0.0, 5.0, 200), 10)
+
+    def err(est):
+        m = est.to_model()
+        true.reset()
+        return np.sqrt(np.mean((m.apply(u_val) - true.apply(u_val)) ** 2))
+
+    assert fine.n_relays > coarse.n_relays
+    assert err(fine) < 0.1 * err(coarse)

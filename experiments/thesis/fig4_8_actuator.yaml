@@ -20,7 +20,7 @@ plant:
   dynamics: {num: [45.57], den: [1.0, 737.9, 5.439e5], delay: 0.002, normalise: true}
 sensor:
   include: sensor/laser.yaml
-identifier:
+identifier: &identifier
   method: nnls
   mesh: {n: 35, lo: 0.001, hi: 4.99}
   through_path: true            # regressors filtered like the measurement
@@ -33,9 +33,18 @@ excitation:
   - {type: smoothed_random, label: smoothed_random, low: 0.0, high: 5.0, hold: 1.0,
      cutoff_hz: 1.0, units: A}
 validation: {duration: 20.0, seed: 12345}
-# Finer meshes (n = 50: ~2.5 min of NNLS, n = 70: ~5 min on a loaded 2-core machine) are
-# left out of the default grid: run them with --set 'grid.identifier\.mesh\.n=[50, 70]'
-# or from benchmarks/. Measured val_rmse_m (rich excitation, noise and filter on): NNLS
-# 13.4 um (n=35), 8.9 um (n=70); online filtered 22.6 / 15.9 / 12.4 um (n=35/50/70).
+# Methods compared (the grid below): the online recursive identifier through the path, the
+# thesis's recursive identifier on filtered data, offline NNLS through the path on the
+# n = 35 mesh, the same refined 8x around the relays the first pass weighted (the narrow
+# ramps need thresholds within a fraction of their 0.05-0.09 A width; a uniform mesh that
+# fine would be n ~ 280), and the 3-operator KP fit through the path.
+# Measured val_rmse_m (rich excitation, noise and filter on): NNLS 13.4 um (n = 35), 8.9 um
+# (n = 70, 5 min), refined from n = 35: 1.7 um (2268 relays, ~2 min); online filtered
+# 22.6 um (n = 35); the thesis's approach 45.8 um; KP 0.84 um.
 grid:
-  identifier.method: [recursive, recursive_unfiltered, nnls, kp]
+  identifier:
+    - {<<: *identifier, method: recursive}
+    - {<<: *identifier, method: recursive_unfiltered}
+    - {<<: *identifier, method: nnls}
+    - {<<: *identifier, method: nnls, refine: 8, label: nnls_refined}
+    - {<<: *identifier, method: kp}
