@@ -564,6 +564,37 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     return Report(report, tables, table_files, figures, problems, len(runs))
 
 
+def identification_figures(r: Run, fdir: Path, stem: str) -> list[Path]:
+    """For an identification run: model vs data loops, the differential error over time
+    (log scale) and, where the true model is a Preisach model (rebuilt from the stored
+    config, seed included), true against identified density on the Preisach plane."""
+    from msmctl.ident_experiments import plot_density, plot_diff_error, plot_loops
+
+    out: list[Path] = []
+    sig = {k: v[0] for k, v in r.signals.items()}
+    units = r.signals.get("x_h", (None, "m"))[1]
+    if {"u", "x_h", "y_model"} <= sig.keys():
+        path = fdir / f"ident_loops_{stem}.png"
+        plot_loops(sig["u"], sig["x_h"], sig["y_model"], str(path), units=units)
+        out.append(path)
+    if "diff_error" in sig and "t" in sig and sig["t"].size > 1:
+        path = fdir / f"ident_diff_error_{stem}.png"
+        plot_diff_error(sig["diff_error"], 1.0 / (sig["t"][1] - sig["t"][0]), str(path))
+        out.append(path)
+    if r.model_class == "Preisach" and (r.config.get("model") or {}).get("type") == "preisach":
+        from msmctl.config import validate_spec
+        from msmctl.experiments import build_model
+        from msmctl.store import model_class
+
+        spec = validate_spec(r.config, str(r.path))
+        true = build_model(spec.model, seed=spec.seed)
+        identified = model_class("Preisach").from_arrays(*r.model_arrays)
+        path = fdir / f"ident_density_{stem}.png"
+        plot_density(true, identified, str(path))
+        out.append(path)
+    return out
+
+
 def _figures(runs: Sequence[Run], fdir: Path, problems: list[str]) -> list[Path]:
     from msmctl.sweep import plot_mse_vs_k
 
@@ -585,6 +616,10 @@ def _figures(runs: Sequence[Run], fdir: Path, problems: list[str]) -> list[Path]
             tracking = [r for r in group if "r" in r.signals]
             for r in tracking[:MAX_FIGURES_PER_EXPERIMENT]:
                 add(tracking_figure(r, fdir / f"tracking_{safe}_{_safe(r.path.stem)}.png"))
+            ident = [r for r in group if r.kind == "identification"]
+            for r in ident[:MAX_FIGURES_PER_EXPERIMENT]:
+                for path in identification_figures(r, fdir, f"{safe}_{_safe(r.path.stem)}"):
+                    add(path)
             outcomes = _k_outcomes(group)
             if len({o.params.get("controller.feedforward.K") for o in outcomes}) > 1:
                 add(plot_mse_vs_k(outcomes, fdir / f"mse_vs_k_{safe}.png", title=name))

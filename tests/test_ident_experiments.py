@@ -224,3 +224,18 @@ def test_plot_functions_write_png_files(tmp_path):
     plot_loops(u, true.apply(u), ident.apply(u), str(paths[2]), units="1")
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_draws_loops_differential_error_and_true_vs_identified_density(tmp_path):
+    from typer.testing import CliRunner
+
+    from msmctl.cli.main import app
+    from msmctl.report import write_report
+
+    spec = write_yaml(tmp_path / "s.yaml", IDENT)
+    res = CliRunner().invoke(app, ["run", str(spec), "--out", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    report = write_report(tmp_path / "runs")
+    names = {p.name.split("_tiny_ident")[0] for p in report.figures}
+    assert {"ident_loops", "ident_diff_error", "ident_density"} <= names
+    assert all(p.stat().st_size > 1000 for p in report.figures)
