@@ -31,13 +31,13 @@ import math
 import os
 import re
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 from msmctl.config import RunConfig
 from msmctl.errors import SpecError
-from msmctl.experiments import RunOutcome, run_file_path
+from msmctl.experiments import Execution, RunOutcome, run_file_path
 
 #: the grid key ``sweep-k`` adds
 K_KEY = "controller.feedforward.K"
@@ -75,18 +75,9 @@ class SweepOutcome(RunOutcome):
 
 
 @dataclass
-class Sweep:
-    """All runs of one sweep, in the order of the input runs."""
-
-    runs: list[SweepOutcome] = field(default_factory=list)
-    interrupted: bool = False
-
-    @property
-    def exit_code(self) -> int:
-        """130 if interrupted, 1 if a run failed, else 0 (diverged runs are results)."""
-        if self.interrupted:
-            return 130
-        return 1 if any(r.status == "failed" for r in self.runs) else 0
+class Sweep(Execution):
+    """All runs of one sweep (:class:`SweepOutcome` each), in the order of the input runs;
+    exit codes as for ``msmctl run``."""
 
     @property
     def n_cached(self) -> int:
