@@ -69,8 +69,9 @@ class PIDesign:
 
 def _freqresp(tf, w: np.ndarray) -> np.ndarray:
     """Complex frequency response of a SISO continuous transfer function at ``w`` (rad/s)."""
-    num = np.asarray(tf.num[0][0], dtype=np.float64)
-    den = np.asarray(tf.den[0][0], dtype=np.float64)
+    from msmctl.dynamics import _siso_coefficients
+
+    num, den = _siso_coefficients(tf)
     s = 1j * np.asarray(w, dtype=np.float64)
     return np.polyval(num, s) / np.polyval(den, s)
 
@@ -116,9 +117,15 @@ def design_pi(
         raise ValueError(f"phase_margin_deg: expected less than 180, got {phase_margin_deg!r}")
     if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
         raise ValueError(f"delay: expected a time >= 0 s, got {delay!r}")
+    from msmctl.dynamics import _siso_coefficients
+
     for name, tf in (("plant_tf", plant_tf), ("filter_tf", filter_tf)):
-        if tf is not None and (tf.ninputs != 1 or tf.noutputs != 1 or tf.dt not in (0, None)):
-            raise ValueError(f"{name}: expected a continuous-time SISO transfer function")
+        if tf is not None:
+            try:
+                _siso_coefficients(tf)
+            except (ValueError, TypeError, AttributeError):
+                raise ValueError(f"{name}: expected a continuous-time SISO transfer function "
+                                 "((num, den) or python-control)") from None
 
     def loop_without_r(w):
         p = _freqresp(plant_tf, w) * np.exp(-1j * np.asarray(w) * delay)

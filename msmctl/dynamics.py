@@ -50,6 +50,32 @@ KERNEL_ORDER = 2
 
 
 # -- continuous models -------------------------------------------------------------------
+# Transfer functions are passed around as ``(num, den)`` coefficient pairs (descending
+# powers of s) or as python-control objects: every function here takes either. The run
+# path uses pairs, so a worker process never imports python-control (1.6 s of start-up).
+def actuator_coefficients(normalised: bool = False) -> tuple[list[float], list[float]]:
+    """``(num, den)`` of G(s) (eq. 2.5), without the delay; see :func:`actuator_tf`."""
+    num = [ACTUATOR_DEN[-1]] if normalised else list(ACTUATOR_NUM)
+    return num, list(ACTUATOR_DEN)
+
+
+def sensor_filter_coefficients(cutoff_hz: float = SENSOR_FILTER_HZ
+                               ) -> tuple[list[float], list[float]]:
+    """``(num, den)`` of F(s) = 1 / (1 + s / w_g)^2 (eq. 3.1); see :func:`sensor_filter_tf`."""
+    if not (isinstance(cutoff_hz, int | float) and math.isfinite(cutoff_hz) and cutoff_hz > 0):
+        raise ValueError(f"cutoff_hz: expected a positive frequency in Hz, got {cutoff_hz!r}")
+    wg = 2.0 * math.pi * cutoff_hz
+    return [wg * wg], [1.0, 2.0 * wg, wg * wg]
+
+
+def normalised(tf) -> tuple[np.ndarray, np.ndarray]:
+    """``(num, den)`` of ``tf`` scaled to unit DC gain."""
+    num, den = _siso_coefficients(tf)
+    if den[-1] == 0 or num[-1] == 0:
+        raise ValueError("tf: no finite non-zero DC gain to normalise")
+    return num * (den[-1] / num[-1]), den
+
+
 def actuator_tf(normalised: bool = False) -> control.TransferFunction:
     """Actuator dynamics G(s) of eq. 2.5, without the 2 ms input delay.
 
@@ -68,8 +94,7 @@ def actuator_tf(normalised: bool = False) -> control.TransferFunction:
     """
     import control
 
-    num = [ACTUATOR_DEN[-1]] if normalised else list(ACTUATOR_NUM)
-    return control.tf(num, list(ACTUATOR_DEN))
+    return control.tf(*actuator_coefficients(normalised))
 
 
 def sensor_filter_tf(cutoff_hz: float = SENSOR_FILTER_HZ) -> control.TransferFunction:
@@ -87,10 +112,7 @@ def sensor_filter_tf(cutoff_hz: float = SENSOR_FILTER_HZ) -> control.TransferFun
     """
     import control
 
-    if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
-        raise ValueError(f"cutoff_hz: expected a positive frequency in Hz, got {cutoff_hz!r}")
-    wg = 2.0 * math.pi * cutoff_hz
-    return control.tf([wg * wg], [1.0, 2.0 * wg, wg * wg])
+    return control.tf(*sensor_filter_coefficients(cutoff_hz))
 
 
 def actuator_physical_parameters(
@@ -116,7 +138,7 @@ def actuator_physical_parameters(
     """
     if not (math.isfinite(mass) and mass > 0):
         raise ValueError(f"mass: expected a positive mass in kg, got {mass!r}")
-    _, den = _siso_coefficients(actuator_tf() if tf is None else tf)
+    _, den = _siso_coefficients(actuator_coefficients() if tf is None else tf)
     if den.size != 3:
         raise ValueError(f"tf: expected a second-order denominator, got order {den.size - 1}")
     a1, a0 = float(den[1] / den[0]), float(den[2] / den[0])
@@ -127,13 +149,18 @@ def actuator_physical_parameters(
 
 
 def _siso_coefficients(tf) -> tuple[np.ndarray, np.ndarray]:
-    """Numerator and denominator (descending powers, leading zeros stripped) of a SISO TF."""
-    if getattr(tf, "ninputs", 1) != 1 or getattr(tf, "noutputs", 1) != 1:
-        raise ValueError("tf: expected a single-input single-output transfer function")
-    if getattr(tf, "dt", 0) not in (0, None):
-        raise ValueError("tf: expected a continuous-time transfer function (dt = 0)")
-    num = np.trim_zeros(np.atleast_1d(np.asarray(tf.num[0][0], dtype=np.float64)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(tf.den[0][0], dtype=np.float64)), "f")
+    """Numerator and denominator (descending powers, leading zeros stripped) of a SISO TF:
+    a ``(num, den)`` pair or a continuous python-control transfer function."""
+    if isinstance(tf, tuple | list) and len(tf) == 2:
+        raw_num, raw_den = tf
+    else:
+        if getattr(tf, "ninputs", 1) != 1 or getattr(tf, "noutputs", 1) != 1:
+            raise ValueError("tf: expected a single-input single-output transfer function")
+        if getattr(tf, "dt", 0) not in (0, None):
+            raise ValueError("tf: expected a continuous-time transfer function (dt = 0)")
+        raw_num, raw_den = tf.num[0][0], tf.den[0][0]
+    num = np.trim_zeros(np.atleast_1d(np.asarray(raw_num, dtype=np.float64)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(raw_den, dtype=np.float64)), "f")
     if den.size == 0:
         raise ValueError("tf: the denominator is zero")
     if num.size == 0:
@@ -144,6 +171,43 @@ def _siso_coefficients(tf) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -- discretisation ----------------------------------------------------------------------
+def _controllable_form(num: np.ndarray, den: np.ndarray):
+    """State space of ``num/den`` in controllable canonical form (the form scipy's
+    ``tf2ss`` gives): ``A = [[-a1, -a2, ...], [1, 0, ...], ...]``, ``B = e1``."""
+    n = den.size - 1
+    a = den / den[0]
+    b = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
+    d = float(b[0])
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros(0), np.zeros(0), d
+    A = np.zeros((n, n))
+    A[0, :] = -a[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros(n)
+    B[0] = 1.0
+    C = b[1:] - b[0] * a[1:]
+    return A, B, C, d
+
+
+def _discretise(A, B, C, D: float, ts: float, method: str):
+    """Zero-order hold (exact for inputs held between samples: the matrix exponential of
+    ``[[A, B], [0, 0]] ts``) or Tustin (bilinear) discretisation."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    if method == "zoh":
+        m = np.zeros((n + 1, n + 1))
+        m[:n, :n] = A * ts
+        m[:n, n] = B * ts
+        e = expm(m)
+        return e[:n, :n], e[:n, n], C.copy(), D
+    ima = np.eye(n) - 0.5 * ts * A
+    ad = np.linalg.solve(ima, np.eye(n) + 0.5 * ts * A)
+    bd = np.linalg.solve(ima, ts * B)
+    cd = np.linalg.solve(ima.T, C)
+    return ad, bd, cd, D + 0.5 * float(C @ bd)
+
+
 class DiscreteLTI:
     """A continuous SISO transfer function discretised at ``fs`` as float64 state space.
 
@@ -154,9 +218,9 @@ class DiscreteLTI:
 
     Parameters
     ----------
-    tf : control.TransferFunction
-        Continuous-time, proper SISO transfer function (``dt = 0``) of order 0 to 2 (the
-        step kernels run second-order blocks; G and F are second order).
+    tf : (num, den) or control.TransferFunction
+        Continuous-time, proper SISO transfer function of order 0 to 2 (the step kernels
+        run second-order blocks; G and F are second order).
     fs : float
         Sampling rate in Hz.
     method : {"zoh", "tustin"}
@@ -174,9 +238,7 @@ class DiscreteLTI:
         The true order ``n`` (0, 1 or 2); ``A[:n, :n]`` etc. is the minimal realisation.
     """
 
-    def __init__(self, tf: control.TransferFunction, fs: float, method: str = "zoh") -> None:
-        from scipy import signal
-
+    def __init__(self, tf, fs: float, method: str = "zoh") -> None:
         if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
             raise ValueError(f"fs: expected a positive sampling rate in Hz, got {fs!r}")
         if method not in _METHODS:
@@ -187,18 +249,13 @@ class DiscreteLTI:
         self.fs = float(fs)
         self.method = method
         n = den.size - 1
-        if n == 0:
-            a = np.zeros((0, 0))
-            b = np.zeros((0, 1))
-            c = np.zeros((1, 0))
-            d = np.array([[num[-1] / den[0]]])
-        else:
-            a, b, c, d = signal.tf2ss(num, den)
-            a, b, c, d, _ = signal.cont2discrete((a, b, c, d), 1.0 / self.fs, _METHODS[method])
         if n > KERNEL_ORDER:
             raise ValueError(f"tf: order {n}; the step kernels take blocks of order at most "
                              f"{KERNEL_ORDER} (cascade higher-order dynamics)")
-        self._set(a, np.reshape(b, -1), np.reshape(c, -1), float(np.reshape(d, -1)[0]), n)
+        a, b, c, d = _controllable_form(num, den)
+        if n:
+            a, b, c, d = _discretise(a, b, c, d, 1.0 / self.fs, method)
+        self._set(a, b, c, d, n)
 
     def _set(self, a, b, c, d: float, n: int) -> None:
         """Store the realisation zero-padded to :data:`KERNEL_ORDER` states."""
@@ -216,9 +273,7 @@ class DiscreteLTI:
     def unit_delay(cls, fs: float) -> DiscreteLTI:
         """The one-sample delay ``y_k = u_{k-1}`` (A = 0, B = C = 1, D = 0): a plant with no
         dynamics, as a sampled loop sees it."""
-        import control
-
-        lti = cls(control.tf([1.0], [1.0]), fs)
+        lti = cls(([1.0], [1.0]), fs)
         lti._set(np.zeros((1, 1)), np.ones(1), np.ones(1), 0.0, 1)
         return lti
 

@@ -69,15 +69,21 @@ def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = 10.0,
     LinearPath or None
         None when there is neither dynamics nor filter.
     """
-    from msmctl.dynamics import DiscreteLTI, actuator_tf, delay_samples, sensor_filter_tf
+    from msmctl.dynamics import (
+        DiscreteLTI,
+        actuator_coefficients,
+        delay_samples,
+        sensor_filter_coefficients,
+    )
 
     blocks = []
     delay = 0
     if dynamics:
-        blocks.append(DiscreteLTI(actuator_tf(normalised=True) if g_tf is None else g_tf, fs))
+        blocks.append(DiscreteLTI(actuator_coefficients(normalised=True) if g_tf is None
+                                  else g_tf, fs))
         delay = delay_samples(delay_s, fs, key="dynamics.delay")
     if filter_hz is not None:
-        blocks.append(DiscreteLTI(sensor_filter_tf(filter_hz), fs))
+        blocks.append(DiscreteLTI(sensor_filter_coefficients(filter_hz), fs))
     if not blocks and delay == 0:
         return None
     return LinearPath(blocks, delay)
@@ -100,7 +106,7 @@ def measure(true_model, u: np.ndarray, fs: float, *, dynamics: bool = False,
         ``x_h`` = H(u), ``x`` = actuator displacement, ``y_meas`` = noisy reading,
         ``y`` = filtered reading (all in the model's output units).
     """
-    from msmctl.dynamics import DiscreteLTI, actuator_tf, delay_samples
+    from msmctl.dynamics import DiscreteLTI, actuator_coefficients, delay_samples
     from msmctl.sensor import Sensor
 
     u = np.ascontiguousarray(u, dtype=np.float64)
@@ -108,7 +114,7 @@ def measure(true_model, u: np.ndarray, fs: float, *, dynamics: bool = False,
     xh = true_model.apply(u)
     x = xh
     if dynamics:
-        g = DiscreteLTI(actuator_tf(normalised=True) if g_tf is None else g_tf, fs)
+        g = DiscreteLTI(actuator_coefficients(normalised=True) if g_tf is None else g_tf, fs)
         d = delay_samples(delay_s, fs, key="dynamics.delay")
         xd = np.concatenate([np.full(d, xh[0]), xh[: xh.size - d]]) if d else xh
         x = g.simulate(xd, g.new_state(xh[0]))
@@ -428,11 +434,11 @@ _ALL_SETTINGS = ("initial_weight", "gain", "eps", "offset_gain", "step", "refine
 def _dynamics_tf(dyn):
     """``(G, delay_s)`` of a DynamicsSpec (normalised to unit DC gain unless
     ``normalise: false``: the hysteresis model carries the static gain)."""
-    import control as ct
+    from msmctl.dynamics import normalised
 
-    G = ct.tf(list(dyn.num), list(dyn.den))
+    G = (list(dyn.num), list(dyn.den))
     if dyn.normalise is not False:
-        G = G / float(ct.dcgain(G))
+        G = normalised(G)
     return G, float(dyn.delay)
 
 

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from msmctl._numba import njit
-from msmctl.dynamics import DiscreteLTI, lti_step, sensor_filter_tf
+from msmctl.dynamics import DiscreteLTI, lti_step, sensor_filter_coefficients
 
 #: laser repeatability, m (table 3.2: 8 um at 2 kHz). msmctl treats it as the standard
 #: deviation (1 sigma) of white Gaussian noise on each sample; the datasheet does not say
@@ -56,8 +56,6 @@ class Sensor:
         filter_hz: float | None = 10.0,
         filter_method: str = "zoh",
     ) -> None:
-        import control
-
         if not (math.isfinite(fs) and fs > 0):
             raise ValueError(f"fs: expected a positive sampling rate in Hz, got {fs!r}")
         for name, v in (("noise_std", noise_std), ("quantisation", quantisation)):
@@ -74,7 +72,7 @@ class Sensor:
         self.noise_std = float(noise_std)
         self.quantisation = float(quantisation)
         self.filter_hz = None if filter_hz is None else float(filter_hz)
-        tf = control.tf([1.0], [1.0]) if filter_hz is None else sensor_filter_tf(filter_hz)
+        tf = ([1.0], [1.0]) if filter_hz is None else sensor_filter_coefficients(filter_hz)
         self.filter = DiscreteLTI(tf, self.fs, method=filter_method)
 
     @classmethod

@@ -36,14 +36,12 @@ def design_gains(spec: Any) -> tuple[float, float, dict[str, float]]:
     pi = spec.controller.pi
     if isinstance(pi, PIGains):
         return float(pi.kp), float(pi.ki), {}
-    import control as ct
-
     from msmctl.control import design_pi
-    from msmctl.dynamics import sensor_filter_tf
+    from msmctl.dynamics import sensor_filter_coefficients
 
     dyn = spec.plant.dynamics
-    G = ct.tf(list(dyn.num), list(dyn.den))
-    F = sensor_filter_tf(spec.sensor.filter_hz) if spec.sensor.filter_hz else ct.tf([1], [1])
+    G = (list(dyn.num), list(dyn.den))
+    F = sensor_filter_coefficients(spec.sensor.filter_hz) if spec.sensor.filter_hz else None
     d = design_pi(G, F, bandwidth=pi.bandwidth, phase_margin_deg=pi.phase_margin_deg,
                   delay=dyn.delay)
     info = {"pi_crossover_rad_s": d.crossover_rad_s, "pi_phase_margin_deg": d.phase_margin_deg,
@@ -61,9 +59,8 @@ def build_blocks(spec: Any, *, shown: str | None = None):
     info : dict
         Design figures (PI margins, feedforward loop gain) for the run's metrics.
     """
-    import control as ct
-
     from msmctl.control import DiscretePI
+    from msmctl.dynamics import normalised
     from msmctl.errors import SpecError
     from msmctl.experiments import build_model
     from msmctl.feedforward import STABILITY_LIMIT, Feedforward
@@ -76,9 +73,9 @@ def build_blocks(spec: Any, *, shown: str | None = None):
                                       key="plant.current_limits")
     dyn = spec.plant.dynamics
     hyst = build_model(spec.plant.hysteresis, seed=spec.seed) if spec.plant.hysteresis else None
-    G = ct.tf(list(dyn.num), list(dyn.den))
+    G = (list(dyn.num), list(dyn.den))
     if dyn.normalise:
-        G = G / float(ct.dcgain(G))
+        G = normalised(G)
     plant = Plant(hyst, G, dyn.delay, fs)
 
     sensor = Sensor(fs=fs, noise_std=float(spec.sensor.noise_std),
