@@ -119,13 +119,15 @@ def design_pi(
         raise ValueError(f"delay: expected a time >= 0 s, got {delay!r}")
     from msmctl.dynamics import _siso_coefficients
 
+    coeffs = {}
     for name, tf in (("plant_tf", plant_tf), ("filter_tf", filter_tf)):
         if tf is not None:
             try:
-                _siso_coefficients(tf)
+                coeffs[name] = _siso_coefficients(tf)  # once: the margin search evaluates often
             except (ValueError, TypeError, AttributeError):
                 raise ValueError(f"{name}: expected a continuous-time SISO transfer function "
                                  "((num, den) or python-control)") from None
+    plant_tf, filter_tf = coeffs["plant_tf"], coeffs.get("filter_tf")
 
     def loop_without_r(w):
         p = _freqresp(plant_tf, w) * np.exp(-1j * np.asarray(w) * delay)

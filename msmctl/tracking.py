@@ -15,6 +15,7 @@ of the closed-loop kernel on the simulation backend (or of the paced UDP loop on
 from __future__ import annotations
 
 import time
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -36,17 +37,25 @@ def design_gains(spec: Any) -> tuple[float, float, dict[str, float]]:
     pi = spec.controller.pi
     if isinstance(pi, PIGains):
         return float(pi.kp), float(pi.ki), {}
-    from msmctl.control import design_pi
-    from msmctl.dynamics import sensor_filter_coefficients
-
     dyn = spec.plant.dynamics
-    G = (list(dyn.num), list(dyn.den))
-    F = sensor_filter_coefficients(spec.sensor.filter_hz) if spec.sensor.filter_hz else None
-    d = design_pi(G, F, bandwidth=pi.bandwidth, phase_margin_deg=pi.phase_margin_deg,
-                  delay=dyn.delay)
+    d = _design((tuple(dyn.num), tuple(dyn.den)), spec.sensor.filter_hz, pi.bandwidth,
+                pi.phase_margin_deg, dyn.delay)
     info = {"pi_crossover_rad_s": d.crossover_rad_s, "pi_phase_margin_deg": d.phase_margin_deg,
             "pi_gain_margin_db": d.gain_margin_db}
     return d.kp, d.ki, info
+
+
+@lru_cache(maxsize=64)
+def _design(G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float,
+            delay: float):
+    """:func:`msmctl.control.design_pi`, once per design in a process: a sweep's runs share
+    it, and its margin search takes 0.15 s."""
+    from msmctl.control import design_pi
+    from msmctl.dynamics import sensor_filter_coefficients
+
+    F = sensor_filter_coefficients(filter_hz) if filter_hz else None
+    return design_pi(G, F, bandwidth=bandwidth, phase_margin_deg=phase_margin_deg,
+                     delay=delay)
 
 
 def build_blocks(spec: Any, *, shown: str | None = None):
@@ -147,9 +156,10 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
     noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
         if controller.sensor.noise_std > 0 else np.zeros(n)
     q = float(spec.sensor.quantisation)
-    # compile (or load from cache) on throw-away blocks, so wall time is simulation only
-    warm_plant, warm_ctrl, _ = build_blocks(spec, shown=shown)
-    run_closed_loop(warm_plant, warm_ctrl, r[:2], noise[:2], q)
+    # compile (or load from cache) first, so wall time is simulation only; reset after
+    run_closed_loop(plant, controller, r[:2], noise[:2], q)
+    plant.reset()
+    controller.reset()
     parts: list[dict[str, np.ndarray]] = []
     status, message = "completed", ""
     start = time.perf_counter()
