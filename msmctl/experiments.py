@@ -98,12 +98,16 @@ def preflight(run: RunConfig, shown: str) -> None:
 
 
 # --------------------------------------------------------------------------- experiment kinds
-def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
+def run_hysteresis(spec: Any, *, progress: Progress | None = None, backend: str = "sim",
+                   target: str | None = None, timeout_periods: float | None = None,
+                   start_timeout: float | None = None) -> RunResult:
     """Open-loop response of a hysteresis model to an input signal (thesis section 2.3).
 
     Signals: ``t`` (s), ``u`` (the input's units), ``y`` (the model's output units).
     Metrics: sample count, input and output ranges, final output, relay count (Preisach),
-    wall time and real-time factor of the model evaluation.
+    wall time and real-time factor of the model evaluation. On the ``udp`` backend the
+    input current drives the real actuator and ``y`` is the laser reading (m): the
+    measured hysteresis loop.
     """
     from msmctl.backends.sim import run_open_loop
     from msmctl.signals import generate, time_vector
@@ -112,6 +116,8 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
     n = spec.sim.n_samples
     fs = spec.sim.fs
     u = generate(spec.input, fs, n, seed=spec.seed, stream=1)
+    if backend == "udp":
+        return _open_loop_on_target(u, fs, target, timeout_periods, start_timeout)
     # compile (or load from cache) on a throw-away copy, so wall time is evaluation only
     build_model(spec.model, seed=spec.seed).apply(u[:2])
     start = time.perf_counter()
@@ -138,6 +144,33 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None) -> RunResult:
     )
 
 
+def _open_loop_on_target(u: np.ndarray, fs: float, target: str | None,
+                         timeout_periods: float | None, start_timeout: float | None
+                         ) -> RunResult:
+    """Drive a real-time target with the current ``u`` (A), clamped to the rated range, and
+    record its readings."""
+    from msmctl.backends.udp import OpenLoop, run_udp
+    from msmctl.safety import HOST_TIMEOUT_PERIODS, RATED_CURRENT
+
+    if not target:
+        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
+    res = run_udp(target, u, fs, OpenLoop(), limits=RATED_CURRENT,
+                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS,
+                  **({"start_timeout": start_timeout} if start_timeout else {}))
+    sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
+    metrics: dict[str, Any] = {f"udp_{k}": v for k, v in res.metrics.items()}
+    y = sig.get("y_meas", np.zeros(0))
+    ok = np.isfinite(y)
+    metrics["n_samples"] = int(y.size)
+    if ok.any():
+        metrics.update(y_min=float(y[ok].min()), y_max=float(y[ok].max()),
+                       y_pp=float(np.ptp(y[ok])))
+    signals = {"t": (sig.get("t", np.zeros(0)), "s"), "u": (sig.get("u", np.zeros(0)), "A"),
+               "y": (y, "m")}
+    status = {"ok": "completed"}.get(res.status, res.status)
+    return RunResult(signals=signals, metrics=metrics, status=status, message=res.reason or "")
+
+
 def run_tracking(spec: Any, *, progress: Progress | None = None, backend: str = "sim",
                  target: str | None = None, timeout_periods: float | None = None,
                  start_timeout: float | None = None) -> RunResult:
@@ -162,7 +195,7 @@ EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
     "identification": run_identification,
 }
 #: kinds that can run on the hardware (udp) backend
-HARDWARE_KINDS = ("tracking",)
+HARDWARE_KINDS = ("hysteresis", "tracking")
 BACKENDS = ("sim", "udp")
 
 

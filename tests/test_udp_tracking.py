@@ -83,14 +83,43 @@ def test_bad_hardware_arguments_and_unsafe_limits_are_refused(spec, tmp_path, ar
     assert not list(tmp_path.glob("*.h5"))
 
 
-def test_open_loop_kinds_are_refused_on_hardware(tmp_path):
+HYSTERESIS_SPEC = """\
+name: h
+kind: hysteresis
+sim: {fs: 2000, duration: 0.5}
+model: {type: piecewise}
+input: {type: triangle, amplitude: 2.5, offset: 2.5, frequency: 2, phase: -1.5707963267948966}
+"""
+
+
+def test_hysteresis_spec_measures_the_loop_on_the_emulator(tmp_path):
+    from msmctl.hysteresis import PiecewiseActuator
+
     spec = tmp_path / "h.yaml"
+    spec.write_text(HYSTERESIS_SPEC)
+    with TargetProcess(plant=str(spec), max_runs=1, idle_timeout=20.0) as tp:
+        run = _run(spec, "--out", tmp_path / "udp", "--backend", "udp",
+                   "--target", f"127.0.0.1:{tp.port}", "--timeout-periods", "100")
+        (tr,) = tp.join(20.0)
+    assert run["status"] == "completed", run["message"]
+    rec = read_run(run["file"])
+    u, y = rec.signals["u"][0], rec.signals["y"][0]
+    assert rec.signals["u"][1] == "A" and rec.signals["y"][1] == "m"
+    # the emulated plant reads H(u) one sample later: the measured loop is the model's
+    expected = PiecewiseActuator().apply(u)
+    if tr.stats.late_commands == 0 and run["metrics"]["udp_lost"] == 0:
+        np.testing.assert_allclose(y[1:], expected[:-1], rtol=0, atol=1e-12)
+    assert run["metrics"]["y_max"] == pytest.approx(220e-6, rel=1e-6)
+
+
+def test_identification_specs_are_refused_on_hardware(tmp_path):
+    spec = tmp_path / "i.yaml"
     spec.write_text(textwrap.dedent("""\
-        name: h
-        kind: hysteresis
+        name: i
+        kind: identification
         sim: {fs: 2000, duration: 0.1}
         model: {type: piecewise}
-        input: {type: sine, amplitude: 2.5, offset: 2.5, frequency: 1}
+        excitation: [{type: sine, amplitude: 2.5, offset: 2.5, frequency: 1}]
     """))
     res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
                                    "127.0.0.1:9"])

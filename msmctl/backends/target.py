@@ -172,7 +172,8 @@ def make_plant(text: str | None) -> Plant:
 
 
 def spec_plant(path: str) -> LoopPlant:
-    """The plant side (actuator + laser) of a tracking spec file: its first run's blocks.
+    """The plant side of a spec file (its first run): a tracking spec's actuator + laser, or
+    a hysteresis spec's model read one sample later.
 
     The same builder as the simulation backend (:func:`msmctl.tracking.target_plant`), so
     the emulator's plant is the simulated one, bit for bit.
@@ -182,8 +183,16 @@ def spec_plant(path: str) -> LoopPlant:
 
     runs = load_runs(path)
     spec = runs[0].spec
+    if spec.kind == "hysteresis":
+        # an open-loop spec: the model alone, read one sample later (no dynamics, no noise)
+        from msmctl.experiments import build_model
+        from msmctl.loop import Plant
+
+        return LoopPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
+                               spec.sim.fs))
     if spec.kind != "tracking":
-        raise ValueError(f"--plant: {path}: expected a tracking spec, got kind {spec.kind!r}")
+        raise ValueError(f"--plant: {path}: expected a tracking or hysteresis spec, got kind "
+                         f"{spec.kind!r}")
     return target_plant(spec)
 
 

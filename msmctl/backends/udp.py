@@ -42,8 +42,20 @@ class Controller(Protocol):
         """Return ``(u, y)``: the current (A) for sample ``k`` and the filtered output (m)."""
 
 
+class OpenLoop:
+    """No controller: the command is the run's input current itself (an open-loop response,
+    as the thesis measured the actuator's hysteresis loop, section 4.3); ``r`` is in A."""
+
+    def reset(self) -> None:
+        """Nothing to reset."""
+
+    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
+        """Command ``r`` (A); the output is the reading itself."""
+        return r, y_meas
+
+
 class PIStandIn:
-    """STAND-IN controller until ``msmctl.loop``'s controller step exists.
+    """A minimal PI for protocol and fault tests, independent of :mod:`msmctl.loop`.
 
     Discrete PI on the raw measurement (no filter, no feedforward):
     ``u = u0 + kp e + ki Ts sum(e)``.
