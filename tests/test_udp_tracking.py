@@ -124,3 +124,13 @@ def test_identification_specs_are_refused_on_hardware(tmp_path):
     res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
                                    "127.0.0.1:9"])
     assert res.exit_code == 2 and "simulation backend only" in res.stderr
+
+
+def test_default_emulator_plant_is_the_thesis_actuator():
+    from msmctl.backends.target import make_plant
+    from msmctl.hysteresis import PiecewiseActuator
+
+    plant = make_plant(None)
+    assert isinstance(plant.plant.hysteresis, PiecewiseActuator)
+    assert plant.noise == pytest.approx(8e-6) and plant.plant.fs == 2000.0
+    assert plant.plant.delay.n == 4 and plant.plant.G.dc_gain() == pytest.approx(1.0)

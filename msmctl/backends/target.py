@@ -154,21 +154,36 @@ class FirstOrderPlant:
 def make_plant(text: str | None) -> Plant:
     """Build a plant from a ``--plant`` argument.
 
-    ``None`` or ``"first-order"`` gives the stand-in :class:`FirstOrderPlant`; options follow
-    a colon, e.g. ``"first-order:gain=4.4e-5,tau=0.002,noise=8e-6,seed=1"``.
+    ``None`` or ``"thesis"`` gives the thesis's actuator at 2 kHz (staircase hysteresis,
+    normalised G with its 2 ms delay, 8 um laser noise); a spec file path gives that spec's
+    plant (:func:`spec_plant`); ``"first-order"`` gives the simple :class:`FirstOrderPlant`
+    used by the protocol tests, with options after a colon, e.g.
+    ``"first-order:gain=4.4e-5,tau=0.002,noise=8e-6,seed=1"``.
     """
-    if text is None:
-        return FirstOrderPlant()
+    if text is None or text == "thesis":
+        return thesis_plant()
     name, _, opts = text.partition(":")
     if name.endswith((".yaml", ".yml")):
         return spec_plant(text)
     if name != "first-order":
         raise ValueError(
-            f"--plant: unknown plant {text!r} (available: a tracking spec file, or "
-            "'first-order[:gain=..,tau=..,noise=..,seed=..]')"
+            f"--plant: unknown plant {text!r} (available: 'thesis', a tracking or hysteresis "
+            "spec file, or 'first-order[:gain=..,tau=..,noise=..,seed=..]')"
         )
     kw = _parse_kv(opts, "--plant", {"gain": float, "tau": float, "noise": float, "seed": int})
     return FirstOrderPlant(**kw)
+
+
+def thesis_plant(fs: float = 2000.0) -> LoopPlant:
+    """The thesis's simulated actuator (section 5.2) with the laser of Table 3.2, at ``fs``."""
+    from msmctl.dynamics import ACTUATOR_DELAY_S, actuator_coefficients
+    from msmctl.hysteresis import PiecewiseActuator
+    from msmctl.loop import Plant
+    from msmctl.sensor import LASER_REPEATABILITY_M
+
+    plant = Plant(PiecewiseActuator(), actuator_coefficients(normalised=True),
+                  ACTUATOR_DELAY_S, fs)
+    return LoopPlant(plant, noise=LASER_REPEATABILITY_M)
 
 
 def spec_plant(path: str) -> LoopPlant:
@@ -641,7 +656,7 @@ def _child_main() -> None:
     sys.stdout = sys.stderr  # keep the pickle channel clean
     plant, faults, watchdog_periods, max_runs, idle_timeout = pickle.load(sys.stdin.buffer)
     try:
-        if plant is None or isinstance(plant, str):
+        if isinstance(plant, str):  # None keeps the emulator's first-order default
             plant = make_plant(plant)
         emu = TargetEmulator(plant=plant, faults=faults, watchdog_periods=watchdog_periods)
     except Exception as exc:  # handed to the parent, which raises it

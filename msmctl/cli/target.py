@@ -19,7 +19,8 @@ def parse_bind(text: str) -> tuple[str, int]:
 def target(
     bind: str = typer.Option("127.0.0.1:0", help="Address to bind, HOST:PORT (0: ephemeral)."),
     plant: str = typer.Option(
-        None, help="Plant to simulate (default 'first-order'; options after a colon)."
+        None, help="Plant to simulate: 'thesis' (default: the staircase actuator + normalised "
+        "G + 8 um laser, 2 kHz), a tracking or hysteresis spec file, or 'first-order[:...]'."
     ),
     fault: str = typer.Option(
         None,
