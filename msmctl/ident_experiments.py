@@ -819,7 +819,7 @@ def plot_diff_error(diff_error: np.ndarray, fs: float, path: str) -> None:
 
 
 def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str,
-               units: str = "m") -> None:
+               units: str = "m", data_label: str = "data") -> None:
     """Model vs data hysteresis loops (output against input current)."""
     import matplotlib
 
@@ -829,7 +829,7 @@ def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str
     k = 1e6 if units == "m" else 1.0
     lab = "um" if units == "m" else units
     fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
-    ax.plot(u, y_data * k, lw=0.8, label="data")
+    ax.plot(u, y_data * k, lw=0.8, label=data_label)
     ax.plot(u, y_model * k, lw=0.8, ls="--", label="model")
     ax.set_xlabel("coil current (A)")
     ax.set_ylabel(f"output ({lab})")

@@ -575,7 +575,8 @@ def identification_figures(r: Run, fdir: Path, stem: str) -> list[Path]:
     units = r.signals.get("x_h", (None, "m"))[1]
     if {"u", "x_h", "y_model"} <= sig.keys():
         path = fdir / f"ident_loops_{stem}.png"
-        plot_loops(sig["u"], sig["x_h"], sig["y_model"], str(path), units=units)
+        plot_loops(sig["u"], sig["x_h"], sig["y_model"], str(path), units=units,
+                   data_label="true H(u)")
         out.append(path)
     if "diff_error" in sig and "t" in sig and sig["t"].size > 1:
         path = fdir / f"ident_diff_error_{stem}.png"
