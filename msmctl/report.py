@@ -86,6 +86,12 @@ def _cell(value: Any, csv_: bool = False) -> str:
         return repr(value) if csv_ else f"{value:.4g}"
     if value is None:
         return ""
+    if isinstance(value, dict | list) and not csv_:
+        # a whole block as a grid value (a reference, an excitation): its label, as in the
+        # run file names; the CSV keeps the full block
+        from msmctl.config import grid_label
+
+        return grid_label({"": value}).lstrip("=")
     return str(value)
 
 
