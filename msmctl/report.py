@@ -42,6 +42,24 @@ _SUFFIX_UNITS = (("_A2s", "A^2 s"), ("_m2", "m^2"), ("_rad_s", "rad/s"), ("_deg"
                  ("_db", "dB"), ("_Hz", "Hz"), ("_m", "m"), ("_s", "s"), ("_A", "A"))
 
 
+#: units of metrics whose name carries none (or whose suffix means something else, as in
+#: ``diff_error_rms_first_s``: over the first second); "model units" is the run's
+#: ``output_units`` (m, or 1 for a unit-scale model)
+_METRIC_UNITS = {
+    "ff_K": "A/(m s)", "pi_kp": "A/m", "pi_ki": "A/(m s)", "ff_max_slope": "m/A",
+    "u_min": "A", "u_max": "A",
+    **dict.fromkeys(("ff_loop_gain", "ff_stability_limit", "ff_beyond_stability_limit",
+                     "ff_substeps", "realtime_factor", "n_samples", "window_samples",
+                     "n_relays", "n_relays_coarse", "n_unswitched", "val_nrmse",
+                     "final_val_nrmse", "mesh_n", "kp_nfev"), "1"),
+    **dict.fromkeys(("diff_error_rms_first_s", "diff_error_rms_last_s", "val_rmse",
+                     "val_max_abs", "val_p2p", "final_val_rmse", "final_val_max_abs",
+                     "final_val_p2p", "fit_residual_rms", "model_rmse_on_excitation",
+                     "weight_error_final", "y_final", "y_max", "y_min", "y_pp"),
+                    "model units"),
+}
+
+
 # --------------------------------------------------------------------------- tables
 @dataclass
 class Table:
@@ -97,6 +115,8 @@ def _cell(value: Any, csv_: bool = False) -> str:
 
 def metric_header(name: str) -> str:
     """A metric's column header with its units, e.g. ``mse_m2 [m^2]``."""
+    if name in _METRIC_UNITS:
+        return f"{name} [{_METRIC_UNITS[name]}]"
     for suffix, units in _SUFFIX_UNITS:
         if name.endswith(suffix):
             return f"{name} [{units}]"

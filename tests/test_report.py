@@ -77,10 +77,11 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     assert "Table 5.1: no runs named table5_1*" in report
     assert "Mean Square Error [m^2]" in result.stdout  # thesis tables on stdout
     generic = read_csv(results / "tables" / "runs_tiny.csv")
-    assert "model.n" in generic[0] and "y_pp" in generic[0]
+    assert "model.n" in generic[0] and "y_pp [model units]" in generic[0]
     for row in generic[1:]:
         rec = files[row[0]]
-        assert math.isclose(float(row[generic[0].index("y_pp")]), rec.metrics["y_pp"],
+        assert math.isclose(float(row[generic[0].index("y_pp [model units]")]),
+                            rec.metrics["y_pp"],
                             rel_tol=0, abs_tol=0)
     figs = {p.name for p in (results / "figures").glob("*.png")}
     assert "loops_tiny.png" in figs and "mse_vs_k_table5_2_tuning.png" in figs
