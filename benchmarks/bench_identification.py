@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from msmctl.hysteresis import Preisach
-from msmctl.ident_experiments import fig4_2_inputs, make_path, measure
+from msmctl.blocks.hysteresis import Preisach
+from msmctl.kinds.identification import fig4_2_inputs, make_path, measure
 from msmctl.identification import FilteredPreisachIdentifier, RecursivePreisachIdentifier
 
 FS = 2000.0

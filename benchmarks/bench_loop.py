@@ -21,12 +21,12 @@ REPEATS = 7
 
 
 def blocks(model_n: int = 35):
-    from msmctl.control import DiscretePI
-    from msmctl.dynamics import actuator_tf
-    from msmctl.feedforward import Feedforward
-    from msmctl.hysteresis import PiecewiseActuator, Preisach
-    from msmctl.loop import Controller, Plant
-    from msmctl.sensor import Sensor
+    from msmctl.blocks.pi import DiscretePI
+    from msmctl.blocks.lti import actuator_tf
+    from msmctl.blocks.feedforward import Feedforward
+    from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
+    from msmctl.blocks.loop import Controller, Plant
+    from msmctl.blocks.sensor import Sensor
 
     plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), 0.002, FS)
     model = Preisach.grid(n=model_n, density="random", seed=0, scale=1.1e-4, offset=1.1e-4)
@@ -37,7 +37,7 @@ def blocks(model_n: int = 35):
 
 
 def measure(model_n: int = 35) -> float:
-    from msmctl.loop import run_closed_loop
+    from msmctl.blocks.loop import run_closed_loop
 
     n = int(DURATION * FS)
     t = np.arange(n) / FS
@@ -58,7 +58,7 @@ def measure(model_n: int = 35) -> float:
 CACHE_PROBE = """
 from benchmarks.bench_loop import blocks
 import numpy as np
-from msmctl.loop import run_closed_loop, simulate
+from msmctl.blocks.loop import run_closed_loop, simulate
 plant, ctrl, _ = blocks()
 run_closed_loop(plant, ctrl, np.zeros(10), np.zeros(10))
 print(sum(simulate.stats.cache_misses.values()), sum(simulate.stats.cache_hits.values()))

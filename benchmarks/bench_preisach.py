@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from msmctl.hysteresis import Preisach
+from msmctl.blocks.hysteresis import Preisach
 
 FS = 2000.0
 

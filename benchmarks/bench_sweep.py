@@ -35,8 +35,8 @@ def main() -> None:
 
     from distributed import LocalCluster
 
-    from msmctl.experiments import prepare
-    from msmctl.sweep import run_sweep
+    from msmctl.runner.execute import prepare
+    from msmctl.runner.pool import run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.yaml"

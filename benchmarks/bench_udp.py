@@ -33,7 +33,7 @@ def main() -> None:
     n = round(fs * args.seconds)
     t = np.arange(n) / fs
     r = 1e-4 + 5e-5 * np.sin(2 * np.pi * 1.0 * t)  # 1 Hz sine around 0.1 mm
-    # STAND-IN controller and plant until msmctl.loop's step functions exist
+    # STAND-IN controller and plant until msmctl.blocks.loop's step functions exist
     with TargetProcess(max_runs=1, idle_timeout=args.seconds + 30) as tp:
         t0 = time.perf_counter()
         res = run_udp(

@@ -1,3 +1,3 @@
-from msmctl.cli.main import main
+from msmctl.cli.app import main
 
 main()

@@ -1,22 +1,25 @@
 """The one place where numba options live.
 
-``cache=True`` so a second process compiles nothing; no ``fastmath``: relay switching at
-thresholds must not depend on reordered arithmetic; ``nogil`` so kernels can run in threads.
+No ``fastmath``: relay switching at thresholds must not depend on reordered arithmetic;
+``nogil`` so kernels can run in threads.
 
 Step functions that the closed loop calls every sample are ``@njit(inline="always")``:
 numba passes each array argument as its seven struct fields, so a call to a step function
 over several state arrays costs more than its arithmetic. An inlined body must stay free
 of array slices, allocations and branchy helpers that are themselves inlined more than once
 (e.g. the piecewise model's ``_interp_flat``, left as a plain call): those put reference
-counting into the caller's loop (measured: 45-80 ns per sample instead of 6). Measured on
-the closed loop of ``benchmarks/bench_loop.py``: 107 ms before these rules, 36 ms after.
+counting into the caller's loop (measured: 45-80 ns per sample instead of 6).
 
-numba's on-disk cache is keyed by the source file of the *outer* function only: a change
-in a kernel it calls from another module would leave a stale cached loop behind. So,
-unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in a directory named by a
-hash of the package's kernel source files (``~/.cache/msmctl/numba/<hash>``): any change
-to a kernel gets a fresh cache, and processes of the same version share one (numba's cache
-writes are safe across concurrent processes).
+The on-disk cache is switched on explicitly, by :func:`enable_cache` (the CLI, Dask
+workers and :func:`msmctl.run_spec` call it before any kernel module is imported; child
+processes inherit the choice through ``MSMCTL_NUMBA_CACHE``), never by importing a module: a library user who imports ``msmctl.blocks.loop`` gets kernels compiled
+in memory and numba's settings untouched. numba's cache is keyed by the source file of the
+*outer* function only, so a change in a kernel it calls from another module would leave a
+stale cached loop behind; unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in
+a directory named by a hash of the package's kernel sources
+(``~/.cache/msmctl/numba/<hash>``): any change to a kernel gets a fresh cache, and
+processes of the same version share one (numba's cache writes are safe across processes).
+Without a writable location msmctl compiles in memory and says so once on stderr.
 """
 
 from __future__ import annotations
@@ -24,7 +27,16 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+import tempfile
 from pathlib import Path
+
+JIT_OPTIONS = {"nogil": True, "fastmath": False, "error_model": "numpy"}
+
+#: whether kernels decorated from now on cache to disk (see :func:`enable_cache`)
+_CACHE = {"enabled": False, "dir": None, "warned": False}
+#: set by :func:`enable_cache` for child processes (sweep workers, the UDP target), which
+#: inherit the parent's choice
+CACHE_ENV = "MSMCTL_NUMBA_CACHE"
 
 
 def _source_hash() -> str:
@@ -39,26 +51,56 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def _cache_dir() -> str:
+def default_cache_dir() -> str:
+    """``$XDG_CACHE_HOME/msmctl/numba/<source hash>`` (default ``~/.cache/...``)."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "msmctl", "numba", _source_hash())
 
 
-if "NUMBA_CACHE_DIR" not in os.environ:
-    os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
+def _writable(directory: str) -> bool:
+    try:
+        os.makedirs(directory, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".probe"):
+            pass
+    except OSError:
+        return False
+    return True
+
+
+def enable_cache() -> str | None:
+    """Switch numba's on-disk cache on for kernels compiled from now on.
+
+    Uses ``NUMBA_CACHE_DIR`` if the user set it, else :func:`default_cache_dir`, and exports
+    the choice so child processes (sweep workers, the UDP target) share it. Returns the
+    directory, or None (with one note on stderr) when none is writable: kernels are then
+    compiled in memory.
+    """
+    if _CACHE["enabled"]:
+        return _CACHE["dir"]
+    directory = os.environ.get("NUMBA_CACHE_DIR") or default_cache_dir()
+    if not _writable(directory):
+        if not _CACHE["warned"]:
+            print(f"msmctl: note: numba cache {directory} is not writable; compiling in "
+                  f"memory (each process compiles its kernels once)", file=sys.stderr)
+            _CACHE["warned"] = True
+        return None
+    os.environ["NUMBA_CACHE_DIR"] = directory
+    os.environ[CACHE_ENV] = "1"
     if "numba" in sys.modules:  # imported before us: make it re-read the environment
-        from numba.core import config as _config
+        from numba.core import config as numba_config
 
-        _config.reload_config()
-
-import numba  # noqa: E402
-
-JIT_OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+        numba_config.reload_config()
+    _CACHE.update(enabled=True, dir=directory)
+    return directory
 
 
 def njit(*args, **kwargs):
-    """``numba.njit`` with the project's options (``@njit`` or ``@njit(...)``)."""
-    opts = {**JIT_OPTIONS, **kwargs}
+    """``numba.njit`` with the project's options (``@njit`` or ``@njit(...)``); cached on
+    disk only once :func:`enable_cache` has run."""
+    import numba
+
+    cache = bool(_CACHE["enabled"]) or os.environ.get(CACHE_ENV) == "1"
+    opts = {**JIT_OPTIONS, "cache": cache, **kwargs}
     if args and callable(args[0]):
         return numba.njit(**opts)(args[0])
     return numba.njit(*args, **opts)

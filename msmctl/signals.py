@@ -3,7 +3,7 @@
 Each generator maps a time vector ``t`` (s) to samples; the values are unit-agnostic (amperes
 for an excitation, metres for a tracking reference: the spec's ``units`` says which).
 Randomised generators take a ``numpy.random.Generator`` so the same seed gives the same bits.
-:func:`generate` builds a signal from its spec (``msmctl.config.SignalSpec``), applying the
+:func:`generate` builds a signal from its spec (``msmctl.spec.SignalSpec``), applying the
 optional ``clip``.
 """
 
@@ -177,7 +177,7 @@ def generate(spec: Any, fs: float, n: int, *, seed: int = 0, stream: int = 1) ->
 
     Parameters
     ----------
-    spec : msmctl.config.SignalSpec
+    spec : msmctl.spec.SignalSpec
         The signal's spec (its ``type`` selects the generator).
     fs : float
         Sampling frequency (Hz).

@@ -26,12 +26,16 @@ import json
 import os
 import platform
 import subprocess
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+import msmctl.blocks.hysteresis as hyst
+from msmctl import __version__
 
 STATUSES = ("completed", "diverged", "failed", "interrupted")
 
@@ -103,7 +107,6 @@ def git_commit() -> tuple[str, bool | None]:
 def _versions() -> dict[str, str]:
     import importlib.metadata as md
 
-    from msmctl import __version__
 
     out = {"msmctl_version": __version__, "python_version": platform.python_version()}
     for dist, key in (("numpy", "numpy"), ("numba", "numba"), ("scipy", "scipy"),
@@ -137,7 +140,7 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
     config_text : str
         The fully resolved spec as YAML.
     config_hash : str
-        sha256 of the resolved spec (``msmctl.config.config_hash``).
+        sha256 of the resolved spec (``msmctl.spec.config_hash``).
     seed, schema_version, kind, name, params
         Stored as root attributes (``params`` as JSON).
 
@@ -151,10 +154,8 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
     if result.status not in STATUSES:
         raise ValueError(f"status: expected one of {STATUSES}, got {result.status!r}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     sha, dirty = git_commit()
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             a = f.attrs
             a.update(_versions())
@@ -185,10 +186,6 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
                     grp.attrs[key] = _attr_value(value)
                 for key, value in datasets.items():
                     grp.create_dataset(key, data=np.asarray(value))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
@@ -202,7 +199,6 @@ def _plain(value: Any) -> Any:
 
 def model_class(name: str) -> type:
     """The hysteresis model class stored under ``name`` in a run file's ``model`` group."""
-    import msmctl.hysteresis as hyst
 
     cls = getattr(hyst, name, None)
     if not isinstance(cls, type):
@@ -268,3 +264,93 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
             model = model_class(cls).from_arrays(datasets, mattrs)
     return RunRecord(path=path, attrs=attrs, config=config, signals=signals, metrics=metrics,
                      model=model, model_arrays=arrays)
+
+
+#: run statuses that are results and are never recomputed
+CACHED_STATUSES = ("completed", "diverged")
+
+
+#: a temporary run file untouched this long (s) is left over from a killed process
+STALE_TEMP_S = 60.0
+
+
+def find_run(config_hash: str, out_dir: str | os.PathLike) -> Path | None:
+    """The run file in ``out_dir`` that already holds the result of the run with this
+    config hash, if any (resume).
+
+    Any ``*-<hash8>.h5`` file (the label part may differ: the same config reached through
+    another grid) whose ``config_hash`` attribute equals ``config_hash`` in full and whose
+    status is ``completed`` or ``diverged``. Unreadable files are ignored (they are re-run
+    and replaced).
+    """
+    import h5py
+
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return None
+    # hidden temporaries (".<name>.<pid>.tmp") never match this pattern
+    for path in sorted(out_dir.glob(f"*-{config_hash[:8]}.h5")):
+        if path.name.startswith("."):
+            continue
+        try:
+            with h5py.File(path, "r") as f:
+                attrs = f.attrs
+                if (str(_plain(attrs.get("config_hash", ""))) == config_hash
+                        and str(_plain(attrs.get("status", ""))) in CACHED_STATUSES
+                        and "signals" in f):
+                    return path
+        except OSError:
+            continue
+    return None
+
+
+def remove_stale_temporaries(out_dir: str | os.PathLike, age_s: float = STALE_TEMP_S
+                             ) -> list[Path]:
+    """Delete hidden temporary run files (``.<name>.h5.<pid>.tmp``) older than ``age_s``.
+
+    :func:`msmctl.store.write_run` writes a file in one go and renames it, so a temporary
+    untouched for a minute belongs to a killed process (SIGKILL, power loss).
+    """
+    import time
+
+    now = time.time()
+    removed = []
+    for path in Path(out_dir).glob(".*.h5.*.tmp"):
+        try:
+            if now - path.stat().st_mtime > age_s:
+                path.unlink()
+                removed.append(path)
+        except OSError:
+            continue
+    return removed
+
+
+def temporary_path(path: Path) -> Path:
+    """The hidden temporary name a file is written under before it is renamed into place
+    (``.<name>.<pid>.tmp``; :func:`remove_stale_temporaries` knows the pattern)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Write a file atomically: yields a temporary path in the same directory; when the
+    block ends without an exception the temporary is renamed to ``path``, else removed.
+
+    The one place where msmctl writes files: run files, tables, figures, JSON.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_path(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write UTF-8 text to ``path`` atomically (see :func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)

@@ -9,7 +9,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from msmctl.cli.main import app
+from msmctl.cli.app import app
 
 #: a valid, fast hysteresis spec (a 5x5 mesh, 0.2 s at 2 kHz)
 TINY_SPEC = {

@@ -4,7 +4,7 @@ import sys
 from typer.testing import CliRunner
 
 from msmctl import __version__
-from msmctl.cli.main import app
+from msmctl.cli.app import app
 
 
 def test_version_command_prints_package_version():
@@ -15,7 +15,7 @@ def test_version_command_prints_package_version():
 
 def test_help_does_not_import_heavy_modules():
     code = (
-        "import sys; from msmctl.cli.main import app; "
+        "import sys; from msmctl.cli.app import app; "
         "from typer.testing import CliRunner; CliRunner().invoke(app, ['--help']); "
         "print(','.join(m for m in ('numba', 'h5py', 'matplotlib', 'dask', 'scipy') "
         "if m in sys.modules))"

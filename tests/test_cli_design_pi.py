@@ -8,7 +8,7 @@ import math
 import pytest
 from typer.testing import CliRunner
 
-from msmctl.cli.main import app
+from msmctl.cli.app import app
 
 runner = CliRunner()
 

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import msmctl.backends.sim as sim
-from msmctl.hysteresis import Preisach
+from msmctl.blocks.hysteresis import Preisach
 from msmctl.store import read_run
 
 
@@ -181,7 +181,7 @@ def test_unreadable_file(cli, tmp_path, target):
 
 
 def test_make_run_uses_the_same_function(tmp_path, capsys):
-    from msmctl.make_run import main
+    from msmctl.runner.reproduce import main
 
     spec = write_yaml(tmp_path / "tiny.yaml", {**TINY_SPEC, "grid": {"model.n": [2, 3]}})
     assert main(specs=(str(spec),), results=str(tmp_path / "res")) == 0

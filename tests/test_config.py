@@ -8,36 +8,36 @@ import pytest
 import yaml
 from conftest import TINY_SPEC, write_yaml
 
-from msmctl import config as C
+from msmctl.spec import compose, schema
 from msmctl.errors import SpecError
 from msmctl.signals import GENERATORS
 
 
 def _load(tmp_path, data, sets=()):
-    return C.load_runs(write_yaml(tmp_path / "spec.yaml", data), sets)
+    return compose.load_runs(write_yaml(tmp_path / "spec.yaml", data), sets)
 
 
 def test_defaults_are_the_thesis_values(tmp_path):
     (run,) = _load(tmp_path, {**TINY_SPEC, "sim": {"duration": 1.0}})
     assert run.spec.sim.fs == 2000.0 and run.spec.sim.n_samples == 2000
-    assert run.spec.schema_version == C.SCHEMA_VERSION
-    plant = C.PlantSpec()
+    assert run.spec.schema_version == schema.SCHEMA_VERSION
+    plant = schema.PlantSpec()
     assert plant.current_limits == (0.0, 5.0)
     assert plant.dynamics.num == [45.57] and plant.dynamics.den == [1.0, 737.9, 5.439e5]
     assert plant.dynamics.delay == 0.002 and plant.dynamics.normalise is False
-    assert C.PlantSpec(hysteresis={"type": "piecewise"}).dynamics.normalise is True
-    assert C.SensorSpec(noise_std="laser").noise_std == 8e-6
-    assert C.SensorSpec().filter_hz == 10.0
-    ctrl = C.ControllerSpec()
-    assert isinstance(ctrl.pi, C.PIDesign)
+    assert schema.PlantSpec(hysteresis={"type": "piecewise"}).dynamics.normalise is True
+    assert schema.SensorSpec(noise_std="laser").noise_std == 8e-6
+    assert schema.SensorSpec().filter_hz == 10.0
+    ctrl = schema.ControllerSpec()
+    assert isinstance(ctrl.pi, schema.PIDesign)
     assert (ctrl.pi.bandwidth, ctrl.pi.phase_margin_deg) == (31.4, 80.0)
-    assert isinstance(C.ControllerSpec(pi={"kp": 11279, "ki": 306138}).pi, C.PIGains)
-    stored = C.ControllerSpec(feedforward={"model": {"from": "run.h5"}}).feedforward.model
-    assert isinstance(stored, C.StoredModelSpec) and stored.from_ == "run.h5"
+    assert isinstance(schema.ControllerSpec(pi={"kp": 11279, "ki": 306138}).pi, schema.PIGains)
+    stored = schema.ControllerSpec(feedforward={"model": {"from": "run.h5"}}).feedforward.model
+    assert isinstance(stored, schema.StoredModelSpec) and stored.from_ == "run.h5"
 
 
 def test_every_signal_type_has_a_generator():
-    union = typing.get_args(typing.get_args(C.SignalSpec)[0])
+    union = typing.get_args(typing.get_args(schema.SignalSpec)[0])
     types = {cls.model_fields["type"].default for cls in union}
     assert types == set(GENERATORS)
 
@@ -97,7 +97,7 @@ def test_config_hash_is_canonical(tmp_path):
     (c,) = _load(tmp_path, TINY_SPEC, ["seed=4"])
     assert c.config_hash != a.config_hash
     # the stored YAML text resolves to the same identity
-    (d,) = C.load_runs_from_text(a.yaml_text)
+    (d,) = compose.load_runs_from_text(a.yaml_text)
     assert d.config_hash == a.config_hash and d.resolved == a.resolved
     assert len(a.config_hash) == 64
 
@@ -154,12 +154,12 @@ def test_yaml_syntax_error_has_line_and_column(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("name: x\nsim: {duration: 1\nkind: hysteresis\n")
     with pytest.raises(SpecError) as info:
-        C.load_runs(path)
+        compose.load_runs(path)
     assert info.value.key.startswith("line 3, column")
 
 
 def test_set_of_a_grid_axis_fixes_that_key(tmp_path):
-    from msmctl.config import load_runs
+    from msmctl.spec import load_runs
 
     spec = tmp_path / "g.yaml"
     spec.write_text(
@@ -173,7 +173,7 @@ def test_set_of_a_grid_axis_fixes_that_key(tmp_path):
 
 
 def test_list_valued_grid_points_get_readable_labels(tmp_path):
-    from msmctl.config import load_runs
+    from msmctl.spec import load_runs
 
     spec = tmp_path / "l.yaml"
     spec.write_text(
@@ -186,7 +186,7 @@ def test_list_valued_grid_points_get_readable_labels(tmp_path):
 
 
 def test_list_valued_grid_point_label_joins_its_items():
-    from msmctl.config import grid_label
+    from msmctl.spec import grid_label
 
     point = {"excitation": [{"type": "sine", "label": "sine"}, {"type": "random_sine"}]}
     assert grid_label(point) == "excitation=sine+random_sine"

@@ -8,8 +8,9 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.control import DiscretePI, design_pi, loop_margins, pi_step, saturate
-from msmctl.dynamics import (
+from msmctl.blocks.pi import DiscretePI, pi_step, saturate
+from msmctl.design import design_pi, loop_margins
+from msmctl.blocks.lti import (
     ACTUATOR_DELAY_S,
     DelayLine,
     DiscreteLTI,

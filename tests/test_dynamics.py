@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.dynamics import (
+from msmctl.blocks.lti import (
     ACTUATOR_DELAY_S,
     DelayLine,
     DiscreteLTI,

@@ -9,16 +9,14 @@ import numpy as np
 import pytest
 from conftest import write_yaml
 
-from msmctl.config import load_runs
+from msmctl.spec import load_runs
 from msmctl.errors import SpecError
-from msmctl.hysteresis import Preisach
-from msmctl.ident_experiments import (
+from msmctl.blocks.hysteresis import Preisach
+from msmctl.kinds.identification import (
     adaptive_loop,
-    plot_density,
-    plot_diff_error,
-    plot_loops,
     run_identification_spec,
 )
+from msmctl.report.figures import plot_density, plot_diff_error, plot_loops
 from msmctl.identification import RecursivePreisachIdentifier
 from msmctl.store import read_run
 
@@ -145,10 +143,10 @@ def test_adaptive_and_fixed_runs_need_valid_settings(tmp_path):
 
 
 def _loop_blocks(model, K=1e6):
-    from msmctl.feedforward import Feedforward
-    from msmctl.ident_experiments import _hysteresis_only_plant
-    from msmctl.loop import Controller
-    from msmctl.sensor import Sensor
+    from msmctl.blocks.feedforward import Feedforward
+    from msmctl.build import hysteresis_only_plant as _hysteresis_only_plant
+    from msmctl.blocks.loop import Controller
+    from msmctl.blocks.sensor import Sensor
 
     plant = _hysteresis_only_plant(model, FS)
     ff = Feedforward(Preisach(model.alpha, model.beta, model.weights, scale=1.0,
@@ -163,7 +161,7 @@ def _metre_model(weights=None):
 
 
 def test_adaptive_loop_equals_the_closed_loop_when_the_model_is_exact():
-    from msmctl.loop import run_closed_loop
+    from msmctl.blocks.loop import run_closed_loop
 
     true = _metre_model()
     r = 1e-4 + 0.8e-4 * np.sin(2 * np.pi * np.arange(4000) / FS)
@@ -229,7 +227,7 @@ def test_plot_functions_write_png_files(tmp_path):
 def test_report_draws_loops_differential_error_and_true_vs_identified_density(tmp_path):
     from typer.testing import CliRunner
 
-    from msmctl.cli.main import app
+    from msmctl.cli.app import app
     from msmctl.report import write_report
 
     spec = write_yaml(tmp_path / "s.yaml", IDENT)

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 from naive import naive_filter, naive_preisach, naive_recursive_identify, naive_relays
 
-from msmctl.hysteresis import KP, Preisach
-from msmctl.hysteresis.preisach import grid_thresholds
-from msmctl.ident_experiments import make_path, measure, validate
+from msmctl.blocks.hysteresis import KP, Preisach
+from msmctl.blocks.hysteresis.preisach import grid_thresholds
+from msmctl.build import make_path
+from msmctl.kinds.identification import measure
+from msmctl.kinds.metrics import validate
 from msmctl.identification import (
     FilteredPreisachIdentifier,
     KPFit,
@@ -17,10 +19,10 @@ from msmctl.identification import (
     RecursivePreisachIdentifier,
     RelayIndex,
     filtered_relay_regressors,
-    ident_step,
     relay_states,
-    switch_relays,
 )
+from msmctl.identification.recursive import ident_step
+from msmctl.identification.relays import switch_relays
 
 FS = 2000.0
 
@@ -125,7 +127,7 @@ def test_nnls_recovers_known_weights_and_counts_unswitched(small):
 def _naive_blocks(fs):
     from scipy.signal import ss2tf
 
-    from msmctl.dynamics import DiscreteLTI, actuator_tf, sensor_filter_tf
+    from msmctl.blocks.lti import DiscreteLTI, actuator_tf, sensor_filter_tf
 
     out = []
     for tf in (actuator_tf(normalised=True), sensor_filter_tf(10.0)):
@@ -267,8 +269,8 @@ def test_refine_relays_keeps_the_mesh_and_adds_fine_patches_around_weighted_rela
 
 
 def test_refined_nnls_finds_off_mesh_thresholds_the_coarse_mesh_cannot():
-    from msmctl.hysteresis import Preisach
-    from msmctl.hysteresis.preisach import grid_thresholds
+    from msmctl.blocks.hysteresis import Preisach
+    from msmctl.blocks.hysteresis.preisach import grid_thresholds
     from msmctl.identification import PreisachNNLS, RefinedPreisachNNLS
 
     # two relays whose thresholds lie between the nodes of a 6-node mesh on 0..5 A

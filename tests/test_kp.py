@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from naive import naive_kp, naive_preisach
 
-from msmctl.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.hysteresis._kernels import KIND_KP
+from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
+from msmctl.blocks.hysteresis._kernels import KIND_KP
 
 UM = 1e-6
 

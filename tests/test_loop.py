@@ -7,8 +7,9 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.control import DiscretePI, design_pi, pi_step, saturate
-from msmctl.dynamics import (
+from msmctl.blocks.pi import DiscretePI, pi_step, saturate
+from msmctl.design import design_pi
+from msmctl.blocks.lti import (
     ACTUATOR_DELAY_S,
     DelayLine,
     DiscreteLTI,
@@ -19,10 +20,10 @@ from msmctl.dynamics import (
     lti_update,
     sensor_filter_tf,
 )
-from msmctl.feedforward import STABILITY_LIMIT, Feedforward, max_slope, slope_window
-from msmctl.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.loop import Controller, Plant, run_closed_loop
-from msmctl.sensor import Sensor
+from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward, max_slope, slope_window
+from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
+from msmctl.blocks.loop import Controller, Plant, run_closed_loop
+from msmctl.blocks.sensor import Sensor
 
 FS = 2000.0
 G = actuator_tf()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from naive import naive_piecewise
 
-from msmctl.hysteresis import PiecewiseActuator
-from msmctl.hysteresis._kernels import KIND_PIECEWISE
+from msmctl.blocks.hysteresis import PiecewiseActuator
+from msmctl.blocks.hysteresis._kernels import KIND_PIECEWISE
 
 UM = 1e-6
 FS = 2000.0

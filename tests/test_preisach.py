@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from naive import naive_preisach, naive_relays
 
 from msmctl._numba import njit
-from msmctl.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.hysteresis._kernels import (
+from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
+from msmctl.blocks.hysteresis._kernels import (
     KIND_PREISACH_FAST,
     KIND_PREISACH_RELAY,
     hyst_step,

@@ -9,7 +9,7 @@ import math
 import pytest
 from conftest import TINY_SPEC, write_yaml
 
-from msmctl.experiments import execute
+from msmctl.runner.execute import execute
 from msmctl.store import read_run
 
 

@@ -6,8 +6,8 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.dynamics import sensor_filter_tf
-from msmctl.sensor import LASER_REPEATABILITY_M, Sensor, sensor_step
+from msmctl.blocks.lti import sensor_filter_tf
+from msmctl.blocks.sensor import LASER_REPEATABILITY_M, Sensor, sensor_step
 
 FS = 2000.0
 

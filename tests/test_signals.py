@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from msmctl import signals as S
-from msmctl.config import (
+from msmctl.spec.schema import (
     MultiStepSpec,
     PulseTrainSpec,
     RandomSineSpec,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from msmctl import __version__
-from msmctl.hysteresis import KP, PiecewiseActuator, Preisach
+from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
 from msmctl.store import RunResult, git_commit, read_model, read_run, write_run
 
 

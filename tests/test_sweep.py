@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 from conftest import TINY_SPEC, write_yaml
 
-from msmctl import sweep as sw
-from msmctl.experiments import execute, prepare
+from msmctl import store
+from msmctl.runner import ksweep
+from msmctl.runner import pool as sw
+from msmctl.runner.execute import execute, prepare
 from msmctl.store import read_run
 
 GRID_SPEC = {**TINY_SPEC, "name": "grid", "grid": {"model.n": [3, 4, 5, 6], "seed": [1, 2]}}
@@ -76,7 +78,7 @@ def local_sweep(tmp_path_factory):
     ("5:5:1", [5.0]),
 ])
 def test_parse_k(text, expected):
-    got = sw.parse_k(text)
+    got = ksweep.parse_k(text)
     np.testing.assert_allclose(got, expected, rtol=1e-11)
     assert got[0] == expected[0] and got[-1] == expected[-1]  # exact end points
 
@@ -88,7 +90,7 @@ def test_parse_k(text, expected):
 ])
 def test_parse_k_bad(text, fragment):
     with pytest.raises(ValueError, match="--k") as info:
-        sw.parse_k(text)
+        ksweep.parse_k(text)
     assert fragment in str(info.value)
 
 
@@ -168,7 +170,7 @@ def test_stale_temporaries_are_removed_fresh_ones_kept(tmp_path):
     old.write_bytes(b"half")
     new.write_bytes(b"half")
     os.utime(old, (time.time() - 600, time.time() - 600))
-    assert sw.remove_stale_temporaries(tmp_path) == [old]
+    assert store.remove_stale_temporaries(tmp_path) == [old]
     assert new.exists() and not old.exists()
 
 
@@ -278,7 +280,7 @@ def test_sweep_k_bad_input_is_one_line(tmp_path, cli, args, fragment):
 
 
 def test_msmctl_run_into_a_sweep_directory_recomputes_nothing(local_sweep, cli, monkeypatch):
-    from msmctl import experiments
+    from msmctl import kinds as experiments
 
     spec, out, _ = local_sweep
 

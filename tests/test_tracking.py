@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from msmctl.cli.main import app
+from msmctl.cli.app import app
 from msmctl.store import read_run
 
 ROOT = Path(__file__).resolve().parent.parent

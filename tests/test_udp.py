@@ -252,7 +252,7 @@ def test_bad_arguments_name_themselves():
 
 
 def test_target_command_reports_bad_input_on_one_line():
-    from msmctl.cli.main import app
+    from msmctl.cli.app import app
 
     for args in (["--fault", "drop=2"], ["--bind", "nowhere"], ["--plant", "magic"]):
         out = CliRunner().invoke(app, ["target", *args])
@@ -272,10 +272,10 @@ def test_thesis_loop_over_udp_tracks_like_the_simulation():
     """The real step functions on both sides; RMSE within 1.5x of the simulation backend."""
     from msmctl.backends.target import LoopPlant
     from msmctl.backends.udp import LoopController
-    from msmctl.control import DiscretePI
-    from msmctl.dynamics import actuator_tf
-    from msmctl.loop import Controller, Plant, run_closed_loop
-    from msmctl.sensor import Sensor
+    from msmctl.blocks.pi import DiscretePI
+    from msmctl.blocks.lti import actuator_tf
+    from msmctl.blocks.loop import Controller, Plant, run_closed_loop
+    from msmctl.blocks.sensor import Sensor
 
     n = round(FS * 1.0)
     t = np.arange(n) / FS

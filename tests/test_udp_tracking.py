@@ -8,7 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from msmctl.backends.target import TargetProcess
-from msmctl.cli.main import app
+from msmctl.build import emulator_plant
+from msmctl.cli.app import app
 from msmctl.store import read_run
 
 SPEC = """\
@@ -39,7 +40,7 @@ def _run(*args):
 
 def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
     sim = _run(spec, "--out", tmp_path / "sim")
-    with TargetProcess(plant=str(spec), max_runs=1, idle_timeout=20.0) as tp:
+    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=20.0) as tp:
         hw = _run(spec, "--out", tmp_path / "udp", "--backend", "udp",
                   "--target", f"127.0.0.1:{tp.port}", "--timeout-periods", "100")
         (tr,) = tp.join(20.0)
@@ -93,11 +94,11 @@ input: {type: triangle, amplitude: 2.5, offset: 2.5, frequency: 2, phase: -1.570
 
 
 def test_hysteresis_spec_measures_the_loop_on_the_emulator(tmp_path):
-    from msmctl.hysteresis import PiecewiseActuator
+    from msmctl.blocks.hysteresis import PiecewiseActuator
 
     spec = tmp_path / "h.yaml"
     spec.write_text(HYSTERESIS_SPEC)
-    with TargetProcess(plant=str(spec), max_runs=1, idle_timeout=20.0) as tp:
+    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=20.0) as tp:
         run = _run(spec, "--out", tmp_path / "udp", "--backend", "udp",
                    "--target", f"127.0.0.1:{tp.port}", "--timeout-periods", "100")
         (tr,) = tp.join(20.0)
@@ -128,7 +129,7 @@ def test_identification_specs_are_refused_on_hardware(tmp_path):
 
 def test_default_emulator_plant_is_the_thesis_actuator():
     from msmctl.backends.target import make_plant
-    from msmctl.hysteresis import PiecewiseActuator
+    from msmctl.blocks.hysteresis import PiecewiseActuator
 
     plant = make_plant(None)
     assert isinstance(plant.plant.hysteresis, PiecewiseActuator)

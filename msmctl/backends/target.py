@@ -39,6 +39,10 @@ from typing import Protocol
 import numpy as np
 
 from msmctl.backends import protocol as proto
+from msmctl.blocks import loop
+from msmctl.blocks.hysteresis import PiecewiseActuator
+from msmctl.blocks.lti import ACTUATOR_DELAY_S, actuator_coefficients
+from msmctl.blocks.sensor import LASER_REPEATABILITY_M, measure
 from msmctl.safety import RATED_CURRENT, WATCHDOG_PERIODS
 
 #: the last part of every period is spent spinning on the clock (ns)
@@ -59,16 +63,16 @@ class Plant(Protocol):
 
         Returns ``(x, y_meas)`` (m) at tick ``k``. ``u`` is the host's answer to SAMPLE
         ``k - 1``, so ``x_k`` depends on currents up to ``k - 1`` exactly as in
-        :func:`msmctl.loop.simulate`: the wire adds no sample of delay when on time.
+        :func:`msmctl.blocks.loop.simulate`: the wire adds no sample of delay when on time.
         """
 
 
 class LoopPlant:
-    """The real plant: :class:`msmctl.loop.Plant` (H -> delay -> G) plus the laser.
+    """The real plant: :class:`msmctl.blocks.loop.Plant` (H -> delay -> G) plus the laser.
 
     Parameters
     ----------
-    plant : msmctl.loop.Plant
+    plant : msmctl.blocks.loop.Plant
         The actuator blocks; reset at every START.
     noise : float
         Standard deviation of the laser noise (m).
@@ -103,8 +107,7 @@ class LoopPlant:
         self._noise = rng.normal(0.0, self.noise, n) if self.noise > 0 else np.zeros(n)
 
     def step(self, k: int, u: float) -> tuple[float, float]:
-        """See :meth:`Plant.step`; calls ``msmctl.loop``'s plant step functions."""
-        from msmctl.loop import measure
+        """See :meth:`Plant.step`; calls ``msmctl.blocks.loop``'s plant step functions."""
 
         if k > 0:
             self.plant.advance(u)
@@ -113,7 +116,7 @@ class LoopPlant:
 
 
 class FirstOrderPlant:
-    """STAND-IN plant until ``msmctl.loop``'s plant step exists: x' = (g u - x) / tau.
+    """STAND-IN plant until ``msmctl.blocks.loop``'s plant step exists: x' = (g u - x) / tau.
 
     Exact zero-order-hold discretisation; the sensor adds seeded white noise.
 
@@ -155,16 +158,14 @@ def make_plant(text: str | None) -> Plant:
     """Build a plant from a ``--plant`` argument.
 
     ``None`` or ``"thesis"`` gives the thesis's actuator at 2 kHz (staircase hysteresis,
-    normalised G with its 2 ms delay, 8 um laser noise); a spec file path gives that spec's
-    plant (:func:`spec_plant`); ``"first-order"`` gives the simple :class:`FirstOrderPlant`
+    normalised G with its 2 ms delay, 8 um laser noise); ``"first-order"`` gives the
+    simple :class:`FirstOrderPlant`
     used by the protocol tests, with options after a colon, e.g.
     ``"first-order:gain=4.4e-5,tau=0.002,noise=8e-6,seed=1"``.
     """
     if text is None or text == "thesis":
         return thesis_plant()
     name, _, opts = text.partition(":")
-    if name.endswith((".yaml", ".yml")):
-        return spec_plant(text)
     if name != "first-order":
         raise ValueError(
             f"--plant: unknown plant {text!r} (available: 'thesis', a tracking or hysteresis "
@@ -176,39 +177,10 @@ def make_plant(text: str | None) -> Plant:
 
 def thesis_plant(fs: float = 2000.0) -> LoopPlant:
     """The thesis's simulated actuator (section 5.2) with the laser of Table 3.2, at ``fs``."""
-    from msmctl.dynamics import ACTUATOR_DELAY_S, actuator_coefficients
-    from msmctl.hysteresis import PiecewiseActuator
-    from msmctl.loop import Plant
-    from msmctl.sensor import LASER_REPEATABILITY_M
 
-    plant = Plant(PiecewiseActuator(), actuator_coefficients(normalised=True),
-                  ACTUATOR_DELAY_S, fs)
+    plant = loop.Plant(PiecewiseActuator(), actuator_coefficients(normalised=True),
+                       ACTUATOR_DELAY_S, fs)
     return LoopPlant(plant, noise=LASER_REPEATABILITY_M)
-
-
-def spec_plant(path: str) -> LoopPlant:
-    """The plant side of a spec file (its first run): a tracking spec's actuator + laser, or
-    a hysteresis spec's model read one sample later.
-
-    The same builder as the simulation backend (:func:`msmctl.tracking.target_plant`), so
-    the emulator's plant is the simulated one, bit for bit.
-    """
-    from msmctl.config import load_runs
-    from msmctl.tracking import target_plant
-
-    runs = load_runs(path)
-    spec = runs[0].spec
-    if spec.kind == "hysteresis":
-        # an open-loop spec: the model alone, read one sample later (no dynamics, no noise)
-        from msmctl.experiments import build_model
-        from msmctl.loop import Plant
-
-        return LoopPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
-                               spec.sim.fs))
-    if spec.kind != "tracking":
-        raise ValueError(f"--plant: {path}: expected a tracking or hysteresis spec, got kind "
-                         f"{spec.kind!r}")
-    return target_plant(spec)
 
 
 def _parse_kv(text: str, arg: str, types: dict[str, type]) -> dict[str, object]:

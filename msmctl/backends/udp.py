@@ -55,7 +55,7 @@ class OpenLoop:
 
 
 class PIStandIn:
-    """A minimal PI for protocol and fault tests, independent of :mod:`msmctl.loop`.
+    """A minimal PI for protocol and fault tests, independent of :mod:`msmctl.blocks.loop`.
 
     Discrete PI on the raw measurement (no filter, no feedforward):
     ``u = u0 + kp e + ki Ts sum(e)``.
@@ -90,9 +90,9 @@ class PIStandIn:
 
 
 class LoopController:
-    """The real controller: :class:`msmctl.loop.Controller` (F, PI, feedforward, limiter).
+    """The real controller: :class:`msmctl.blocks.loop.Controller` (F, PI, feedforward, limiter).
 
-    Its :meth:`step` calls ``msmctl.loop.controller_step`` -- the same numba step function
+    Its :meth:`step` calls ``msmctl.blocks.loop.controller_step`` -- the same numba step function
     as the simulation kernel -- and returns the filtered measurement beside the current.
     """
 

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from msmctl.cli.main import app, fail
+from msmctl.cli._common import fail
 
 _DYNAMICS_KEYS = ("num", "den", "delay", "normalise")
 
@@ -66,9 +66,10 @@ def load_plant_file(path: Path) -> tuple[Any, Any, float]:
     """
     import control
 
-    from msmctl.config import compose, parse_yaml
-    from msmctl.dynamics import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM, sensor_filter_tf
+    from msmctl.blocks.lti import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM, sensor_filter_tf
     from msmctl.errors import SpecError
+    from msmctl.spec import parse_yaml
+    from msmctl.spec.compose import compose
 
     shown = str(path)
     try:
@@ -114,7 +115,7 @@ def load_plant_file(path: Path) -> tuple[Any, Any, float]:
     return control.tf(num, den), ftf, delay
 
 
-@app.command("design-pi")
+
 def design_pi_command(
     bandwidth: Annotated[float, typer.Option("--bandwidth", help="Crossover w_a, rad/s "
                                              "(thesis: 31.4).")] = 31.4,
@@ -131,8 +132,8 @@ def design_pi_command(
     Prints kp, ki and the crossover, phase margin and gain margin measured on the loop
     with its delay. Defaults: the thesis's G (eq. 2.5, 2 ms delay) and F at 10 Hz.
     """
-    from msmctl.control import design_pi
-    from msmctl.dynamics import ACTUATOR_DELAY_S, actuator_tf, sensor_filter_tf
+    from msmctl.blocks.lti import ACTUATOR_DELAY_S, actuator_tf, sensor_filter_tf
+    from msmctl.design import design_pi
     from msmctl.errors import SpecError
 
     try:

@@ -7,10 +7,9 @@ from typing import Annotated
 
 import typer
 
-from msmctl.cli.main import app, fail
+from msmctl.cli._common import fail
 
 
-@app.command()
 def report(
     directory: Annotated[Path, typer.Argument(help="Directory of run files (searched "
                                               "recursively).")],

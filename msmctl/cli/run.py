@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from msmctl.cli.main import app, fail
+from msmctl.cli._common import fail
 
 
 class _RichReporter:
@@ -62,7 +62,7 @@ def _table(execution, console) -> None:
     console.print(table)
 
 
-@app.command()
+
 def run(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
@@ -87,7 +87,7 @@ def run(
     from rich.console import Console
 
     from msmctl.errors import SpecError
-    from msmctl.experiments import execute, prepare
+    from msmctl.runner.execute import execute, prepare
 
     try:
         runs = prepare(spec, set_ or [], backend)

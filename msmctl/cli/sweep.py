@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from msmctl.cli.main import app, fail
+from msmctl.cli._common import fail
 
 _Set = Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
                                                 "(value parsed as YAML).")]
@@ -65,7 +65,7 @@ def _table(sweep, console, k_sweep: bool) -> None:
         + ["file"]
     for col in cols:
         table.add_column(col, overflow="fold")
-    from msmctl.sweep import K_KEY
+    from msmctl.runner.ksweep import K_KEY
 
     for r in sweep.runs:
         row = [r.label, r.status + (f" ({r.message})" if r.message else ""),
@@ -85,7 +85,7 @@ def _out_dir(runs, out: Path | None) -> Path:
 def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool):
     from rich.console import Console
 
-    from msmctl.sweep import run_sweep
+    from msmctl.runner.pool import run_sweep
 
     err = Console(stderr=True)
     reporter = _RichSweepReporter(err)
@@ -112,7 +112,7 @@ def _finish(sweep, doc: dict, json_: bool) -> None:
         raise typer.Exit(sweep.exit_code)
 
 
-@app.command()
+
 def sweep(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     workers: _Workers = None,
@@ -123,7 +123,7 @@ def sweep(
 ) -> None:
     """Run a spec's grid in parallel (local pool or Dask); completed runs are reused."""
     from msmctl.errors import SpecError
-    from msmctl.experiments import prepare
+    from msmctl.runner.execute import prepare
 
     try:
         runs = prepare(spec, set_ or [])
@@ -134,7 +134,7 @@ def sweep(
     _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs]}, json_)
 
 
-@app.command("sweep-k")
+
 def sweep_k(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML) of a kind with a "
                                          "feedforward controller.")],
@@ -149,7 +149,8 @@ def sweep_k(
     """Sweep the feedforward gain K across the spec's grid; store and print the best K
     (lowest MSE) per group of the other grid params, and plot MSE against K."""
     from msmctl.errors import SpecError
-    from msmctl.sweep import best_k, parse_k, plan_k_sweep, plot_mse_vs_k, write_best_k
+    from msmctl.report.figures import plot_mse_vs_k
+    from msmctl.runner.ksweep import best_k, parse_k, plan_k_sweep, write_best_k
 
     try:
         runs = plan_k_sweep(spec, parse_k(k), set_ or [])
@@ -165,7 +166,7 @@ def sweep_k(
         plot = plot_mse_vs_k(result.runs, out_dir / "mse_vs_k.png", title=runs[0].spec.name)
         if plot is not None:
             files["plot"] = str(plot)
-    from msmctl.sweep import _group_text
+    from msmctl.runner.ksweep import _group_text
 
     console = err if json_ else None
     for b in best:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from msmctl.cli.main import app, fail
+from msmctl.cli._common import fail
 
 
 def parse_bind(text: str) -> tuple[str, int]:
@@ -15,7 +15,7 @@ def parse_bind(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-@app.command()
+
 def target(
     bind: str = typer.Option("127.0.0.1:0", help="Address to bind, HOST:PORT (0: ephemeral)."),
     plant: str = typer.Option(
@@ -32,9 +32,11 @@ def target(
     """Run the target emulator until Ctrl-C (or --runs runs); prints the bound port."""
     try:
         host, port = parse_bind(bind)
-        from msmctl.backends.target import Faults, TargetEmulator, make_plant
+        from msmctl.backends.target import Faults, TargetEmulator
+        from msmctl.build import emulator_plant
 
-        emu = TargetEmulator((host, port), plant=make_plant(plant), faults=Faults.parse(fault))
+        emu = TargetEmulator((host, port), plant=emulator_plant(plant),
+                             faults=Faults.parse(fault))
     except (ValueError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"msmctl target: listening on {host}:{emu.port}", err=True)

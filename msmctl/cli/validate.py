@@ -8,10 +8,9 @@ from typing import Annotated
 
 import typer
 
-from msmctl.cli.main import app, fail
+from msmctl.cli._common import fail
 
 
-@app.command()
 def validate(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
@@ -21,7 +20,7 @@ def validate(
 ) -> None:
     """Validate a spec, its includes, overrides and grid, and build its models."""
     from msmctl.errors import SpecError
-    from msmctl.experiments import prepare
+    from msmctl.runner.execute import prepare
 
     try:
         runs = prepare(spec, set_ or [])

@@ -1,0 +1,295 @@
+"""The closed loop of the thesis (Fig. 3.8), one sample at a time.
+
+Two step functions split the loop where the wire splits it on hardware:
+
+* :func:`plant_output` / :func:`plant_advance` -- the actuator: hysteresis ``H`` (or none,
+  for the linear plant), the 2 ms delay and the (normalised) dynamics ``G``; then
+  :func:`measure` adds the laser's noise and quantisation. The UDP target emulator runs
+  these.
+* :func:`controller_step` -- what the host computes from a measurement: the filter ``F``,
+  the PI on ``r - y``, the inversion-free feedforward, their sum through the current
+  limiter. The UDP host backend runs this.
+
+:func:`simulate` composes both into one numba kernel for a whole run. Sample ``k``::
+
+    x_k      = plant_output(...)                 # from currents up to k-1 (G strictly proper)
+    y_meas_k = measure(x_k, noise_k)
+    u_k      = controller_step(r_k, y_meas_k)    # filter, PI, feedforward, limiter
+    plant_advance(u_k)                           # H(u_k) -> delay -> G state update
+
+Mode flags (``use_fb``, ``use_ff``) select feedback, feedforward or both.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from msmctl._numba import njit
+from msmctl.blocks.feedforward import ff_step
+from msmctl.blocks.hysteresis._kernels import hyst_step
+from msmctl.blocks.lti import DelayLine, DiscreteLTI, delay_step, lti_output, lti_step, lti_update
+from msmctl.blocks.pi import pi_step, saturate
+from msmctl.blocks.sensor import measure
+
+#: plant "kind" for a linear plant: no hysteresis block, G sees the current itself
+KIND_LINEAR = -1
+#: a plant output beyond this (m, or the model's units) is taken as divergence: far beyond
+#: any physical stroke, and beyond a unit-scale model's saturation at 1
+DIVERGED_M = 1e6
+
+MODES = ("feedback", "feedforward", "both")
+
+
+@njit(inline="always")
+def plant_output(gC, gx):
+    """Displacement ``x_k`` (m) from the plant state (G strictly proper: no feedthrough)."""
+    return lti_output(gC, 0.0, gx, 0.0)
+
+
+@njit(inline="always")
+def plant_advance(kind, pf, pi, sf, si, gA, gB, gx, dbuf, dpos, u):
+    """Advance the plant with current ``u`` (A): ``H(u)`` -> delay -> ``G`` state update.
+
+    Returns the hysteresis output ``H(u)`` (m for the actuator models; ``u`` itself for
+    :data:`KIND_LINEAR`).
+    """
+    h = u if kind == KIND_LINEAR else hyst_step(kind, pf, pi, sf, si, u)
+    lti_update(gA, gB, gx, delay_step(dbuf, dpos, h))
+    return h
+
+
+@njit(inline="always")
+def controller_step(
+    use_fb, use_ff, r, y_meas,
+    fA, fB, fC, fD, fx,
+    kp, ki, pi_state,
+    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
+    Ts, u_lo, u_hi, out,
+):  # fmt: skip
+    """One controller sample; returns the limited coil current ``u`` (A).
+
+    Filters the reading (``y = F y_meas``), runs the feedforward on ``r`` and the PI on
+    ``r - y`` (its anti-windup sees the feedforward share), and limits the sum to
+    ``[u_lo, u_hi]``. ``out`` receives ``[y, u_ff, u_fb, y_model]``.
+    """
+    y = lti_step(fA, fB, fC, fD, fx, y_meas)
+    u_ff = 0.0
+    if use_ff:
+        u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
+    u_fb = 0.0
+    if use_fb:
+        u_fb = pi_step(kp, ki, Ts, u_lo, u_hi, pi_state, r - y, u_ff)
+    out[0] = y
+    out[1] = u_ff
+    out[2] = u_fb
+    out[3] = ff_state[1]
+    return saturate(u_ff + u_fb, u_lo, u_hi)
+
+
+@njit
+def simulate(
+    use_fb, use_ff, r, noise, q,
+    pkind, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
+    fA, fB, fC, fD, fx,
+    kp, ki, pi_state,
+    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
+    Ts, u_lo, u_hi,
+    o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel,
+):  # fmt: skip
+    """Run the whole closed loop over ``r``; returns the number of samples completed.
+
+    All state arrays are mutated in place and every output array (length ``len(r)``) is
+    filled up to the returned count; a count below ``len(r)`` means the run diverged
+    (a non-finite value, or a displacement beyond :data:`DIVERGED_M`) at that sample.
+    """
+    tmp = np.empty(4)
+    for k in range(r.shape[0]):
+        x = plant_output(gC, gx)
+        y_meas = measure(x, noise[k], q)
+        u = controller_step(
+            use_fb, use_ff, r[k], y_meas, fA, fB, fC, fD, fx, kp, ki, pi_state,
+            K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi, tmp,
+        )  # fmt: skip
+        if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
+            return k
+        o_h[k] = plant_advance(pkind, ppf, ppi, psf, psi, gA, gB, gx, dbuf, dpos, u)
+        o_u[k] = u
+        o_x[k] = x
+        o_ymeas[k] = y_meas
+        o_y[k] = tmp[0]
+        o_uff[k] = tmp[1]
+        o_ufb[k] = tmp[2]
+        o_ymodel[k] = tmp[3]
+    return r.shape[0]
+
+
+# --- Python side: blocks that own parameters and state --------------------------------
+class Plant:
+    """The actuator: an optional hysteresis model, the input delay and the dynamics G.
+
+    Parameters
+    ----------
+    hysteresis : HysteresisModel or None
+        ``None`` gives the linear plant (G sees the current). With a model, ``dynamics``
+        should be the unit-DC-gain G (section 5.2: the model carries the static gain).
+    dynamics : control.TransferFunction or None
+        Continuous G(s), strictly proper; ``None`` for no dynamics (the displacement is
+        the hysteresis output one sample later, as a sampled loop sees it).
+    delay : float
+        Input delay, s (a whole number of samples at ``fs``).
+    fs : float
+        Sampling rate, Hz.
+    """
+
+    def __init__(self, hysteresis, dynamics, delay: float, fs: float) -> None:
+
+        self.hysteresis = hysteresis
+        self.G = DiscreteLTI.unit_delay(fs) if dynamics is None else DiscreteLTI(dynamics, fs)
+        if self.G.D != 0.0:
+            raise ValueError("plant.dynamics: G must be strictly proper (no feedthrough)")
+        self.delay = DelayLine(delay, fs)
+        self.fs = float(fs)
+        self.reset()
+
+    @property
+    def kind(self) -> int:
+        """Hysteresis dispatch code, or :data:`KIND_LINEAR`."""
+        return KIND_LINEAR if self.hysteresis is None else self.hysteresis.kind
+
+    def reset(self) -> None:
+        """Zero current history: G at rest, delay line full of 0 A, model in its initial state."""
+        self.gx = self.G.new_state()
+        self.dbuf, self.dpos = self.delay.new_state()
+        if self.hysteresis is None:
+            self.hpf, self.hpi = np.zeros(0), np.zeros(0, dtype=np.int64)
+            self.hsf, self.hsi = np.zeros(0), np.zeros(0, dtype=np.int64)
+        else:
+            self.hpf, self.hpi = self.hysteresis.kernel_params()
+            self.hsf, self.hsi = self.hysteresis.initial_state()
+            # the delay line holds H(0 A), the output the plant has been resting at
+            h0 = hyst_step(self.kind, self.hpf, self.hpi, self.hsf, self.hsi, 0.0)
+            self.dbuf[:] = h0
+            self.gx = self.G.new_state(h0)
+
+    def output(self) -> float:
+        """Current displacement ``x_k`` (m)."""
+        return plant_output(self.G.C, self.gx)
+
+    def advance(self, u: float) -> float:
+        """Apply current ``u`` (A) for one sample; returns ``H(u)``."""
+        return plant_advance(
+            self.kind, self.hpf, self.hpi, self.hsf, self.hsi,
+            self.G.A, self.G.B, self.gx, self.dbuf, self.dpos, float(u),
+        )  # fmt: skip
+
+
+class Controller:
+    """Filter F, PI and feedforward with their state, for :func:`controller_step`.
+
+    Parameters
+    ----------
+    mode : {"feedback", "feedforward", "both"}
+    sensor : msmctl.blocks.sensor.Sensor
+        Its filter is F; its noise and quantisation belong to the plant side.
+    pi : msmctl.blocks.pi.DiscretePI or None
+        Required for feedback modes.
+    feedforward : msmctl.blocks.feedforward.Feedforward or None
+        Required for feedforward modes.
+    fs, u_lo, u_hi : float
+        Sampling rate (Hz) and current limits (A).
+    """
+
+    def __init__(self, mode, sensor, pi, feedforward, fs, u_lo=0.0, u_hi=5.0) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        self.use_fb = mode in ("feedback", "both")
+        self.use_ff = mode in ("feedforward", "both")
+        if self.use_fb and pi is None:
+            raise ValueError(f"controller.pi: mode {mode!r} needs a PI controller")
+        if self.use_ff and feedforward is None:
+            raise ValueError(f"controller.feedforward: mode {mode!r} needs a feedforward")
+        self.mode, self.sensor, self.pi, self.ff = mode, sensor, pi, feedforward
+        self.fs, self.u_lo, self.u_hi = float(fs), float(u_lo), float(u_hi)
+        self.out = np.zeros(4)
+        self.reset()
+
+    def reset(self) -> None:
+        """Fresh filter, integrator and feedforward state."""
+        self.fx = self.sensor.new_state()
+        self.pi_state = np.zeros(1)
+        if self.ff is not None:
+            self.ff_state, self.msf, self.msi = self.ff.new_state()
+            self.mpf, self.mpi = self.ff.model.kernel_params()
+            self.mkind = self.ff.model.kind
+        else:
+            self.ff_state = np.zeros(2)
+            self.msf, self.mpf = np.zeros(0), np.zeros(0)
+            self.msi, self.mpi = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+            self.mkind = KIND_LINEAR
+
+    def kernel_args(self) -> tuple:
+        """The controller's share of :func:`controller_step`'s arguments, in order."""
+        f = self.sensor.filter
+        kp, ki = (self.pi.kp, self.pi.ki) if self.pi is not None else (0.0, 0.0)
+        K, h, m = (self.ff.K, self.ff.h, self.ff.substeps) if self.ff is not None else (0.0, 0.0, 1)
+        return (
+            (f.A, f.B, f.C, f.D, self.fx),
+            (kp, ki, self.pi_state),
+            (K, h, m, self.mkind, self.mpf, self.mpi, self.msf, self.msi, self.ff_state),
+            (1.0 / self.fs, self.u_lo, self.u_hi),
+        )
+
+    def step(self, r: float, y_meas: float) -> float:
+        """One sample from Python (the hardware loop): returns the current ``u`` (A)."""
+        fil, pi, ff, lim = self.kernel_args()
+        return controller_step(
+            self.use_fb, self.use_ff, float(r), float(y_meas), *fil, *pi, *ff, *lim, self.out
+        )
+
+
+SIGNAL_UNITS = {
+    "t": "s", "r": "m", "u": "A", "u_ff": "A", "u_fb": "A", "x": "m", "h": "m",
+    "y_meas": "m", "y": "m", "y_model": "m",
+}  # fmt: skip
+
+
+def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: np.ndarray,
+                    quantisation: float = 0.0) -> tuple[dict[str, np.ndarray], int]:
+    """Simulate the closed loop over the reference ``r`` (m) with sensor noise ``noise`` (m).
+
+    Parameters
+    ----------
+    plant, controller
+        The blocks; their state is advanced in place (call ``reset`` for a fresh run).
+    r, noise : numpy.ndarray
+        Reference and noise samples, same length.
+    quantisation : float
+        Reading quantisation step, m (0 = none).
+
+    Returns
+    -------
+    signals : dict
+        ``t, r, u, u_ff, u_fb, x, h, y_meas, y, y_model`` (units in :data:`SIGNAL_UNITS`),
+        truncated to the samples completed.
+    done : int
+        Samples completed; ``< len(r)`` means the run diverged there.
+    """
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    noise = np.ascontiguousarray(noise, dtype=np.float64)
+    if noise.shape != r.shape:
+        raise ValueError(f"noise: expected shape {r.shape}, got {noise.shape}")
+    n = r.size
+    names = ("u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
+    out = {k: np.zeros(n) for k in names}
+    fil, pi, ff, lim = controller.kernel_args()
+    done = simulate(
+        controller.use_fb, controller.use_ff, r, noise, float(quantisation),
+        plant.kind, plant.hpf, plant.hpi, plant.hsf, plant.hsi,
+        plant.G.A, plant.G.B, plant.G.C, plant.gx, plant.dbuf, plant.dpos,
+        *fil, *pi, *ff, *lim, *(out[k] for k in names),
+    )  # fmt: skip
+    signals = {"t": np.arange(n) / controller.fs, "r": r}
+    signals.update(out)
+    return {k: v[:done] for k, v in signals.items()}, int(done)

@@ -1,0 +1,274 @@
+"""The only spec -> object factory: hysteresis models, plants, sensors, controllers,
+measurement paths and the UDP emulator's plant, from validated specs."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel
+
+import msmctl.blocks.hysteresis as hyst
+from msmctl.backends.target import LoopPlant, make_plant
+from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward
+from msmctl.blocks.hysteresis.preisach import grid_thresholds
+from msmctl.blocks.loop import Controller, Plant
+from msmctl.blocks.lti import (
+    DiscreteLTI,
+    actuator_coefficients,
+    delay_samples,
+    normalised,
+    sensor_filter_coefficients,
+)
+from msmctl.blocks.pi import DiscretePI
+from msmctl.blocks.sensor import Sensor
+from msmctl.design import design_pi
+from msmctl.errors import SpecError
+from msmctl.identification import LinearPath
+from msmctl.safety import check_current_limits
+from msmctl.spec import RunConfig, load_runs
+from msmctl.spec.schema import KPSpec, PiecewiseSpec, PIGains, PreisachSpec, StoredModelSpec
+from msmctl.store import read_model
+
+
+def build_model(spec: Any, *, seed: int = 0):
+    """Build the hysteresis model a model spec describes.
+
+    Parameters
+    ----------
+    spec : PreisachSpec | PiecewiseSpec | KPSpec | StoredModelSpec
+        The validated model spec.
+    seed : int
+        The run's seed, used by a random Preisach density without its own ``seed``.
+
+    Returns
+    -------
+    msmctl.blocks.hysteresis.base.HysteresisModel
+    """
+
+    if isinstance(spec, PreisachSpec):
+        if spec.alpha is not None:
+            return hyst.Preisach(np.asarray(spec.alpha), np.asarray(spec.beta),
+                                 np.asarray(spec.weights), scale=spec.scale, offset=spec.offset)
+        density = np.asarray(spec.density) if isinstance(spec.density, list) else spec.density
+        extra = {k: getattr(spec, k) for k in ("centre", "width") if getattr(spec, k) is not None}
+        return hyst.Preisach.grid(n=spec.n, lo=spec.lo, hi=spec.hi, density=density,
+                                  seed=spec.seed if spec.seed is not None else seed,
+                                  scale=spec.scale, offset=spec.offset, **extra)
+    if isinstance(spec, PiecewiseSpec):
+        kwargs = {k: getattr(spec, k) for k in ("rise_thresholds", "rise_levels",
+                                                 "fall_thresholds", "fall_levels")
+                  if getattr(spec, k) is not None}
+        return hyst.PiecewiseActuator(**kwargs)
+    if isinstance(spec, KPSpec):
+        return hyst.KP(np.asarray(spec.alpha), np.asarray(spec.beta), np.asarray(spec.weights),
+                       np.asarray(spec.widths), offset=spec.offset)
+    if isinstance(spec, StoredModelSpec):
+
+        return read_model(spec.from_)
+    raise TypeError(f"not a model spec: {type(spec).__name__}")
+
+
+_MODEL_SPECS = (PreisachSpec, PiecewiseSpec, KPSpec, StoredModelSpec)
+
+
+def _model_specs(node: Any, path: str = "") -> Iterable[tuple[str, Any]]:
+    """Every model spec inside a validated spec, with its dotted key path."""
+    if isinstance(node, _MODEL_SPECS):
+        yield path, node
+    elif isinstance(node, BaseModel):
+        for name in type(node).model_fields:
+            yield from _model_specs(getattr(node, name), f"{path}.{name}" if path else name)
+    elif isinstance(node, list | tuple):
+        for i, item in enumerate(node):
+            yield from _model_specs(item, f"{path}.{i}")
+
+
+def preflight(run: RunConfig, shown: str) -> None:
+    """Build every model of a run once, so bad parameters are reported before any run."""
+    for path, spec in _model_specs(run.spec):
+        try:
+            build_model(spec, seed=run.spec.seed)
+        except (ValueError, TypeError) as exc:
+            note = f" (grid point {run.label})" if run.params else ""
+            raise SpecError(f"{exc}{note}", file=shown, key=path) from None
+
+
+def design_gains(spec: Any) -> tuple[float, float, dict[str, float]]:
+    """PI gains of a spec: given directly, or by Bode synthesis (eq. 3.2) on its plant.
+
+    The synthesis uses the plant's *linear* dynamics G (not normalised) and the sensor
+    filter F, as the thesis did (eq. 3.3).
+    """
+
+    pi = spec.controller.pi
+    if isinstance(pi, PIGains):
+        return float(pi.kp), float(pi.ki), {}
+    dyn = spec.plant.dynamics
+    d = _design((tuple(dyn.num), tuple(dyn.den)), spec.sensor.filter_hz, pi.bandwidth,
+                pi.phase_margin_deg, dyn.delay)
+    info = {"pi_crossover_rad_s": d.crossover_rad_s, "pi_phase_margin_deg": d.phase_margin_deg,
+            "pi_gain_margin_db": d.gain_margin_db}
+    return d.kp, d.ki, info
+
+
+@lru_cache(maxsize=64)
+def _design(G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float,
+            delay: float):
+    """:func:`msmctl.blocks.pi.design_pi`, once per design in a process: a sweep's runs share
+    it, and its margin search takes 0.15 s."""
+
+    F = sensor_filter_coefficients(filter_hz) if filter_hz else None
+    return design_pi(G, F, bandwidth=bandwidth, phase_margin_deg=phase_margin_deg,
+                     delay=delay)
+
+
+def build_blocks(spec: Any, *, shown: str | None = None):
+    """Plant, controller and feedforward of a tracking spec.
+
+    Returns
+    -------
+    plant : msmctl.blocks.loop.Plant
+    controller : msmctl.blocks.loop.Controller
+    info : dict
+        Design figures (PI margins, feedforward loop gain) for the run's metrics.
+    """
+
+    fs = spec.sim.fs
+    u_lo, u_hi = check_current_limits(*spec.plant.current_limits, file=shown,
+                                      key="plant.current_limits")
+    dyn = spec.plant.dynamics
+    hyst = build_model(spec.plant.hysteresis, seed=spec.seed) if spec.plant.hysteresis else None
+    G = (list(dyn.num), list(dyn.den))
+    if dyn.normalise:
+        G = normalised(G)
+    plant = Plant(hyst, G, dyn.delay, fs)
+
+    sensor = Sensor(fs=fs, noise_std=float(spec.sensor.noise_std),
+                    quantisation=spec.sensor.quantisation, filter_hz=spec.sensor.filter_hz)
+    mode = spec.controller.mode
+    info: dict[str, float] = {}
+    pi = None
+    if mode in ("feedback", "both"):
+        kp, ki, info = design_gains(spec)
+        pi = DiscretePI(kp, ki, fs, u_lo, u_hi)
+        info.update(pi_kp=kp, pi_ki=ki)
+    ff = None
+    if mode in ("feedforward", "both"):
+        ffs = spec.controller.feedforward
+        if ffs.model is not None:
+            model = build_model(ffs.model, seed=spec.seed)
+        elif hyst is not None:
+            # the thesis (sections 5.2-5.3) feeds forward with the plant's own model
+            model = build_model(spec.plant.hysteresis, seed=spec.seed)
+        else:
+            raise SpecError("a feedforward on a linear plant needs a model",
+                            file=shown, key="controller.feedforward.model")
+        ff = Feedforward(model, ffs.K, fs, ffs.substeps, u_lo, u_hi)
+        gain = ff.loop_gain()
+        info.update(ff_K=ffs.K, ff_substeps=ffs.substeps, ff_max_slope=ff.max_slope(),
+                    ff_loop_gain=gain, ff_stability_limit=STABILITY_LIMIT,
+                    ff_beyond_stability_limit=int(gain > STABILITY_LIMIT))
+    controller = Controller(mode, sensor, pi, ff, fs, u_lo, u_hi)
+    return plant, controller, info
+
+
+def target_plant(spec: Any):
+    """The plant side of a tracking spec for the UDP target emulator: actuator + laser.
+
+    Returns a :class:`msmctl.backends.target.LoopPlant` over :class:`msmctl.blocks.loop.Plant`, with
+    the spec's sensor noise (same seed as the simulation) and quantisation.
+    """
+
+    plant, controller, _ = build_blocks(spec)
+    return LoopPlant(plant, noise=float(controller.sensor.noise_std),
+                     quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)
+
+
+def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = 10.0,
+              delay_s: float = 0.002, g_tf=None) -> LinearPath | None:
+    """The linear path from hysteresis output to the filtered measurement.
+
+    Parameters
+    ----------
+    fs : float
+        Sampling rate (Hz).
+    dynamics : bool
+        Include the dynamics ``g_tf`` and its delay ``delay_s``.
+    filter_hz : float or None
+        Sensor filter cut-off (Hz); None for no filter.
+    delay_s : float
+        Actuator delay (s), a whole number of samples.
+    g_tf : control.TransferFunction, optional
+        The dynamics (default: the thesis's G normalised to unit DC gain).
+
+    Returns
+    -------
+    LinearPath or None
+        None when there is neither dynamics nor filter.
+    """
+
+    blocks = []
+    delay = 0
+    if dynamics:
+        blocks.append(DiscreteLTI(actuator_coefficients(normalised=True) if g_tf is None
+                                  else g_tf, fs))
+        delay = delay_samples(delay_s, fs, key="dynamics.delay")
+    if filter_hz is not None:
+        blocks.append(DiscreteLTI(sensor_filter_coefficients(filter_hz), fs))
+    if not blocks and delay == 0:
+        return None
+    return LinearPath(blocks, delay)
+
+
+def mesh_thresholds(grid: dict[str, Any] | None):
+
+    g = {"n": 35, "lo": 0.001, "hi": 4.99, **(grid or {})}
+    return grid_thresholds(int(g["n"]), float(g["lo"]), float(g["hi"]))
+
+
+def dynamics_tf(dyn):
+    """``(G, delay_s)`` of a DynamicsSpec (normalised to unit DC gain unless
+    ``normalise: false``: the hysteresis model carries the static gain)."""
+
+    G = (list(dyn.num), list(dyn.den))
+    if dyn.normalise is not False:
+        G = normalised(G)
+    return G, float(dyn.delay)
+
+
+def hysteresis_only_plant(true, fs: float):
+    """A :class:`msmctl.blocks.loop.Plant` with no dynamics, ``x_k = H(u_{k-1})``: the hysteresis
+    alone (thesis section 5.1), in the loop's advance-then-measure order."""
+
+    return Plant(true, None, 0.0, fs)
+
+
+def emulator_plant(text: str | None):
+    """The UDP target emulator's plant from a ``--plant`` argument: a spec file's plant
+    (:func:`spec_plant`), else :func:`msmctl.backends.target.make_plant` (``thesis``,
+    ``first-order[:...]``)."""
+    if text is not None and text.partition(":")[0].endswith((".yaml", ".yml")):
+        return spec_plant(text)
+    return make_plant(text)
+
+
+def spec_plant(path: str) -> LoopPlant:
+    """The plant side of a spec file (its first run): a tracking spec's actuator + laser, or
+    a hysteresis spec's model read one sample later.
+
+    The same builder as the simulation backend (:func:`target_plant`), so the emulator's
+    plant is the simulated one, bit for bit.
+    """
+    runs = load_runs(path)
+    spec = runs[0].spec
+    if spec.kind == "hysteresis":
+        # an open-loop spec: the model alone, read one sample later (no dynamics, no noise)
+        return LoopPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
+                               spec.sim.fs))
+    if spec.kind != "tracking":
+        raise ValueError(f"--plant: {path}: expected a tracking or hysteresis spec, got kind "
+                         f"{spec.kind!r}")
+    return target_plant(spec)

@@ -1,0 +1,214 @@
+"""The known linear path from hysteresis output to measurement (G, delay, F), and relay
+regressors passed through it like the data (section 4.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from msmctl._numba import njit
+from msmctl.identification.relays import _as_1d, _check_grid, _relay_rule
+
+
+class LinearPath:
+    """A known linear path ``h`` from hysteresis output to measurement: state space + delay.
+
+    The blocks (each a :class:`msmctl.blocks.lti.DiscreteLTI`, e.g. normalised G then F) are
+    composed in series into one state-space model; the integer ``delay`` (samples) is applied
+    at its input (LTI blocks commute). Sample timing follows :mod:`msmctl.blocks.lti`: output
+    from the current state, then the state advances.
+
+    Parameters
+    ----------
+    blocks : sequence of DiscreteLTI
+        Blocks in signal order.
+    delay : int
+        Input delay in samples.
+
+    Attributes
+    ----------
+    A, B, C, D : numpy.ndarray / float
+        Composite discrete state space.
+    delay : int
+    """
+
+    def __init__(self, blocks=(), delay: int = 0) -> None:
+        if int(delay) != delay or delay < 0:
+            raise ValueError(f"delay: expected a whole number of samples >= 0, got {delay!r}")
+        self.delay = int(delay)
+        A = np.zeros((0, 0))
+        B = np.zeros(0)
+        C = np.zeros(0)
+        D = 1.0
+        for blk in blocks:
+            # series: x1 <- A1 x1 + B1 u, v = C1 x1 + D1 u; x2 <- A2 x2 + B2 v, y = C2 x2 + D2 v
+            o = blk.order  # the minimal realisation: the kernels' zero padding is not needed
+            A2, B2, C2, D2 = blk.A[:o, :o], blk.B[:o], blk.C[:o], float(blk.D)
+            n1, n2 = A.shape[0], A2.shape[0]
+            An = np.zeros((n1 + n2, n1 + n2))
+            An[:n1, :n1] = A
+            An[n1:, :n1] = np.outer(B2, C)
+            An[n1:, n1:] = A2
+            B = np.concatenate([B, B2 * D])
+            C = np.concatenate([D2 * C, C2])
+            D = D2 * D
+            A = An
+        self.A = np.ascontiguousarray(A, dtype=np.float64)
+        self.B = np.ascontiguousarray(B, dtype=np.float64)
+        self.C = np.ascontiguousarray(C, dtype=np.float64)
+        self.D = float(D)
+
+    @property
+    def order(self) -> int:
+        """Number of states of the composite model."""
+        return int(self.A.shape[0])
+
+    def dc_gain(self) -> float:
+        """Static gain of the path (1 for normalised G and F)."""
+        if self.order == 0:
+            return self.D
+        return float(self.C @ np.linalg.solve(np.eye(self.order) - self.A, self.B) + self.D)
+
+    def simulate(self, v) -> np.ndarray:
+        """Filter a signal through the path from rest (zero state, zero delay buffer)."""
+        v = _as_1d("v", v)
+        out = np.empty_like(v)
+        _path_run(self.A, self.B, self.C, self.D, self.delay, v, out)
+        return out
+
+    def impulse_response(self, tol: float = 1e-9, max_len: int = 20000) -> np.ndarray:
+        """Truncated impulse response ``g``: cut where the remaining tail of ``|g|`` is
+        below ``tol`` times its total (estimated from the slowest pole's decay)."""
+        n = max_len
+        imp = np.zeros(n)
+        imp[0] = 1.0
+        g = self.simulate(imp)
+        tail = np.cumsum(np.abs(g[::-1]))[::-1]
+        total = tail[0] if tail[0] > 0 else 1.0
+        keep = np.nonzero(tail > tol * total)[0]
+        m = int(keep[-1]) + 1 if keep.size else 1
+        return np.ascontiguousarray(g[:m])
+
+
+@njit
+def _path_run(A, B, C, D, delay, v, out):
+    n = A.shape[0]
+    x = np.zeros(n)
+    xn = np.zeros(n)
+    buf = np.zeros(delay)
+    p = 0
+    for k in range(v.shape[0]):
+        vin = v[k]
+        if delay > 0:
+            tmp = buf[p]
+            buf[p] = vin
+            p += 1
+            if p == delay:
+                p = 0
+            vin = tmp
+        y = D * vin
+        for i in range(n):
+            y += C[i] * x[i]
+        for i in range(n):
+            acc = B[i] * vin
+            for j in range(n):
+                acc += A[i, j] * x[j]
+            xn[i] = acc
+        for i in range(n):
+            x[i] = xn[i]
+        out[k] = y
+
+
+@njit
+def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, step, out):
+    # every relay's state signal through the path, all columns in one pass over u. The path
+    # filters gamma_i - gamma_i(0) from a zero state (so it starts at rest under the initial
+    # states) and dc * gamma_i(0) is added back: out[r, i] = filtered state at sample r*step
+    L = alpha.shape[0]
+    n = A.shape[0]
+    g0 = state.copy()
+    x = np.zeros((L, n))
+    xn = np.zeros(n)
+    buf = np.zeros((max(delay, 1), L))
+    p = 0
+    r = 0
+    for k in range(u.shape[0]):
+        xk = u[k]
+        keep = k % step == 0
+        for i in range(L):
+            s = _relay_rule(alpha[i], beta[i], state[i], xk)
+            state[i] = s
+            vin = s - g0[i]
+            if delay > 0:
+                tmp = buf[p, i]
+                buf[p, i] = vin
+                vin = tmp
+            y = D * vin
+            for a in range(n):
+                y += C[a] * x[i, a]
+            for a in range(n):
+                acc = B[a] * vin
+                for b in range(n):
+                    acc += A[a, b] * x[i, b]
+                xn[a] = acc
+            for a in range(n):
+                x[i, a] = xn[a]
+            if keep:
+                out[r, i] = y + dc * g0[i]
+        if delay > 0:
+            p += 1
+            if p == delay:
+                p = 0
+        if keep:
+            r += 1
+
+
+def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
+                              state=None) -> np.ndarray:
+    """Hammerstein regressors: each relay's state signal filtered through ``path``.
+
+    The path starts at rest under the relay states of the first sample (a plant that has
+    sat there for a long time), as :func:`filter_signal` rests under ``v[0]``.
+
+    Parameters
+    ----------
+    alpha, beta : array_like
+        Thresholds (A).
+    u : array_like
+        Input record (A).
+    path : LinearPath
+        The linear path (e.g. normalised G, delay, F).
+    step : int
+        Keep every ``step``-th row (memory stays bounded; the filter still runs on every
+        sample).
+    state : array_like, optional
+        Relay states before the first sample (default all -1).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(ceil(len(u) / step), L)`` float64 regressors, in the units of the relay states.
+        For fixed weights ``w``, ``phi @ w`` equals ``path`` applied to ``sum w_i gamma_i``.
+    """
+    a, b = _check_grid(alpha, beta)
+    u = _as_1d("u", u)
+    if int(step) != step or step < 1:
+        raise ValueError(f"step: expected a whole number >= 1, got {step!r}")
+    st = -np.ones(a.shape[0]) if state is None else _as_1d("state", state, a.shape[0]).copy()
+    if u.shape[0]:
+        # at rest under the states after the first sample, as filter_signal rests at v[0]
+        st = np.where(u[0] <= b, -1.0, np.where(u[0] >= a, 1.0, st))
+    rows = (u.shape[0] + step - 1) // step
+    out = np.empty((rows, a.shape[0]))
+    _filtered_relay_regressors(a, b, st, path.A, path.B, path.C, path.D, path.dc_gain(),
+                               path.delay, u, int(step), out)
+    return out
+
+
+def filter_signal(path: LinearPath | None, v: np.ndarray, v0: float | None = None) -> np.ndarray:
+    """``path`` applied to ``v`` starting at rest under the constant ``v0`` (default
+    ``v[0]``); the identity when ``path`` is None."""
+    v = _as_1d("v", v)
+    if path is None:
+        return v.copy()
+    base = float(v[0]) if v0 is None else float(v0)
+    return path.simulate(v - base) + path.dc_gain() * base

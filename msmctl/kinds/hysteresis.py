@@ -1,0 +1,88 @@
+"""The ``hysteresis`` experiment kind: open-loop response of a model (section 2.3)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from msmctl.backends.sim import run_open_loop
+from msmctl.backends.udp import OpenLoop, run_udp
+from msmctl.build import build_model
+from msmctl.errors import SpecError
+from msmctl.safety import HOST_TIMEOUT_PERIODS, RATED_CURRENT
+from msmctl.signals import generate, time_vector
+from msmctl.store import RunResult
+
+Progress = Callable[[int, int], None]
+
+
+def run_hysteresis(spec: Any, *, progress: Progress | None = None, backend: str = "sim",
+                   target: str | None = None, timeout_periods: float | None = None,
+                   start_timeout: float | None = None) -> RunResult:
+    """Open-loop response of a hysteresis model to an input signal (thesis section 2.3).
+
+    Signals: ``t`` (s), ``u`` (the input's units), ``y`` (the model's output units).
+    Metrics: sample count, input and output ranges, final output, relay count (Preisach),
+    wall time and real-time factor of the model evaluation. On the ``udp`` backend the
+    input current drives the real actuator and ``y`` is the laser reading (m): the
+    measured hysteresis loop.
+    """
+
+    model = build_model(spec.model, seed=spec.seed)
+    n = spec.sim.n_samples
+    fs = spec.sim.fs
+    u = generate(spec.input, fs, n, seed=spec.seed, stream=1)
+    if backend == "udp":
+        return _open_loop_on_target(u, fs, target, timeout_periods, start_timeout)
+    # compile (or load from cache) on a throw-away copy, so wall time is evaluation only
+    build_model(spec.model, seed=spec.seed).apply(u[:2])
+    start = time.perf_counter()
+    out = run_open_loop(model, u, fs, progress=progress)
+    wall = time.perf_counter() - start
+    k = out.n_done
+    t = time_vector(fs, n)[:k]
+    y = out.y
+    metrics: dict[str, float | str] = {"n_samples": k, "duration_s": k / fs,
+                                       "wall_time_s": wall}
+    if k:
+        metrics.update(u_min=float(u[:k].min()), u_max=float(u[:k].max()),
+                       y_min=float(y.min()), y_max=float(y.max()),
+                       y_pp=float(y.max() - y.min()), y_final=float(y[-1]))
+    if wall > 0 and k:
+        metrics["realtime_factor"] = (k / fs) / wall
+    relays = getattr(model, "alpha", None)
+    if relays is not None:
+        metrics["n_relays"] = int(np.size(relays))
+    units = getattr(model, "output_units", "m")
+    return RunResult(
+        signals={"t": (t, "s"), "u": (u[:k], spec.input.units), "y": (y, units)},
+        metrics=metrics, model=model, status=out.status, message=out.message,
+    )
+
+
+def _open_loop_on_target(u: np.ndarray, fs: float, target: str | None,
+                         timeout_periods: float | None, start_timeout: float | None
+                         ) -> RunResult:
+    """Drive a real-time target with the current ``u`` (A), clamped to the rated range, and
+    record its readings."""
+
+    if not target:
+        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
+    res = run_udp(target, u, fs, OpenLoop(), limits=RATED_CURRENT,
+                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS,
+                  **({"start_timeout": start_timeout} if start_timeout else {}))
+    sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
+    metrics: dict[str, Any] = {f"udp_{k}": v for k, v in res.metrics.items()}
+    y = sig.get("y_meas", np.zeros(0))
+    ok = np.isfinite(y)
+    metrics["n_samples"] = int(y.size)
+    if ok.any():
+        metrics.update(y_min=float(y[ok].min()), y_max=float(y[ok].max()),
+                       y_pp=float(np.ptp(y[ok])))
+    signals = {"t": (sig.get("t", np.zeros(0)), "s"), "u": (sig.get("u", np.zeros(0)), "A"),
+               "y": (y, "m")}
+    status = {"ok": "completed"}.get(res.status, res.status)
+    return RunResult(signals=signals, metrics=metrics, status=status, message=res.reason or "")

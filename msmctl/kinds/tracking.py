@@ -1,0 +1,124 @@
+"""The ``tracking`` experiment kind: position control of the actuator (thesis ch. 3 and 5).
+
+Config -> blocks (:class:`msmctl.blocks.loop.Plant`, :class:`msmctl.blocks.loop.Controller`) -> one run
+of the closed-loop kernel on the simulation backend (or of the paced UDP loop on hardware)
+-> signals and metrics:
+
+* ``mse_m2`` / ``rmse_m`` / ``max_abs_error_m`` of ``r - x`` over ``window`` (the true
+  displacement in simulation; on hardware, where ``x`` is unknown, the laser reading
+  ``y_meas``; the metric ``error_signal`` says which),
+* ``energy_A2s`` = sum of ``u^2 dt`` over the whole run (eq. 5.1),
+* the feedforward's loop gain ``K h s_max`` and whether it is beyond the discrete
+  stability limit (2): such runs are flagged, not refused.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from msmctl.backends.udp import LoopController, run_udp
+from msmctl.blocks.loop import SIGNAL_UNITS, run_closed_loop
+from msmctl.build import build_blocks
+from msmctl.errors import SpecError
+from msmctl.kinds.metrics import tracking_metrics
+from msmctl.safety import HOST_TIMEOUT_PERIODS
+from msmctl.signals import generate
+from msmctl.store import RunResult
+
+#: chunk of samples between progress reports and Ctrl-C checks
+CHUNK = 20_000
+
+
+def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str | None = None,
+                 timeout_periods: float | None = None, start_timeout: float | None = None,
+                 shown: str | None = None) -> RunResult:
+    """Run a tracking spec on the simulation (``sim``) or hardware (``udp``) backend."""
+
+    fs = spec.sim.fs
+    n = spec.sim.n_samples
+    r = generate(spec.reference, fs, n, seed=spec.seed, stream=1)
+    plant, controller, info = build_blocks(spec, shown=shown)
+    if backend == "udp":
+        return _run_on_target(spec, r, controller, info, target, timeout_periods,
+                              start_timeout)
+
+    noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
+        if controller.sensor.noise_std > 0 else np.zeros(n)
+    q = float(spec.sensor.quantisation)
+    # compile (or load from cache) first, so wall time is simulation only; reset after
+    run_closed_loop(plant, controller, r[:2], noise[:2], q)
+    plant.reset()
+    controller.reset()
+    parts: list[dict[str, np.ndarray]] = []
+    status, message = "completed", ""
+    start = time.perf_counter()
+    done = 0
+    try:
+        while done < n:
+            stop = min(done + CHUNK, n)
+            sig, k = run_closed_loop(plant, controller, r[done:stop], noise[done:stop], q)
+            parts.append(sig)
+            if k < stop - done:
+                at = done + k
+                status, message = "diverged", f"non-finite or runaway state at t = {at / fs:.6g} s"
+                done = at
+                break
+            done = stop
+            if progress is not None:
+                progress(done, n)
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t = {done / fs:.6g} s"
+    wall = time.perf_counter() - start
+    signals = {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0)
+               for k in SIGNAL_UNITS}
+    signals["t"] = np.arange(signals["r"].size) / fs
+    metrics: dict[str, Any] = dict(info)
+    metrics.update(tracking_metrics(signals["t"], signals["r"], signals["x"], signals["u"], fs,
+                                    tuple(spec.window) if spec.window else None))
+    metrics.update(error_signal="x", n_samples=int(signals["t"].size), wall_time_s=wall,
+                   realtime_factor=(signals["t"].size / fs) / wall if wall > 0 else float("nan"))
+    if info.get("ff_beyond_stability_limit"):
+        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
+                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
+        message = f"{message}; {note}" if message else note
+    model = controller.ff.model if controller.ff is not None else None
+    return RunResult(signals={k: (v, SIGNAL_UNITS[k]) for k, v in signals.items()},
+                     metrics=metrics, model=model, status=status, message=message)
+
+
+def _run_on_target(spec, r, controller, info, target, timeout_periods=None,
+                   start_timeout=None) -> RunResult:
+    """The same controller, paced by a real-time target over UDP.
+
+    On hardware the true displacement is unknown: the metrics use the laser reading
+    ``y_meas`` (``error_signal``), and samples lost on the wire are left out of them.
+    """
+
+    if not target:
+        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
+    fs = spec.sim.fs
+
+    res = run_udp(target, r, fs, LoopController(controller),
+                  limits=(controller.u_lo, controller.u_hi),
+                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS,
+                  **({"start_timeout": start_timeout} if start_timeout else {}))
+    sig = {k: np.asarray(v) for k, v in res.signals.items()}
+    n = sig["t"].size if "t" in sig else 0
+    metrics: dict[str, Any] = dict(info)
+    metrics.update({f"udp_{k}" if not k.startswith("udp_") else k: v
+                    for k, v in res.metrics.items()})
+    ok = np.isfinite(sig["y_meas"]) if n else np.zeros(0, dtype=bool)
+    metrics.update(tracking_metrics(sig["t"][ok], sig["r"][ok], sig["y_meas"][ok],
+                                    sig["u"], fs, tuple(spec.window) if spec.window else None))
+    metrics.update(error_signal="y_meas", n_samples=int(n))
+    status = {"ok": "completed"}.get(res.status, res.status)
+    units = {**res.units}
+    signals = {k: (v.astype(np.float64), units.get(k, "1")) for k, v in sig.items()}
+    return RunResult(signals=signals, metrics=metrics,
+                     model=controller.ff.model if controller.ff else None,
+                     status=status, message=res.reason or "")
+
+

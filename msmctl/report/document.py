@@ -1,0 +1,114 @@
+"""Tables and figures from a directory of run files (``msmctl report DIR``).
+
+Every ``*.h5`` run file under DIR (recursively; hidden temporaries are skipped) is read with
+:func:`msmctl.store.read_run`. The report is ``DIR/report.md``, ``DIR/tables/*.csv`` and
+``DIR/figures/*.png``:
+
+* the thesis's Tables 5.1-5.4 in their layouts, from the runs whose experiment ``name``
+  starts with ``table5_1`` ... ``table5_4``; K, mode and reference are read from each run's
+  stored config (5.1: MSE per K; 5.2: MSE per K, mode both; 5.3: MSE per technique and
+  reference; 5.4: control energy per technique and reference);
+* one generic table per experiment name (every run, its params and metrics);
+* figures: hysteresis loops (u against y), tracking time series (reference, displacement,
+  error), MSE against K, Preisach density maps, and Bode plots of G, F, L = RGF, the closed
+  loop Z = RG/(1 + L) and the feedforward sensitivity B(jw) = jw/(jw + K A) (eq. 3.8).
+
+MSE is stored and tabulated in m^2, energy in A^2 s; figures show mm or um where that reads
+better and say so on the axis. A damaged file, or a directory without run files, is named
+in the report's "Problems" section (and returned); the rest of the report is still written.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from msmctl.report.figures import _figures
+from msmctl.report.runs import collect_runs
+from msmctl.report.tables import FORMATS, Table, experiment_tables, thesis_tables
+
+# --------------------------------------------------------------------------- tables
+
+
+# --------------------------------------------------------------------------- reading
+
+
+# --------------------------------------------------------------------------- the thesis tables
+
+
+# --------------------------------------------------------------------------- figures
+
+
+# --------------------------------------------------------------------------- the report
+@dataclass
+class Report:
+    """What :func:`write_report` wrote and what it could not read."""
+
+    report: Path
+    tables: list[Table]
+    table_files: list[Path]
+    figures: list[Path]
+    problems: list[str]
+    n_runs: int
+
+
+def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
+    """Write ``report.md``, ``tables/*.csv`` (and ``*.tex`` with ``fmt="tex"``) and
+    ``figures/*.png`` for the run files under ``root``.
+
+    Parameters
+    ----------
+    root : path-like
+        Directory searched recursively for run files.
+    fmt : {"md", "csv", "tex"}
+        The table format :func:`format_tables` gives back; ``tex`` also writes
+        ``tables/*.tex``.
+
+    Returns
+    -------
+    Report
+        Files written, the tables, and the problems (damaged files, no runs).
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``fmt`` or a ``root`` that is not a directory.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"--format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"{root}: not a directory")
+    runs, problems = collect_runs(root)
+    thesis, notes = thesis_tables(runs)
+    tables = thesis + experiment_tables(runs)
+    tdir, fdir = root / "tables", root / "figures"
+    tdir.mkdir(exist_ok=True)
+    fdir.mkdir(exist_ok=True)
+    table_files = []
+    for t in tables:
+        table_files.append(_write_text(tdir / f"{t.name}.csv", t.to_csv()))
+        if fmt == "tex":
+            table_files.append(_write_text(tdir / f"{t.name}.tex", t.to_tex()))
+    figures = _figures(runs, fdir, problems)
+    lines = [f"# msmctl report: {root}", "", f"{len(runs)} run files read.", "",
+             "MSE in m^2 and energy in A^2 s (SI, as stored); figures show mm or um where "
+             "marked.", ""]
+    if problems:
+        lines += ["## Problems", "", *(f"- {p}" for p in problems), ""]
+    lines += ["## Thesis tables", ""]
+    lines += [t.to_md() for t in thesis] + [f"- {n}" for n in notes] + [""]
+    lines += ["## Experiments", ""] + [t.to_md() for t in tables[len(thesis):]]
+    lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures]
+    report = _write_text(root / "report.md", "\n".join(lines) + "\n")
+    return Report(report, tables, table_files, figures, problems, len(runs))
+
+
+def _write_text(path: Path, text: str) -> Path:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+

@@ -1,0 +1,374 @@
+"""Report figures (matplotlib's object API; SI in the files, mm or um on the axes)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from msmctl.blocks.lti import ACTUATOR_DEN, ACTUATOR_NUM
+from msmctl.build import build_model
+from msmctl.report.runs import Run, _get, _k_outcomes, _safe, mean_slope, run_k, run_mode
+from msmctl.report.tables import TECHNIQUES
+from msmctl.runner.execute import RunOutcome
+from msmctl.runner.ksweep import K_KEY, _group_text
+from msmctl.spec import grid_label, validate_spec
+from msmctl.store import model_class
+
+
+def plot_density(true_model, identified, path: str) -> None:
+    """Heat maps of true and identified weights on the Preisach plane (alpha vs beta, A)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4), constrained_layout=True)
+    wt = np.asarray(true_model.weights) * float(getattr(true_model, "scale", 1.0))
+    wi = np.asarray(identified.weights) * float(getattr(identified, "scale", 1.0))
+    vmax = float(max(wt.max(), wi.max()))
+    for ax, m, w, title in ((axes[0], true_model, wt, "true"),
+                            (axes[1], identified, wi, "identified")):
+        sc = ax.scatter(m.beta, m.alpha, c=w, s=30, marker="s", cmap="viridis", vmin=0,
+                        vmax=vmax)
+        ax.set_xlabel("beta (A)")
+        ax.set_ylabel("alpha (A)")
+        ax.set_title(f"{title} weights")
+        ax.set_aspect("equal")
+    fig.colorbar(sc, ax=axes, label="weight (output units)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_diff_error(diff_error: np.ndarray, fs: float, path: str) -> None:
+    """|e(k)| over time on a log scale (zeros shown at 1e-10, as in the thesis)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.arange(diff_error.size) / fs
+    fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
+    ax.semilogy(t, np.maximum(np.abs(diff_error), 1e-10), lw=0.5)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("|differential error| (output units)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str,
+               units: str = "m", data_label: str = "data") -> None:
+    """Model vs data hysteresis loops (output against input current)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = 1e6 if units == "m" else 1.0
+    lab = "um" if units == "m" else units
+    fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
+    ax.plot(u, y_data * k, lw=0.8, label=data_label)
+    ax.plot(u, y_model * k, lw=0.8, ls="--", label="model")
+    ax.set_xlabel("coil current (A)")
+    ax.set_ylabel(f"output ({lab})")
+    ax.legend()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
+                  metric: str = "mse_m2", title: str = "") -> Path | None:
+    """Plot ``metric`` (m^2) against K, log axes, one line per group of other params.
+
+    Returns None (and writes nothing) when no run has a finite ``metric``.
+    """
+    series: dict[str, list[tuple[float, float]]] = {}
+    for r in outcomes:
+        value = r.metrics.get(metric)
+        if K_KEY not in r.params or not isinstance(value, int | float) or \
+                not math.isfinite(value) or value <= 0:
+            continue
+        group = {k: v for k, v in r.params.items() if k != K_KEY}
+        series.setdefault(_group_text(group), []).append((float(r.params[K_KEY]),
+                                                          float(value)))
+    if not series:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for label, points in series.items():
+        points.sort()
+        ax.loglog([p[0] for p in points], [p[1] for p in points], "o-", label=label)
+    ax.set_xlabel("feedforward integral gain K [A/(m s)]")
+    ax.set_ylabel("mean square error [m$^2$]")
+    ax.set_title(title or "MSE against the feedforward gain K")
+    ax.grid(True, which="both", alpha=0.3)
+    if len(series) > 1 or next(iter(series)) != "all runs":
+        ax.legend(fontsize="small")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+#: figures per experiment at most (a large sweep would otherwise write hundreds)
+MAX_FIGURES_PER_EXPERIMENT = 12
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    plt = _plt()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.tight_layout()
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _scaled(values: np.ndarray, units: str) -> tuple[np.ndarray, str]:
+    """Displacements in mm or um for figures (SI stays in the files)."""
+    if units != "m" or not values.size:
+        return values, units
+    peak = float(np.nanmax(np.abs(values))) if np.isfinite(values).any() else 0.0
+    return (values * 1e6, "um") if peak < 1e-4 else (values * 1e3, "mm")
+
+
+def hysteresis_figure(name: str, runs: Sequence[Run], path: Path) -> Path | None:
+    """u against y for the runs of one experiment (overlaid)."""
+    usable = [r for r in runs if "u" in r.signals and "y" in r.signals][:8]
+    if not usable:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    for r in usable:
+        u, (y, yu) = r.signals["u"][0], r.signals["y"]
+        ys, yunits = _scaled(y, yu)
+        ax.plot(u[: ys.size], ys, lw=0.8, label=_label(r))
+    ax.set_xlabel(f"input u [{usable[0].signals['u'][1]}]")
+    ax.set_ylabel(f"output y [{yunits or '1'}]")
+    ax.set_title(f"{name}: hysteresis loops")
+    ax.grid(True, alpha=0.3)
+    if len(usable) > 1:
+        ax.legend(fontsize="x-small")
+    return _save(fig, path)
+
+
+def _label(r: Run) -> str:
+
+    return grid_label(r.params) if r.params else r.path.stem
+
+
+def tracking_figure(r: Run, path: Path) -> Path | None:
+    """Reference, displacement and error against time for one tracking run."""
+    if "t" not in r.signals or "r" not in r.signals:
+        return None
+    out = "x" if "x" in r.signals else ("y_meas" if "y_meas" in r.signals else None)
+    if out is None:
+        return None
+    t = r.signals["t"][0]
+    ref, y = r.signals["r"][0], r.signals[out][0]
+    n = min(t.size, ref.size, y.size)
+    scale, units = (1e3, "mm")
+    err = (ref[:n] - y[:n])
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True)
+    a1.plot(t[:n], ref[:n] * scale, label="reference r", lw=0.9)
+    a1.plot(t[:n], y[:n] * scale, label=f"displacement {out}", lw=0.9)
+    a1.set_ylabel(f"position [{units}]")
+    a1.legend(fontsize="small")
+    a1.grid(True, alpha=0.3)
+    a1.set_title(f"{r.name}: {_label(r)} ({TECHNIQUES.get(run_mode(r) or '', '')})")
+    a2.plot(t[:n], err * 1e6, lw=0.8, color="C3")
+    a2.set_ylabel("error r - x [um]")
+    a2.set_xlabel("time [s]")
+    a2.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def density_figure(r: Run, path: Path) -> Path | None:
+    """The Preisach plane: each relay at (beta, alpha) coloured by its weight."""
+    if r.model_class != "Preisach" or r.model_arrays is None:
+        return None
+    data, attrs = r.model_arrays
+    if not all(k in data for k in ("alpha", "beta")):
+        return None
+    w = next((data[k] for k in ("weights", "mu", "w") if k in data), None)
+    if w is None:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 4.5))
+    sc = ax.scatter(data["beta"], data["alpha"], c=w, s=max(4, 4000 // max(w.size, 1)),
+                    marker="s", cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="relay weight [output units]")
+    ax.set_xlabel("switch-off threshold beta [A]")
+    ax.set_ylabel("switch-on threshold alpha [A]")
+    ax.set_title(f"{r.name}: Preisach density ({w.size} relays)")
+    return _save(fig, path)
+
+
+def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
+    """Bode plots of G, F, L = RGF and Z = RG/(1+L), and of B(jw) = jw/(jw + K A) (eq. 3.8).
+
+    The loop is taken from the tracking runs' stored configs (first run of each distinct
+    plant, filter and PI); without tracking runs, the thesis's loop (Table 3.x values).
+    """
+
+    loops: dict[str, dict[str, Any]] = {}
+    slopes: list[float] = []
+    ks: set[float] = set()
+    for r in runs:
+        if r.kind != "tracking":
+            continue
+        dyn = _get(r.config, "plant.dynamics") or {}
+        fhz = _get(r.config, "sensor.filter_hz")
+        kp, ki = r.metrics.get("pi_kp"), r.metrics.get("pi_ki")
+        if isinstance(kp, int | float) and isinstance(ki, int | float):
+            key = repr((dyn.get("num"), dyn.get("den"), dyn.get("delay"), fhz, kp, ki))
+            loops.setdefault(key, {"num": dyn.get("num", ACTUATOR_NUM),
+                                   "den": dyn.get("den", ACTUATOR_DEN),
+                                   "delay": dyn.get("delay", 0.002), "filter_hz": fhz,
+                                   "kp": kp, "ki": ki, "name": r.name})
+        a = mean_slope(r)
+        if a is not None:
+            slopes.append(a)
+        k = run_k(r)
+        if k is not None:
+            ks.add(k)
+    if not loops:
+        loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": 0.002,
+                           "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
+                           "name": "thesis loop (eq. 3.3)"}
+    plt = _plt()
+    w = np.logspace(-1, 4, 2000)
+    s = 1j * w
+    paths = []
+    for i, loop in enumerate(list(loops.values())[:4]):
+        G = np.polyval(loop["num"], s) / np.polyval(loop["den"], s) * np.exp(-s * loop["delay"])
+        wg = 2 * np.pi * loop["filter_hz"] if loop["filter_hz"] else None
+        F = 1 / (1 + s / wg) ** 2 if wg else np.ones_like(s)
+        R = loop["kp"] + loop["ki"] / s
+        L = R * G * F
+        Z = R * G / (1 + L)
+        fig, (am, ap) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
+        for resp, label in ((G, "G [m/A]"), (F, "F [1]"), (L, "L = RGF [1]"),
+                            (Z, "Z = RG/(1+L) [1]")):
+            am.semilogx(w, 20 * np.log10(np.abs(resp)), label=label)
+            ap.semilogx(w, np.degrees(np.unwrap(np.angle(resp))), label=label)
+        am.set_ylabel("magnitude [dB]")
+        ap.set_ylabel("phase [deg]")
+        ap.set_xlabel("angular frequency w [rad/s]")
+        am.set_title(f"Bode: {loop['name']} (R = {loop['kp']:.5g} + {loop['ki']:.5g}/s)")
+        am.legend(fontsize="small")
+        for a in (am, ap):
+            a.grid(True, which="both", alpha=0.3)
+        paths.append(_save(fig, fig_dir / f"bode_loop_{i + 1}.png"))
+    # eq. 3.8: B(jw) = jw / (jw + K A), a high-pass with its corner at K A rad/s
+    k_list = sorted(ks)[:4] or [1e5, 1e6, 1e7]
+    a_model = float(np.median(slopes)) if slopes else None
+    wb = np.logspace(-2, 8, 600)
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    for k in k_list:
+        for a, style, text in ((1.0, "-", "A = 1"), (a_model, "--", None)):
+            if a is None:
+                continue
+            label = f"K = {k:.0e}, " + (text or f"A = {a:.3g} (model mean slope)")
+            b = 1j * wb / (1j * wb + k * a)
+            ax.loglog(wb, np.abs(b), style, label=label)
+    ax.set_xlabel("angular frequency w [rad/s]")
+    ax.set_ylabel("|B(jw)| [1]")
+    ax.set_title("Feedforward sensitivity B(jw) = jw/(jw + K A), eq. 3.8 (K in A/(m s), "
+                 "A in m/A)", fontsize="small")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="x-small")
+    paths.append(_save(fig, fig_dir / "bode_feedforward_sensitivity.png"))
+    return paths
+
+
+def identification_figures(r: Run, fdir: Path, stem: str) -> list[Path]:
+    """For an identification run: model vs data loops, the differential error over time
+    (log scale) and, where the true model is a Preisach model (rebuilt from the stored
+    config, seed included), true against identified density on the Preisach plane."""
+
+    out: list[Path] = []
+    sig = {k: v[0] for k, v in r.signals.items()}
+    units = r.signals.get("x_h", (None, "m"))[1]
+    if {"u", "x_h", "y_model"} <= sig.keys():
+        path = fdir / f"ident_loops_{stem}.png"
+        plot_loops(sig["u"], sig["x_h"], sig["y_model"], str(path), units=units,
+                   data_label="true H(u)")
+        out.append(path)
+    if "diff_error" in sig and "t" in sig and sig["t"].size > 1:
+        path = fdir / f"ident_diff_error_{stem}.png"
+        plot_diff_error(sig["diff_error"], 1.0 / (sig["t"][1] - sig["t"][0]), str(path))
+        out.append(path)
+    if r.model_class == "Preisach" and (r.config.get("model") or {}).get("type") == "preisach":
+
+        spec = validate_spec(r.config, str(r.path))
+        true = build_model(spec.model, seed=spec.seed)
+        identified = model_class("Preisach").from_arrays(*r.model_arrays)
+        path = fdir / f"ident_density_{stem}.png"
+        plot_density(true, identified, str(path))
+        out.append(path)
+    return out
+
+
+def _figures(runs: Sequence[Run], fdir: Path, problems: list[str]) -> list[Path]:
+
+    by_name: dict[str, list[Run]] = {}
+    for r in runs:
+        by_name.setdefault(r.name or "unnamed", []).append(r)
+    figures: list[Path] = []
+
+    def add(path: Path | None) -> None:
+        if path is not None:
+            figures.append(path)
+
+    try:
+        for name, group in by_name.items():
+            safe = _safe(name)
+            if any(r.kind == "hysteresis" for r in group):
+                add(hysteresis_figure(name, [r for r in group if r.kind == "hysteresis"],
+                                      fdir / f"loops_{safe}.png"))
+            tracking = [r for r in group if "r" in r.signals]
+            for r in tracking[:MAX_FIGURES_PER_EXPERIMENT]:
+                add(tracking_figure(r, fdir / f"tracking_{safe}_{_safe(r.path.stem)}.png"))
+            ident = [r for r in group if r.kind == "identification"]
+            for r in ident[:MAX_FIGURES_PER_EXPERIMENT]:
+                for path in identification_figures(r, fdir, f"{safe}_{_safe(r.path.stem)}"):
+                    add(path)
+            outcomes = _k_outcomes(group)
+            if len({o.params.get("controller.feedforward.K") for o in outcomes}) > 1:
+                add(plot_mse_vs_k(outcomes, fdir / f"mse_vs_k_{safe}.png", title=name))
+            seen: set[bytes] = set()
+            for r in group:
+                if r.model_class == "Preisach" and r.model_arrays is not None and \
+                        len(seen) < 4:
+                    key = b"".join(np.asarray(v).tobytes() for v in r.model_arrays[0].values())
+                    if key not in seen:
+                        seen.add(key)
+                        add(density_figure(r, fdir / f"density_{safe}_{len(seen)}.png"))
+        figures += bode_figures(runs, fdir)
+    except Exception as exc:  # a figure must not cost the tables
+        problems.append(f"figures: {type(exc).__name__}: {exc}")
+    return figures

@@ -1,0 +1,150 @@
+"""Reading a directory of run files for the report."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from msmctl.runner.execute import RunOutcome
+from msmctl.runner.ksweep import K_KEY
+from msmctl.store import model_class, read_run
+
+
+@dataclass
+class Run:
+    """One run file read back, with its parsed config."""
+
+    path: Path
+    name: str
+    kind: str
+    status: str
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+    config: dict[str, Any]
+    signals: dict[str, tuple[np.ndarray, str]]
+    model_class: str | None
+    model_arrays: tuple[dict[str, np.ndarray], dict[str, Any]] | None
+
+
+def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
+    """Read every run file under ``root`` (recursively).
+
+    Returns
+    -------
+    runs : list of Run
+        In path order.
+    problems : list of str
+        One message per unreadable or damaged file (naming it), and one if there is no
+        run file at all.
+    """
+    import h5py
+    import yaml
+
+
+    root = Path(root)
+    problems: list[str] = []
+    if not root.is_dir():
+        return [], [f"{root}: not a directory"]
+    paths = sorted(p for p in root.rglob("*.h5")
+                   if not any(part.startswith(".") for part in p.relative_to(root).parts))
+    runs: list[Run] = []
+    for path in paths:
+        try:
+            rec = read_run(path, load_model=False)
+            config = yaml.safe_load(rec.config) or {}
+            with h5py.File(path, "r") as f:
+                cls = str(f["model"].attrs.get("class", "")) if "model" in f else None
+        except (ValueError, OSError, KeyError, yaml.YAMLError) as exc:
+            problems.append(f"{path}: damaged or not a run file ({exc})")
+            continue
+        if isinstance(cls, bytes):
+            cls = cls.decode()
+        runs.append(Run(path=path, name=str(rec.attrs.get("name") or config.get("name", "")),
+                        kind=str(rec.attrs.get("kind") or config.get("kind", "")),
+                        status=rec.status, params=rec.params, metrics=rec.metrics,
+                        config=config if isinstance(config, dict) else {},
+                        signals=rec.signals, model_class=cls, model_arrays=rec.model_arrays))
+    if not paths:
+        problems.append(f"{root}: no run files (*.h5) found")
+    elif not runs:
+        problems.append(f"{root}: no readable run files")
+    return runs, problems
+
+
+def _get(config: dict, *paths: str) -> Any:
+    for path in paths:
+        node: Any = config
+        for part in path.split("."):
+            if not isinstance(node, dict) or part not in node:
+                node = None
+                break
+            node = node[part]
+        if node is not None:
+            return node
+    return None
+
+
+def run_k(run: Run) -> float | None:
+    """The run's feedforward gain K (A/(m s)) from its stored config."""
+    k = _get(run.config, "controller.feedforward.K", "control.controller.feedforward.K")
+    return float(k) if isinstance(k, int | float) else None
+
+
+def run_mode(run: Run) -> str | None:
+    """The run's controller mode (feedback | feedforward | both) from its stored config."""
+    mode = _get(run.config, "controller.mode", "control.controller.mode")
+    return str(mode) if mode is not None else None
+
+
+def reference_text(run: Run) -> str:
+    """A short description of the run's reference, e.g. ``sine 0.22 mm`` (peak value)."""
+    ref = _get(run.config, "reference", "control.reference")
+    if not isinstance(ref, dict):
+        return "-"
+    kind = {"sine": "Sinusoidal", "ramp": "Slope", "step": "Step",
+            "multi_step": "Steps"}.get(str(ref.get("type")), str(ref.get("type")))
+    peak = None
+    if "r" in run.signals and run.signals["r"][0].size:
+        peak = float(np.max(run.signals["r"][0]))
+    if peak is None or not math.isfinite(peak):
+        return str(ref.get("label") or kind)
+    return f"{kind} {peak * 1e3:.3g} mm"
+
+
+def mean_slope(r: Run) -> float | None:
+    """Mean slope A (output units per A) of a run's stored model over 0..5 A (rising)."""
+    if r.model_class is None or r.model_arrays is None:
+        return None
+
+    try:
+        model = model_class(r.model_class).from_arrays(*r.model_arrays)
+        y = model.apply(np.linspace(0.0, 5.0, 501))
+    except (ValueError, TypeError, KeyError):
+        return None
+    slope = float(y[-1] - y[0]) / 5.0
+    return slope if math.isfinite(slope) and slope > 0 else None
+
+
+def _k_outcomes(runs: Sequence[Run]):
+
+    out = []
+    for r in runs:
+        k = run_k(r)
+        if k is None:
+            continue
+        params = {key: v for key, v in r.params.items() if not key.endswith("feedforward.K")}
+        params[K_KEY] = k
+        out.append(RunOutcome(file=str(r.path), status=r.status, params=params,
+                                metrics=r.metrics, config_hash="", label=r.path.stem))
+    return out
+
+
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+=-]", "-", text)[:80]

@@ -1,0 +1,193 @@
+"""Executing a spec: :func:`prepare` (load, expand, validate, build every model once) and
+:func:`execute` (run each grid point and store its file), the typed functions behind
+``msmctl run``; a run already stored in the output directory (same config hash) is taken
+from its file and marked ``cached``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from msmctl.build import preflight
+from msmctl.errors import SpecError
+from msmctl.kinds import BACKENDS, EXPERIMENTS, HARDWARE_KINDS
+from msmctl.safety import check_current_limits
+from msmctl.spec import RunConfig, load_runs
+from msmctl.store import RunResult, find_run, read_run, write_run
+
+Progress = Callable[[int, int], None]
+
+
+# --------------------------------------------------------------------------- the runner
+class Reporter(Protocol):
+    """What :func:`execute` tells its caller while it runs (the CLI draws progress bars)."""
+
+    def start(self, index: int, count: int, label: str) -> None: ...
+    def progress(self, done: int, total: int) -> None: ...
+    def finish(self, outcome: RunOutcome) -> None: ...
+
+
+@dataclass
+class RunOutcome:
+    """One executed run, as the summary table and ``--json`` show it."""
+
+    file: str
+    status: str
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+    config_hash: str
+    label: str
+    message: str = ""
+    #: taken from an existing file instead of being run
+    cached: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict (non-finite metrics become strings)."""
+        def clean(v: Any) -> Any:
+            if isinstance(v, float) and not np.isfinite(v):
+                return str(v)
+            return v
+
+        return {"file": self.file, "status": self.status, "params": self.params,
+                "metrics": {k: clean(v) for k, v in self.metrics.items()},
+                "config_hash": self.config_hash, "message": self.message,
+                "cached": self.cached}
+
+
+@dataclass
+class Execution:
+    """All runs of one ``msmctl run``; ``interrupted`` if Ctrl-C stopped it."""
+
+    runs: list[RunOutcome] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        """130 if interrupted, 1 if a run failed, else 0 (diverged runs are results)."""
+        if self.interrupted:
+            return 130
+        return 1 if any(r.status == "failed" for r in self.runs) else 0
+
+
+def prepare(spec_path: str | Path, sets: Iterable[str] = (), backend: str = "sim"
+            ) -> list[RunConfig]:
+    """Load, expand and validate a spec and build its models; raises :class:`SpecError`."""
+    if backend not in BACKENDS:
+        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}",
+                        key="--backend")
+    runs = load_runs(spec_path, sets)
+    for run in runs:
+        if backend != "sim" and run.spec.kind not in HARDWARE_KINDS:
+            raise SpecError(f"kind {run.spec.kind!r} runs on the simulation backend only "
+                            f"(hardware: {', '.join(HARDWARE_KINDS)})", file=str(spec_path),
+                            key="kind")
+        plant = getattr(run.spec, "plant", None)
+        if plant is not None and hasattr(plant, "current_limits"):
+            # safety: no spec may ask for more than the actuator's rated current
+            check_current_limits(*plant.current_limits, file=str(spec_path),
+                                 key="plant.current_limits")
+        if run.spec.kind not in EXPERIMENTS:
+            raise SpecError(f"no experiment function for kind {run.spec.kind!r}",
+                            file=str(spec_path), key="kind")
+        preflight(run, str(spec_path))
+    return runs
+
+
+def run_file_path(run: RunConfig, out_dir: Path) -> Path:
+    """``<out_dir>/<label>-<hash8>.h5``."""
+    return out_dir / f"{run.label}-{run.config_hash[:8]}.h5"
+
+
+def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
+            *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
+            backend: str = "sim", target: str | None = None,
+            timeout_periods: float | None = None, start_timeout: float | None = None
+            ) -> Execution:
+    """Run every grid point of a spec and write one run file each.
+
+    Parameters
+    ----------
+    spec_path : path-like
+        The YAML spec.
+    sets : iterable of str
+        ``key.path=value`` overrides.
+    out : path-like, optional
+        Output directory (default ``results/<name>``).
+    reporter : Reporter, optional
+        Receives progress.
+    runs : list of RunConfig, optional
+        Already prepared runs (skips :func:`prepare`).
+
+    Returns
+    -------
+    Execution
+        The outcomes; stops early (``interrupted``) on Ctrl-C, after saving the partial run.
+
+    Raises
+    ------
+    SpecError
+        For bad input, before any run starts or any file is written.
+    """
+    runs = prepare(spec_path, sets, backend) if runs is None else runs
+    hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods,
+          "start_timeout": start_timeout} if backend != "sim" else {}
+    result = Execution()
+    for index, run in enumerate(runs):
+        spec = run.spec
+        out_dir = Path(out) if out is not None else Path("results") / spec.name
+        path = run_file_path(run, out_dir)
+        if reporter is not None:
+            reporter.start(index, len(runs), run.label)
+        hit = cached_outcome(run, out_dir) if not hw else None  # resume by config hash
+        if hit is not None:
+            result.runs.append(hit)
+            if reporter is not None:
+                reporter.finish(hit)
+            continue
+        interrupted = False
+        try:
+            res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,
+                                         **hw)
+        except KeyboardInterrupt:
+            res = RunResult(status="interrupted", message="interrupted before any sample ran")
+            interrupted = True
+        except Exception as exc:  # a bug or an unforeseen input: record it, go on
+            res = RunResult(status="failed", message=f"{type(exc).__name__}: {exc}")
+        interrupted = interrupted or res.status == "interrupted"
+        try:
+            write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
+                      seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
+                      name=spec.name, params=run.params)
+        except KeyboardInterrupt:
+            interrupted = True
+        outcome = RunOutcome(file=str(path), status=res.status, params=run.params,
+                             metrics=dict(res.metrics), config_hash=run.config_hash,
+                             label=run.label, message=res.message)
+        result.runs.append(outcome)
+        if reporter is not None:
+            reporter.finish(outcome)
+        if interrupted:
+            result.interrupted = True
+            break
+    return result
+
+
+def cached_outcome(run: RunConfig, out_dir: str | os.PathLike) -> RunOutcome | None:
+    """The outcome of a run already stored in ``out_dir`` (see :func:`msmctl.store.find_run`)."""
+    path = find_run(run.config_hash, out_dir)
+    if path is None:
+        return None
+    try:
+        rec = read_run(path, load_model=False)
+    except ValueError:
+        return None
+    return RunOutcome(file=str(path), status=rec.status, params=run.params,
+                      metrics=dict(rec.metrics), config_hash=run.config_hash,
+                      label=run.label, message=str(rec.attrs.get("message", "")),
+                      cached=True)

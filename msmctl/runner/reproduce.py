@@ -1,0 +1,77 @@
+"""`make run`: every thesis spec on the simulation backend, then the report.
+
+Each spec under ``experiments/thesis/`` runs through the parallel, resumable sweep engine
+(the K lists of the tuning and adaptive specs are grid axes), into
+``results/<spec name>/``; a repeated ``make run`` recomputes nothing already done. Then
+``msmctl report results`` writes ``results/report.md``, ``results/tables/`` and
+``results/figures/``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from msmctl import resources
+from msmctl.errors import SpecError
+from msmctl.report import write_report
+from msmctl.runner.execute import prepare
+from msmctl.runner.pool import run_sweep
+
+THESIS_DIR = resources.experiments_dir() / "thesis"
+ROOT = THESIS_DIR.parent.parent
+
+
+def thesis_specs() -> list[Path]:
+    """The thesis specs, in order (figures of chapter 2 first, tables of chapter 5 last)."""
+    return sorted(THESIS_DIR.glob("*.yaml"))
+
+
+def _line(outcome) -> str:
+    m = outcome.metrics
+    parts = []
+    for key, fmt in (("rmse_m", "RMSE {:.3g} m"), ("energy_A2s", "E {:.4g} A^2 s"),
+                     ("val_nrmse", "val NRMSE {:.3g}"), ("val_rmse_m", "val RMSE {:.3g} m"),
+                     ("y_pp", "y p-p {:.4g}")):
+        if isinstance(m.get(key), float | int):
+            parts.append(fmt.format(m[key]))
+    cached = " (cached)" if getattr(outcome, "cached", False) else ""
+    return f"  {outcome.status:<11} {outcome.label[:48]:<48} {'  '.join(parts)}{cached}"
+
+
+def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "results",
+         workers: int | None = None) -> int:
+    """Run each spec, then the report; return the worst exit code (2 for a bad spec)."""
+
+    results = Path(results)
+    worst = 0
+    start = time.perf_counter()
+    for spec in specs or thesis_specs():
+        try:
+            runs = prepare(spec)
+        except SpecError as exc:
+            print(f"msmctl: error: {exc.one_line()}", file=sys.stderr)
+            worst = max(worst, 2)
+            continue
+        t0 = time.perf_counter()
+        sweep = run_sweep(runs, results / runs[0].spec.name, workers=workers)
+        shown = Path(spec).resolve()
+        shown = shown.relative_to(ROOT) if shown.is_relative_to(ROOT) else shown
+        print(f"{shown}: {len(sweep.runs)} runs in "
+              f"{time.perf_counter() - t0:.1f} s ({sweep.n_cached} cached)")
+        for outcome in sweep.runs:
+            print(_line(outcome))
+        worst = max(worst, sweep.exit_code)
+        if sweep.interrupted:
+            return 130
+    report = write_report(results)
+    print(f"report: {report.report}  ({time.perf_counter() - start:.0f} s in all)")
+    for problem in report.problems:
+        print(f"  note: {problem}")
+    return worst
+
+
+if __name__ == "__main__":
+    sys.exit(main())

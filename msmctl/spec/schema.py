@@ -1,0 +1,614 @@
+"""Experiment specs: schema, composition, overrides and grid expansion.
+
+A spec is a YAML mapping validated by pydantic models that reject unknown keys. One spec
+file becomes a list of fully resolved :class:`RunConfig` objects in four steps:
+
+1. **load** the YAML (syntax errors name the line and column);
+2. **compose**: wherever a mapping holds ``include: <file>`` (or a list of files), the
+   included file's mapping is the base and the mapping's own keys override it, deeply.
+   Files are looked up relative to the including file's directory, then in the repository's
+   ``configs/`` directory (or ``$MSMCTL_CONFIGS``); included files may include others;
+3. **override**: each ``--set key.path=value`` (value parsed as YAML) replaces one key;
+4. **expand** ``grid: {dotted.key: [values, ...]}`` into the cross product of runs, each
+   point validated before anything runs.
+
+Every user error is a :class:`msmctl.errors.SpecError` with the file, the dotted key path
+and what was expected. The identity of a run is :func:`config_hash`: the sha256 of the
+canonical JSON of its resolved spec.
+
+Adding an experiment kind: write its spec class (``kind: Literal["name"]``) and add it to
+:data:`ExperimentSpec`; the kind's function goes into ``msmctl.runner.execute.EXPERIMENTS``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    TypeAdapter,
+    model_validator,
+)
+
+SCHEMA_VERSION = 1
+#: the largest number of samples one run may have (a guard against typos like fs: 2e9)
+MAX_SAMPLES = 200_000_000
+#: laser repeatability at 2 kHz (thesis Table 3.2), the ``noise_std: laser`` preset, in m
+LASER_NOISE_STD = 8e-6
+#: the actuator's current range (A), the default clip range and current limits
+CURRENT_RANGE = (0.0, 5.0)
+
+
+class Block(BaseModel):
+    """Base of every spec block: unknown keys and non-finite numbers are rejected."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+
+
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Pair = tuple[float, float]
+
+
+def _check_pair(pair: Pair | None, name: str) -> None:
+    if pair is not None and not pair[0] < pair[1]:
+        raise ValueError(f"{name}: expected [low, high] with low < high, got {list(pair)}")
+
+
+# --------------------------------------------------------------------------- simulation
+class SimSpec(Block):
+    """Sampling: ``fs`` (Hz, default the thesis's 2 kHz) and ``duration`` (s)."""
+
+    fs: PosFloat = 2000.0
+    duration: PosFloat
+
+    @model_validator(mode="after")
+    def _size(self) -> SimSpec:
+        if self.n_samples > MAX_SAMPLES:
+            raise ValueError(
+                f"fs * duration = {self.fs * self.duration:.3g} samples; expected at most "
+                f"{MAX_SAMPLES:.0e}"
+            )
+        return self
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples, t = 0, 1/fs, ..., strictly below ``duration``."""
+        return max(1, int(math.floor(self.duration * self.fs + 1e-9)))
+
+
+# --------------------------------------------------------------------------- hysteresis models
+class PreisachSpec(Block):
+    """Preisach model: the thesis mesh of Appendix A.1, or an explicit relay set.
+
+    Mesh keys: ``n`` (discretisation level, L = n(n+1)/2 relays), ``lo``/``hi`` (A),
+    ``density`` (``random`` | ``uniform`` | ``gaussian`` | a list of L weights), ``seed``
+    (default: the spec's ``seed``), ``centre: [alpha, beta]`` and ``width`` (A, gaussian
+    only; default centre at 60 %/40 % of [lo, hi], width a fifth of it). Explicit: ``alpha``,
+    ``beta``, ``weights`` (lists of equal length, beta <= alpha). ``scale``/``offset`` map the
+    weighted relay sum to the output (m).
+    """
+
+    type: Literal["preisach"] = "preisach"
+    n: Annotated[int, Field(ge=1, le=2000)] = 35
+    lo: float = 0.001
+    hi: float = 4.99
+    density: Literal["random", "uniform", "gaussian"] | list[float] = "random"
+    seed: Annotated[int, Field(ge=0)] | None = None
+    centre: Pair | None = None
+    width: Annotated[float, Field(gt=0)] | None = None
+    scale: float = 1.0
+    offset: float = 0.0
+    alpha: list[float] | None = None
+    beta: list[float] | None = None
+    weights: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PreisachSpec:
+        explicit = [k for k in ("alpha", "beta", "weights") if getattr(self, k) is not None]
+        if explicit:
+            if len(explicit) != 3:
+                missing = sorted({"alpha", "beta", "weights"} - set(explicit))
+                raise ValueError(f"an explicit relay set needs alpha, beta and weights; "
+                                 f"missing {', '.join(missing)}")
+            if not len(self.alpha) == len(self.beta) == len(self.weights) >= 1:
+                raise ValueError("alpha, beta and weights: expected non-empty lists of equal "
+                                 "length")
+            if any(b > a for a, b in zip(self.alpha, self.beta, strict=True)):
+                raise ValueError("beta: expected beta <= alpha for every relay")
+        else:
+            if not self.lo < self.hi:
+                raise ValueError(f"lo, hi: expected lo < hi, got lo={self.lo}, hi={self.hi}")
+            if isinstance(self.density, list) and len(self.density) != self.n_relays:
+                raise ValueError(f"density: expected {self.n_relays} weights for n={self.n}, "
+                                 f"got {len(self.density)}")
+        for name in ("weights", "density"):
+            values = getattr(self, name)
+            if isinstance(values, list) and any(w < 0 for w in values):
+                raise ValueError(f"{name}: expected non-negative weights")
+        return self
+
+    @property
+    def n_relays(self) -> int:
+        """Number of relays L."""
+        if self.alpha is not None:
+            return len(self.alpha)
+        return self.n * (self.n + 1) // 2
+
+
+class PiecewiseSpec(Block):
+    """The actuator's measured three-step hysteresis (thesis Appendix B.2).
+
+    ``rise_thresholds``/``fall_thresholds`` (A, two per level, increasing) and
+    ``rise_levels``/``fall_levels`` (m); each left out takes the thesis's value.
+    """
+
+    type: Literal["piecewise"] = "piecewise"
+    rise_thresholds: list[float] | None = None
+    rise_levels: list[float] | None = None
+    fall_thresholds: list[float] | None = None
+    fall_levels: list[float] | None = None
+
+
+class KPSpec(Block):
+    """Krasnosel'skii-Pokrovskii model: operators with thresholds, weights and ramp widths."""
+
+    type: Literal["kp"] = "kp"
+    alpha: list[float]
+    beta: list[float]
+    weights: list[float]
+    widths: list[NonNegFloat]
+    offset: float = 0.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> KPSpec:
+        if not len(self.alpha) == len(self.beta) == len(self.weights) == len(self.widths) >= 1:
+            raise ValueError("alpha, beta, weights, widths: expected non-empty lists of equal "
+                             "length")
+        if any(b > a for a, b in zip(self.alpha, self.beta, strict=True)):
+            raise ValueError("beta: expected beta <= alpha for every operator")
+        return self
+
+
+class StoredModelSpec(Block):
+    """A model stored in a run file's ``model`` group: ``{from: path/to/run.h5}``."""
+
+    from_: str = Field(alias="from", min_length=1)
+
+
+def _model_tag(value: Any) -> str | None:
+    if isinstance(value, dict):
+        return "from" if "from" in value else value.get("type")
+    if isinstance(value, BaseModel):
+        return "from" if isinstance(value, StoredModelSpec) else getattr(value, "type", None)
+    return None
+
+
+ModelSpec = Annotated[
+    Union[  # noqa: UP007 (a tagged union reads better as Union[...])
+        Annotated[PreisachSpec, Tag("preisach")],
+        Annotated[PiecewiseSpec, Tag("piecewise")],
+        Annotated[KPSpec, Tag("kp")],
+        Annotated[StoredModelSpec, Tag("from")],
+    ],
+    Discriminator(_model_tag),
+]
+
+
+# --------------------------------------------------------------------------- signals
+class SignalBase(Block):
+    """Keys every signal has: ``units`` (what the numbers mean; signals are unit-agnostic),
+    an optional ``clip: [low, high]`` and an optional ``label`` (used in run file names)."""
+
+    units: str = "A"
+    clip: Pair | None = None
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+=-]{1,40}$")] | None = None
+
+    @model_validator(mode="after")
+    def _clip(self) -> SignalBase:
+        _check_pair(self.clip, "clip")
+        return self
+
+
+Amp = Annotated[float, Field(ge=-1e12, le=1e12)]  # bounded so sums and products stay finite
+Freq = Annotated[float, Field(gt=0, le=1e9)]
+
+
+class SineSpec(SignalBase):
+    """``offset + amplitude * sin(2 pi frequency t + phase)`` (phase in rad)."""
+
+    type: Literal["sine"] = "sine"
+    amplitude: Amp
+    frequency: Freq
+    offset: Amp = 0.0
+    phase: float = 0.0
+
+
+class IncreasingSineSpec(SignalBase):
+    """A sine whose amplitude grows linearly from ``amplitude_start`` to ``amplitude_end``
+    over the run (Fig. 2.9b, Fig. 4.5a)."""
+
+    type: Literal["increasing_sine"] = "increasing_sine"
+    amplitude_start: Amp = 0.0
+    amplitude_end: Amp
+    frequency: Freq
+    offset: Amp = 0.0
+    phase: float = 0.0
+
+
+class RandomSineSpec(SignalBase):
+    """A sine around a non-zero mean whose amplitude is redrawn uniformly in
+    [``amplitude_min``, ``amplitude_max``] every period, at the mean crossing, so the signal
+    stays continuous (Fig. 2.9d, Fig. 4.5b)."""
+
+    type: Literal["random_sine"] = "random_sine"
+    amplitude_min: Amp = 0.0
+    amplitude_max: Amp
+    frequency: Freq
+    offset: Amp
+    seed: Annotated[int, Field(ge=0)] | None = None
+
+    @model_validator(mode="after")
+    def _range(self) -> RandomSineSpec:
+        if self.amplitude_min > self.amplitude_max:
+            raise ValueError("amplitude_min: expected amplitude_min <= amplitude_max")
+        return self
+
+
+class ProductSineSpec(SignalBase):
+    """``offset + amplitude * prod_k sin(2 pi f_k t + phase_k)`` (Fig. 2.9c)."""
+
+    type: Literal["product_sine"] = "product_sine"
+    amplitude: Amp
+    frequencies: Annotated[list[Freq], Field(min_length=1, max_length=16)]
+    phases: list[float] | None = None
+    offset: Amp = 0.0
+
+    @model_validator(mode="after")
+    def _phases(self) -> ProductSineSpec:
+        if self.phases is not None and len(self.phases) != len(self.frequencies):
+            raise ValueError("phases: expected one phase per frequency")
+        return self
+
+
+class TriangleSpec(SignalBase):
+    """A triangle wave with the sine's shape parameters: it rises through ``offset`` at
+    phase 0 and peaks at ``offset + amplitude`` (use phase -pi/2 to start at the minimum)."""
+
+    type: Literal["triangle"] = "triangle"
+    amplitude: Amp
+    frequency: Freq
+    offset: Amp = 0.0
+    phase: float = 0.0
+
+
+class RampSpec(SignalBase):
+    """``start`` until ``t0``, linear to ``end`` at ``t1`` (default: the end of the run), then
+    held."""
+
+    type: Literal["ramp"] = "ramp"
+    start: Amp = 0.0
+    end: Amp
+    t0: NonNegFloat = 0.0
+    t1: PosFloat | None = None
+
+    @model_validator(mode="after")
+    def _times(self) -> RampSpec:
+        if self.t1 is not None and not self.t0 < self.t1:
+            raise ValueError("t1: expected t0 < t1")
+        return self
+
+
+class StepSpec(SignalBase):
+    """``initial`` before ``time``, ``level`` from then on."""
+
+    type: Literal["step"] = "step"
+    level: Amp
+    time: NonNegFloat = 0.0
+    initial: Amp = 0.0
+
+
+class MultiStepSpec(SignalBase):
+    """``initial``, then ``levels[k]`` from ``times[k]`` on (times increasing)."""
+
+    type: Literal["multi_step"] = "multi_step"
+    times: Annotated[list[NonNegFloat], Field(min_length=1)]
+    levels: Annotated[list[Amp], Field(min_length=1)]
+    initial: Amp = 0.0
+
+    @model_validator(mode="after")
+    def _lists(self) -> MultiStepSpec:
+        if len(self.times) != len(self.levels):
+            raise ValueError("times, levels: expected lists of equal length")
+        if any(b <= a for a, b in itertools.pairwise(self.times)):
+            raise ValueError("times: expected strictly increasing times")
+        return self
+
+
+class PulseTrainSpec(SignalBase):
+    """``high`` for ``duty * period`` of every ``period``, ``low`` otherwise, from ``delay``
+    on, for ``count`` pulses (default: until the end); the thesis's initialisation input
+    (Fig. 3.2)."""
+
+    type: Literal["pulse_train"] = "pulse_train"
+    high: Amp
+    low: Amp = 0.0
+    period: PosFloat
+    duty: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    delay: NonNegFloat = 0.0
+    count: Annotated[int, Field(ge=1)] | None = None
+
+
+class SmoothedRandomSpec(SignalBase):
+    """Random levels, uniform in [``low``, ``high``], held for ``hold`` seconds each and
+    smoothed by a critically damped second-order low-pass at ``cutoff_hz``; its impulse
+    response is non-negative, so the signal never leaves [low, high]."""
+
+    type: Literal["smoothed_random"] = "smoothed_random"
+    low: Amp
+    high: Amp
+    hold: PosFloat = 0.5
+    cutoff_hz: Freq = 2.0
+    seed: Annotated[int, Field(ge=0)] | None = None
+
+    @model_validator(mode="after")
+    def _range(self) -> SmoothedRandomSpec:
+        if not self.low < self.high:
+            raise ValueError("low, high: expected low < high")
+        return self
+
+
+SignalSpec = Annotated[
+    Union[  # noqa: UP007
+        SineSpec,
+        IncreasingSineSpec,
+        RandomSineSpec,
+        ProductSineSpec,
+        TriangleSpec,
+        RampSpec,
+        StepSpec,
+        MultiStepSpec,
+        PulseTrainSpec,
+        SmoothedRandomSpec,
+    ],
+    Field(discriminator="type"),
+]
+
+
+# --------------------------------------------------------------------------- closed loop blocks
+class DynamicsSpec(Block):
+    """Linear actuator dynamics G(s) = num/den with an input delay (thesis eq. 2.5), at most
+    second order (coefficients in descending powers of s).
+
+    ``normalise``: scale G to unit DC gain (the "hysteresis in series with normalised G"
+    plant of section 5.2); left out, it is true exactly when the plant has a hysteresis.
+    """
+
+    num: Annotated[list[float], Field(min_length=1, max_length=3)] = [45.57]
+    den: Annotated[list[float], Field(min_length=1, max_length=3)] = [1.0, 737.9, 5.439e5]
+    delay: NonNegFloat = 0.002
+    normalise: bool | None = None
+
+    @model_validator(mode="after")
+    def _proper(self) -> DynamicsSpec:
+        if len(self.num) > len(self.den):
+            raise ValueError("num: improper transfer function (more numerator coefficients "
+                             "than denominator)")
+        if self.den[0] == 0:
+            raise ValueError("den: the leading coefficient must not be 0")
+        return self
+
+
+class PlantSpec(Block):
+    """The plant: ``hysteresis`` (None: the linear plant G alone) then ``dynamics``; the
+    coil current is limited to ``current_limits`` (A)."""
+
+    hysteresis: ModelSpec | None = None
+    dynamics: DynamicsSpec = Field(default_factory=DynamicsSpec)
+    current_limits: Pair = CURRENT_RANGE
+
+    @model_validator(mode="after")
+    def _resolve(self) -> PlantSpec:
+        _check_pair(self.current_limits, "current_limits")
+        if self.dynamics.normalise is None:
+            self.dynamics.normalise = self.hysteresis is not None
+        return self
+
+
+class SensorSpec(Block):
+    """The displacement sensor: Gaussian noise (m, or ``laser`` = 8 um), quantisation step
+    (m, 0 = none) and the second-order low-pass filter F(s) at ``filter_hz`` (None = none)."""
+
+    noise_std: NonNegFloat | Literal["laser"] = 0.0
+    quantisation: NonNegFloat = 0.0
+    filter_hz: PosFloat | None = 10.0
+
+    @model_validator(mode="after")
+    def _preset(self) -> SensorSpec:
+        if self.noise_std == "laser":
+            self.noise_std = LASER_NOISE_STD
+        return self
+
+
+class PIGains(Block):
+    """PI gains given directly: R(s) = kp + ki/s."""
+
+    kp: float
+    ki: float
+
+
+class PIDesign(Block):
+    """PI by Bode synthesis (eq. 3.2): crossover ``bandwidth`` (rad/s), phase margin (deg)."""
+
+    bandwidth: PosFloat = 31.4
+    phase_margin_deg: Annotated[float, Field(gt=0, lt=180)] = 80.0
+
+
+def _pi_tag(value: Any) -> str:
+    if isinstance(value, dict):
+        return "gains" if ("kp" in value or "ki" in value) else "design"
+    return "gains" if isinstance(value, PIGains) else "design"
+
+
+PISpec = Annotated[
+    Union[Annotated[PIGains, Tag("gains")], Annotated[PIDesign, Tag("design")]],  # noqa: UP007
+    Discriminator(_pi_tag),
+]
+
+
+class FeedforwardSpec(Block):
+    """Inversion-free feedforward (eq. 3.4): integral gain ``K``, internal ``substeps`` per
+    sample, and the model of the hysteresis it regulates."""
+
+    K: PosFloat = 1e6
+    substeps: Annotated[int, Field(ge=1, le=1000)] = 1
+    model: ModelSpec | None = None
+
+
+class ControllerSpec(Block):
+    """Controller: ``mode`` (feedback | feedforward | both), the PI and the feedforward."""
+
+    mode: Literal["feedback", "feedforward", "both"] = "both"
+    pi: PISpec = Field(default_factory=PIDesign)
+    feedforward: FeedforwardSpec = Field(default_factory=FeedforwardSpec)
+
+
+Window = Pair
+
+
+# --------------------------------------------------------------------------- experiments
+class ExperimentBase(Block):
+    """Keys every experiment spec has."""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+    description: str = ""
+    seed: Annotated[int, Field(ge=0)] = 0
+    sim: SimSpec
+    grid: dict[str, Annotated[list[Any], Field(min_length=1)]] | None = None
+
+
+class HysteresisExperiment(ExperimentBase):
+    """Open-loop response of a hysteresis model to an input signal (thesis section 2.3)."""
+
+    kind: Literal["hysteresis"]
+    model: ModelSpec
+    input: SignalSpec
+
+
+def _default_plant() -> PlantSpec:
+    return PlantSpec(hysteresis=PiecewiseSpec())
+
+
+class TrackingExperiment(ExperimentBase):
+    """Closed-loop position control (thesis ch. 3 and 5): a reference in metres, a plant
+    (default: the actuator's staircase hysteresis + normalised G + 2 ms delay), the laser
+    sensor, and a controller in mode feedback, feedforward or both.
+
+    ``window: [t0, t1]`` (s) is where MSE, RMSE and the maximum error are taken (default:
+    the whole run); energy is always over the whole run. ``controller.feedforward.model``
+    left out means the plant's own hysteresis model (the thesis's sections 5.2-5.3).
+    """
+
+    kind: Literal["tracking"]
+    plant: PlantSpec = Field(default_factory=_default_plant)
+    sensor: SensorSpec = Field(default_factory=SensorSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    reference: SignalSpec
+    window: Window | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> TrackingExperiment:
+        _check_pair(self.window, "window")
+        if self.reference.units != "m":
+            raise ValueError("reference.units: a tracking reference is a displacement, "
+                             f"expected 'm', got {self.reference.units!r}")
+        return self
+
+
+class MeshSpec(Block):
+    """A Preisach mesh of Appendix A.1: ``n`` (L = n(n+1)/2 relays), thresholds ``lo..hi`` (A)."""
+
+    n: Annotated[int, Field(ge=1, le=2000)] = 35
+    lo: float = 0.001
+    hi: float = 4.99
+
+    @model_validator(mode="after")
+    def _range(self) -> MeshSpec:
+        if not self.lo < self.hi:
+            raise ValueError(f"lo, hi: expected lo < hi, got lo={self.lo}, hi={self.hi}")
+        return self
+
+
+class IdentifierSpec(Block):
+    """How to identify: ``method`` (recursive: eqs. 4.1-4.6 online, through the sensor's
+    filter when there is one; recursive_unfiltered: the thesis's filtered data against an
+    unfiltered model; nnls: offline non-negative least squares; kp: offline KP fit), the
+    mesh, and the estimator's settings (left out: the estimator's defaults). ``refine: M``
+    (nnls): fit the mesh, then again with the mesh M times finer around the relays that
+    carry more than ``refine_fraction`` (default 1 %) of the weight."""
+
+    method: Literal["recursive", "recursive_unfiltered", "nnls", "kp"] = "recursive"
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+=-]{1,40}$")] | None = None
+    mesh: MeshSpec = Field(default_factory=MeshSpec)
+    initial_weight: NonNegFloat | None = None
+    gain: PosFloat | None = None
+    eps: PosFloat | None = None
+    offset_gain: NonNegFloat | None = None
+    step: Annotated[int, Field(ge=1)] | None = None
+    refine: Annotated[int, Field(ge=1, le=64)] | None = None
+    refine_fraction: Annotated[float, Field(ge=0, lt=1)] | None = None
+    through_path: bool = True
+    duration: PosFloat | None = None
+    adaptive: bool = False
+
+
+class IdentPlantSpec(Block):
+    """What lies between the hysteresis and the sensor: ``dynamics`` (null: nothing)."""
+
+    dynamics: DynamicsSpec | None = Field(default_factory=DynamicsSpec)
+
+
+class ValidationSpec(Block):
+    """The held-out validation input: its ``duration`` (s) and ``seed``."""
+
+    duration: PosFloat = 20.0
+    seed: Annotated[int, Field(ge=0)] = 12345
+
+
+class ControlPhaseSpec(Block):
+    """Control with the identified model as the feedforward (Table 5.1)."""
+
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    reference: SignalSpec
+    window: Window | None = None
+
+
+class IdentificationExperiment(ExperimentBase):
+    """Hysteresis identification (thesis ch. 4): a true ``model`` measured through
+    ``plant.dynamics`` and the ``sensor``, excited by the concatenated ``excitation``
+    segments (each ``sim.duration`` long unless the segment is shorter), identified by
+    ``identifier``, validated on a held-out input; optionally followed by ``control``."""
+
+    kind: Literal["identification"]
+    model: ModelSpec
+    plant: IdentPlantSpec = Field(default_factory=IdentPlantSpec)
+    sensor: SensorSpec = Field(default_factory=SensorSpec)
+    identifier: IdentifierSpec = Field(default_factory=IdentifierSpec)
+    excitation: Annotated[list[SignalSpec], Field(min_length=1, max_length=64)]
+    validation: ValidationSpec = Field(default_factory=ValidationSpec)
+    control: ControlPhaseSpec | None = None
+
+
+# Add new kinds here (and their functions to msmctl.runner.execute.EXPERIMENTS).
+ExperimentSpec = Annotated[
+    Union[HysteresisExperiment, TrackingExperiment, IdentificationExperiment],  # noqa: UP007
+    Field(discriminator="kind"),
+]
+SPEC_ADAPTER: TypeAdapter = TypeAdapter(ExperimentSpec)
