@@ -11,8 +11,8 @@ import time
 import numpy as np
 
 from msmctl.blocks.hysteresis import Preisach
-from msmctl.kinds.identification import fig4_2_inputs, make_path, measure
 from msmctl.identification import FilteredPreisachIdentifier, RecursivePreisachIdentifier
+from msmctl.kinds.identification import fig4_2_inputs, make_path, measure
 
 FS = 2000.0
 

@@ -21,11 +21,11 @@ REPEATS = 7
 
 
 def blocks(model_n: int = 35):
-    from msmctl.blocks.pi import DiscretePI
-    from msmctl.blocks.lti import actuator_tf
     from msmctl.blocks.feedforward import Feedforward
     from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
     from msmctl.blocks.loop import Controller, Plant
+    from msmctl.blocks.lti import actuator_tf
+    from msmctl.blocks.pi import DiscretePI
     from msmctl.blocks.sensor import Sensor
 
     plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), 0.002, FS)

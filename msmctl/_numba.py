@@ -12,9 +12,10 @@ counting into the caller's loop (measured: 45-80 ns per sample instead of 6).
 
 The on-disk cache is switched on explicitly, by :func:`enable_cache` (the CLI, Dask
 workers and :func:`msmctl.run_spec` call it before any kernel module is imported; child
-processes inherit the choice through ``MSMCTL_NUMBA_CACHE``), never by importing a module: a library user who imports ``msmctl.blocks.loop`` gets kernels compiled
-in memory and numba's settings untouched. numba's cache is keyed by the source file of the
-*outer* function only, so a change in a kernel it calls from another module would leave a
+processes inherit the choice through ``MSMCTL_NUMBA_CACHE``), never by importing a
+module: a library user who imports ``msmctl.blocks.loop`` gets kernels compiled in memory
+and numba's settings untouched. numba's cache is keyed by the source file of the *outer*
+function only, so a change in a kernel it calls from another module would leave a
 stale cached loop behind; unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in
 a directory named by a hash of the package's kernel sources
 (``~/.cache/msmctl/numba/<hash>``): any change to a kernel gets a fresh cache, and

@@ -31,6 +31,7 @@ from msmctl.safety import check_current_limits
 from msmctl.spec import RunConfig, load_runs
 from msmctl.spec.schema import KPSpec, PiecewiseSpec, PIGains, PreisachSpec, StoredModelSpec
 from msmctl.store import read_model
+from msmctl.thesis import ACTUATOR_DELAY_S, SENSOR_FILTER_HZ
 
 
 def build_model(spec: Any, *, seed: int = 0):
@@ -187,8 +188,8 @@ def target_plant(spec: Any):
                      quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)
 
 
-def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = 10.0,
-              delay_s: float = 0.002, g_tf=None) -> LinearPath | None:
+def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = SENSOR_FILTER_HZ,
+              delay_s: float = ACTUATOR_DELAY_S, g_tf=None) -> LinearPath | None:
     """The linear path from hysteresis output to the filtered measurement.
 
     Parameters

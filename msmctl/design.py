@@ -9,16 +9,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from msmctl.blocks.lti import _siso_coefficients
+from msmctl.thesis import ACTUATOR_DELAY_S, PI_BANDWIDTH_RAD_S, PI_PHASE_MARGIN_DEG
 
 if TYPE_CHECKING:
     import control
 
 
 #: eq. 3.3 and its design point (section 3.2)
-THESIS_BANDWIDTH_RAD_S = 31.4
+THESIS_BANDWIDTH_RAD_S = PI_BANDWIDTH_RAD_S
 
 
-THESIS_PHASE_MARGIN_DEG = 80.0
+THESIS_PHASE_MARGIN_DEG = PI_PHASE_MARGIN_DEG
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ def design_pi(
     filter_tf: control.TransferFunction | None,
     bandwidth: float = THESIS_BANDWIDTH_RAD_S,
     phase_margin_deg: float = THESIS_PHASE_MARGIN_DEG,
-    delay: float = 0.002,
+    delay: float = ACTUATOR_DELAY_S,
 ) -> PIDesign:
     """PI regulator by Bode synthesis (eq. 3.2), with measured crossover and margins.
 

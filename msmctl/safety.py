@@ -12,9 +12,10 @@ from __future__ import annotations
 import math
 
 from msmctl.errors import SpecError
+from msmctl.thesis import RATED_CURRENT_A
 
 #: rated coil current range of the actuator (A)
-RATED_CURRENT: tuple[float, float] = (0.0, 5.0)
+RATED_CURRENT: tuple[float, float] = RATED_CURRENT_A
 #: the target commands 0 A after this many sampling periods without a COMMAND
 WATCHDOG_PERIODS: int = 5
 #: default host silence timeout, in sampling periods without a SAMPLE

@@ -8,9 +8,9 @@ import pytest
 import yaml
 from conftest import TINY_SPEC, write_yaml
 
-from msmctl.spec import compose, schema
 from msmctl.errors import SpecError
 from msmctl.signals import GENERATORS
+from msmctl.spec import compose, schema
 
 
 def _load(tmp_path, data, sets=()):

@@ -8,10 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.blocks.pi import DiscretePI, pi_step, saturate
-from msmctl.design import design_pi, loop_margins
 from msmctl.blocks.lti import (
-    ACTUATOR_DELAY_S,
     DelayLine,
     DiscreteLTI,
     actuator_tf,
@@ -21,6 +18,9 @@ from msmctl.blocks.lti import (
     lti_update,
     sensor_filter_tf,
 )
+from msmctl.blocks.pi import DiscretePI, pi_step, saturate
+from msmctl.design import design_pi, loop_margins
+from msmctl.thesis import ACTUATOR_DELAY_S
 
 FS = 2000.0
 G, F = actuator_tf(), sensor_filter_tf(10.0)

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from msmctl.blocks.lti import (
-    ACTUATOR_DELAY_S,
     DelayLine,
     DiscreteLTI,
     actuator_physical_parameters,
@@ -20,6 +19,7 @@ from msmctl.blocks.lti import (
     sensor_filter_tf,
 )
 from msmctl.errors import SpecError
+from msmctl.thesis import ACTUATOR_DELAY_S
 
 FS = 2000.0
 

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from conftest import write_yaml
 
-from msmctl.spec import load_runs
-from msmctl.errors import SpecError
 from msmctl.blocks.hysteresis import Preisach
+from msmctl.errors import SpecError
+from msmctl.identification import RecursivePreisachIdentifier
 from msmctl.kinds.identification import (
     adaptive_loop,
     run_identification_spec,
 )
 from msmctl.report.figures import plot_density, plot_diff_error, plot_loops
-from msmctl.identification import RecursivePreisachIdentifier
+from msmctl.spec import load_runs
 from msmctl.store import read_run
 
 FS = 2000.0
@@ -144,9 +144,9 @@ def test_adaptive_and_fixed_runs_need_valid_settings(tmp_path):
 
 def _loop_blocks(model, K=1e6):
     from msmctl.blocks.feedforward import Feedforward
-    from msmctl.build import hysteresis_only_plant as _hysteresis_only_plant
     from msmctl.blocks.loop import Controller
     from msmctl.blocks.sensor import Sensor
+    from msmctl.build import hysteresis_only_plant as _hysteresis_only_plant
 
     plant = _hysteresis_only_plant(model, FS)
     ff = Feedforward(Preisach(model.alpha, model.beta, model.weights, scale=1.0,

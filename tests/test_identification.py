@@ -9,8 +9,6 @@ from naive import naive_filter, naive_preisach, naive_recursive_identify, naive_
 from msmctl.blocks.hysteresis import KP, Preisach
 from msmctl.blocks.hysteresis.preisach import grid_thresholds
 from msmctl.build import make_path
-from msmctl.kinds.identification import measure
-from msmctl.kinds.metrics import validate
 from msmctl.identification import (
     FilteredPreisachIdentifier,
     KPFit,
@@ -23,6 +21,8 @@ from msmctl.identification import (
 )
 from msmctl.identification.recursive import ident_step
 from msmctl.identification.relays import switch_relays
+from msmctl.kinds.identification import measure
+from msmctl.kinds.metrics import validate
 
 FS = 2000.0
 

@@ -7,10 +7,10 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.blocks.pi import DiscretePI, pi_step, saturate
-from msmctl.design import design_pi
+from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward, max_slope, slope_window
+from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
+from msmctl.blocks.loop import Controller, Plant, run_closed_loop
 from msmctl.blocks.lti import (
-    ACTUATOR_DELAY_S,
     DelayLine,
     DiscreteLTI,
     actuator_tf,
@@ -20,10 +20,10 @@ from msmctl.blocks.lti import (
     lti_update,
     sensor_filter_tf,
 )
-from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward, max_slope, slope_window
-from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.blocks.loop import Controller, Plant, run_closed_loop
+from msmctl.blocks.pi import DiscretePI, pi_step, saturate
 from msmctl.blocks.sensor import Sensor
+from msmctl.design import design_pi
+from msmctl.thesis import ACTUATOR_DELAY_S
 
 FS = 2000.0
 G = actuator_tf()

@@ -9,7 +9,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from thesis_digests import SHORT, digests
 
 TABLE = json.loads((Path(__file__).parent / "data" / "thesis_digests.json").read_text())

@@ -272,9 +272,9 @@ def test_thesis_loop_over_udp_tracks_like_the_simulation():
     """The real step functions on both sides; RMSE within 1.5x of the simulation backend."""
     from msmctl.backends.target import LoopPlant
     from msmctl.backends.udp import LoopController
-    from msmctl.blocks.pi import DiscretePI
-    from msmctl.blocks.lti import actuator_tf
     from msmctl.blocks.loop import Controller, Plant, run_closed_loop
+    from msmctl.blocks.lti import actuator_tf
+    from msmctl.blocks.pi import DiscretePI
     from msmctl.blocks.sensor import Sensor
 
     n = round(FS * 1.0)

@@ -41,9 +41,10 @@ import numpy as np
 from msmctl.backends import protocol as proto
 from msmctl.blocks import loop
 from msmctl.blocks.hysteresis import PiecewiseActuator
-from msmctl.blocks.lti import ACTUATOR_DELAY_S, actuator_coefficients
-from msmctl.blocks.sensor import LASER_REPEATABILITY_M, measure
+from msmctl.blocks.lti import actuator_coefficients
+from msmctl.blocks.sensor import measure
 from msmctl.safety import RATED_CURRENT, WATCHDOG_PERIODS
+from msmctl.thesis import ACTUATOR_DELAY_S, LASER_NOISE_STD_M
 
 #: the last part of every period is spent spinning on the clock (ns)
 SPIN_NS = 100_000
@@ -180,7 +181,7 @@ def thesis_plant(fs: float = 2000.0) -> LoopPlant:
 
     plant = loop.Plant(PiecewiseActuator(), actuator_coefficients(normalised=True),
                        ACTUATOR_DELAY_S, fs)
-    return LoopPlant(plant, noise=LASER_REPEATABILITY_M)
+    return LoopPlant(plant, noise=LASER_NOISE_STD_M)
 
 
 def _parse_kv(text: str, arg: str, types: dict[str, type]) -> dict[str, object]:

@@ -29,19 +29,16 @@ import numpy as np
 
 from msmctl._numba import njit
 from msmctl.errors import SpecError
+from msmctl.thesis import (
+    ACTUATOR_DEN,
+    ACTUATOR_MASS_KG,
+    ACTUATOR_NUM,
+    SENSOR_FILTER_HZ,
+)
 
 if TYPE_CHECKING:  # python-control is imported lazily: it is slow to import
     import control
 
-#: input (dead-time) delay of the actuator, s (eq. 2.5)
-ACTUATOR_DELAY_S = 0.002
-#: moving mass of the actuator, kg (section 2.1)
-ACTUATOR_MASS_KG = 0.0015
-#: numerator and denominator of G(s) without the delay, from current (A) to displacement (m)
-ACTUATOR_NUM = (45.57,)
-ACTUATOR_DEN = (1.0, 737.9, 5.439e5)
-#: cut-off of the sensor's second-order low-pass filter, Hz (eq. 3.1)
-SENSOR_FILTER_HZ = 10.0
 
 _METHODS = {"zoh": "zoh", "tustin": "bilinear"}
 #: state size of every block the step kernels run: G and F are second order; lower orders

@@ -16,11 +16,12 @@ import numpy as np
 
 from msmctl._numba import njit
 from msmctl.blocks.lti import DiscreteLTI, lti_step, sensor_filter_coefficients
+from msmctl.thesis import LASER_NOISE_STD_M
 
 #: laser repeatability, m (table 3.2: 8 um at 2 kHz). msmctl treats it as the standard
 #: deviation (1 sigma) of white Gaussian noise on each sample; the datasheet does not say
 #: which statistic it quotes, and the same per-sample sigma is used at any ``fs``.
-LASER_REPEATABILITY_M = 8e-6
+LASER_REPEATABILITY_M = LASER_NOISE_STD_M
 
 
 class Sensor:

@@ -66,10 +66,11 @@ def load_plant_file(path: Path) -> tuple[Any, Any, float]:
     """
     import control
 
-    from msmctl.blocks.lti import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM, sensor_filter_tf
+    from msmctl.blocks.lti import sensor_filter_tf
     from msmctl.errors import SpecError
     from msmctl.spec import parse_yaml
     from msmctl.spec.compose import compose
+    from msmctl.thesis import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM, SENSOR_FILTER_HZ
 
     shown = str(path)
     try:
@@ -103,7 +104,7 @@ def load_plant_file(path: Path) -> tuple[Any, Any, float]:
         raise SpecError(f"expected a time >= 0 s, got {raw!r}", file=shown,
                         key="plant.dynamics.delay")
     sensor = _block(data, "sensor", shown, "sensor")
-    raw = sensor.get("filter_hz", 10.0)
+    raw = sensor.get("filter_hz", SENSOR_FILTER_HZ)
     fhz = _as_float(raw)
     if raw is None:
         ftf = None
@@ -132,13 +133,14 @@ def design_pi_command(
     Prints kp, ki and the crossover, phase margin and gain margin measured on the loop
     with its delay. Defaults: the thesis's G (eq. 2.5, 2 ms delay) and F at 10 Hz.
     """
-    from msmctl.blocks.lti import ACTUATOR_DELAY_S, actuator_tf, sensor_filter_tf
+    from msmctl.blocks.lti import actuator_tf, sensor_filter_tf
     from msmctl.design import design_pi
     from msmctl.errors import SpecError
+    from msmctl.thesis import ACTUATOR_DELAY_S, SENSOR_FILTER_HZ
 
     try:
         if plant is None:
-            g, f, delay = actuator_tf(), sensor_filter_tf(10.0), ACTUATOR_DELAY_S
+            g, f, delay = actuator_tf(), sensor_filter_tf(SENSOR_FILTER_HZ), ACTUATOR_DELAY_S
         else:
             g, f, delay = load_plant_file(plant)
         d = design_pi(g, f, bandwidth=bandwidth, phase_margin_deg=phase_margin, delay=delay)

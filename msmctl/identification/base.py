@@ -38,7 +38,8 @@ class _PreisachEstimatorBase:
         return self.offset_ + g @ self.weights_
 
     def to_model(self):
-        """The identified model as a :class:`msmctl.blocks.hysteresis.Preisach` (scale 1, offset)."""
+        """The identified model as a :class:`~msmctl.blocks.hysteresis.Preisach` (scale 1,
+        offset)."""
 
         return Preisach(self.alpha.copy(), self.beta.copy(), self.weights_.copy(),
                         scale=1.0, offset=float(self.offset_))

@@ -63,6 +63,7 @@ from msmctl.signals import (
 )
 from msmctl.spec.schema import DynamicsSpec, PlantSpec, PreisachSpec, TrackingExperiment
 from msmctl.store import RunResult
+from msmctl.thesis import ACTUATOR_DELAY_S, LASER_NOISE_STD_M, SENSOR_FILTER_HZ
 
 METHODS = ("recursive", "recursive_unfiltered", "nnls", "kp")
 
@@ -74,7 +75,7 @@ METHODS = ("recursive", "recursive_unfiltered", "nnls", "kp")
 
 def measure(true_model, u: np.ndarray, fs: float, *, dynamics: bool = False,
             noise_std: float = 0.0, filter_hz: float | None = None, seed: int = 0,
-            delay_s: float = 0.002, g_tf=None, quantisation: float = 0.0
+            delay_s: float = ACTUATOR_DELAY_S, g_tf=None, quantisation: float = 0.0
             ) -> dict[str, np.ndarray]:
     """Simulate the open-loop measurement of a hysteresis model.
 
@@ -113,7 +114,7 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
              method: str = "recursive", *, dynamics: bool = False, noise_std: float = 0.0,
              filter_hz: float | None = None, grid: dict[str, Any] | None = None,
              seed: int = 0, options: dict[str, Any] | None = None,
-             through_path: bool = True, delay_s: float = 0.002, g_tf=None,
+             through_path: bool = True, delay_s: float = ACTUATOR_DELAY_S, g_tf=None,
              quantisation: float = 0.0) -> dict[str, Any]:
     """Identify a hysteresis model from a simulated measurement of ``true_model``.
 
@@ -301,8 +302,9 @@ def fig4_8_inputs(fs: float = 2000.0, seed: int = 0, rich_duration: float = 120.
 
 def fig4_8(fs: float = 2000.0, seed: int = 3, n: int = 35,
            methods: tuple[str, ...] = ("recursive", "recursive_unfiltered", "nnls", "kp"),
-           excitations: tuple[str, ...] = ("triangle", "rich"), noise_std: float = 8e-6,
-           filter_hz: float | None = 10.0, dynamics: bool = True,
+           excitations: tuple[str, ...] = ("triangle", "rich"),
+           noise_std: float = LASER_NOISE_STD_M,
+           filter_hz: float | None = SENSOR_FILTER_HZ, dynamics: bool = True,
            options: dict[str, dict[str, Any]] | None = None,
            val_duration: float = 20.0) -> dict[str, dict[str, Any]]:
     """Section 4.3 in simulation: PiecewiseActuator + normalised G + 8 um noise + 10 Hz F.

@@ -1,6 +1,7 @@
 """The ``tracking`` experiment kind: position control of the actuator (thesis ch. 3 and 5).
 
-Config -> blocks (:class:`msmctl.blocks.loop.Plant`, :class:`msmctl.blocks.loop.Controller`) -> one run
+Config -> blocks (:class:`msmctl.blocks.loop.Plant`, :class:`~msmctl.blocks.loop.Controller`)
+-> one run
 of the closed-loop kernel on the simulation backend (or of the paced UDP loop on hardware)
 -> signals and metrics:
 

@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 
-from msmctl.blocks.lti import ACTUATOR_DEN, ACTUATOR_NUM
 from msmctl.build import build_model
 from msmctl.report.runs import Run, _get, _k_outcomes, _safe, mean_slope, run_k, run_mode
 from msmctl.report.tables import TECHNIQUES
@@ -18,6 +17,7 @@ from msmctl.runner.execute import RunOutcome
 from msmctl.runner.ksweep import K_KEY, _group_text
 from msmctl.spec import grid_label, validate_spec
 from msmctl.store import model_class
+from msmctl.thesis import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM
 
 
 def plot_density(true_model, identified, path: str) -> None:
@@ -247,7 +247,7 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
             key = repr((dyn.get("num"), dyn.get("den"), dyn.get("delay"), fhz, kp, ki))
             loops.setdefault(key, {"num": dyn.get("num", ACTUATOR_NUM),
                                    "den": dyn.get("den", ACTUATOR_DEN),
-                                   "delay": dyn.get("delay", 0.002), "filter_hz": fhz,
+                                   "delay": dyn.get("delay", ACTUATOR_DELAY_S), "filter_hz": fhz,
                                    "kp": kp, "ki": ki, "name": r.name})
         a = mean_slope(r)
         if a is not None:
@@ -256,7 +256,7 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
         if k is not None:
             ks.add(k)
     if not loops:
-        loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": 0.002,
+        loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": ACTUATOR_DELAY_S,
                            "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
                            "name": "thesis loop (eq. 3.3)"}
     plt = _plt()

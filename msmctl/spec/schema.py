@@ -36,13 +36,15 @@ from pydantic import (
     model_validator,
 )
 
+from msmctl import thesis
+
 SCHEMA_VERSION = 1
 #: the largest number of samples one run may have (a guard against typos like fs: 2e9)
 MAX_SAMPLES = 200_000_000
 #: laser repeatability at 2 kHz (thesis Table 3.2), the ``noise_std: laser`` preset, in m
-LASER_NOISE_STD = 8e-6
+LASER_NOISE_STD = thesis.LASER_NOISE_STD_M
 #: the actuator's current range (A), the default clip range and current limits
-CURRENT_RANGE = (0.0, 5.0)
+CURRENT_RANGE = thesis.RATED_CURRENT_A
 
 
 class Block(BaseModel):
@@ -65,7 +67,7 @@ def _check_pair(pair: Pair | None, name: str) -> None:
 class SimSpec(Block):
     """Sampling: ``fs`` (Hz, default the thesis's 2 kHz) and ``duration`` (s)."""
 
-    fs: PosFloat = 2000.0
+    fs: PosFloat = thesis.FS_HZ
     duration: PosFloat
 
     @model_validator(mode="after")
@@ -390,9 +392,9 @@ class DynamicsSpec(Block):
     plant of section 5.2); left out, it is true exactly when the plant has a hysteresis.
     """
 
-    num: Annotated[list[float], Field(min_length=1, max_length=3)] = [45.57]
-    den: Annotated[list[float], Field(min_length=1, max_length=3)] = [1.0, 737.9, 5.439e5]
-    delay: NonNegFloat = 0.002
+    num: Annotated[list[float], Field(min_length=1, max_length=3)] = list(thesis.ACTUATOR_NUM)
+    den: Annotated[list[float], Field(min_length=1, max_length=3)] = list(thesis.ACTUATOR_DEN)
+    delay: NonNegFloat = thesis.ACTUATOR_DELAY_S
     normalise: bool | None = None
 
     @model_validator(mode="after")
@@ -427,7 +429,7 @@ class SensorSpec(Block):
 
     noise_std: NonNegFloat | Literal["laser"] = 0.0
     quantisation: NonNegFloat = 0.0
-    filter_hz: PosFloat | None = 10.0
+    filter_hz: PosFloat | None = thesis.SENSOR_FILTER_HZ
 
     @model_validator(mode="after")
     def _preset(self) -> SensorSpec:
@@ -446,8 +448,8 @@ class PIGains(Block):
 class PIDesign(Block):
     """PI by Bode synthesis (eq. 3.2): crossover ``bandwidth`` (rad/s), phase margin (deg)."""
 
-    bandwidth: PosFloat = 31.4
-    phase_margin_deg: Annotated[float, Field(gt=0, lt=180)] = 80.0
+    bandwidth: PosFloat = thesis.PI_BANDWIDTH_RAD_S
+    phase_margin_deg: Annotated[float, Field(gt=0, lt=180)] = thesis.PI_PHASE_MARGIN_DEG
 
 
 def _pi_tag(value: Any) -> str:
