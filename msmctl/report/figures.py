@@ -1,4 +1,9 @@
-"""Report figures (matplotlib's object API; SI in the files, mm or um on the axes)."""
+"""Report figures (SI in the files, mm or um on the axes).
+
+Drawn with matplotlib's object API only (:class:`matplotlib.figure.Figure`, saved through
+the Agg PNG writer): no ``matplotlib.use`` and no ``matplotlib.pyplot``, so a caller's
+backend (a notebook's inline backend, say) and pyplot's figure list are left alone.
+"""
 
 from __future__ import annotations
 
@@ -16,18 +21,22 @@ from msmctl.report.tables import TECHNIQUES
 from msmctl.runner.execute import RunOutcome
 from msmctl.runner.ksweep import K_KEY, _group_text
 from msmctl.spec import grid_label, validate_spec
-from msmctl.store import model_class
+from msmctl.store import atomic_path, model_class
 from msmctl.thesis import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM
 
 
 def plot_density(true_model, identified, path: str) -> None:
-    """Heat maps of true and identified weights on the Preisach plane (alpha vs beta, A)."""
-    import matplotlib
+    """Heat maps of true and identified weights on the Preisach plane (alpha vs beta, A).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4), constrained_layout=True)
+    Parameters
+    ----------
+    true_model, identified : Preisach
+        Models with ``alpha``, ``beta`` and ``weights`` (and optionally ``scale``).
+    path : str
+        PNG file to write (atomically).
+    """
+    fig = _figure((9, 4))
+    axes = fig.subplots(1, 2)
     wt = np.asarray(true_model.weights) * float(getattr(true_model, "scale", 1.0))
     wi = np.asarray(identified.weights) * float(getattr(identified, "scale", 1.0))
     vmax = float(max(wt.max(), wi.max()))
@@ -40,51 +49,78 @@ def plot_density(true_model, identified, path: str) -> None:
         ax.set_title(f"{title} weights")
         ax.set_aspect("equal")
     fig.colorbar(sc, ax=axes, label="weight (output units)")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_diff_error(diff_error: np.ndarray, fs: float, path: str) -> None:
-    """|e(k)| over time on a log scale (zeros shown at 1e-10, as in the thesis)."""
-    import matplotlib
+    """|e(k)| over time on a log scale (zeros shown at 1e-10, as in the thesis).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    Parameters
+    ----------
+    diff_error : numpy.ndarray
+        Differential error per sample (output units).
+    fs : float
+        Sampling rate (Hz).
+    path : str
+        PNG file to write (atomically).
+    """
     t = np.arange(diff_error.size) / fs
-    fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
+    fig = _figure((7, 3.5))
+    ax = fig.add_subplot()
     ax.semilogy(t, np.maximum(np.abs(diff_error), 1e-10), lw=0.5)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("|differential error| (output units)")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str,
                units: str = "m", data_label: str = "data") -> None:
-    """Model vs data hysteresis loops (output against input current)."""
-    import matplotlib
+    """Model vs data hysteresis loops (output against input current).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    Parameters
+    ----------
+    u : numpy.ndarray
+        Input current (A).
+    y_data, y_model : numpy.ndarray
+        Measured (or true) and model output, in ``units``.
+    path : str
+        PNG file to write (atomically).
+    units : str
+        Output units; ``"m"`` is drawn in um.
+    data_label : str
+        Legend entry of ``y_data``.
+    """
     k = 1e6 if units == "m" else 1.0
     lab = "um" if units == "m" else units
-    fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
+    fig = _figure((5, 4))
+    ax = fig.add_subplot()
     ax.plot(u, y_data * k, lw=0.8, label=data_label)
     ax.plot(u, y_model * k, lw=0.8, ls="--", label="model")
     ax.set_xlabel("coil current (A)")
     ax.set_ylabel(f"output ({lab})")
     ax.legend()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
                   metric: str = "mse_m2", title: str = "") -> Path | None:
     """Plot ``metric`` (m^2) against K, log axes, one line per group of other params.
 
-    Returns None (and writes nothing) when no run has a finite ``metric``.
+    Parameters
+    ----------
+    outcomes : iterable of RunOutcome
+        Runs with ``params`` (K under ``controller.feedforward.K``) and ``metrics``.
+    path : str or os.PathLike
+        PNG file to write (atomically).
+    metric : str
+        Metric to plot (positive values only).
+    title : str
+        Axes title; a default one when empty.
+
+    Returns
+    -------
+    pathlib.Path or None
+        ``path``, or None (and nothing written) when no run has a finite ``metric``.
     """
     series: dict[str, list[tuple[float, float]]] = {}
     for r in outcomes:
@@ -97,12 +133,8 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
                                                           float(value)))
     if not series:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig = _figure((6.4, 4.2))
+    ax = fig.add_subplot()
     for label, points in series.items():
         points.sort()
         ax.loglog([p[0] for p in points], [p[1] for p in points], "o-", label=label)
@@ -112,37 +144,26 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
     ax.grid(True, which="both", alpha=0.3)
     if len(series) > 1 or next(iter(series)) != "all runs":
         ax.legend(fontsize="small")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 #: figures per experiment at most (a large sweep would otherwise write hundreds)
 MAX_FIGURES_PER_EXPERIMENT = 12
 
 
-def _plt():
-    import matplotlib
+def _figure(figsize: tuple[float, float]):
+    """A new figure that pyplot does not know of (no backend switch, no global state)."""
+    from matplotlib.figure import Figure  # lazy: importing msmctl.report stays light
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(figsize=figsize, layout="constrained")
 
 
-def _save(fig, path: Path) -> Path:
-    plt = _plt()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.tight_layout()
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+def _save(fig, path: str | os.PathLike, dpi: int = 100) -> Path:
+    """Write ``fig`` as PNG to ``path`` atomically; returns ``path`` as a Path."""
+    path = Path(path)
+    # the temporary is named *.tmp: the format must be given, not inferred from the name
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
     return path
 
 
@@ -159,8 +180,8 @@ def hysteresis_figure(name: str, runs: Sequence[Run], path: Path) -> Path | None
     usable = [r for r in runs if "u" in r.signals and "y" in r.signals][:8]
     if not usable:
         return None
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.0, 4.5))
+    fig = _figure((6.0, 4.5))
+    ax = fig.add_subplot()
     for r in usable:
         u, (y, yu) = r.signals["u"][0], r.signals["y"]
         ys, yunits = _scaled(y, yu)
@@ -191,8 +212,8 @@ def tracking_figure(r: Run, path: Path) -> Path | None:
     n = min(t.size, ref.size, y.size)
     scale, units = (1e3, "mm")
     err = (ref[:n] - y[:n])
-    plt = _plt()
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.0, 5.0), sharex=True)
+    fig = _figure((7.0, 5.0))
+    a1, a2 = fig.subplots(2, 1, sharex=True)
     a1.plot(t[:n], ref[:n] * scale, label="reference r", lw=0.9)
     a1.plot(t[:n], y[:n] * scale, label=f"displacement {out}", lw=0.9)
     a1.set_ylabel(f"position [{units}]")
@@ -216,8 +237,8 @@ def density_figure(r: Run, path: Path) -> Path | None:
     w = next((data[k] for k in ("weights", "mu", "w") if k in data), None)
     if w is None:
         return None
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.2, 4.5))
+    fig = _figure((5.2, 4.5))
+    ax = fig.add_subplot()
     sc = ax.scatter(data["beta"], data["alpha"], c=w, s=max(4, 4000 // max(w.size, 1)),
                     marker="s", cmap="viridis")
     fig.colorbar(sc, ax=ax, label="relay weight [output units]")
@@ -259,7 +280,6 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
         loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": ACTUATOR_DELAY_S,
                            "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
                            "name": "thesis loop (eq. 3.3)"}
-    plt = _plt()
     w = np.logspace(-1, 4, 2000)
     s = 1j * w
     paths = []
@@ -270,7 +290,8 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
         R = loop["kp"] + loop["ki"] / s
         L = R * G * F
         Z = R * G / (1 + L)
-        fig, (am, ap) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True)
+        fig = _figure((7.0, 6.0))
+        am, ap = fig.subplots(2, 1, sharex=True)
         for resp, label in ((G, "G [m/A]"), (F, "F [1]"), (L, "L = RGF [1]"),
                             (Z, "Z = RG/(1+L) [1]")):
             am.semilogx(w, 20 * np.log10(np.abs(resp)), label=label)
@@ -287,7 +308,8 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
     k_list = sorted(ks)[:4] or [1e5, 1e6, 1e7]
     a_model = float(np.median(slopes)) if slopes else None
     wb = np.logspace(-2, 8, 600)
-    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    fig = _figure((7.0, 4.2))
+    ax = fig.add_subplot()
     for k in k_list:
         for a, style, text in ((1.0, "-", "A = 1"), (a_model, "--", None)):
             if a is None:
