@@ -56,6 +56,8 @@ def measure(model_n: int = 35) -> float:
 
 
 CACHE_PROBE = """
+from msmctl._numba import enable_cache
+enable_cache()
 from benchmarks.bench_loop import blocks
 import numpy as np
 from msmctl.blocks.loop import run_closed_loop, simulate

@@ -10,10 +10,10 @@ import pytest
 from conftest import write_yaml
 
 from msmctl.blocks.hysteresis import Preisach
+from msmctl.blocks.loop import run_closed_loop
 from msmctl.errors import SpecError
 from msmctl.identification import RecursivePreisachIdentifier
 from msmctl.kinds.identification import (
-    adaptive_loop,
     run_identification_spec,
 )
 from msmctl.report.figures import plot_density, plot_diff_error, plot_loops
@@ -161,8 +161,6 @@ def _metre_model(weights=None):
 
 
 def test_adaptive_loop_equals_the_closed_loop_when_the_model_is_exact():
-    from msmctl.blocks.loop import run_closed_loop
-
     true = _metre_model()
     r = 1e-4 + 0.8e-4 * np.sin(2 * np.pi * np.arange(4000) / FS)
     plant, ctl = _loop_blocks(true)
@@ -170,7 +168,8 @@ def test_adaptive_loop_equals_the_closed_loop_when_the_model_is_exact():
     plant, ctl = _loop_blocks(true)
     est = RecursivePreisachIdentifier(true.alpha, true.beta, offset=1e-4)
     est.kernel_arrays()["w"][:] = true.weights  # a fresh identifier with the exact weights
-    sig, n, e = adaptive_loop(plant, ctl, est, r, np.zeros(r.size))
+    sig, n = run_closed_loop(plant, ctl, r, np.zeros(r.size), identifier=est)
+    e = sig["diff_error"]
     assert n == n_ref == r.size
     np.testing.assert_allclose(sig["x"], ref["x"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(sig["u"], ref["u"], rtol=0, atol=1e-12)
@@ -189,7 +188,7 @@ def test_adaptive_loop_learns_the_weights_it_feeds_forward():
     ctl.reset()
     est = RecursivePreisachIdentifier(true.alpha, true.beta, initial_weight=1e-4 / 15,
                                       offset=1e-4)
-    sig, n, e = adaptive_loop(plant, ctl, est, r, np.zeros(r.size))
+    sig, n = run_closed_loop(plant, ctl, r, np.zeros(r.size), identifier=est)
     assert n == r.size
     L = true.alpha.size
     w = ctl.mpf[2 + 2 * L: 2 + 3 * L]
@@ -208,7 +207,7 @@ def test_adaptive_loop_refuses_a_fast_model():
     ctl.reset()
     est = RecursivePreisachIdentifier(true.alpha, true.beta)
     with pytest.raises(ValueError, match="relay"):
-        adaptive_loop(plant, ctl, est, np.zeros(10), np.zeros(10))
+        run_closed_loop(plant, ctl, np.zeros(10), np.zeros(10), identifier=est)
 
 
 def test_plot_functions_write_png_files(tmp_path):

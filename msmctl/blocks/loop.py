@@ -17,7 +17,8 @@ Two step functions split the loop where the wire splits it on hardware:
     u_k      = controller_step(r_k, y_meas_k)    # filter, PI, feedforward, limiter
     plant_advance(u_k)                           # H(u_k) -> delay -> G state update
 
-Mode flags (``use_fb``, ``use_ff``) select feedback, feedforward or both.
+Mode flags (``use_fb``, ``use_ff``) select feedback, feedforward or both; ``use_id`` runs
+the recursive identifier in the loop on the feedforward model's weights (adaptive control).
 """
 
 from __future__ import annotations
@@ -28,10 +29,11 @@ import numpy as np
 
 from msmctl._numba import njit
 from msmctl.blocks.feedforward import ff_step
-from msmctl.blocks.hysteresis._kernels import hyst_step
+from msmctl.blocks.hysteresis._kernels import KIND_PREISACH_RELAY, hyst_step
 from msmctl.blocks.lti import DelayLine, DiscreteLTI, delay_step, lti_output, lti_step, lti_update
 from msmctl.blocks.pi import pi_step, saturate
 from msmctl.blocks.sensor import measure
+from msmctl.identification.recursive import M_OFFSET, MEM_SIZE, ident_step
 
 #: plant "kind" for a linear plant: no hysteresis block, G sees the current itself
 KIND_LINEAR = -1
@@ -90,24 +92,40 @@ def controller_step(
 
 @njit
 def simulate(
-    use_fb, use_ff, r, noise, q,
+    use_fb, use_ff, use_id, r, noise, q,
     pkind, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
     fA, fB, fC, fD, fx,
     kp, ki, pi_state,
     K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
     Ts, u_lo, u_hi,
-    o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel,
+    alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
+    o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
 ):  # fmt: skip
     """Run the whole closed loop over ``r``; returns the number of samples completed.
 
     All state arrays are mutated in place and every output array (length ``len(r)``) is
     filled up to the returned count; a count below ``len(r)`` means the run diverged
     (a non-finite value, or a displacement beyond :data:`DIVERGED_M`) at that sample.
+
+    With ``use_id`` the recursive identifier (:func:`~msmctl.identification.recursive.
+    ident_step`, arrays ``alpha`` ... ``wold``) runs in the loop on ``(u_{k-1}, y_meas_k)``
+    and ``o_e`` receives its e(k): ``w`` is a view of ``mpf`` (the feedforward model's
+    weights, relay layout), so the feedforward uses every correction from the next sample
+    on (the adaptive mode of section 5.1). Without it, those arrays are zero-length.
     """
     tmp = np.empty(4)
+    u_prev = 0.0
     for k in range(r.shape[0]):
         x = plant_output(gC, gx)
         y_meas = measure(x, noise[k], q)
+        if use_id:
+            # x_k is the plant's answer to u_{k-1}: pair them (the identifier sees H directly)
+            if k > 0:
+                o_e[k] = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, istate,
+                                    w, imem, idx, sgn, wold, u_prev, y_meas)
+                mpf[1] = imem[M_OFFSET]
+            else:
+                o_e[k] = 0.0
         u = controller_step(
             use_fb, use_ff, r[k], y_meas, fA, fB, fC, fD, fx, kp, ki, pi_state,
             K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi, tmp,
@@ -115,6 +133,7 @@ def simulate(
         if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
             return k
         o_h[k] = plant_advance(pkind, ppf, ppi, psf, psi, gA, gB, gx, dbuf, dpos, u)
+        u_prev = u
         o_u[k] = u
         o_x[k] = x
         o_ymeas[k] = y_meas
@@ -255,8 +274,39 @@ SIGNAL_UNITS = {
 }  # fmt: skip
 
 
+_NO_IDENTIFIER = {
+    "alpha": np.zeros(0), "beta": np.zeros(0), "order_a": np.zeros(0, dtype=np.int64),
+    "a_sorted": np.zeros(0), "order_b": np.zeros(0, dtype=np.int64), "b_sorted": np.zeros(0),
+    "state": np.zeros(0), "w": np.zeros(0), "mem": np.zeros(MEM_SIZE),
+    "idx": np.zeros(0, dtype=np.int64), "sgn": np.zeros(0), "wold": np.zeros(0),
+}  # fmt: skip
+_IDENTIFIER_KEYS = ("alpha", "beta", "order_a", "a_sorted", "order_b", "b_sorted", "state",
+                    "w", "mem", "idx", "sgn", "wold")
+
+
+def _identifier_arrays(controller: Controller, identifier) -> dict[str, np.ndarray]:
+    """The identifier's kernel arrays, its weights made one array with the feedforward's."""
+    if controller.ff is None or controller.mkind != KIND_PREISACH_RELAY:
+        raise ValueError("controller.ff.model: the adaptive loop needs a relay-evaluated "
+                         "Preisach feedforward model (evaluator='relay')")
+    ka = dict(identifier.kernel_arrays())
+    L = ka["alpha"].size
+    mpf = controller.mpf
+    if int(controller.mpi[0]) != L or not (
+            np.array_equal(mpf[2: 2 + L], ka["alpha"])
+            and np.array_equal(mpf[2 + L: 2 + 2 * L], ka["beta"])):
+        raise ValueError("controller.ff.model: its relays differ from the identifier's grid")
+    if mpf[0] != 1.0:
+        raise ValueError("controller.ff.model: expected scale 1 (weights in output units)")
+    # the identifier continues on the feedforward's weights (same values, one array)
+    mpf[2 + 2 * L: 2 + 3 * L] = ka["w"]
+    ka["w"] = mpf[2 + 2 * L: 2 + 3 * L]
+    return ka
+
+
 def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: np.ndarray,
-                    quantisation: float = 0.0) -> tuple[dict[str, np.ndarray], int]:
+                    quantisation: float = 0.0, identifier=None
+                    ) -> tuple[dict[str, np.ndarray], int]:
     """Simulate the closed loop over the reference ``r`` (m) with sensor noise ``noise`` (m).
 
     Parameters
@@ -267,12 +317,20 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
         Reference and noise samples, same length.
     quantisation : float
         Reading quantisation step, m (0 = none).
+    identifier : RecursivePreisachIdentifier, optional
+        Keep identifying in the loop (section 5.1): the identifier runs on ``(u_{k-1},
+        y_meas_k)`` (a plant without dynamics answers one sample late) and corrects the
+        feedforward model's weights in place. ``controller.ff.model`` must then be a
+        relay-evaluated Preisach over the identifier's grid with scale 1; its ``weights``
+        attribute goes stale (rebuild from ``controller.mpf``), and the identifier's
+        ``weights_`` are updated at the end.
 
     Returns
     -------
     signals : dict
         ``t, r, u, u_ff, u_fb, x, h, y_meas, y, y_model`` (units in :data:`SIGNAL_UNITS`),
-        truncated to the samples completed.
+        plus ``diff_error`` (the identifier's e(k)) with an identifier, truncated to the
+        samples completed.
     done : int
         Samples completed; ``< len(r)`` means the run diverged there.
     """
@@ -281,15 +339,22 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
     if noise.shape != r.shape:
         raise ValueError(f"noise: expected shape {r.shape}, got {noise.shape}")
     n = r.size
+    ka = _NO_IDENTIFIER if identifier is None else _identifier_arrays(controller, identifier)
     names = ("u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
     out = {k: np.zeros(n) for k in names}
+    e = np.zeros(n if identifier is not None else 0)
     fil, pi, ff, lim = controller.kernel_args()
     done = simulate(
-        controller.use_fb, controller.use_ff, r, noise, float(quantisation),
+        controller.use_fb, controller.use_ff, identifier is not None, r, noise,
+        float(quantisation),
         plant.kind, plant.hpf, plant.hpi, plant.hsf, plant.hsi,
         plant.G.A, plant.G.B, plant.G.C, plant.gx, plant.dbuf, plant.dpos,
-        *fil, *pi, *ff, *lim, *(out[k] for k in names),
+        *fil, *pi, *ff, *lim, *(ka[k] for k in _IDENTIFIER_KEYS),
+        *(out[k] for k in names), e,
     )  # fmt: skip
     signals = {"t": np.arange(n) / controller.fs, "r": r}
     signals.update(out)
+    if identifier is not None:
+        identifier.weights_[:] = ka["w"]
+        signals["diff_error"] = e
     return {k: v[:done] for k, v in signals.items()}, int(done)

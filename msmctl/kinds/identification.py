@@ -9,32 +9,24 @@ The functions here are what the ``identification`` experiment kind calls:
 * :func:`validate` -- ``val_rmse``/``val_nrmse``/``val_rmse_m`` of an identified model
   against the true ``H(u)`` (before dynamics and noise) on a held-out input.
 * :func:`run_identification_spec` -- the ``identification`` experiment kind (spec ->
-  RunResult), with :func:`control_phase` and :func:`adaptive_loop` for Table 5.1.
+  RunResult), with :func:`control_phase` for Table 5.1.
 * :func:`fig4_2`, :func:`fig4_8`, :func:`table5_1_identification` -- the thesis's runs.
 * ``plot_*`` -- figures (matplotlib Agg, imported inside the functions).
 """
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
 import numpy as np
 
-from msmctl._numba import njit
 from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
-from msmctl.blocks.hysteresis._kernels import KIND_PREISACH_RELAY
 from msmctl.blocks.loop import (
-    DIVERGED_M,
-    controller_step,
-    plant_advance,
-    plant_output,
     run_closed_loop,
 )
 from msmctl.blocks.lti import DiscreteLTI, actuator_coefficients, delay_samples
 from msmctl.blocks.sensor import Sensor
-from msmctl.blocks.sensor import measure as sensor_measure
 from msmctl.build import (
     build_blocks,
     build_model,
@@ -51,7 +43,6 @@ from msmctl.identification import (
     RecursivePreisachIdentifier,
     RefinedPreisachNNLS,
 )
-from msmctl.identification.recursive import M_OFFSET, ident_step
 from msmctl.kinds.metrics import tracking_metrics, validate, validation_metrics
 from msmctl.signals import (
     generate,
@@ -492,7 +483,7 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
     phase, so control runs from ``t = n_ident / fs`` on a fresh plant (the true hysteresis
     after ``plant.dynamics``; null: the hysteresis alone, one sample of delay), and the
     ``control.window`` is in the run's time. With ``estimator`` (the plain recursive
-    identifier, ``identifier.adaptive: true``), :func:`adaptive_loop` keeps identifying
+    identifier, ``identifier.adaptive: true``), the closed loop keeps identifying
     the feedforward's weights in place while it runs.
 
     Returns
@@ -545,12 +536,12 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
                          offset=model.offset, evaluator="relay")
         controller.ff.model = relay
         controller.reset()
-        sig, done, e = adaptive_loop(plant, controller, estimator, r, noise, q)
+        sig, done = run_closed_loop(plant, controller, r, noise, q, identifier=estimator)
         L = relay.alpha.size
         w = controller.mpf[2 + 2 * L: 2 + 3 * L].copy()
         final = Preisach(model.alpha, model.beta, w, scale=1.0,
                          offset=float(controller.mpf[1]))
-        extra["diff_error"] = e[:done]
+        extra["diff_error"] = sig["diff_error"]
     t = n_ident / fs + np.arange(sig["r"].size) / fs
     m = tracking_metrics(t, sig["r"], sig["x"], sig["u"], fs,
                          tuple(ctl.window) if ctl.window else None)
@@ -573,112 +564,6 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
     signals.update({k: (v, units) for k, v in extra.items()})
     return {"signals": signals, "metrics": metrics, "model": final, "status": status,
             "message": message}
-
-
-@njit
-def _adaptive_kernel(
-    use_fb, use_ff, r, noise, q,
-    pkind, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
-    fA, fB, fC, fD, fx,
-    kp, ki, pi_state,
-    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
-    Ts, u_lo, u_hi,
-    alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
-    o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
-):  # fmt: skip
-    # the closed loop of msmctl.blocks.loop.simulate, plus one identifier step per sample on the
-    # feedforward model's weights: w is a view of mpf (KIND_PREISACH_RELAY layout), so the
-    # feedforward uses every correction from the next sample on
-    tmp = np.empty(4)
-    u_prev = 0.0
-    for k in range(r.shape[0]):
-        x = plant_output(gC, gx)
-        y_meas = sensor_measure(x, noise[k], q)
-        # x_k is the plant's answer to u_{k-1}: pair them (the identifier sees H directly)
-        if k > 0:
-            o_e[k] = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, istate,
-                                w, imem, idx, sgn, wold, u_prev, y_meas)
-            mpf[1] = imem[M_OFFSET]
-        else:
-            o_e[k] = 0.0
-        u = controller_step(
-            use_fb, use_ff, r[k], y_meas, fA, fB, fC, fD, fx, kp, ki, pi_state,
-            K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi, tmp,
-        )  # fmt: skip
-        if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
-            return k
-        o_h[k] = plant_advance(pkind, ppf, ppi, psf, psi, gA, gB, gx, dbuf, dpos, u)
-        u_prev = u
-        o_u[k] = u
-        o_x[k] = x
-        o_ymeas[k] = y_meas
-        o_y[k] = tmp[0]
-        o_uff[k] = tmp[1]
-        o_ufb[k] = tmp[2]
-        o_ymodel[k] = tmp[3]
-    return r.shape[0]
-
-
-def adaptive_loop(plant, controller, estimator: RecursivePreisachIdentifier, r: np.ndarray,
-                  noise: np.ndarray, quantisation: float = 0.0
-                  ) -> tuple[dict[str, np.ndarray], int, np.ndarray]:
-    """The closed loop with the identifier adapting the feedforward's model (section 5.1).
-
-    Per sample: :func:`msmctl.blocks.loop.plant_output`, :func:`msmctl.blocks.sensor.measure`,
-    :func:`msmctl.identification.ident_step` on ``(u_{k-1}, y_meas_k)`` (the hysteresis-only
-    plant answers one sample late), :func:`msmctl.blocks.loop.controller_step`,
-    :func:`msmctl.blocks.loop.plant_advance`. The identifier's weights *are* the feedforward
-    model's: ``controller.ff.model`` must be a relay-evaluated Preisach over the
-    estimator's grid, whose ``params_f`` weights the identifier corrects in place (the
-    model's own ``weights`` attribute is then stale: rebuild from ``controller.mpf``).
-
-    Returns
-    -------
-    signals : dict
-        As :func:`msmctl.blocks.loop.run_closed_loop`.
-    done : int
-        Samples completed.
-    diff_error : numpy.ndarray
-        The identifier's e(k) per sample.
-    """
-
-    if controller.ff is None or controller.mkind != KIND_PREISACH_RELAY:
-        raise ValueError("controller.ff.model: the adaptive loop needs a relay-evaluated "
-                         "Preisach feedforward model (evaluator='relay')")
-    ka = estimator.kernel_arrays()
-    L = ka["alpha"].size
-    mpf = controller.mpf
-    if int(controller.mpi[0]) != L or not (
-            np.array_equal(mpf[2: 2 + L], ka["alpha"])
-            and np.array_equal(mpf[2 + L: 2 + 2 * L], ka["beta"])):
-        raise ValueError("controller.ff.model: its relays differ from the identifier's grid")
-    if mpf[0] != 1.0:
-        raise ValueError("controller.ff.model: expected scale 1 (weights in output units)")
-    # the identifier continues on the feedforward's weights (same values, one array)
-    mpf[2 + 2 * L: 2 + 3 * L] = ka["w"]
-    w = mpf[2 + 2 * L: 2 + 3 * L]
-    r = np.ascontiguousarray(r, dtype=np.float64)
-    noise = np.ascontiguousarray(noise, dtype=np.float64)
-    if noise.shape != r.shape:
-        raise ValueError(f"noise: expected shape {r.shape}, got {noise.shape}")
-    n = r.size
-    names = ("u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
-    out = {k: np.zeros(n) for k in names}
-    e = np.zeros(n)
-    fil, pi, ff, lim = controller.kernel_args()
-    done = _adaptive_kernel(
-        controller.use_fb, controller.use_ff, r, noise, float(quantisation),
-        plant.kind, plant.hpf, plant.hpi, plant.hsf, plant.hsi,
-        plant.G.A, plant.G.B, plant.G.C, plant.gx, plant.dbuf, plant.dpos,
-        *fil, *pi, *ff, *lim,
-        ka["alpha"], ka["beta"], ka["order_a"], ka["a_sorted"], ka["order_b"],
-        ka["b_sorted"], ka["state"], w, ka["mem"], ka["idx"], ka["sgn"], ka["wold"],
-        *(out[k] for k in names), e,
-    )  # fmt: skip
-    ka["w"][:] = w
-    signals = {"t": np.arange(n) / controller.fs, "r": r}
-    signals.update(out)
-    return {k: v[:done] for k, v in signals.items()}, int(done), e
 
 
 # ---------------------------------------------------------------------------------------
