@@ -4,13 +4,23 @@ Layout of a run file (``results/<name>/<label>-<hash8>.h5``)::
 
     /                      attributes: msmctl_version, schema_version, created (ISO 8601, UTC),
                            git_commit (sha, "+dirty" appended if the tree had changes;
-                           "unknown" outside a checkout), git_dirty, seed, status
+                           "unknown" if git could not tell; "none (installed package)" when
+                           msmctl does not run from its own checkout: msmctl_version then
+                           identifies the code alone), git_dirty (true | false | "unknown"),
+                           command_line (the command that wrote the file, shell-quoted
+                           ``sys.argv``), overrides (JSON list of the run's ``--set``
+                           strings, e.g. ``["sim.fs=4000"]``; they are already part of
+                           /config), hostname, seed, status
                            (completed | diverged | failed | interrupted), message, kind,
                            name, config_hash (sha256 of the resolved spec), params (JSON of
                            the grid point), python_version, numpy_version, numba_version,
                            scipy_version, control_version, h5py_version
     /config                scalar UTF-8 string dataset: the fully resolved spec as YAML
-    /signals/<name>        1-D float64 datasets, attribute ``units`` (at least t, u, y)
+    /signals/<name>        1-D float64 datasets, attribute ``units`` (at least t, u, y);
+                           ``t`` (s) is an HDF5 dimension scale attached to dimension 0 of
+                           every signal of its length, so netCDF readers
+                           (``xarray.open_dataset(path, group="signals",
+                           engine="h5netcdf")``) show ``t`` as the coordinate
     /metrics               attributes only: one per metric (float or string)
     /model                 datasets and attributes of the model's ``to_arrays()``, plus the
                            attribute ``class`` (e.g. "Preisach"); absent if no model
@@ -25,7 +35,11 @@ import datetime as _dt
 import json
 import os
 import platform
+import shlex
+import socket
 import subprocess
+import sys
+from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -35,7 +49,7 @@ from typing import Any
 import numpy as np
 
 import msmctl.blocks.hysteresis as hyst
-from msmctl import __version__
+from msmctl import __version__, resources
 
 STATUSES = ("completed", "diverged", "failed", "interrupted")
 
@@ -67,12 +81,38 @@ class RunResult:
 
 @dataclass
 class RunRecord:
-    """A run file read back: :func:`read_run`."""
+    """A run file read back (:func:`read_run`); what :func:`msmctl.read_run` and
+    :func:`msmctl.run_spec` return.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The run file.
+    attrs : dict
+        The root attributes: provenance, status, seed, config hash (see the module
+        docstring).
+    config : dict
+        The fully resolved spec as plain data.
+    config_text : str
+        The same spec as the stored YAML text.
+    signals : dict
+        name -> 1-D float64 array in SI units (``t`` in s).
+    units : dict
+        name -> units of each signal, e.g. ``{"t": "s", "u": "A", "y": "m"}``.
+    metrics : dict
+        name -> float or str.
+    model : HysteresisModel or None
+        The stored model (None if there is none or it was not loaded).
+    model_arrays : tuple or None
+        ``(datasets, attrs)`` of the model group, to rebuild the model later.
+    """
 
     path: Path
     attrs: dict[str, Any]
-    config: str
-    signals: dict[str, tuple[np.ndarray, str]]
+    config: dict[str, Any]
+    config_text: str
+    signals: dict[str, np.ndarray]
+    units: dict[str, str]
     metrics: dict[str, Any]
     model: Any = None
     model_arrays: tuple[dict[str, np.ndarray], dict[str, Any]] | None = None
@@ -87,21 +127,73 @@ class RunRecord:
         """The grid point's values."""
         return json.loads(self.attrs.get("params", "{}"))
 
+    def to_xarray(self) -> Any:
+        """The run as an ``xarray.Dataset``.
+
+        ``t`` is the coordinate; every other signal of its length is a data variable along
+        ``t`` (a signal of another length gets its own dimension ``<name>_index``); each
+        variable carries its ``units`` attribute. The dataset's attributes are the root
+        attributes (provenance), ``config`` (the YAML text) and the metrics (a metric
+        whose name is taken by a root attribute is stored as ``metric_<name>``). Booleans
+        and None become strings, so that ``Dataset.to_netcdf`` accepts every attribute.
+
+        Returns
+        -------
+        xarray.Dataset
+        """
+        import xarray as xr
+
+        t = self.signals.get("t")
+        coords = {} if t is None else {"t": ("t", t, {"units": self.units.get("t", "s")})}
+        data_vars = {}
+        for key, values in self.signals.items():
+            if key == "t":
+                continue
+            dim = "t" if t is not None and values.shape == t.shape else f"{key}_index"
+            data_vars[key] = (dim, values, {"units": self.units.get(key, "")})
+        attrs = {k: _netcdf_attr(v) for k, v in self.attrs.items()}
+        attrs["config"] = self.config_text
+        for key, value in self.metrics.items():
+            attrs[f"metric_{key}" if key in attrs else key] = _netcdf_attr(value)
+        return xr.Dataset(data_vars, coords=coords, attrs=attrs)
+
+
+def _netcdf_attr(value: Any) -> Any:
+    # netCDF attributes are numbers or strings: no bool, no None
+    if value is None or isinstance(value, bool | np.bool_):
+        return str(value).lower()
+    return value
+
 
 @lru_cache(maxsize=1)
 def git_commit() -> tuple[str, bool | None]:
-    """``(sha, dirty)`` of the checkout msmctl is imported from; ``("unknown", None)``
-    outside a checkout or without git."""
-    here = Path(__file__).resolve().parent
+    """``(sha, dirty)`` of msmctl's own checkout; ``("unknown", None)`` without git.
+
+    Asks git about :func:`msmctl.resources.checkout_root` only: an installed msmctl whose
+    site-packages happens to sit inside some other repository must not record that
+    repository's commit. Outside its checkout: ``("none (installed package)", None)``.
+    """
+    root = resources.checkout_root()
+    if root is None:
+        return NO_CHECKOUT, None
     try:
-        sha = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
+        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                              text=True, timeout=10, check=True).stdout.strip()
-        status = subprocess.run(["git", "-C", str(here), "status", "--porcelain",
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
                                  "--untracked-files=no"], capture_output=True, text=True,
                                 timeout=10, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return "unknown", None
     return (sha or "unknown"), bool(status.strip())
+
+
+#: the ``git_commit`` attribute of a run written by an installed msmctl (not a checkout)
+NO_CHECKOUT = "none (installed package)"
+
+
+def command_line() -> str:
+    """The command line of this process, shell-quoted (``shlex.join(sys.argv)``)."""
+    return shlex.join(getattr(sys, "argv", None) or [])
 
 
 def _versions() -> dict[str, str]:
@@ -128,7 +220,8 @@ def _attr_value(value: Any) -> Any:
 
 def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
               config_hash: str, seed: int, schema_version: int, kind: str = "",
-              name: str = "", params: dict[str, Any] | None = None) -> Path:
+              name: str = "", params: dict[str, Any] | None = None,
+              overrides: Sequence[str] = (), command: str | None = None) -> Path:
     """Write one run file atomically (temporary name, then ``os.replace``).
 
     Parameters
@@ -143,6 +236,10 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
         sha256 of the resolved spec (``msmctl.spec.config_hash``).
     seed, schema_version, kind, name, params
         Stored as root attributes (``params`` as JSON).
+    overrides : sequence of str
+        The run's ``--set`` strings, stored as the JSON list ``overrides``.
+    command : str, optional
+        The ``command_line`` attribute; default :func:`command_line` (at write time).
 
     Returns
     -------
@@ -163,6 +260,9 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
             a["created"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
             a["git_commit"] = sha + ("+dirty" if dirty else "")
             a["git_dirty"] = "unknown" if dirty is None else bool(dirty)
+            a["command_line"] = command_line() if command is None else command
+            a["overrides"] = json.dumps(list(overrides))
+            a["hostname"] = socket.gethostname()
             a["seed"] = seed
             a["status"] = result.status
             a["message"] = result.message
@@ -175,6 +275,7 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
             for key, (values, units) in result.signals.items():
                 ds = sig.create_dataset(key, data=np.asarray(values, dtype=np.float64))
                 ds.attrs["units"] = units
+            _attach_time_scale(sig)
             met = f.create_group("metrics")
             for key, value in result.metrics.items():
                 met.attrs[key] = _attr_value(value)
@@ -187,6 +288,19 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
                 for key, value in datasets.items():
                     grp.create_dataset(key, data=np.asarray(value))
     return path
+
+
+def _attach_time_scale(sig: Any) -> None:
+    """Make ``t`` a dimension scale of every signal of its length (the values stay as
+    they are: only attributes are added), so netCDF readers see ``t`` as the
+    coordinate."""
+    if "t" not in sig:
+        return
+    t = sig["t"]
+    t.make_scale("t")
+    for key, ds in sig.items():
+        if key != "t" and ds.shape == t.shape:
+            ds.dims[0].attach_scale(t)
 
 
 def _plain(value: Any) -> Any:
@@ -232,7 +346,18 @@ def read_model(path: str | os.PathLike) -> Any:
 
 
 def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
-    """Read a run file: attributes, config text, signals, metrics and model.
+    """Read a run file: attributes, config, signals, metrics and model.
+
+    Parameters
+    ----------
+    path : path-like
+        The run file.
+    load_model : bool
+        Rebuild the stored model (else ``model`` is None; ``model_arrays`` is kept).
+
+    Returns
+    -------
+    RunRecord
 
     Raises
     ------
@@ -240,6 +365,7 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
         If the file cannot be read or is not a run file.
     """
     import h5py
+    import yaml
 
     path = Path(path)
     try:
@@ -247,14 +373,18 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
             attrs = {k: _plain(v) for k, v in f.attrs.items()}
             if "config" not in f or "signals" not in f:
                 raise ValueError(f"{path}: not an msmctl run file (no config or signals)")
-            config = _plain(f["config"][()])
-            signals = {k: (ds[()], str(_plain(ds.attrs.get("units", ""))))
-                       for k, ds in f["signals"].items()}
+            config_text = str(_plain(f["config"][()]))
+            signals = {k: ds[()] for k, ds in f["signals"].items()}
+            units = {k: str(_plain(ds.attrs.get("units", ""))) for k, ds in f["signals"].items()}
             metrics = {k: _plain(v) for k, v in f["metrics"].attrs.items()} \
                 if "metrics" in f else {}
             found = read_model_arrays(f)
     except OSError as exc:
         raise ValueError(f"{path}: cannot read the run file ({exc})") from None
+    try:
+        config = yaml.safe_load(config_text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: the stored config is not YAML ({exc})") from None
     model = None
     arrays = None
     if found is not None:
@@ -262,7 +392,8 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
         arrays = (datasets, mattrs)
         if load_model:
             model = model_class(cls).from_arrays(datasets, mattrs)
-    return RunRecord(path=path, attrs=attrs, config=config, signals=signals, metrics=metrics,
+    return RunRecord(path=path, attrs=attrs, config=config if isinstance(config, dict) else {},
+                     config_text=config_text, signals=signals, units=units, metrics=metrics,
                      model=model, model_arrays=arrays)
 
 

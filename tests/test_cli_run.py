@@ -30,8 +30,8 @@ def test_run_writes_a_file_whose_output_equals_the_model_applied_directly(cli, t
     (run,) = doc["runs"]
     assert run["status"] == "completed" and run["params"] == {}
     rec = read_run(run["file"])
-    t, u, y = (rec.signals[k][0] for k in ("t", "u", "y"))
-    assert rec.signals["t"][1] == "s" and rec.signals["u"][1] == "A"
+    t, u, y = (rec.signals[k] for k in ("t", "u", "y"))
+    assert rec.units["t"] == "s" and rec.units["u"] == "A"
     assert t.size == u.size == y.size == 400
     np.testing.assert_allclose(u, np.clip(2.5 + 2.5 * np.sin(2 * np.pi * 10 * t - np.pi / 2),
                                           0, 5), atol=1e-12)
@@ -51,12 +51,12 @@ def test_stored_config_reproduces_the_signals_bit_for_bit(cli, tmp_path):
     first = _run_json(cli, write_yaml(tmp_path / "s.yaml", spec), tmp_path / "a")["runs"]
     for run in first:
         rec = read_run(run["file"])
-        again_spec = write_yaml(tmp_path / "again.yaml", rec.config)
+        again_spec = write_yaml(tmp_path / "again.yaml", rec.config_text)
         (again,) = _run_json(cli, again_spec, tmp_path / "b")["runs"]
         assert again["config_hash"] == run["config_hash"]
         rec2 = read_run(again["file"])
-        for key, (values, _units) in rec.signals.items():
-            assert np.array_equal(rec2.signals[key][0], values), key
+        for key, values in rec.signals.items():
+            assert np.array_equal(rec2.signals[key], values), key
 
 
 def test_grid_json_has_params_and_set_overrides(cli, tiny_spec, tmp_path):
@@ -89,8 +89,8 @@ def test_model_from_a_stored_run_reproduces_its_output(cli, tiny_spec, tmp_path)
     (first,) = _run_json(cli, tiny_spec, tmp_path / "a")["runs"]
     spec = {**TINY_SPEC, "model": {"from": first["file"]}}
     (second,) = _run_json(cli, write_yaml(tmp_path / "from.yaml", spec), tmp_path / "b")["runs"]
-    assert np.array_equal(read_run(first["file"]).signals["y"][0],
-                          read_run(second["file"]).signals["y"][0])
+    assert np.array_equal(read_run(first["file"]).signals["y"],
+                          read_run(second["file"]).signals["y"])
     missing = write_yaml(tmp_path / "m.yaml", {**TINY_SPEC, "model": {"from": "nope.h5"}})
     res = cli("run", missing, "--out", tmp_path / "c")
     assert res.exit_code == 2 and "m.yaml: model: " in res.stderr
@@ -106,8 +106,8 @@ def test_diverged_run_is_saved_with_the_time(cli, tmp_path):
     assert run["status"] == "diverged" and "non-finite output at t = " in run["message"]
     rec = read_run(run["file"])
     assert rec.status == "diverged"
-    k = rec.signals["y"][0].size
-    assert 0 < k < 400 and np.all(np.isfinite(rec.signals["y"][0]))
+    k = rec.signals["y"].size
+    assert 0 < k < 400 and np.all(np.isfinite(rec.signals["y"]))
     assert f"t = {k / 2000:.6g} s" in run["message"]
     assert "diverged" in res.stderr
 
@@ -130,8 +130,8 @@ def test_ctrl_c_saves_partial_run_as_interrupted_and_exits_130(cli, tmp_path, mo
     (run,) = json.loads(res.stdout)["runs"]  # the second grid point never started
     assert run["status"] == "interrupted"
     rec = read_run(run["file"])
-    assert rec.status == "interrupted" and rec.signals["y"][0].size == 200
-    assert rec.signals["t"][0].size == rec.signals["u"][0].size == 200
+    assert rec.status == "interrupted" and rec.signals["y"].size == 200
+    assert rec.signals["t"].size == rec.signals["u"].size == 200
     assert [p.name for p in (tmp_path / "o").iterdir()] == [run["file"].split("/")[-1]]
 
 

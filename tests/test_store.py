@@ -49,10 +49,10 @@ def test_layout_attributes_and_round_trip(tmp_path):
         assert f["model"].attrs["class"] == "Preisach"
     rec = read_run(path)
     for key, (values, units) in res.signals.items():
-        assert np.array_equal(rec.signals[key][0], values)
-        assert rec.signals[key][1] == units
+        assert np.array_equal(rec.signals[key], values)
+        assert rec.units[key] == units
     assert rec.metrics == {"y_pp": res.metrics["y_pp"], "note": "ok"}
-    assert rec.config == "name: x\n"
+    assert rec.config_text == "name: x\n" and rec.config == {"name": "x"}
     assert rec.params == {"model.n": 5}
     assert rec.status == "completed"
 

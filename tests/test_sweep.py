@@ -44,7 +44,7 @@ SMALL_TRACKING = {
 
 
 def signals_of(path: Path) -> dict[str, np.ndarray]:
-    return {k: v for k, (v, _) in read_run(path, load_model=False).signals.items()}
+    return read_run(path, load_model=False).signals
 
 
 def run_files(out: Path) -> list[Path]:

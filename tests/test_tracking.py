@@ -25,7 +25,7 @@ def run_spec(spec, out, *sets):
 
 def recompute(path):
     rec = read_run(path)
-    sig = {k: v[0] for k, v in rec.signals.items()}
+    sig = rec.signals
     m = rec.metrics
     t = sig["t"]
     fs = 1.0 / (t[1] - t[0])
@@ -55,7 +55,7 @@ def test_stored_metrics_equal_what_a_reader_recomputes(table5_3):
         for key, value in again.items():
             assert rec.metrics[key] == pytest.approx(value, rel=1e-12), key
         assert rec.metrics["window_t0_s"] == 46.0 and rec.metrics["window_t1_s"] == 48.0
-        units = {k: v[1] for k, v in rec.signals.items()}
+        units = rec.units
         assert units["u"] == "A" and units["x"] == "m" and units["t"] == "s"
         assert all(units.values())
 
@@ -77,11 +77,11 @@ def test_stored_config_reproduces_a_tracking_run_bit_for_bit(tmp_path):
                         "window=[0.5, 1]", "grid={controller.mode: [both]}")
     rec = read_run(first["file"])
     spec = tmp_path / "again.yaml"
-    spec.write_text(rec.config)
+    spec.write_text(rec.config_text)
     (second,) = run_spec(spec, tmp_path / "b")
     again = read_run(second["file"])
-    for name, (values, _) in rec.signals.items():
-        assert np.array_equal(values, again.signals[name][0]), name
+    for name, values in rec.signals.items():
+        assert np.array_equal(values, again.signals[name]), name
 
 
 def test_feedforward_on_a_linear_plant_needs_a_model(tmp_path):

@@ -54,11 +54,11 @@ def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
     assert m["rmse_m"] < 1.5 * sim["metrics"]["rmse_m"]
     # the run file holds the hardware run's signals with units, and the metrics recompute
     rec = read_run(hw["file"])
-    t, r, y = (rec.signals[k][0] for k in ("t", "r", "y_meas"))
-    assert rec.signals["u"][1] == "A" and rec.signals["y_meas"][1] == "m"
+    t, r, y = (rec.signals[k] for k in ("t", "r", "y_meas"))
+    assert rec.units["u"] == "A" and rec.units["y_meas"] == "m"
     sel = (t >= 1.0) & (t <= 2.0) & np.isfinite(y)
     assert np.sqrt(np.mean((r[sel] - y[sel]) ** 2)) == pytest.approx(m["rmse_m"], rel=1e-12)
-    assert np.all((rec.signals["u"][0] >= 0.0) & (rec.signals["u"][0] <= 5.0))
+    assert np.all((rec.signals["u"] >= 0.0) & (rec.signals["u"] <= 5.0))
 
 
 def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
@@ -104,8 +104,8 @@ def test_hysteresis_spec_measures_the_loop_on_the_emulator(tmp_path):
         (tr,) = tp.join(20.0)
     assert run["status"] == "completed", run["message"]
     rec = read_run(run["file"])
-    u, y = rec.signals["u"][0], rec.signals["y"][0]
-    assert rec.signals["u"][1] == "A" and rec.signals["y"][1] == "m"
+    u, y = rec.signals["u"], rec.signals["y"]
+    assert rec.units["u"] == "A" and rec.units["y"] == "m"
     # the emulated plant reads H(u) one sample later: the measured loop is the model's
     expected = PiecewiseActuator().apply(u)
     if tr.stats.late_commands == 0 and run["metrics"]["udp_lost"] == 0:

@@ -58,7 +58,7 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
     for path in paths:
         try:
             rec = read_run(path, load_model=False)
-            config = yaml.safe_load(rec.config) or {}
+            config = rec.config
             with h5py.File(path, "r") as f:
                 cls = str(f["model"].attrs.get("class", "")) if "model" in f else None
         except (ValueError, OSError, KeyError, yaml.YAMLError) as exc:
@@ -70,7 +70,8 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
                         kind=str(rec.attrs.get("kind") or config.get("kind", "")),
                         status=rec.status, params=rec.params, metrics=rec.metrics,
                         config=config if isinstance(config, dict) else {},
-                        signals=rec.signals, model_class=cls, model_arrays=rec.model_arrays))
+                        signals={k: (v, rec.units[k]) for k, v in rec.signals.items()},
+                        model_class=cls, model_arrays=rec.model_arrays))
     if not paths:
         problems.append(f"{root}: no run files (*.h5) found")
     elif not runs:

@@ -81,21 +81,46 @@ def prepare(spec_path: str | Path, sets: Iterable[str] = (), backend: str = "sim
     if backend not in BACKENDS:
         raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}",
                         key="--backend")
-    runs = load_runs(spec_path, sets)
+    return check_runs(load_runs(spec_path, sets), str(spec_path), backend)
+
+
+def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[RunConfig]:
+    """The checks of :func:`prepare` beyond validation, for runs already loaded (e.g. from
+    a spec given as a dict): backend, current limits, experiment kind, models.
+
+    Parameters
+    ----------
+    runs : list of RunConfig
+        Validated runs.
+    shown : str
+        How error messages name the spec.
+    backend : str
+        ``sim`` or a hardware backend.
+
+    Returns
+    -------
+    list of RunConfig
+        ``runs``, unchanged.
+
+    Raises
+    ------
+    SpecError
+        For the first run that cannot run.
+    """
     for run in runs:
         if backend != "sim" and run.spec.kind not in HARDWARE_KINDS:
             raise SpecError(f"kind {run.spec.kind!r} runs on the simulation backend only "
-                            f"(hardware: {', '.join(HARDWARE_KINDS)})", file=str(spec_path),
+                            f"(hardware: {', '.join(HARDWARE_KINDS)})", file=shown,
                             key="kind")
         plant = getattr(run.spec, "plant", None)
         if plant is not None and hasattr(plant, "current_limits"):
             # safety: no spec may ask for more than the actuator's rated current
-            check_current_limits(*plant.current_limits, file=str(spec_path),
+            check_current_limits(*plant.current_limits, file=shown,
                                  key="plant.current_limits")
         if run.spec.kind not in EXPERIMENTS:
             raise SpecError(f"no experiment function for kind {run.spec.kind!r}",
-                            file=str(spec_path), key="kind")
-        preflight(run, str(spec_path))
+                            file=shown, key="kind")
+        preflight(run, shown)
     return runs
 
 
@@ -163,7 +188,7 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         try:
             write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
                       seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
-                      name=spec.name, params=run.params)
+                      name=spec.name, params=run.params, overrides=run.overrides)
         except KeyboardInterrupt:
             interrupted = True
         outcome = RunOutcome(file=str(path), status=res.status, params=run.params,

@@ -136,11 +136,14 @@ def parse_override(text: str, shown: str) -> tuple[str, Any]:
 
 @dataclass
 class RunConfig:
-    """One fully resolved run: the validated spec (without ``grid``), its grid point."""
+    """One fully resolved run: the validated spec (without ``grid``), its grid point and
+    the ``--set`` strings that made it (provenance only: they are already applied to
+    ``spec``, so they are no part of :attr:`resolved` or :attr:`config_hash`)."""
 
     spec: Any
     params: dict[str, Any] = field(default_factory=dict)
     label: str = "run"
+    overrides: tuple[str, ...] = ()
 
     @property
     def resolved(self) -> dict:
@@ -229,6 +232,7 @@ def load_runs_from_text(text: str, shown: str = "<config>", sets: Iterable[str] 
 def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
     """Apply overrides, expand the grid and validate every point (see :func:`load_runs`)."""
     data = json.loads(json.dumps(data, default=str))  # a private deep copy of plain data
+    sets = tuple(sets)  # read twice: applied here, recorded in every RunConfig
     origin: dict[str, str] = {}
     for text in sets:
         key, value = parse_override(text, shown)
@@ -264,5 +268,6 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
             set_path(item, key, json.loads(json.dumps(value)), shown, f"grid key {key}")
             notes[key] = f"grid key {key}={_label_value(value)}"
         spec = validate_spec(item, shown, origin=notes)
-        runs.append(RunConfig(spec=spec, params=params, label=grid_label(params)))
+        runs.append(RunConfig(spec=spec, params=params, label=grid_label(params),
+                              overrides=sets))
     return runs
