@@ -70,7 +70,7 @@ def test_thesis_tables_equal_the_run_files(results, cli):
         rec = files[name]
         assert float(mse) == rec.metrics["mse_m2"]
         assert tech == techniques[rec.params["controller.mode"]]
-        peak_mm = float(rec.signals["r"][0].max()) * 1e3
+        peak_mm = float(rec.signals["r"].max()) * 1e3
         assert ref == f"Sinusoidal {peak_mm:.3g} mm"
     report = (results / "report.md").read_text()
     assert "Table 5.2" in report and "Table 5.3" in report
