@@ -4,7 +4,12 @@ damaged files and empty directories are named and the rest is still written."""
 from __future__ import annotations
 
 import csv
+import json
 import math
+import shutil
+import subprocess
+import sys
+import textwrap
 
 import pytest
 from conftest import TINY_SPEC, write_yaml
@@ -123,3 +128,57 @@ def test_empty_directory_and_missing_directory(tmp_path, cli):
     assert missing.exit_code == 2 and "not a directory" in missing.output
     bad = cli("report", tmp_path, "--format", "pdf")
     assert bad.exit_code == 2 and "--format" in bad.output
+
+
+#: a small identification run: loops, differential error and true vs identified density
+IDENT = {"schema_version": 1, "name": "tiny_ident", "kind": "identification", "seed": 2,
+         "sim": {"fs": 2000.0, "duration": 0.5},
+         "model": {"type": "preisach", "n": 5, "density": "random"},
+         "plant": {"dynamics": None}, "sensor": {"noise_std": 0.0, "filter_hz": None},
+         "identifier": {"method": "recursive", "mesh": {"n": 5}},
+         "excitation": [{"type": "sine", "amplitude": 2.5, "offset": 2.5, "frequency": 4.0,
+                         "phase": -1.5707963267948966}],
+         "validation": {"duration": 0.25}}
+
+#: run in a fresh interpreter: the caller's backend is "svg" and pyplot is not loaded
+#: (``matplotlib.get_backend()`` before ``use`` would itself import pyplot to resolve the
+#: automatic backend, so the script only reads it after ``use``)
+REPORT_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import matplotlib
+    matplotlib.use("svg")
+    before = (matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules)
+    from msmctl.report import write_report
+    rep = write_report(sys.argv[1])
+    pyplot_after = "matplotlib.pyplot" in sys.modules
+    print(json.dumps({"before": before, "pyplot": pyplot_after,
+                      "backend": matplotlib.get_backend(),
+                      "figures": [str(p) for p in rep.figures], "problems": rep.problems}))
+""")
+
+
+def test_report_keeps_the_callers_backend_and_never_loads_pyplot(results, tmp_path):
+    root = tmp_path / "runs"
+    for h5 in results.rglob("*.h5"):  # a copy: the module's results stay as they are
+        dest = root / h5.relative_to(results)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(h5, dest)
+    ex = execute(write_yaml(tmp_path / "ident.yaml", IDENT), out=root / "tiny_ident")
+    assert all(r.status == "completed" for r in ex.runs)
+    proc = subprocess.run([sys.executable, "-c", REPORT_SCRIPT, str(root)],
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["before"] == ["svg", False]
+    assert out["backend"] == "svg"  # not switched to Agg
+    assert out["pyplot"] is False  # pyplot's global figure state never touched
+    assert out["problems"] == []
+    names = {p.split("/")[-1] for p in out["figures"]}
+    for prefix in ("loops_tiny", "tracking_table5_3", "mse_vs_k_table5_2", "bode_loop_1",
+                   "density_tiny", "ident_loops_tiny_ident", "ident_diff_error_tiny_ident",
+                   "ident_density_tiny_ident"):
+        assert any(n.startswith(prefix) for n in names), prefix
+    fdir = root / "figures"
+    assert sorted(p.name for p in fdir.iterdir()) == sorted(names)  # no temporaries left
+    for name in names:
+        assert (fdir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name

@@ -219,7 +219,9 @@ def tracking_figure(r: Run, path: Path) -> Path | None:
     a1.set_ylabel(f"position [{units}]")
     a1.legend(fontsize="small")
     a1.grid(True, alpha=0.3)
-    a1.set_title(f"{r.name}: {_label(r)} ({TECHNIQUES.get(run_mode(r) or '', '')})")
+    # long grid labels: a smaller title, wrapped inside the figure rather than cut off
+    a1.set_title(f"{r.name}: {_label(r)} ({TECHNIQUES.get(run_mode(r) or '', '')})",
+                 fontsize="medium", wrap=True)
     a2.plot(t[:n], err * 1e6, lw=0.8, color="C3")
     a2.set_ylabel("error r - x [um]")
     a2.set_xlabel("time [s]")
