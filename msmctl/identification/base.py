@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from msmctl.blocks.hysteresis import Preisach
-from msmctl.identification.relays import RelayIndex, _as_1d, relay_states
+from msmctl.identification.relays import RelayIndex, _as_1d, _check_uy, relay_states
 
 
 class _PreisachEstimatorBase:
@@ -43,6 +43,61 @@ class _PreisachEstimatorBase:
 
         return Preisach(self.alpha.copy(), self.beta.copy(), self.weights_.copy(),
                         scale=1.0, offset=float(self.offset_))
+
+
+class OnlineIdentifier(_PreisachEstimatorBase):
+    """Base of the online (recursive) identifiers: ``fit`` is :meth:`_start` plus one
+    :meth:`partial_fit`; ``partial_fit`` continues where the last call stopped.
+
+    Subclasses implement :meth:`_start` (allocate the estimator's state, calling
+    :meth:`_start_relays` for the shared part) and :meth:`_run` (one pass of the kernel
+    over new samples), and say where their offset lives (:meth:`offset_`).
+    """
+
+    def _start_relays(self) -> None:
+        """State every online identifier has: weights, relay states, switch buffers and the
+        histories ``diff_error_`` / ``weight_error_``."""
+        L = self.n_relays
+        self.weights_ = np.full(L, self.initial_weight)
+        self.state_ = -np.ones(L)
+        self._idx = np.zeros(L, dtype=np.int64)
+        self._sgn = np.zeros(L)
+        self._ever = np.zeros(L, dtype=np.int8)
+        self.diff_error_ = np.zeros(0)
+        self.weight_error_ = None if self.true_weights is None else np.zeros(0)
+
+    def _start(self) -> None:  # pragma: no cover (abstract)
+        raise NotImplementedError
+
+    def _run(self, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Run the kernel over ``(u, y)``; returns e(k) and the weight-error samples."""
+        raise NotImplementedError  # pragma: no cover (abstract)
+
+    def fit(self, u, y) -> OnlineIdentifier:
+        """Identify from scratch on a record (``u`` in A, ``y`` in output units)."""
+        self._start()
+        return self.partial_fit(u, y)
+
+    def partial_fit(self, u, y) -> OnlineIdentifier:
+        """Continue the online identification with more samples (state carries over)."""
+        u, y = _check_uy(u, y)
+        if not hasattr(self, "weights_"):
+            self._start()
+        e, werr = self._run(u, y)
+        self.diff_error_ = np.concatenate([self.diff_error_, e])
+        if self.true_weights is not None:
+            self.weight_error_ = np.concatenate([self.weight_error_, werr])
+        return self
+
+    @property
+    def switched_(self) -> np.ndarray:
+        """Boolean per relay: switched at least once after the first sample."""
+        return self._ever.astype(bool)
+
+    @property
+    def n_unswitched_(self) -> int:
+        """Relays the data never switched (their weights stay at ``initial_weight``)."""
+        return int(np.count_nonzero(~self.switched_))
 
 
 def summary(est: Any) -> dict[str, float]:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from msmctl._numba import njit
-from msmctl.identification.relays import _as_1d, _check_grid, _relay_rule
+from msmctl.blocks.hysteresis._kernels import relay_rule
+from msmctl.identification.relays import _as_1d, _check_grid
 
 
 class LinearPath:
@@ -135,7 +136,7 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
         xk = u[k]
         keep = k % step == 0
         for i in range(L):
-            s = _relay_rule(alpha[i], beta[i], state[i], xk)
+            s = relay_rule(alpha[i], beta[i], state[i], xk)
             state[i] = s
             vin = s - g0[i]
             if delay > 0:

@@ -22,24 +22,9 @@ from __future__ import annotations
 import numpy as np
 
 from msmctl._numba import njit
-from msmctl.identification.base import _PreisachEstimatorBase
+from msmctl.identification.base import OnlineIdentifier
 from msmctl.identification.path import LinearPath
-from msmctl.identification.relays import _check_uy, switch_relays
-
-# ---------------------------------------------------------------------------------------
-# input checks
-# ---------------------------------------------------------------------------------------
-
-
-# ---------------------------------------------------------------------------------------
-# relay kernels
-# ---------------------------------------------------------------------------------------
-
-
-# ---------------------------------------------------------------------------------------
-# linear path between the hysteresis output and the measurement
-# ---------------------------------------------------------------------------------------
-
+from msmctl.identification.relays import switch_relays
 
 # ---------------------------------------------------------------------------------------
 # online recursive identification (thesis section 4.1)
@@ -116,7 +101,7 @@ def _ident_run(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem,
             werr_out[k] = np.sqrt(max(werr_sq[0], 0.0))
 
 
-class RecursivePreisachIdentifier(_PreisachEstimatorBase):
+class RecursivePreisachIdentifier(OnlineIdentifier):
     r"""Direct recursive Preisach identification (thesis eqs. 4.1-4.6).
 
     The identified model is :math:`\hat y(k) = c + \sum_i \hat\mu_i \gamma_i(k)` with
@@ -195,59 +180,32 @@ class RecursivePreisachIdentifier(_PreisachEstimatorBase):
         return cls(model.alpha, model.beta, **kwargs)
 
     def _start(self) -> None:
+        self._start_relays()
         L = self.n_relays
-        self.weights_ = np.full(L, self.initial_weight)
-        self.state_ = -np.ones(L)
         self.mem_ = np.zeros(MEM_SIZE)
         self.mem_[M_GAIN] = self.gain
         self.mem_[M_OFFGAIN] = self.offset_gain
         if self.offset is not None:
             self.mem_[M_FIXOFF] = 1.0
             self.mem_[M_OFFSET] = float(self.offset)
-        self._idx = np.zeros(L, dtype=np.int64)
-        self._sgn = np.zeros(L)
         self._wold = np.zeros(L)
         self._werr_sq = np.zeros(1)
         if self.true_weights is not None:
             d = self.weights_ - self.true_weights
             self._werr_sq[0] = float(d @ d)
-        self.diff_error_ = np.zeros(0)
-        self.weight_error_ = None if self.true_weights is None else np.zeros(0)
-        self._ever = np.zeros(L, dtype=np.int8)
 
-    def fit(self, u, y) -> RecursivePreisachIdentifier:
-        """Identify from scratch on a record (``u`` in A, ``y`` in output units)."""
-        self._start()
-        return self.partial_fit(u, y)
-
-    def partial_fit(self, u, y) -> RecursivePreisachIdentifier:
-        """Continue the online identification with more samples (state carries over)."""
-        u, y = _check_uy(u, y)
-        if not hasattr(self, "weights_"):
-            self._start()
+    def _run(self, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = np.empty(u.shape[0])
         werr = np.empty(u.shape[0] if self.true_weights is not None else 0)
         wt = self.true_weights if self.true_weights is not None else np.zeros(0)
         _ident_run(*self.index_.arrays(), self.state_, self.weights_, self.mem_, self._idx,
                    self._sgn, self._wold, u, y, wt, self._werr_sq, e, werr, self._ever)
-        self.diff_error_ = np.concatenate([self.diff_error_, e])
-        if self.true_weights is not None:
-            self.weight_error_ = np.concatenate([self.weight_error_, werr])
-        return self
-
-    @property
-    def switched_(self) -> np.ndarray:
-        """Boolean per relay: switched at least once after the first sample."""
-        return self._ever.astype(bool)
+        return e, werr
 
     @property
     def offset_(self) -> float:
+        """Identified offset ``c`` (output units)."""
         return float(self.mem_[M_OFFSET])
-
-    @property
-    def n_unswitched_(self) -> int:
-        """Relays the data never switched (their weights stay at ``initial_weight``)."""
-        return int(np.count_nonzero(~self.switched_))
 
     def kernel_arrays(self) -> dict[str, np.ndarray]:
         """The arrays :func:`ident_step` takes, for a closed-loop kernel (shared, mutable)."""
@@ -426,7 +384,7 @@ def _ident_run_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
                 werr_out[k // werr_every] = np.sqrt(s)
 
 
-class FilteredPreisachIdentifier(_PreisachEstimatorBase):
+class FilteredPreisachIdentifier(OnlineIdentifier):
     r"""Online Preisach identification when ``y`` is measured through a known linear path.
 
     The model is :math:`\hat y_f = h * (c + \sum_i \mu_i\gamma_i) = c\,h(1) + \sum_i \mu_i
@@ -484,11 +442,10 @@ class FilteredPreisachIdentifier(_PreisachEstimatorBase):
         self.werr_every = int(werr_every)
 
     def _start(self) -> None:
+        self._start_relays()
         L = self.n_relays
         self.g_ = self.path.impulse_response(self.tol)
         M = self.g_.shape[0]
-        self.weights_ = np.full(L, self.initial_weight)
-        self.state_ = -np.ones(L)
         self.mem_ = np.zeros(FMEM_SIZE)
         self.mem_[F_GAIN] = self.gain
         self.mem_[F_EPS] = self.eps * (2.0 * float(np.max(np.abs(self.g_)))) ** 2
@@ -498,8 +455,6 @@ class FilteredPreisachIdentifier(_PreisachEstimatorBase):
             self.mem_[F_OFFSET] = float(self.offset)
         cap = L * M
         self._ev = (np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(cap))
-        self._idx = np.zeros(L, dtype=np.int64)
-        self._sgn = np.zeros(L)
         self._dphi = np.zeros(L)
         self._touched = np.zeros(L, dtype=np.int8)
         self._tlist = np.zeros(L, dtype=np.int64)
@@ -508,20 +463,8 @@ class FilteredPreisachIdentifier(_PreisachEstimatorBase):
         self._pxn = np.zeros(n)
         self._dbuf = np.zeros(self.path.delay)
         self.mem_[F_DC] = self.path.dc_gain()
-        self.diff_error_ = np.zeros(0)
-        self.weight_error_ = None if self.true_weights is None else np.zeros(0)
-        self._ever = np.zeros(L, dtype=np.int8)
 
-    def fit(self, u, y) -> FilteredPreisachIdentifier:
-        """Identify from scratch on a record of input ``u`` (A) and measurement ``y``."""
-        self._start()
-        return self.partial_fit(u, y)
-
-    def partial_fit(self, u, y) -> FilteredPreisachIdentifier:
-        """Continue the online identification with more samples."""
-        u, y = _check_uy(u, y)
-        if not hasattr(self, "weights_"):
-            self._start()
+    def _run(self, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = np.empty(u.shape[0])
         wt = self.true_weights if self.true_weights is not None else np.zeros(0)
         nrec = (u.shape[0] + self.werr_every - 1) // self.werr_every if wt.size else 0
@@ -532,28 +475,9 @@ class FilteredPreisachIdentifier(_PreisachEstimatorBase):
                             self._touched, self._tlist, p.A, p.B, p.C, p.D, self._px,
                             self._pxn, self._dbuf, u, y, wt, e, werr, self.werr_every,
                             self._ever)
-        self.diff_error_ = np.concatenate([self.diff_error_, e])
-        if self.true_weights is not None:
-            self.weight_error_ = np.concatenate([self.weight_error_, werr])
-        return self
+        return e, werr
 
     @property
     def offset_(self) -> float:
         """Model offset ``c`` before the path (the level offset divided by the DC gain)."""
         return float(self.mem_[F_OFFSET]) / float(self.mem_[F_DC])
-
-    @property
-    def switched_(self) -> np.ndarray:
-        """Boolean per relay: switched at least once after the first sample."""
-        return self._ever.astype(bool)
-
-    @property
-    def n_unswitched_(self) -> int:
-        return int(np.count_nonzero(~self.switched_))
-
-
-# ---------------------------------------------------------------------------------------
-# offline fits
-# ---------------------------------------------------------------------------------------
-
-

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from msmctl._numba import njit
+from msmctl.blocks.hysteresis._kernels import relay_rule
 
 
 class RelayIndex:
@@ -42,15 +43,6 @@ class RelayIndex:
 
 
 @njit
-def _relay_rule(a, b, s, x):
-    if x <= b:
-        return -1.0
-    if x >= a:
-        return 1.0
-    return s
-
-
-@njit
 def switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, x_prev, x, full,
                   idx, sgn):
     """Apply input ``x`` to the relays; record which switched and in which direction.
@@ -64,38 +56,32 @@ def switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, x_pr
     Returns the number ``n`` of switched relays; ``idx[:n]`` holds their indices and
     ``sgn[:n]`` the new states (+1 for S+, -1 for S-).
     """
-    n = 0
     if full:
-        for i in range(alpha.shape[0]):
-            s = _relay_rule(alpha[i], beta[i], state[i], x)
-            if s != state[i]:
-                state[i] = s
-                idx[n] = i
-                sgn[n] = s
-                n += 1
-        return n
+        return _switch_scan(alpha, beta, state, x, None, 0, alpha.shape[0], idx, sgn)
     if x > x_prev:
         lo = np.searchsorted(a_sorted, x_prev, side="left")
         hi = np.searchsorted(a_sorted, x, side="right")
-        for j in range(lo, hi):
-            i = order_a[j]
-            s = _relay_rule(alpha[i], beta[i], state[i], x)
-            if s != state[i]:
-                state[i] = s
-                idx[n] = i
-                sgn[n] = s
-                n += 1
-    elif x < x_prev:
+        return _switch_scan(alpha, beta, state, x, order_a, lo, hi, idx, sgn)
+    if x < x_prev:
         lo = np.searchsorted(b_sorted, x, side="left")
         hi = np.searchsorted(b_sorted, x_prev, side="right")
-        for j in range(lo, hi):
-            i = order_b[j]
-            s = _relay_rule(alpha[i], beta[i], state[i], x)
-            if s != state[i]:
-                state[i] = s
-                idx[n] = i
-                sgn[n] = s
-                n += 1
+        return _switch_scan(alpha, beta, state, x, order_b, lo, hi, idx, sgn)
+    return 0
+
+
+@njit(inline="always")
+def _switch_scan(alpha, beta, state, x, order, lo, hi, idx, sgn):
+    # relays order[lo:hi] (or lo:hi itself without an order) under x; switched ones are
+    # recorded in idx/sgn, their count returned
+    n = 0
+    for j in range(lo, hi):
+        i = j if order is None else order[j]
+        s = relay_rule(alpha[i], beta[i], state[i], x)
+        if s != state[i]:
+            state[i] = s
+            idx[n] = i
+            sgn[n] = s
+            n += 1
     return n
 
 
@@ -105,7 +91,7 @@ def _relay_states(alpha, beta, state, u, out):
     for k in range(u.shape[0]):
         x = u[k]
         for i in range(alpha.shape[0]):
-            s = _relay_rule(alpha[i], beta[i], state[i], x)
+            s = relay_rule(alpha[i], beta[i], state[i], x)
             state[i] = s
             out[k, i] = np.int8(s)
 
@@ -118,7 +104,7 @@ def _relay_history_keys(alpha, beta, state, u, c, keys, ever):
         x = u[k]
         ck = c[k]
         for i in range(alpha.shape[0]):
-            s = _relay_rule(alpha[i], beta[i], state[i], x)
+            s = relay_rule(alpha[i], beta[i], state[i], x)
             if k > 0 and s != state[i]:
                 ever[i] = 1
             state[i] = s

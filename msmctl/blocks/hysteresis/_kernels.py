@@ -47,12 +47,24 @@ FAST_HEADER_F = 5
 
 
 # --- relays ---------------------------------------------------------------------------
-@njit
-def relay_step(alpha, beta, state, x):
-    """Apply the relay rule of eq. 2.7 / 2.14 to every relay, in place.
+@njit(inline="always")
+def relay_rule(alpha, beta, s, x):
+    """The relay rule of eq. 2.7 / 2.14, the one definition in msmctl: the new state of a
+    relay with thresholds ``alpha >= beta`` and state ``s`` (+-1) under input ``x``.
 
     ``x <= beta`` switches to -1 first, else ``x >= alpha`` switches to +1, else the relay
     keeps its state; so a relay with ``alpha == beta == x`` goes to -1.
+    """
+    if x <= beta:
+        return -1.0
+    if x >= alpha:
+        return 1.0
+    return s
+
+
+@njit
+def relay_step(alpha, beta, state, x):
+    """Apply :func:`relay_rule` to every relay, in place.
 
     Parameters
     ----------
@@ -64,10 +76,7 @@ def relay_step(alpha, beta, state, x):
         Input sample (A).
     """
     for i in range(state.shape[0]):
-        if x <= beta[i]:
-            state[i] = -1
-        elif x >= alpha[i]:
-            state[i] = 1
+        state[i] = relay_rule(alpha[i], beta[i], state[i], x)
 
 
 @njit
@@ -77,10 +86,7 @@ def _preisach_relay_step(params_f, params_i, state_f, x):
     n = params_i[0]
     acc = 0.0
     for i in range(n):
-        if x <= params_f[2 + n + i]:
-            state_f[i] = -1.0
-        elif x >= params_f[2 + i]:
-            state_f[i] = 1.0
+        state_f[i] = relay_rule(params_f[2 + i], params_f[2 + n + i], state_f[i], x)
         acc += params_f[2 + 2 * n + i] * state_f[i]
     return params_f[1] + params_f[0] * acc
 
