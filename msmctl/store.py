@@ -127,6 +127,11 @@ class RunRecord:
         """The grid point's values."""
         return json.loads(self.attrs.get("params", "{}"))
 
+    @property
+    def overrides(self) -> list[str]:
+        """The run's ``--set`` strings (empty for files written before they were kept)."""
+        return json.loads(self.attrs.get("overrides", "[]"))
+
     def to_xarray(self) -> Any:
         """The run as an ``xarray.Dataset``.
 

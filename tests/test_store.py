@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import socket
 
 import h5py
 import numpy as np
@@ -119,3 +120,38 @@ def test_params_attribute_is_json(tmp_path):
     path = _write(tmp_path / "p.h5", _result(None), params={"input": {"type": "sine"}})
     with h5py.File(path, "r") as f:
         assert json.loads(f.attrs["params"]) == {"input": {"type": "sine"}}
+
+
+def test_t_is_the_dimension_scale_of_every_signal_of_its_length(tmp_path):
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    res = _result(None)
+    res.signals["ctrl_t"] = (np.arange(7) / 10.0, "s")  # another length: no scale
+    path = _write(tmp_path / "run.h5", res)
+    with h5py.File(path, "r") as f:
+        sig = f["signals"]
+        assert sig["t"].is_scale
+        for key in ("u", "y"):
+            assert sig[key].dims[0][0] == sig["t"]
+        assert len(sig["ctrl_t"].dims[0]) == 0
+        assert sig["ctrl_t"].attrs["units"] == "s"
+    with xr.open_dataset(path, group="signals", engine="h5netcdf",
+                         phony_dims="sort") as ds:
+        assert "t" in ds.coords and "t" in ds.indexes
+        assert ds["u"].dims == ("t",) and ds["ctrl_t"].dims != ("t",)
+        for key, (values, units) in res.signals.items():
+            np.testing.assert_array_equal(ds[key].values, values)
+            assert ds[key].attrs["units"] == units
+    rec = read_run(path)  # the scale's attributes are not signals
+    assert set(rec.signals) == {"t", "u", "y", "ctrl_t"}
+
+
+def test_provenance_attributes(tmp_path, monkeypatch):
+    monkeypatch.setattr("sys.argv", ["msmctl", "run", "a b.yaml", "--set", "sim.fs=4000"])
+    path = _write(tmp_path / "run.h5", _result(None), overrides=("sim.fs=4000",))
+    rec = read_run(path)
+    assert rec.attrs["command_line"] == "msmctl run 'a b.yaml' --set sim.fs=4000"
+    assert json.loads(rec.attrs["overrides"]) == ["sim.fs=4000"] == rec.overrides
+    assert rec.attrs["hostname"] == socket.gethostname()
+    given = read_run(_write(tmp_path / "r2.h5", _result(None), command="notebook"))
+    assert given.attrs["command_line"] == "notebook" and given.overrides == []
