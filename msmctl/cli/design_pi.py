@@ -141,8 +141,10 @@ def design_pi_command(
     try:
         if plant is None:
             g, f, delay = actuator_tf(), sensor_filter_tf(SENSOR_FILTER_HZ), ACTUATOR_DELAY_S
-        else:
-            g, f, delay = load_plant_file(plant)
+        else:  # a shipped spec's plant from any working directory
+            from msmctl.resources import resolve_spec_path
+
+            g, f, delay = load_plant_file(resolve_spec_path(plant))
         d = design_pi(g, f, bandwidth=bandwidth, phase_margin_deg=phase_margin, delay=delay)
     except SpecError as exc:
         fail(exc.one_line())

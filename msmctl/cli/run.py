@@ -87,8 +87,10 @@ def run(
     from rich.console import Console
 
     from msmctl.errors import SpecError
+    from msmctl.resources import resolve_spec_path
     from msmctl.runner.execute import execute, prepare
 
+    spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
         runs = prepare(spec, set_ or [], backend)
         if backend == "udp":

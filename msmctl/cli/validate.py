@@ -20,8 +20,10 @@ def validate(
 ) -> None:
     """Validate a spec, its includes, overrides and grid, and build its models."""
     from msmctl.errors import SpecError
+    from msmctl.resources import resolve_spec_path
     from msmctl.runner.execute import prepare
 
+    spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
         runs = prepare(spec, set_ or [])
     except SpecError as exc:
