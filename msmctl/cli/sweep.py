@@ -123,12 +123,16 @@ def sweep(
 ) -> None:
     """Run a spec's grid in parallel (local pool or Dask); completed runs are reused."""
     from msmctl.errors import SpecError
+    from msmctl.resources import resolve_spec_path
     from msmctl.runner.execute import prepare
+    from msmctl.runner.pool import scheduler_address
 
+    spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
+        scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
         runs = prepare(spec, set_ or [])
-    except SpecError as exc:
-        fail(exc.one_line())
+    except ValueError as exc:  # SpecError included
+        fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
     result, _ = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=False)
     _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs]}, json_)
@@ -150,9 +154,13 @@ def sweep_k(
     (lowest MSE) per group of the other grid params, and plot MSE against K."""
     from msmctl.errors import SpecError
     from msmctl.report.figures import plot_mse_vs_k
+    from msmctl.resources import resolve_spec_path
     from msmctl.runner.ksweep import best_k, parse_k, plan_k_sweep, write_best_k
+    from msmctl.runner.pool import scheduler_address
 
+    spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
+        scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
         runs = plan_k_sweep(spec, parse_k(k), set_ or [])
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))

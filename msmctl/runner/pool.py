@@ -153,12 +153,34 @@ def run_task(chunk: list[RunConfig], out_dir: str) -> list[RunOutcome]:
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
-    """``scheduler`` or ``$DASK_SCHEDULER_ADDRESS`` (None: use the local pool)."""
+    """``scheduler`` or ``$DASK_SCHEDULER_ADDRESS`` (None: use the local pool).
+
+    Raises
+    ------
+    ValueError
+        For an address that is not ``tcp://host:port`` or similar, and for any address
+        when Dask (the ``distributed`` package) cannot be imported.
+    """
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
     if address is not None and not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://\S+", address):
         raise ValueError(f"--scheduler {address!r}: expected an address like "
                          f"tcp://host:8786")
+    if address is not None:
+        _require_dask(from_env=not scheduler)
     return address
+
+
+def _require_dask(from_env: bool) -> None:
+    """Dask is an extra (``msmctl[dask]``): without it a scheduler address is bad input,
+    said in one line before any run starts, not an ImportError halfway through."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        if from_env:
+            raise ValueError(f"${SCHEDULER_ENV} is set, but a Dask scheduler needs Dask: "
+                             "pip install 'msmctl[dask]' (or unset it for the local "
+                             "pool)") from None
+        raise ValueError("--scheduler needs Dask: pip install 'msmctl[dask]'") from None
 
 
 def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
