@@ -1,8 +1,10 @@
-"""`make run`: every thesis spec on the simulation backend, then the report.
+"""``msmctl reproduce`` (what ``make run`` calls): every thesis spec on the simulation
+backend, then the report.
 
-Each spec under ``experiments/thesis/`` runs through the parallel, resumable sweep engine
-(the K lists of the tuning and adaptive specs are grid axes), into
-``results/<spec name>/``; a repeated ``make run`` recomputes nothing already done. Then
+Each spec under ``experiments/thesis/`` -- the checkout's, or the copies an installed wheel
+carries (:func:`msmctl.resources.experiments_dir`) -- runs through the parallel, resumable
+sweep engine (the K lists of the tuning and adaptive specs are grid axes), into
+``results/<spec name>/``; a repeated run recomputes nothing already done. Then
 ``msmctl report results`` writes ``results/report.md``, ``results/tables/`` and
 ``results/figures/``.
 """
@@ -21,7 +23,6 @@ from msmctl.runner.execute import prepare
 from msmctl.runner.pool import run_sweep
 
 THESIS_DIR = resources.experiments_dir() / "thesis"
-ROOT = THESIS_DIR.parent.parent
 
 
 def thesis_specs() -> list[Path]:
@@ -43,12 +44,30 @@ def _line(outcome) -> str:
 
 def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "results",
          workers: int | None = None) -> int:
-    """Run each spec, then the report; return the worst exit code (2 for a bad spec)."""
+    """Run each spec, then the report.
 
+    Parameters
+    ----------
+    specs : sequence of path-like, optional
+        The specs to run (default :func:`thesis_specs`).
+    results : path-like
+        Output directory: one folder per spec, then the report.
+    workers : int, optional
+        Local worker processes (default: one per core).
+
+    Returns
+    -------
+    int
+        The worst exit code: 0 ok, 1 a run failed, 2 a bad spec, 130 interrupted.
+    """
     results = Path(results)
     worst = 0
     start = time.perf_counter()
-    for spec in specs or thesis_specs():
+    specs = list(specs) if specs else thesis_specs()
+    if not specs:  # e.g. a wheel built without its data
+        print(f"msmctl: error: no thesis specs in {THESIS_DIR}", file=sys.stderr)
+        return 2
+    for spec in specs:
         try:
             runs = prepare(spec)
         except SpecError as exc:
@@ -57,9 +76,8 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
             continue
         t0 = time.perf_counter()
         sweep = run_sweep(runs, results / runs[0].spec.name, workers=workers)
-        shown = Path(spec).resolve()
-        shown = shown.relative_to(ROOT) if shown.is_relative_to(ROOT) else shown
-        print(f"{shown}: {len(sweep.runs)} runs in "
+        # experiments/thesis/x.yaml, in a checkout and in an installed package alike
+        print(f"{resources.shown_path(spec)}: {len(sweep.runs)} runs in "
               f"{time.perf_counter() - t0:.1f} s ({sweep.n_cached} cached)")
         for outcome in sweep.runs:
             print(_line(outcome))
