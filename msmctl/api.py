@@ -19,6 +19,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from msmctl import resources
 from msmctl.errors import SpecError
 from msmctl.runner.execute import check_runs, execute
 from msmctl.spec.compose import RunConfig, compose, expand, load_runs
@@ -47,9 +48,10 @@ def load_spec(spec: SpecSource, sets: Iterable[str] = ()) -> list[RunConfig]:
     Parameters
     ----------
     spec : path-like or mapping
-        A YAML spec file, or a spec as plain data (what the YAML file would hold); the
-        ``include:``s of a mapping are looked up relative to the current directory, then
-        in the shared ``configs/`` blocks.
+        A YAML spec file (a relative path that does not exist, e.g.
+        ``experiments/thesis/x.yaml``, names the shipped spec), or a spec as plain data
+        (what the YAML file would hold); the ``include:``s of a mapping are looked up
+        relative to the current directory, then in the shared ``configs/`` blocks.
     sets : iterable of str
         ``key.path=value`` overrides (values parsed as YAML), like ``--set``.
 
@@ -70,7 +72,8 @@ def load_spec(spec: SpecSource, sets: Iterable[str] = ()) -> list[RunConfig]:
         data = compose(dict(spec), Path.cwd(), shown)
         runs = expand(data, shown, sets)
     elif isinstance(spec, str | os.PathLike):
-        runs = load_runs(spec, sets)
+        # as on the command line: "experiments/thesis/x.yaml" works from any directory
+        runs = load_runs(resources.resolve_spec_path(spec), sets)
     else:
         raise SpecError(f"expected a spec file path or a mapping, got {type(spec).__name__}")
     return check_runs(runs, shown)

@@ -70,6 +70,13 @@ def test_run_spec_from_a_path_equals_the_dict_and_resumes(tiny_spec, tmp_path,
     assert again.path == from_path.path and again.attrs["created"] == from_path.attrs["created"]
 
 
+def test_a_shipped_spec_loads_from_any_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    runs = msmctl.load_spec("experiments/thesis/fig2_9_hysteresis.yaml",
+                            sets=["sim.duration=0.1"])
+    assert len(runs) == 4 and all(r.spec.name == "fig2_9_hysteresis" for r in runs)
+
+
 def test_overrides_are_not_part_of_the_config_hash(tmp_path):
     (by_set,) = msmctl.load_spec(TINY_SPEC, sets="sim.duration=0.1")  # a lone string
     (by_value,) = msmctl.load_spec({**TINY_SPEC, "sim": {"fs": 2000.0, "duration": 0.1}})
