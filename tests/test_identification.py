@@ -35,7 +35,7 @@ def level_input(alpha, beta, n, rng, lo=0.0, hi=5.0):
     return rng.choice(levels, n)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def small():
     rng = np.random.default_rng(7)
     model = Preisach.grid(5, 0.001, 4.99, density="random", seed=3)

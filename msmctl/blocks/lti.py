@@ -367,6 +367,29 @@ def lti_step(A, B, C, D, x, u):
     return y
 
 
+@njit(inline="always")
+def lti_step_row(A, B, C, D, X, row, xn, u, y0):
+    """One sample of a state-space block of any order whose state is row ``row`` of ``X``:
+    returns ``D u + y0 + C x``, then ``x <- A x + B u`` (``xn``: scratch, length n).
+
+    The one any-order step in msmctl (the identification path, its filtered regressors
+    with one state row per relay, the filtered identifier's model level); ``y0`` is added
+    to ``D u`` first (pass ``-0.0``, the exact additive identity, for nothing).
+    """
+    n = A.shape[0]
+    y = D * u + y0
+    for a in range(n):
+        y += C[a] * X[row, a]
+    for a in range(n):
+        acc = B[a] * u
+        for b in range(n):
+            acc += A[a, b] * X[row, b]
+        xn[a] = acc
+    for a in range(n):
+        X[row, a] = xn[a]
+    return y
+
+
 @njit
 def _lti_run(A, B, C, D, x, u, out):
     for k in range(u.shape[0]):

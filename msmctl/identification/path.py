@@ -7,6 +7,7 @@ import numpy as np
 
 from msmctl._numba import njit
 from msmctl.blocks.hysteresis._kernels import relay_rule
+from msmctl.blocks.lti import lti_step_row
 from msmctl.identification.relays import _as_1d, _check_grid
 
 
@@ -93,7 +94,7 @@ class LinearPath:
 @njit
 def _path_run(A, B, C, D, delay, v, out):
     n = A.shape[0]
-    x = np.zeros(n)
+    x = np.zeros((1, n))
     xn = np.zeros(n)
     buf = np.zeros(delay)
     p = 0
@@ -106,17 +107,7 @@ def _path_run(A, B, C, D, delay, v, out):
             if p == delay:
                 p = 0
             vin = tmp
-        y = D * vin
-        for i in range(n):
-            y += C[i] * x[i]
-        for i in range(n):
-            acc = B[i] * vin
-            for j in range(n):
-                acc += A[i, j] * x[j]
-            xn[i] = acc
-        for i in range(n):
-            x[i] = xn[i]
-        out[k] = y
+        out[k] = lti_step_row(A, B, C, D, x, 0, xn, vin, -0.0)
 
 
 @njit
@@ -143,16 +134,7 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
                 tmp = buf[p, i]
                 buf[p, i] = vin
                 vin = tmp
-            y = D * vin
-            for a in range(n):
-                y += C[a] * x[i, a]
-            for a in range(n):
-                acc = B[a] * vin
-                for b in range(n):
-                    acc += A[a, b] * x[i, b]
-                xn[a] = acc
-            for a in range(n):
-                x[i, a] = xn[a]
+            y = lti_step_row(A, B, C, D, x, i, xn, vin, -0.0)
             if keep:
                 out[r, i] = y + dc * g0[i]
         if delay > 0:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from msmctl._numba import njit
+from msmctl.blocks.lti import lti_step_row
 from msmctl.identification.base import OnlineIdentifier
 from msmctl.identification.path import LinearPath
 from msmctl.identification.relays import switch_relays
@@ -259,8 +260,8 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
         mem[F_SHAT] = sh
         # the path rests under the first model output: filter sh - sh0, add dc * sh0
         mem[F_SH0] = sh
-        for i in range(px.shape[0]):
-            px[i] = 0.0
+        for i in range(px.shape[1]):
+            px[0, i] = 0.0
         for i in range(dbuf.shape[0]):
             dbuf[i] = 0.0
         if mem[F_FIXOFF] == 0.0:
@@ -341,17 +342,7 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
             p = 0
         mem[F_DPOS] = p
         vin = tmp
-    ns = A.shape[0]
-    yf = D * vin + mem[F_DC] * mem[F_SH0]
-    for a in range(ns):
-        yf += C[a] * px[a]
-    for a in range(ns):
-        acc = B[a] * vin
-        for b in range(ns):
-            acc += A[a, b] * px[b]
-        pxn[a] = acc
-    for a in range(ns):
-        px[a] = pxn[a]
+    yf = lti_step_row(A, B, C, D, px, 0, pxn, vin, mem[F_DC] * mem[F_SH0])
     if mem[F_FIXOFF] == 0.0 and k > M:
         mem[F_OFFSET] += mem[F_OFFGAIN] * (y - yf - mem[F_OFFSET])
     mem[F_HEAD] = head
@@ -459,7 +450,7 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
         self._touched = np.zeros(L, dtype=np.int8)
         self._tlist = np.zeros(L, dtype=np.int64)
         n = self.path.order
-        self._px = np.zeros(n)
+        self._px = np.zeros((1, n))  # one state row (lti_step_row)
         self._pxn = np.zeros(n)
         self._dbuf = np.zeros(self.path.delay)
         self.mem_[F_DC] = self.path.dc_gain()

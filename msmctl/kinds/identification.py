@@ -6,12 +6,12 @@ The functions here are what the ``identification`` experiment kind calls:
   G and its 2 ms delay, plus laser noise and the 10 Hz filter F: ``y = F(G_n(H(u)) + n)``.
 * :func:`identify` -- one identification method on one excitation, returning
   ``{"signals", "metrics", "model", "estimator"}``.
-* :func:`validate` -- ``val_rmse``/``val_nrmse``/``val_rmse_m`` of an identified model
-  against the true ``H(u)`` (before dynamics and noise) on a held-out input.
 * :func:`run_identification_spec` -- the ``identification`` experiment kind (spec ->
   RunResult), with :func:`control_phase` for Table 5.1.
 * :func:`fig4_2`, :func:`fig4_8`, :func:`table5_1_identification` -- the thesis's runs.
-* ``plot_*`` -- figures (matplotlib Agg, imported inside the functions).
+
+Validation metrics are :func:`msmctl.kinds.metrics.validate`; figures live in
+:mod:`msmctl.report.figures`.
 """
 
 from __future__ import annotations

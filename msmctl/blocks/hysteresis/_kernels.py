@@ -146,30 +146,17 @@ def _count_lt(pf, off, n, inv_step, x):
 
 
 @njit(inline="always")
-def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
-    """One sample of the Preisach model by the stack of dominant extrema.
-
-    An input ``x`` acts on the relays only through ``p`` = #alpha values ``<= x`` (relays
-    of alpha rank ``< p`` may switch up) and ``s`` = #beta values ``< x`` (relays of beta
-    rank ``>= s`` switch down, first). Both grow with ``x``, so ``c = p + s`` orders the
-    inputs exactly as the relays see them, and the stack runs on ``c``. Rising from the
-    minimum ``m`` on top to ``x`` switches up the relays of rank ``(< p, [s_m, s))``;
-    falling from the maximum ``M`` switches down those of rank ``(< p_M, [s, s_M))``.
-    Stack entry ``j`` is a maximum for even ``j``, a minimum for odd ``j``; entries 0 and
-    1 are sentinels (``+inf`` and the all -1 state).
-    """
-    na = params_i[0]
-    nb = params_i[1]
-    nt = nb + 1
-    t0 = FAST_HEADER_F
-    off_a = t0 + (na + 1) * nt
-    p = _count_le(params_f, off_a, na, params_f[3], x)
-    s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
+def _fast_push(params_f, state_f, state_i, k, nt, x_ranks_p, x_ranks_s):
+    """Apply an input of ranks ``(p, s)`` to the stack whose top is ``k``; returns the new
+    top and the relay sum ``y`` (before scale and offset). The one copy of the arithmetic
+    that :func:`_preisach_fast_step` and :func:`_preisach_fast_apply` share."""
+    p = x_ranks_p
+    s = x_ranks_s
     c = p + s
-    k = state_i[0]
     o = FAST_HEADER_I + 3 * k  # entry j lives at state_i[1 + 3j : 4 + 3j] = (c, p, s)
     if c == state_i[o]:
-        return params_f[1] + params_f[0] * state_f[k]
+        return k, state_f[k]
+    t0 = FAST_HEADER_F
     if c > state_i[o]:
         if (k & 1) == 0:  # top is the maximum of the current rise: extend it
             k -= 1
@@ -189,57 +176,52 @@ def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
         )
     k += 1
     o = FAST_HEADER_I + 3 * k
-    state_i[0] = k
     state_i[o] = c
     state_i[o + 1] = p
     state_i[o + 2] = s
     state_f[k] = y
+    return k, y
+
+
+@njit(inline="always")
+def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
+    """One sample of the Preisach model by the stack of dominant extrema.
+
+    An input ``x`` acts on the relays only through ``p`` = #alpha values ``<= x`` (relays
+    of alpha rank ``< p`` may switch up) and ``s`` = #beta values ``< x`` (relays of beta
+    rank ``>= s`` switch down, first). Both grow with ``x``, so ``c = p + s`` orders the
+    inputs exactly as the relays see them, and the stack runs on ``c``. Rising from the
+    minimum ``m`` on top to ``x`` switches up the relays of rank ``(< p, [s_m, s))``;
+    falling from the maximum ``M`` switches down those of rank ``(< p_M, [s, s_M))``.
+    Stack entry ``j`` is a maximum for even ``j``, a minimum for odd ``j``; entries 0 and
+    1 are sentinels (``+inf`` and the all -1 state).
+    """
+    na = params_i[0]
+    nb = params_i[1]
+    nt = nb + 1
+    off_a = FAST_HEADER_F + (na + 1) * nt
+    p = _count_le(params_f, off_a, na, params_f[3], x)
+    s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
+    k, y = _fast_push(params_f, state_f, state_i, state_i[0], nt, p, s)
+    state_i[0] = k
     return params_f[1] + params_f[0] * y
 
 
 @njit
 def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
     """:func:`_preisach_fast_step` over a whole input array, with the top index in a
-    register: the same arithmetic in the same order (so bit-identical outputs), but about
-    three times faster than calling the step per sample. Keep the two in step."""
+    register (about three times faster than calling the step per sample; the same
+    arithmetic, :func:`_fast_push`, so bit-identical outputs)."""
     na = params_i[0]
     nb = params_i[1]
     nt = nb + 1
-    t0 = FAST_HEADER_F
-    off_a = t0 + (na + 1) * nt
+    off_a = FAST_HEADER_F + (na + 1) * nt
     k = state_i[0]
     for j in range(u_arr.shape[0]):
         x = u_arr[j]
         p = _count_le(params_f, off_a, na, params_f[3], x)
         s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
-        c = p + s
-        o = FAST_HEADER_I + 3 * k
-        if c == state_i[o]:
-            out[j] = params_f[1] + params_f[0] * state_f[k]
-            continue
-        if c > state_i[o]:
-            if (k & 1) == 0:
-                k -= 1
-            while c >= state_i[FAST_HEADER_I + 3 * (k - 1)]:
-                k -= 2
-            sm = state_i[FAST_HEADER_I + 3 * k + 2]
-            row = t0 + p * nt
-            y = state_f[k] + 2.0 * (params_f[row + s] - params_f[row + sm])
-        else:
-            if (k & 1) == 1:
-                k -= 1
-            while c <= state_i[FAST_HEADER_I + 3 * (k - 1)]:
-                k -= 2
-            row = t0 + state_i[FAST_HEADER_I + 3 * k + 1] * nt
-            y = state_f[k] - 2.0 * (
-                params_f[row + state_i[FAST_HEADER_I + 3 * k + 2]] - params_f[row + s]
-            )
-        k += 1
-        o = FAST_HEADER_I + 3 * k
-        state_i[o] = c
-        state_i[o + 1] = p
-        state_i[o + 2] = s
-        state_f[k] = y
+        k, y = _fast_push(params_f, state_f, state_i, k, nt, p, s)
         out[j] = params_f[1] + params_f[0] * y
     state_i[0] = k
 
