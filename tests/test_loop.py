@@ -7,7 +7,7 @@ import control
 import numpy as np
 import pytest
 
-from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward, max_slope, slope_window
+from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward
 from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
 from msmctl.blocks.loop import Controller, Plant, run_closed_loop
 from msmctl.blocks.lti import (
@@ -148,17 +148,17 @@ def test_feedforward_on_preisach_model_error_falls_as_K_grows():
     assert errs[0] > errs[1] > errs[2]
     # at high K what remains is the model's own staircase (the integrator dithers between
     # two thresholds): well under its largest step
-    largest_step = max_slope(model) * slope_window(model)
+    largest_step = model.max_slope() * model.slope_window()
     assert errs[2] < 0.5 * largest_step
 
 
 def test_feedforward_loop_gain_uses_steepest_slope():
     model, A = linear_model()
-    assert max_slope(model) == pytest.approx(A, rel=1e-6)
+    assert model.max_slope() == pytest.approx(A, rel=1e-6)
     ff = Feedforward(model, 1e7, FS, substeps=4)
     assert ff.loop_gain() == pytest.approx(1e7 * A / (4 * FS), rel=1e-6)
     # the staircase's steepest ramp: 76 um over 0.05 A
-    assert max_slope(PiecewiseActuator()) == pytest.approx(76e-6 / 0.05, rel=0.015)
+    assert PiecewiseActuator().max_slope() == pytest.approx(76e-6 / 0.05, rel=0.015)
 
 
 def test_substeps_stabilise_a_high_gain():

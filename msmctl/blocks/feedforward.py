@@ -28,8 +28,7 @@ import math
 import numpy as np
 
 from msmctl._numba import njit
-from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.blocks.hysteresis._kernels import hyst_apply, hyst_step
+from msmctl.blocks.hysteresis._kernels import hyst_step
 from msmctl.blocks.hysteresis.base import HysteresisModel
 from msmctl.blocks.pi import saturate
 
@@ -118,7 +117,7 @@ class Feedforward:
 
     def max_slope(self) -> float:
         """Steepest slope of the model's major loop, output units per A (see :func:`max_slope`)."""
-        return max_slope(self.model, self.u_lo, self.u_hi)
+        return self.model.max_slope(self.u_lo, self.u_hi)
 
     def loop_gain(self) -> float:
         """``K h s_max``: the per-sub-step loop gain at the model's steepest slope."""
@@ -127,58 +126,3 @@ class Feedforward:
     def beyond_stability_limit(self) -> bool:
         """True when :meth:`loop_gain` exceeds :data:`STABILITY_LIMIT` (expect oscillation)."""
         return self.loop_gain() > STABILITY_LIMIT
-
-
-def slope_window(model: HysteresisModel) -> float:
-    """The input width (A) over which a model's slope is meaningful.
-
-    A discrete Preisach model is a staircase: its output jumps at every threshold, so its
-    slope is taken over one threshold spacing. KP and piecewise models have ramps; their
-    narrowest ramp is the window.
-    """
-
-    if isinstance(model, Preisach):
-        vals = np.unique(np.concatenate([model.alpha, model.beta]))
-        gaps = np.diff(vals)
-        gaps = gaps[gaps > 1e-9]
-        return float(gaps.min()) if gaps.size else 1e-3
-    if isinstance(model, KP):
-        w = np.asarray(model.widths)
-        w = w[w > 0]
-        return float(w.min()) if w.size else 1e-3
-    if isinstance(model, PiecewiseActuator):
-        knots = np.concatenate([model.rise_u, model.fall_u])
-        gaps = np.diff(np.unique(knots))
-        gaps = gaps[gaps > 1e-9]
-        return float(gaps.min()) if gaps.size else 1e-3
-    return 1e-3
-
-
-def max_slope(model: HysteresisModel, u_lo: float = 0.0, u_hi: float = 5.0) -> float:
-    """Steepest average slope of the model's major loop over one :func:`slope_window`.
-
-    The model (a fresh copy of its state) is driven from ``u_lo`` up to ``u_hi`` and back,
-    in steps of a hundredth of the window; the slope is the largest output change over any
-    input interval of one window, divided by the window.
-
-    Returns
-    -------
-    float
-        Output units (m for displacement models) per A.
-    """
-    win = slope_window(model)
-    du = win / 100.0
-    n = int(math.ceil((u_hi - u_lo) / du)) + 1
-    up = np.linspace(u_lo, u_hi, n)
-    u = np.concatenate([up, up[::-1]])
-    sf, si = model.initial_state()
-    pf, pi = model.kernel_params()
-    y = np.empty_like(u)
-
-    hyst_apply(model.kind, pf, pi, sf, si, u, y)
-    step = max(1, int(round(win / (up[1] - up[0]))))
-    best = 0.0
-    for branch in (y[:n], y[n:]):
-        if branch.size > step:
-            best = max(best, float(np.max(np.abs(branch[step:] - branch[:-step]))))
-    return best / (step * (up[1] - up[0]))

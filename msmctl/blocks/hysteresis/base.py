@@ -15,6 +15,7 @@ entry point over the same kernel; state carries over between calls.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -56,6 +57,40 @@ class HysteresisModel(ABC):
     def from_arrays(cls, datasets: dict[str, np.ndarray], attrs: dict[str, Any]):
         """Rebuild a model from what :meth:`to_arrays` returned (bit-identical outputs)."""
 
+    # -- slope (the feedforward's loop gain, section 3.3) ---------------------------
+    def slope_window(self) -> float:
+        """The input width (A) over which the model's slope is meaningful (default 1 mA;
+        models with thresholds or ramps say better)."""
+        return 1e-3
+
+    def max_slope(self, u_lo: float = 0.0, u_hi: float = 5.0) -> float:
+        """Steepest average slope of the major loop over one :meth:`slope_window`.
+
+        A fresh copy of the model's state is driven from ``u_lo`` up to ``u_hi`` and back,
+        in steps of a hundredth of the window; the slope is the largest output change over
+        any input interval of one window, divided by the window.
+
+        Returns
+        -------
+        float
+            Output units (m for displacement models) per A.
+        """
+        win = self.slope_window()
+        du = win / 100.0
+        n = int(math.ceil((u_hi - u_lo) / du)) + 1
+        up = np.linspace(u_lo, u_hi, n)
+        u = np.concatenate([up, up[::-1]])
+        sf, si = self.initial_state()
+        pf, pi = self.kernel_params()
+        y = np.empty_like(u)
+        hyst_apply(self.kind, pf, pi, sf, si, u, y)
+        step = max(1, int(round(win / (up[1] - up[0]))))
+        best = 0.0
+        for branch in (y[:n], y[n:]):
+            if branch.size > step:
+                best = max(best, float(np.max(np.abs(branch[step:] - branch[:-step]))))
+        return best / (step * (up[1] - up[0]))
+
     # -- shared behaviour -------------------------------------------------------------
     def reset(self) -> None:
         """Return the model to its initial state."""
@@ -84,3 +119,10 @@ class HysteresisModel(ABC):
         out = np.empty_like(x)
         hyst_apply(self.kind, pf, pi, self.state_f, self.state_i, np.ascontiguousarray(x), out)
         return out
+
+
+def smallest_gap(values: np.ndarray, default: float = 1e-3) -> float:
+    """The smallest distance (> 1 nA) between distinct values, or ``default``."""
+    gaps = np.diff(np.unique(values))
+    gaps = gaps[gaps > 1e-9]
+    return float(gaps.min()) if gaps.size else default

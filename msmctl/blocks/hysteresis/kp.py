@@ -134,6 +134,12 @@ class KP(HysteresisModel):
         """Current operator outputs ``g_i`` (copy)."""
         return self.state_f.copy()
 
+    def slope_window(self) -> float:
+        """The narrowest operator ramp (A)."""
+        w = np.asarray(self.widths)
+        w = w[w > 0]
+        return float(w.min()) if w.size else 1e-3
+
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Datasets ``alpha, beta, weights, widths``; attrs ``model, offset``."""
         ds = {

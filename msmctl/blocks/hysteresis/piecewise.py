@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from msmctl.blocks.hysteresis import _kernels as K
-from msmctl.blocks.hysteresis.base import HysteresisModel
+from msmctl.blocks.hysteresis.base import HysteresisModel, smallest_gap
 
 RISE_THRESHOLDS = (2.1, 2.16, 3.45, 3.5, 4.68, 4.77)
 RISE_LEVELS = (68e-6, 142e-6, 220e-6)
@@ -115,6 +115,10 @@ class PiecewiseActuator(HysteresisModel):
     def output(self) -> float:
         """The current (last) output (m)."""
         return float(self.state_f[0])
+
+    def slope_window(self) -> float:
+        """The narrowest gap between the envelopes' knots (A): the steepest ramp."""
+        return smallest_gap(np.concatenate([self.rise_u, self.fall_u]))
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Datasets ``rise_thresholds, rise_levels, fall_thresholds, fall_levels``."""

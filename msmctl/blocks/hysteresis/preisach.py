@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from msmctl.blocks.hysteresis import _kernels as K
-from msmctl.blocks.hysteresis.base import HysteresisModel
+from msmctl.blocks.hysteresis.base import HysteresisModel, smallest_gap
 
 #: lower bound of the random density of Appendix A.1
 RANDOM_W0 = 1e-9
@@ -308,6 +308,11 @@ class Preisach(HysteresisModel):
             gamma[ib >= s] = -1.0
             gamma[(ib < s) & (ia < p)] = 1.0
         return gamma
+
+    def slope_window(self) -> float:
+        """One threshold spacing (A): a discrete Preisach model is a staircase that jumps at
+        every threshold, so its slope is taken over one step."""
+        return smallest_gap(np.concatenate([self.alpha, self.beta]))
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Datasets ``alpha, beta, weights, state`` (the *initial* relay states) and attrs."""
