@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__version__ = "0.1.0"
+from msmctl._version import __version__
 
 #: the names the package provides lazily, from :mod:`msmctl.api`
 _API = ("load_spec", "read_run", "run_spec")

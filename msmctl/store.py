@@ -49,7 +49,8 @@ from typing import Any
 import numpy as np
 
 import msmctl.blocks.hysteresis as hyst
-from msmctl import __version__, resources
+from msmctl import resources
+from msmctl._version import __version__
 
 STATUSES = ("completed", "diverged", "failed", "interrupted")
 

@@ -32,7 +32,7 @@ def _root() -> None:
 
 def version() -> None:
     """Print the msmctl version."""
-    from msmctl import __version__
+    from msmctl._version import __version__
 
     typer.echo(__version__)
 

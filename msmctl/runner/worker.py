@@ -4,11 +4,13 @@ imported (their cache setting is fixed when they are decorated), then run the ch
 This module imports only :mod:`msmctl._numba` at module level, on purpose: a Dask worker
 unpickles the task function by importing its module, and everything msmctl runs is
 imported only after :func:`~msmctl._numba.enable_cache`. Local pool workers inherit the
-parent's choice through the environment and call :func:`msmctl.runner.pool.run_task`.
+parent's choice through the environment and call :func:`msmctl.runner.pool.run_task`,
+which does what :func:`run_chunk` does and also tells the parent-death watchdog it is busy.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from msmctl._numba import enable_cache
@@ -17,6 +19,7 @@ from msmctl._numba import enable_cache
 def run_chunk(chunk: list[Any], out_dir: str) -> list[Any]:
     """Run and store every run of ``chunk`` (a list of RunConfig) in ``out_dir``."""
     enable_cache()
-    from msmctl.runner.pool import run_task  # after enable_cache: see the module docstring
+    # only now, after enable_cache (see the module docstring)
+    from msmctl.runner.execute import execute
 
-    return run_task(chunk, out_dir)
+    return execute("", out=Path(out_dir), runs=chunk).runs
