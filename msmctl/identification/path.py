@@ -127,9 +127,8 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
         xk = u[k]
         keep = k % step == 0
         for i in range(L):
-            s = relay_rule(alpha[i], beta[i], state[i], xk)
-            state[i] = s
-            vin = s - g0[i]
+            relay_rule(state, i, alpha[i], beta[i], xk)
+            vin = state[i] - g0[i]
             if delay > 0:
                 tmp = buf[p, i]
                 buf[p, i] = vin

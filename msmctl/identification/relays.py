@@ -76,9 +76,10 @@ def _switch_scan(alpha, beta, state, x, order, lo, hi, idx, sgn):
     n = 0
     for j in range(lo, hi):
         i = j if order is None else order[j]
-        s = relay_rule(alpha[i], beta[i], state[i], x)
-        if s != state[i]:
-            state[i] = s
+        old = state[i]
+        relay_rule(state, i, alpha[i], beta[i], x)
+        s = state[i]
+        if s != old:
             idx[n] = i
             sgn[n] = s
             n += 1
@@ -91,9 +92,8 @@ def _relay_states(alpha, beta, state, u, out):
     for k in range(u.shape[0]):
         x = u[k]
         for i in range(alpha.shape[0]):
-            s = relay_rule(alpha[i], beta[i], state[i], x)
-            state[i] = s
-            out[k, i] = np.int8(s)
+            relay_rule(state, i, alpha[i], beta[i], x)
+            out[k, i] = np.int8(state[i])
 
 
 @njit
@@ -104,10 +104,11 @@ def _relay_history_keys(alpha, beta, state, u, c, keys, ever):
         x = u[k]
         ck = c[k]
         for i in range(alpha.shape[0]):
-            s = relay_rule(alpha[i], beta[i], state[i], x)
-            if k > 0 and s != state[i]:
+            old = state[i]
+            relay_rule(state, i, alpha[i], beta[i], x)
+            s = state[i]
+            if k > 0 and s != old:
                 ever[i] = 1
-            state[i] = s
             keys[i] += s * ck
 
 

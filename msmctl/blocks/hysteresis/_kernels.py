@@ -48,18 +48,18 @@ FAST_HEADER_F = 5
 
 # --- relays ---------------------------------------------------------------------------
 @njit(inline="always")
-def relay_rule(alpha, beta, s, x):
-    """The relay rule of eq. 2.7 / 2.14, the one definition in msmctl: the new state of a
-    relay with thresholds ``alpha >= beta`` and state ``s`` (+-1) under input ``x``.
+def relay_rule(state, i, alpha, beta, x):
+    """The relay rule of eq. 2.7 / 2.14, the one definition in msmctl: update relay ``i``
+    of ``state`` (+-1) with thresholds ``alpha >= beta`` under input ``x``, in place.
 
     ``x <= beta`` switches to -1 first, else ``x >= alpha`` switches to +1, else the relay
-    keeps its state; so a relay with ``alpha == beta == x`` goes to -1.
+    keeps its state; so a relay with ``alpha == beta == x`` goes to -1. Stores only on a
+    switch condition (measured: an unconditional store costs 11 % on the relay loop).
     """
     if x <= beta:
-        return -1.0
-    if x >= alpha:
-        return 1.0
-    return s
+        state[i] = -1
+    elif x >= alpha:
+        state[i] = 1
 
 
 @njit
@@ -76,7 +76,7 @@ def relay_step(alpha, beta, state, x):
         Input sample (A).
     """
     for i in range(state.shape[0]):
-        state[i] = relay_rule(alpha[i], beta[i], state[i], x)
+        relay_rule(state, i, alpha[i], beta[i], x)
 
 
 @njit
@@ -86,7 +86,7 @@ def _preisach_relay_step(params_f, params_i, state_f, x):
     n = params_i[0]
     acc = 0.0
     for i in range(n):
-        state_f[i] = relay_rule(params_f[2 + i], params_f[2 + n + i], state_f[i], x)
+        relay_rule(state_f, i, params_f[2 + i], params_f[2 + n + i], x)
         acc += params_f[2 + 2 * n + i] * state_f[i]
     return params_f[1] + params_f[0] * acc
 
@@ -146,17 +146,30 @@ def _count_lt(pf, off, n, inv_step, x):
 
 
 @njit(inline="always")
-def _fast_push(params_f, state_f, state_i, k, nt, x_ranks_p, x_ranks_s):
-    """Apply an input of ranks ``(p, s)`` to the stack whose top is ``k``; returns the new
-    top and the relay sum ``y`` (before scale and offset). The one copy of the arithmetic
-    that :func:`_preisach_fast_step` and :func:`_preisach_fast_apply` share."""
-    p = x_ranks_p
-    s = x_ranks_s
+def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
+    """One sample of the Preisach model by the stack of dominant extrema.
+
+    An input ``x`` acts on the relays only through ``p`` = #alpha values ``<= x`` (relays
+    of alpha rank ``< p`` may switch up) and ``s`` = #beta values ``< x`` (relays of beta
+    rank ``>= s`` switch down, first). Both grow with ``x``, so ``c = p + s`` orders the
+    inputs exactly as the relays see them, and the stack runs on ``c``. Rising from the
+    minimum ``m`` on top to ``x`` switches up the relays of rank ``(< p, [s_m, s))``;
+    falling from the maximum ``M`` switches down those of rank ``(< p_M, [s, s_M))``.
+    Stack entry ``j`` is a maximum for even ``j``, a minimum for odd ``j``; entries 0 and
+    1 are sentinels (``+inf`` and the all -1 state).
+    """
+    na = params_i[0]
+    nb = params_i[1]
+    nt = nb + 1
+    t0 = FAST_HEADER_F
+    off_a = t0 + (na + 1) * nt
+    p = _count_le(params_f, off_a, na, params_f[3], x)
+    s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
     c = p + s
+    k = state_i[0]
     o = FAST_HEADER_I + 3 * k  # entry j lives at state_i[1 + 3j : 4 + 3j] = (c, p, s)
     if c == state_i[o]:
-        return k, state_f[k]
-    t0 = FAST_HEADER_F
+        return params_f[1] + params_f[0] * state_f[k]
     if c > state_i[o]:
         if (k & 1) == 0:  # top is the maximum of the current rise: extend it
             k -= 1
@@ -176,52 +189,62 @@ def _fast_push(params_f, state_f, state_i, k, nt, x_ranks_p, x_ranks_s):
         )
     k += 1
     o = FAST_HEADER_I + 3 * k
+    state_i[0] = k
     state_i[o] = c
     state_i[o + 1] = p
     state_i[o + 2] = s
     state_f[k] = y
-    return k, y
-
-
-@njit(inline="always")
-def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
-    """One sample of the Preisach model by the stack of dominant extrema.
-
-    An input ``x`` acts on the relays only through ``p`` = #alpha values ``<= x`` (relays
-    of alpha rank ``< p`` may switch up) and ``s`` = #beta values ``< x`` (relays of beta
-    rank ``>= s`` switch down, first). Both grow with ``x``, so ``c = p + s`` orders the
-    inputs exactly as the relays see them, and the stack runs on ``c``. Rising from the
-    minimum ``m`` on top to ``x`` switches up the relays of rank ``(< p, [s_m, s))``;
-    falling from the maximum ``M`` switches down those of rank ``(< p_M, [s, s_M))``.
-    Stack entry ``j`` is a maximum for even ``j``, a minimum for odd ``j``; entries 0 and
-    1 are sentinels (``+inf`` and the all -1 state).
-    """
-    na = params_i[0]
-    nb = params_i[1]
-    nt = nb + 1
-    off_a = FAST_HEADER_F + (na + 1) * nt
-    p = _count_le(params_f, off_a, na, params_f[3], x)
-    s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
-    k, y = _fast_push(params_f, state_f, state_i, state_i[0], nt, p, s)
-    state_i[0] = k
     return params_f[1] + params_f[0] * y
 
 
 @njit
 def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
     """:func:`_preisach_fast_step` over a whole input array, with the top index in a
-    register (about three times faster than calling the step per sample; the same
-    arithmetic, :func:`_fast_push`, so bit-identical outputs)."""
+    register: the same arithmetic in the same order (so bit-identical outputs; a test
+    compares the two), five times faster than calling the step per sample.
+
+    The stack update is written out twice on purpose: sharing it through an inlined helper
+    made this loop 5.6x slower and the closed loop's step 1.6x slower (2.7 -> 15.3 ms and
+    14.6 -> 23.7 ms for 400k samples at n = 35: numba reference-counts the arrays of an
+    inlined helper with loops), a plain call slower still. Keep the two in step."""
     na = params_i[0]
     nb = params_i[1]
     nt = nb + 1
-    off_a = FAST_HEADER_F + (na + 1) * nt
+    t0 = FAST_HEADER_F
+    off_a = t0 + (na + 1) * nt
     k = state_i[0]
     for j in range(u_arr.shape[0]):
         x = u_arr[j]
         p = _count_le(params_f, off_a, na, params_f[3], x)
         s = _count_lt(params_f, off_a + na, nb, params_f[4], x)
-        k, y = _fast_push(params_f, state_f, state_i, k, nt, p, s)
+        c = p + s
+        o = FAST_HEADER_I + 3 * k
+        if c == state_i[o]:
+            out[j] = params_f[1] + params_f[0] * state_f[k]
+            continue
+        if c > state_i[o]:
+            if (k & 1) == 0:
+                k -= 1
+            while c >= state_i[FAST_HEADER_I + 3 * (k - 1)]:
+                k -= 2
+            sm = state_i[FAST_HEADER_I + 3 * k + 2]
+            row = t0 + p * nt
+            y = state_f[k] + 2.0 * (params_f[row + s] - params_f[row + sm])
+        else:
+            if (k & 1) == 1:
+                k -= 1
+            while c <= state_i[FAST_HEADER_I + 3 * (k - 1)]:
+                k -= 2
+            row = t0 + state_i[FAST_HEADER_I + 3 * k + 1] * nt
+            y = state_f[k] - 2.0 * (
+                params_f[row + state_i[FAST_HEADER_I + 3 * k + 2]] - params_f[row + s]
+            )
+        k += 1
+        o = FAST_HEADER_I + 3 * k
+        state_i[o] = c
+        state_i[o + 1] = p
+        state_i[o + 2] = s
+        state_f[k] = y
         out[j] = params_f[1] + params_f[0] * y
     state_i[0] = k
 
