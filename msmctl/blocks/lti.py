@@ -367,27 +367,33 @@ def lti_step(A, B, C, D, x, u):
     return y
 
 
-@njit(inline="always")
-def lti_step_row(A, B, C, D, X, row, xn, u, y0):
-    """One sample of a state-space block of any order whose state is row ``row`` of ``X``:
-    returns ``D u + y0 + C x``, then ``x <- A x + B u`` (``xn``: scratch, length n).
+@njit
+def lti_step_rows(A, B, C, D, X, xn, v, y):
+    """One sample of ``len(X)`` copies of a state-space block of any order: copy ``r`` has
+    state ``X[r]`` and input ``v[r]``; ``y[r] <- D v[r] + y[r] + C X[r]``, then ``X[r] <- A
+    X[r] + B v[r]`` (``xn``: scratch, length n).
 
-    The one any-order step in msmctl (the identification path, its filtered regressors
-    with one state row per relay, the filtered identifier's model level); ``y0`` is added
-    to ``D u`` first (pass ``-0.0``, the exact additive identity, for nothing).
+    The one any-order step in msmctl (the identification path, its filtered regressors with
+    one row per relay, the filtered identifier's model level). ``y`` comes in holding a
+    value to add to ``D v`` first (``-0.0``, the exact additive identity, for nothing). A
+    plain call per sample on purpose: inlined into the regressors' loop over relays it
+    made them 3.9x slower (numba reference-counts the arrays of inlined helpers with
+    loops).
     """
     n = A.shape[0]
-    y = D * u + y0
-    for a in range(n):
-        y += C[a] * X[row, a]
-    for a in range(n):
-        acc = B[a] * u
-        for b in range(n):
-            acc += A[a, b] * X[row, b]
-        xn[a] = acc
-    for a in range(n):
-        X[row, a] = xn[a]
-    return y
+    for r in range(X.shape[0]):
+        u = v[r]
+        out = D * u + y[r]
+        for a in range(n):
+            out += C[a] * X[r, a]
+        for a in range(n):
+            acc = B[a] * u
+            for b in range(n):
+                acc += A[a, b] * X[r, b]
+            xn[a] = acc
+        for a in range(n):
+            X[r, a] = xn[a]
+        y[r] = out
 
 
 @njit

@@ -7,7 +7,7 @@ import numpy as np
 
 from msmctl._numba import njit
 from msmctl.blocks.hysteresis._kernels import relay_rule
-from msmctl.blocks.lti import lti_step_row
+from msmctl.blocks.lti import lti_step_rows
 from msmctl.identification.relays import _as_1d, _check_grid
 
 
@@ -96,18 +96,22 @@ def _path_run(A, B, C, D, delay, v, out):
     n = A.shape[0]
     x = np.zeros((1, n))
     xn = np.zeros(n)
+    vin = np.zeros(1)
+    y = np.zeros(1)
     buf = np.zeros(delay)
     p = 0
     for k in range(v.shape[0]):
-        vin = v[k]
+        vin[0] = v[k]
         if delay > 0:
             tmp = buf[p]
-            buf[p] = vin
+            buf[p] = vin[0]
             p += 1
             if p == delay:
                 p = 0
-            vin = tmp
-        out[k] = lti_step_row(A, B, C, D, x, 0, xn, vin, -0.0)
+            vin[0] = tmp
+        y[0] = -0.0
+        lti_step_rows(A, B, C, D, x, xn, vin, y)
+        out[k] = y[0]
 
 
 @njit
@@ -120,28 +124,31 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
     g0 = state.copy()
     x = np.zeros((L, n))
     xn = np.zeros(n)
+    vin = np.zeros(L)
+    y = np.zeros(L)
     buf = np.zeros((max(delay, 1), L))
     p = 0
     r = 0
     for k in range(u.shape[0]):
         xk = u[k]
-        keep = k % step == 0
         for i in range(L):
             relay_rule(state, i, alpha[i], beta[i], xk)
-            vin = state[i] - g0[i]
+            v = state[i] - g0[i]
             if delay > 0:
                 tmp = buf[p, i]
-                buf[p, i] = vin
-                vin = tmp
-            y = lti_step_row(A, B, C, D, x, i, xn, vin, -0.0)
-            if keep:
-                out[r, i] = y + dc * g0[i]
+                buf[p, i] = v
+                v = tmp
+            vin[i] = v
+            y[i] = -0.0
+        lti_step_rows(A, B, C, D, x, xn, vin, y)
+        if k % step == 0:
+            for i in range(L):
+                out[r, i] = y[i] + dc * g0[i]
+            r += 1
         if delay > 0:
             p += 1
             if p == delay:
                 p = 0
-        if keep:
-            r += 1
 
 
 def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from msmctl._numba import njit
-from msmctl.blocks.lti import lti_step_row
+from msmctl.blocks.lti import lti_step_rows
 from msmctl.identification.base import OnlineIdentifier
 from msmctl.identification.path import LinearPath
 from msmctl.identification.relays import switch_relays
@@ -232,7 +232,7 @@ FMEM_SIZE = 17
 @njit
 def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem,
                         idx, sgn, g, ev_rel, ev_t, ev_s, dphi, touched, tlist,
-                        A, B, C, D, px, pxn, dbuf, u, y):
+                        A, B, C, D, px, pxn, pv, py, dbuf, u, y):
     """One sample of the recursive identifier through a known linear path; returns e_f(k).
 
     The measurement is ``y = h * (c + sum w_i gamma_i) + noise`` with ``h`` the path (impulse
@@ -342,7 +342,10 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
             p = 0
         mem[F_DPOS] = p
         vin = tmp
-    yf = lti_step_row(A, B, C, D, px, 0, pxn, vin, mem[F_DC] * mem[F_SH0])
+    pv[0] = vin
+    py[0] = mem[F_DC] * mem[F_SH0]
+    lti_step_rows(A, B, C, D, px, pxn, pv, py)
+    yf = py[0]
     if mem[F_FIXOFF] == 0.0 and k > M:
         mem[F_OFFSET] += mem[F_OFFGAIN] * (y - yf - mem[F_OFFSET])
     mem[F_HEAD] = head
@@ -358,12 +361,13 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
 @njit
 def _ident_run_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx,
                         sgn, g, ev_rel, ev_t, ev_s, dphi, touched, tlist, A, B, C, D, px, pxn,
-                        dbuf, u, y, w_true, e_out, werr_out, werr_every, ever):
+                        pv, py, dbuf, u, y, w_true, e_out, werr_out, werr_every, ever):
     track = w_true.shape[0] > 0
     for k in range(u.shape[0]):
         e_out[k] = ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted,
                                        state, w, mem, idx, sgn, g, ev_rel, ev_t, ev_s, dphi,
-                                       touched, tlist, A, B, C, D, px, pxn, dbuf, u[k], y[k])
+                                       touched, tlist, A, B, C, D, px, pxn, pv, py, dbuf,
+                                       u[k], y[k])
         for j in range(int(mem[F_NSW])):
             ever[idx[j]] = 1
         if track:
@@ -452,6 +456,7 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
         n = self.path.order
         self._px = np.zeros((1, n))  # one state row (lti_step_row)
         self._pxn = np.zeros(n)
+        self._pv, self._py = np.zeros(1), np.zeros(1)  # lti_step_rows' input and output
         self._dbuf = np.zeros(self.path.delay)
         self.mem_[F_DC] = self.path.dc_gain()
 
@@ -464,7 +469,8 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
         _ident_run_filtered(*self.index_.arrays(), self.state_, self.weights_, self.mem_,
                             self._idx, self._sgn, self.g_, *self._ev, self._dphi,
                             self._touched, self._tlist, p.A, p.B, p.C, p.D, self._px,
-                            self._pxn, self._dbuf, u, y, wt, e, werr, self.werr_every,
+                            self._pxn, self._pv, self._py, self._dbuf, u, y, wt, e, werr,
+                            self.werr_every,
                             self._ever)
         return e, werr
 
