@@ -6,7 +6,7 @@ import numpy as np
 
 from msmctl.blocks.hysteresis import KP
 from msmctl.identification.path import LinearPath, filter_signal
-from msmctl.identification.relays import _check_uy
+from msmctl.identification.relays import _check_uy, _whole
 
 
 class KPFit:
@@ -41,8 +41,7 @@ class KPFit:
                  skip: int = 0, max_nfev: int = 200) -> None:
         if path is not None and not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath or None")
-        if int(step) != step or step < 1:
-            raise ValueError(f"step: expected a whole number >= 1, got {step!r}")
+        _whole("step", step, 1)
         self.start = start
         self.path = path
         self.step = int(step)

@@ -7,7 +7,7 @@ import numpy as np
 
 from msmctl.identification.base import _PreisachEstimatorBase
 from msmctl.identification.path import LinearPath, filtered_relay_regressors
-from msmctl.identification.relays import _as_1d, _check_uy, relay_groups, relay_states
+from msmctl.identification.relays import _as_1d, _check_uy, _whole, relay_groups, relay_states
 
 
 class PreisachNNLS(_PreisachEstimatorBase):
@@ -53,10 +53,8 @@ class PreisachNNLS(_PreisachEstimatorBase):
         self.merge = bool(merge)
         if path is not None and not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath or None")
-        if int(step) != step or step < 1:
-            raise ValueError(f"step: expected a whole number >= 1, got {step!r}")
-        if int(skip) != skip or skip < 0:
-            raise ValueError(f"skip: expected a whole number >= 0, got {skip!r}")
+        _whole("step", step, 1)
+        _whole("skip", skip, 0)
         self.path = path
         self.step = int(step)
         self.skip = int(skip)
@@ -158,8 +156,7 @@ class RefinedPreisachNNLS(PreisachNNLS):
                  skip: int = 0, merge: bool = True, subdivisions: int = 8,
                  fraction: float = 0.01) -> None:
         super().__init__(alpha, beta, path=path, step=step, skip=skip, merge=merge)
-        if int(subdivisions) != subdivisions or subdivisions < 1:
-            raise ValueError(f"subdivisions: expected a whole number >= 1, got {subdivisions!r}")
+        _whole("subdivisions", subdivisions, 1)
         if not 0 <= fraction < 1:
             raise ValueError(f"fraction: expected 0 <= fraction < 1, got {fraction!r}")
         self.subdivisions = int(subdivisions)
@@ -202,8 +199,7 @@ def refine_relays(alpha, beta, weights, spacing: float, subdivisions: int = 8,
     w = _as_1d("weights", weights, alpha.size)
     if not (np.isfinite(spacing) and spacing > 0):
         raise ValueError(f"spacing: expected a positive threshold spacing in A, got {spacing!r}")
-    if int(subdivisions) != subdivisions or subdivisions < 1:
-        raise ValueError(f"subdivisions: expected a whole number >= 1, got {subdivisions!r}")
+    _whole("subdivisions", subdivisions, 1)
     if not 0 <= fraction < 1:
         raise ValueError(f"fraction: expected 0 <= fraction < 1, got {fraction!r}")
     offsets = np.arange(-subdivisions, subdivisions + 1) * (spacing / subdivisions)

@@ -8,7 +8,7 @@ import numpy as np
 from msmctl._numba import njit
 from msmctl.blocks.hysteresis._kernels import relay_rule
 from msmctl.blocks.lti import lti_step_rows
-from msmctl.identification.relays import _as_1d, _check_grid
+from msmctl.identification.relays import _as_1d, _check_grid, _whole
 
 
 class LinearPath:
@@ -180,8 +180,7 @@ def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
     """
     a, b = _check_grid(alpha, beta)
     u = _as_1d("u", u)
-    if int(step) != step or step < 1:
-        raise ValueError(f"step: expected a whole number >= 1, got {step!r}")
+    _whole("step", step, 1)
     st = -np.ones(a.shape[0]) if state is None else _as_1d("state", state, a.shape[0]).copy()
     if u.shape[0]:
         # at rest under the states after the first sample, as filter_signal rests at v[0]

@@ -25,7 +25,7 @@ from msmctl._numba import njit
 from msmctl.blocks.lti import lti_step_rows
 from msmctl.identification.base import OnlineIdentifier
 from msmctl.identification.path import LinearPath
-from msmctl.identification.relays import switch_relays
+from msmctl.identification.relays import _whole, switch_relays
 
 # ---------------------------------------------------------------------------------------
 # online recursive identification (thesis section 4.1)
@@ -427,8 +427,7 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
             raise ValueError(f"gain: expected 0 < gain < 2, got {gain!r}")
         if not (eps >= 0.0):
             raise ValueError(f"eps: expected eps >= 0, got {eps!r}")
-        if int(werr_every) != werr_every or werr_every < 1:
-            raise ValueError(f"werr_every: expected a whole number >= 1, got {werr_every!r}")
+        _whole("werr_every", werr_every, 1)
         self.path = path
         self.gain = float(gain)
         self.eps = float(eps)

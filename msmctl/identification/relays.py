@@ -3,6 +3,8 @@ state histories the NNLS regresses on, and groups of relays with identical histo
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from msmctl._numba import njit
@@ -186,6 +188,13 @@ def _check_grid(alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     if np.any(b - a > tol):
         raise ValueError("alpha, beta: every relay needs alpha >= beta (Preisach half-plane)")
     return a, b
+
+
+def _whole(name: str, value: Any, low: int) -> int:
+    """``value`` as an int, refused unless it is a whole number >= ``low``."""
+    if int(value) != value or value < low:
+        raise ValueError(f"{name}: expected a whole number >= {low}, got {value!r}")
+    return int(value)
 
 
 def _check_uy(u, y) -> tuple[np.ndarray, np.ndarray]:
