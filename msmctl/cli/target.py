@@ -34,7 +34,10 @@ def target(
         host, port = parse_bind(bind)
         from msmctl.backends.target import Faults, TargetEmulator
         from msmctl.build import emulator_plant
+        from msmctl.resources import resolve_spec_path
 
+        if plant is not None and plant.endswith((".yaml", ".yml")):
+            plant = str(resolve_spec_path(plant))
         emu = TargetEmulator((host, port), plant=emulator_plant(plant),
                              faults=Faults.parse(fault))
     except (ValueError, OSError) as exc:
