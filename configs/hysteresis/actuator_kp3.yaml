@@ -1,5 +1,5 @@
 # Three KP operators for the actuator's staircase (thesis section 4.3: 12 parameters),
-# the values of msmctl.hysteresis.KP.actuator_staircase(); alpha/beta/widths in A, weights
+# the values of msmctl.blocks.hysteresis.KP.actuator_staircase(); alpha/beta/widths in A, weights
 # and offset in m.
 type: kp
 alpha: [2.1575, 3.5025, 4.76]

@@ -1,7 +1,7 @@
 # Thesis Table 5.1 (section 5.1): 30 s of online identification with a random input on a
 # smooth (gaussian-density) Preisach plant, then tracking with the identified model as the
 # feedforward (K in 1e2..1e7), MSE (m^2) over [46, 48] s of a 50 s run. adaptive: true keeps the
-# identifier running during control (msmctl.identification.ident_step in the loop kernel).
+# identifier running during control (msmctl.identification.recursive.ident_step inside msmctl.blocks.loop.simulate).
 schema_version: 1
 name: table5_1_adaptive
 kind: identification
