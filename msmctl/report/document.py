@@ -27,6 +27,7 @@ from pathlib import Path
 from msmctl.report.figures import _figures
 from msmctl.report.runs import collect_runs
 from msmctl.report.tables import FORMATS, Table, experiment_tables, thesis_tables
+from msmctl.store import write_text_atomic
 
 # --------------------------------------------------------------------------- tables
 
@@ -88,9 +89,9 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     fdir.mkdir(exist_ok=True)
     table_files = []
     for t in tables:
-        table_files.append(_write_text(tdir / f"{t.name}.csv", t.to_csv()))
+        table_files.append(write_text_atomic(tdir / f"{t.name}.csv", t.to_csv()))
         if fmt == "tex":
-            table_files.append(_write_text(tdir / f"{t.name}.tex", t.to_tex()))
+            table_files.append(write_text_atomic(tdir / f"{t.name}.tex", t.to_tex()))
     figures = _figures(runs, fdir, problems)
     lines = [f"# msmctl report: {root}", "", f"{len(runs)} run files read.", "",
              "MSE in m^2 and energy in A^2 s (SI, as stored); figures show mm or um where "
@@ -101,14 +102,7 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     lines += [t.to_md() for t in thesis] + [f"- {n}" for n in notes] + [""]
     lines += ["## Experiments", ""] + [t.to_md() for t in tables[len(thesis):]]
     lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures]
-    report = _write_text(root / "report.md", "\n".join(lines) + "\n")
+    report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")
     return Report(report, tables, table_files, figures, problems, len(runs))
-
-
-def _write_text(path: Path, text: str) -> Path:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
 
 
