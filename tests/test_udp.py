@@ -133,7 +133,9 @@ def test_silent_target_makes_the_host_command_zero_and_fail_quickly():
     last_t = res.signals["t_target"][res.signals["received"]][-1]
     assert last_t <= 0.25 + 1 / FS
     m = res.signals["t"].size
-    assert 0.2 * FS < m <= 0.25 * FS + 2  # partial signals, up to the silence
+    # partial signals, up to the silence; a loaded machine can stall the paced target, so
+    # fewer than 0.25 s of samples may have been sent before it went silent (seen: 312)
+    assert 0.05 * FS < m <= 0.25 * FS + 2
     assert np.all(np.isfinite(res.signals["y_meas"][res.signals["received"]]))
     # the target ended the run on the host's STOP with the coil at 0 A
     (tr,) = runs
