@@ -19,3 +19,8 @@ class SpecError(ValueError):
     def one_line(self) -> str:
         where = ": ".join(p for p in (self.file, self.key) if p)
         return f"{where}: {self.message}" if where else self.message
+
+
+class EnvironmentProblem(RuntimeError):
+    """The machine, not the spec: an unwritable output directory, a full disk, too little
+    memory. The CLI prints it on one line and exits with status 1."""

@@ -14,6 +14,7 @@ import sys
 import typer
 
 from msmctl.cli import design_pi, report, reproduce, run, sweep, target, validate
+from msmctl.cli._common import guard
 
 app = typer.Typer(
     name="msmctl",
@@ -37,15 +38,15 @@ def version() -> None:
     typer.echo(__version__)
 
 
-app.command("version")(version)
-app.command("run")(run.run)
-app.command("validate")(validate.validate)
-app.command("target")(target.target)
-app.command("design-pi")(design_pi.design_pi_command)
-app.command("sweep")(sweep.sweep)
-app.command("sweep-k")(sweep.sweep_k)
-app.command("report")(report.report)
-app.command("reproduce")(reproduce.reproduce)
+app.command("version")(guard(version))
+app.command("run")(guard(run.run))
+app.command("validate")(guard(validate.validate))
+app.command("target")(guard(target.target))
+app.command("design-pi")(guard(design_pi.design_pi_command))
+app.command("sweep")(guard(sweep.sweep))
+app.command("sweep-k")(guard(sweep.sweep_k))
+app.command("report")(guard(report.report))
+app.command("reproduce")(guard(reproduce.reproduce))
 
 
 def main() -> None:

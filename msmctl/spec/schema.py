@@ -33,6 +33,7 @@ from pydantic import (
     Field,
     Tag,
     TypeAdapter,
+    model_serializer,
     model_validator,
 )
 
@@ -54,8 +55,28 @@ class Block(BaseModel):
 
 
 PosFloat = Annotated[float, Field(gt=0)]
+#: a seed numpy's generators and HDF5's int64 attributes both take
+Seed = Annotated[int, Field(ge=0, le=2**63 - 1)]
+#: what a signal's numbers may mean: a current, a displacement or a plain number
+UNITS = ("A", "m", "1")
 NonNegFloat = Annotated[float, Field(ge=0)]
 Pair = tuple[float, float]
+
+
+def _check_window(window: Pair | None, t0: float, t1: float, name: str) -> None:
+    """A window must lie inside the part of the run it measures."""
+    if window is not None and not (t0 - 1e-9 <= window[0] and window[1] <= t1 + 1e-9):
+        raise ValueError(f"{name}: expected a window inside the run's [{t0:g}, {t1:g}] s, "
+                         f"got {list(window)}")
+
+
+def _check_delay(delay: float, fs: float, name: str) -> None:
+    """The delay line holds whole samples: refuse a delay that is not one."""
+    samples = delay * fs
+    if abs(samples - round(samples)) > 1e-6:
+        raise ValueError(f"{name}: expected a whole number of samples at sim.fs = {fs:g} Hz "
+                         f"(a multiple of {1 / fs:g} s), got {delay:g} s = {samples:g} "
+                         f"samples")
 
 
 def _check_pair(pair: Pair | None, name: str) -> None:
@@ -102,7 +123,7 @@ class PreisachSpec(Block):
     lo: float = 0.001
     hi: float = 4.99
     density: Literal["random", "uniform", "gaussian"] | list[float] = "random"
-    seed: Annotated[int, Field(ge=0)] | None = None
+    seed: Seed | None = None
     centre: Pair | None = None
     width: Annotated[float, Field(gt=0)] | None = None
     scale: float = 1.0
@@ -208,7 +229,7 @@ class SignalBase(Block):
     """Keys every signal has: ``units`` (what the numbers mean; signals are unit-agnostic),
     an optional ``clip: [low, high]`` and an optional ``label`` (used in run file names)."""
 
-    units: str = "A"
+    units: Literal["A", "m", "1"] = "A"
     clip: Pair | None = None
     label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+=-]{1,40}$")] | None = None
 
@@ -254,7 +275,7 @@ class RandomSineSpec(SignalBase):
     amplitude_max: Amp
     frequency: Freq
     offset: Amp
-    seed: Annotated[int, Field(ge=0)] | None = None
+    seed: Seed | None = None
 
     @model_validator(mode="after")
     def _range(self) -> RandomSineSpec:
@@ -357,7 +378,7 @@ class SmoothedRandomSpec(SignalBase):
     high: Amp
     hold: PosFloat = 0.5
     cutoff_hz: Freq = 2.0
-    seed: Annotated[int, Field(ge=0)] | None = None
+    seed: Seed | None = None
 
     @model_validator(mode="after")
     def _range(self) -> SmoothedRandomSpec:
@@ -474,11 +495,25 @@ class FeedforwardSpec(Block):
 
 
 class ControllerSpec(Block):
-    """Controller: ``mode`` (feedback | feedforward | both), the PI and the feedforward."""
+    """Controller: ``mode`` (feedback | feedforward | both), the PI and the feedforward.
+
+    ``allow_unstable: true`` runs a PI whose closed loop has negative margins (refused
+    otherwise, with the margins in the message); the run records the flag.
+    """
 
     mode: Literal["feedback", "feedforward", "both"] = "both"
     pi: PISpec = Field(default_factory=PIDesign)
     feedforward: FeedforwardSpec = Field(default_factory=FeedforwardSpec)
+    allow_unstable: bool = False
+
+    @model_serializer(mode="wrap")
+    def _omit_default_flag(self, handler):
+        # a key added later stays out of the dump at its default, so the config hashes
+        # (run identities) of existing specs do not change
+        data = handler(self)
+        if not self.allow_unstable and isinstance(data, dict):
+            data.pop("allow_unstable", None)
+        return data
 
 
 Window = Pair
@@ -491,7 +526,7 @@ class ExperimentBase(Block):
     schema_version: Literal[1] = SCHEMA_VERSION
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
     description: str = ""
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Seed = 0
     sim: SimSpec
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] | None = None
 
@@ -531,6 +566,8 @@ class TrackingExperiment(ExperimentBase):
         if self.reference.units != "m":
             raise ValueError("reference.units: a tracking reference is a displacement, "
                              f"expected 'm', got {self.reference.units!r}")
+        _check_window(self.window, 0.0, self.sim.duration, "window")
+        _check_delay(self.plant.dynamics.delay, self.sim.fs, "plant.dynamics.delay")
         return self
 
 
@@ -581,7 +618,7 @@ class ValidationSpec(Block):
     """The held-out validation input: its ``duration`` (s) and ``seed``."""
 
     duration: PosFloat = 20.0
-    seed: Annotated[int, Field(ge=0)] = 12345
+    seed: Seed = 12345
 
 
 class ControlPhaseSpec(Block):
@@ -606,6 +643,22 @@ class IdentificationExperiment(ExperimentBase):
     excitation: Annotated[list[SignalSpec], Field(min_length=1, max_length=64)]
     validation: ValidationSpec = Field(default_factory=ValidationSpec)
     control: ControlPhaseSpec | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> IdentificationExperiment:
+        if self.plant.dynamics is not None:
+            _check_delay(self.plant.dynamics.delay, self.sim.fs, "plant.dynamics.delay")
+        if self.control is not None:
+            ident = self.identifier.duration
+            if ident is None:
+                raise ValueError("identifier.duration: a control phase needs the "
+                                 "identification phase's length (s)")
+            if ident >= self.sim.duration:
+                raise ValueError(f"identifier.duration: expected < sim.duration "
+                                 f"({self.sim.duration:g} s), got {ident:g}")
+            _check_pair(self.control.window, "control.window")
+            _check_window(self.control.window, ident, self.sim.duration, "control.window")
+        return self
 
 
 # Add new kinds here (and their functions to msmctl.runner.execute.EXPERIMENTS).
