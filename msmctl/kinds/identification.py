@@ -528,9 +528,14 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
         if controller.sensor.noise_std > 0 else np.zeros(r.size)
     q = float(spec.sensor.quantisation)
     extra: dict[str, np.ndarray] = {}
+    if estimator is not None and controller.ff is None:
+        raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
+                        "model; control.controller.mode feedback has none",
+                        key="identifier.adaptive")
     if estimator is None:
         sig, done = run_closed_loop(plant, controller, r, noise, q)
-        final = controller.ff.model
+        # mode feedback has no feedforward: the identified model is unchanged
+        final = controller.ff.model if controller.ff is not None else model
     else:
         relay = Preisach(model.alpha, model.beta, model.weights, scale=1.0,
                          offset=model.offset, evaluator="relay")
