@@ -10,8 +10,12 @@ In discrete time, with ``M`` sub-steps of ``h = Ts / M`` per sample::
     repeat M times:  z <- sat(z + K h (r_k - y*));  y* <- H_m(z)
     u_ff[k] = z
 
-``y*`` is always the model's output for the current ``z``, so the model state follows the
-command exactly. Linearised around a point where the model's slope is ``s`` (output units
+With ``M = 1`` the model steps once per sample, on the current sent out. With ``M > 1`` the
+sub-steps run on a scratch copy of the model's state and only the final ``z`` is committed
+(one step from ``u_ff[k-1]`` to ``u_ff[k]``): the plant sees only ``u_ff[k]``, so a model
+that also stepped through the intermediate ``z`` would remember extrema the plant never
+saw (a lasting offset after a step). Either way ``y*`` is the model's output for the
+current actually applied. Linearised around a point where the model's slope is ``s`` (output units
 per A), the error obeys ``e <- (1 - K h s) e``: the loop converges monotonically for
 ``K h s < 1``, oscillates but converges for ``1 < K h s < 2`` and is unstable beyond 2
 (a limit cycle between the current limits, or between the levels of a staircase). The
@@ -52,7 +56,7 @@ def ff_step(K, h, substeps, u_lo, u_hi, kind, pf, pi, sf, si, ff_state, r):
         Current range (A); the integrator saturates there (no wind-up).
     kind, pf, pi, sf, si
         The feedforward model ``H_m`` flattened (see ``hysteresis/base.py``); its state
-        ``sf``/``si`` is advanced in place.
+        ``sf``/``si`` is advanced in place, by one step to the returned current.
     ff_state : numpy.ndarray
         ``[z, y*]``: integrator (A) and the model's output at ``z``; mutated in place.
     r : float
@@ -60,8 +64,16 @@ def ff_step(K, h, substeps, u_lo, u_hi, kind, pf, pi, sf, si, ff_state, r):
     """
     z = ff_state[0]
     y = ff_state[1]
-    for _ in range(substeps):
+    if substeps == 1:  # the thesis's loop, written out so it stays bit-identical
         z = saturate(z + K * h * (r - y), u_lo, u_hi)
+        y = hyst_step(kind, pf, pi, sf, si, z)
+    else:
+        # sub-steps on a scratch state; commit only the current the plant will receive
+        tf = sf.copy()
+        ti = si.copy()
+        for _ in range(substeps):
+            z = saturate(z + K * h * (r - y), u_lo, u_hi)
+            y = hyst_step(kind, pf, pi, tf, ti, z)
         y = hyst_step(kind, pf, pi, sf, si, z)
     ff_state[0] = z
     ff_state[1] = y
