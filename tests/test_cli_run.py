@@ -93,7 +93,7 @@ def test_model_from_a_stored_run_reproduces_its_output(cli, tiny_spec, tmp_path)
                           read_run(second["file"]).signals["y"])
     missing = write_yaml(tmp_path / "m.yaml", {**TINY_SPEC, "model": {"from": "nope.h5"}})
     res = cli("run", missing, "--out", tmp_path / "c")
-    assert res.exit_code == 2 and "m.yaml: model: " in res.stderr
+    assert res.exit_code == 2 and "m.yaml: model.from: " in res.stderr and "nope.h5" in res.stderr
     assert not (tmp_path / "c").exists()
 
 

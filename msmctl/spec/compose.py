@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import os
 import re
 from collections.abc import Iterable
@@ -33,6 +34,9 @@ from msmctl import resources
 from msmctl.errors import SpecError
 from msmctl.spec.messages import _join, validate_spec
 from msmctl.spec.yaml import load_yaml, parse_yaml, read_yaml
+
+#: the most runs one spec may expand to
+MAX_GRID_POINTS = 100_000
 
 
 def configs_dir() -> Path:
@@ -50,6 +54,36 @@ def _find_include(name: Any, base_dir: Path, shown: str, key: str) -> Path:
             return candidate
     raise SpecError(f"included file {name!r} not found next to the spec or in "
                     f"{configs_dir()}", file=shown, key=key)
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _stored_file(block: dict, base_dir: Path, shown: str, key: str) -> dict:
+    """``{from: path}``: the path made absolute (relative to the spec's own directory) and
+    the file's ``sha256`` added; a stored ``sha256`` that the file no longer has is refused."""
+    name = block["from"]
+    where = _join(key, "from")
+    if not isinstance(name, str) or not name:
+        raise SpecError("expected the path of a run file", file=shown, key=where)
+    path = (base_dir / name).resolve()
+    try:
+        digest = file_sha256(path)
+    except OSError as exc:
+        raise SpecError(f"cannot read {path}: {exc.strerror or exc}", file=shown,
+                        key=where) from None
+    stored = block.get("sha256")
+    if stored is not None and stored != digest:
+        raise SpecError(f"{path} has changed since this config was stored (sha256 "
+                        f"{str(stored)[:12]}..., now {digest[:12]}...)", file=shown,
+                        key=_join(key, "sha256"))
+    return {**block, "from": str(path), "sha256": digest}
 
 
 def deep_merge(base: Any, over: Any) -> Any:
@@ -70,6 +104,8 @@ def compose(data: Any, base_dir: Path, shown: str, key: str = "", _stack: tuple 
         return data
     own = {k: compose(v, base_dir, shown, _join(key, k), _stack)
            for k, v in data.items() if k != "include"}
+    if "from" in own and "include" not in data:
+        return _stored_file(own, base_dir, shown, key)
     if "include" not in data:
         return own
     names = data["include"]
@@ -255,10 +291,11 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
         if not isinstance(values, list) or not values:
             raise SpecError("expected a non-empty list of values", file=shown,
                             key=f"grid.{key}")
+    size = math.prod(len(grid[k]) for k in keys)  # before building: 10^8 points is 10 GB
+    if size > MAX_GRID_POINTS:
+        raise SpecError(f"the grid has {size:.4g} points; expected at most "
+                        f"{MAX_GRID_POINTS}", file=shown, key="grid")
     points = list(itertools.product(*(grid[k] for k in keys))) if keys else [()]
-    if len(points) > 100_000:
-        raise SpecError(f"the grid has {len(points)} points; expected at most 100000",
-                        file=shown, key="grid")
     runs = []
     for point in points:
         params = dict(zip(keys, point, strict=True))

@@ -200,9 +200,15 @@ class KPSpec(Block):
 
 
 class StoredModelSpec(Block):
-    """A model stored in a run file's ``model`` group: ``{from: path/to/run.h5}``."""
+    """A model stored in a run file's ``model`` group: ``{from: path/to/run.h5}``.
+
+    The path is relative to the spec's own directory; composition makes it absolute and
+    adds ``sha256``, the file's content hash, so the run's config hash covers the model
+    itself and a stored config names exactly the model it ran with.
+    """
 
     from_: str = Field(alias="from", min_length=1)
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")] | None = None
 
 
 def _model_tag(value: Any) -> str | None:

@@ -41,6 +41,22 @@ _Loader.yaml_implicit_resolvers = {
 _Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
 
 
+def _refuse_duplicate_keys(node: yaml.MappingNode) -> None:
+    """A key given twice in one mapping is a mistake (YAML would keep the last silently);
+    merge keys (``<<``) may repeat what they merge."""
+    seen: dict = {}
+    for key_node, _ in node.value:
+        if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+            continue
+        key = key_node.value
+        if key in seen:
+            mark = key_node.start_mark
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} appears twice in one mapping (first at line "
+                f"{seen[key].line + 1})", mark)
+        seen[key] = key_node.start_mark
+
+
 def _check_node(node: yaml.Node, depth: int, stack: set[int], count: list[int]) -> None:
     """Refuse a node graph that is too deep, too large once its aliases are expanded, or
     that refers to itself (before construction, which would recurse without end)."""
@@ -54,6 +70,7 @@ def _check_node(node: yaml.Node, depth: int, stack: set[int], count: list[int]) 
     if isinstance(node, yaml.SequenceNode):
         children = node.value
     elif isinstance(node, yaml.MappingNode):
+        _refuse_duplicate_keys(node)
         children = [c for pair in node.value for c in pair]
     else:
         return
