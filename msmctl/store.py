@@ -35,10 +35,13 @@ import datetime as _dt
 import json
 import os
 import platform
+import re
 import shlex
+import signal
 import socket
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -51,6 +54,7 @@ import numpy as np
 import msmctl.blocks.hysteresis as hyst
 from msmctl import resources
 from msmctl._version import __version__
+from msmctl.errors import EnvironmentProblem, SpecError
 
 STATUSES = ("completed", "diverged", "failed", "interrupted")
 
@@ -258,7 +262,9 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
         raise ValueError(f"status: expected one of {STATUSES}, got {result.status!r}")
     path = Path(path)
     sha, dirty = git_commit()
-    with atomic_path(path) as tmp:
+    # Ctrl-C waits for the write: a run file is whole or absent, and the interrupt is
+    # not swallowed by h5py's clean-up
+    with deferred_sigint(), atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             a = f.attrs
             a.update(_versions())
@@ -375,7 +381,7 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
 
     path = Path(path)
     try:
-        with h5py.File(path, "r") as f:
+        with deferred_sigint(), h5py.File(path, "r") as f:
             attrs = {k: _plain(v) for k, v in f.attrs.items()}
             if "config" not in f or "signals" not in f:
                 raise ValueError(f"{path}: not an msmctl run file (no config or signals)")
@@ -430,7 +436,7 @@ def find_run(config_hash: str, out_dir: str | os.PathLike) -> Path | None:
         if path.name.startswith("."):
             continue
         try:
-            with h5py.File(path, "r") as f:
+            with deferred_sigint(), h5py.File(path, "r") as f:
                 attrs = f.attrs
                 if (str(_plain(attrs.get("config_hash", ""))) == config_hash
                         and str(_plain(attrs.get("status", ""))) in CACHED_STATUSES
@@ -441,31 +447,163 @@ def find_run(config_hash: str, out_dir: str | os.PathLike) -> Path | None:
     return None
 
 
+def _host_tag() -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())[:32] or "host"
+
+
+def temporary_path(path: Path) -> Path:
+    """The hidden temporary name a file is written under before it is renamed into place:
+    ``.<name>.<host>-<pid>.tmp`` (:func:`remove_stale_temporaries` reads the owner back)."""
+    return path.with_name(f".{path.name}.{_host_tag()}-{os.getpid()}.tmp")
+
+
+_TEMP = re.compile(r"^\..+\.(?P<host>[A-Za-z0-9_-]+)-(?P<pid>\d+)\.tmp$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
 def remove_stale_temporaries(out_dir: str | os.PathLike, age_s: float = STALE_TEMP_S
                              ) -> list[Path]:
-    """Delete hidden temporary run files (``.<name>.h5.<pid>.tmp``) older than ``age_s``.
+    """Delete the temporaries (see :func:`temporary_path`) that dead processes left in
+    ``out_dir``: this host's whose process is gone (kill -9, power loss), other hosts' (a
+    shared file system) untouched for an hour, and names without an owner untouched for
+    ``age_s``. A live writer's file is never touched.
 
-    :func:`msmctl.store.write_run` writes a file in one go and renames it, so a temporary
-    untouched for a minute belongs to a killed process (SIGKILL, power loss).
+    Returns
+    -------
+    list of pathlib.Path
+        The files removed.
     """
     import time
 
     now = time.time()
-    removed = []
-    for path in Path(out_dir).glob(".*.h5.*.tmp"):
+    removed: list[Path] = []
+    directory = Path(out_dir)
+    if not directory.is_dir():
+        return removed
+    host = _host_tag()
+    for path in sorted(directory.glob(".*.tmp")):
         try:
-            if now - path.stat().st_mtime > age_s:
+            m = _TEMP.match(path.name)
+            age = now - path.stat().st_mtime
+            if m is None:
+                stale = age > age_s
+            elif m["host"] == host:
+                pid = int(m["pid"])
+                stale = pid != os.getpid() and not _pid_alive(pid)
+            else:
+                stale = age > 3600.0
+            if stale:
                 path.unlink()
                 removed.append(path)
-        except OSError:
+        except (OSError, ValueError):
             continue
     return removed
 
 
-def temporary_path(path: Path) -> Path:
-    """The hidden temporary name a file is written under before it is renamed into place
-    (``.<name>.<pid>.tmp``; :func:`remove_stale_temporaries` knows the pattern)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+@contextmanager
+def deferred_sigint():
+    """Hold Ctrl-C (SIGINT) back while the block runs, then deliver it.
+
+    Around HDF5 I/O: a KeyboardInterrupt raised inside h5py can be swallowed by its
+    clean-up code ("Exception ignored in ... WeakValueDictionary") or cut a write short;
+    held back, the I/O finishes and the interrupt arrives right after it. Only the main
+    thread can hold signals back; elsewhere this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def prepare_output_dir(path: str | os.PathLike, key: str = "--out") -> Path:
+    """Create the output directory and check that files can be written into it, before
+    any run starts; remove what dead processes left there.
+
+    Raises
+    ------
+    SpecError
+        ``path`` exists and is not a directory (a mistake in the command line).
+    EnvironmentProblem
+        The directory cannot be created or written (permissions, a read-only or full
+        file system, ``/proc``).
+    """
+    import tempfile
+
+    directory = Path(path)
+    if directory.exists() and not directory.is_dir():
+        raise SpecError(f"{directory} exists and is not a directory; expected a directory "
+                        f"for the output files", key=key)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".msmctl-probe-"):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise EnvironmentProblem(f"{directory}: cannot write there ({reason})") from None
+    remove_stale_temporaries(directory)
+    return directory
+
+
+class OutputLock:
+    """An exclusive lock on an output directory (``.msmctl.lock``, ``flock``), so two runs or
+    sweeps into one directory never compute the same run twice: the second waits, then
+    finds the first one's results cached.
+
+    Parameters
+    ----------
+    directory : path-like
+        The output directory (created beforehand).
+    on_wait : callable, optional
+        Called once with a message when another process holds the lock.
+    """
+
+    def __init__(self, directory: str | os.PathLike, on_wait=None) -> None:
+        self.path = Path(directory) / ".msmctl.lock"
+        self.on_wait = on_wait
+        self._fh = None
+
+    def __enter__(self) -> OutputLock:
+        import fcntl
+
+        try:
+            self._fh = self.path.open("a+")
+        except OSError as exc:
+            raise EnvironmentProblem(f"{self.path}: cannot create the lock file "
+                                     f"({exc.strerror or exc})") from None
+        try:
+            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._fh.seek(0)
+            owner = self._fh.read().strip() or "another msmctl"
+            if self.on_wait is not None:
+                self.on_wait(f"waiting for {owner} to finish with {self.path.parent}")
+            fcntl.flock(self._fh, fcntl.LOCK_EX)
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(f"msmctl pid {os.getpid()} on {socket.gethostname()}\n")
+        self._fh.flush()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import fcntl
+
+        if self._fh is not None:
+            fcntl.flock(self._fh, fcntl.LOCK_UN)
+            self._fh.close()
+            self._fh = None
 
 
 @contextmanager

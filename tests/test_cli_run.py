@@ -132,7 +132,8 @@ def test_ctrl_c_saves_partial_run_as_interrupted_and_exits_130(cli, tmp_path, mo
     rec = read_run(run["file"])
     assert rec.status == "interrupted" and rec.signals["y"].size == 200
     assert rec.signals["t"].size == rec.signals["u"].size == 200
-    assert [p.name for p in (tmp_path / "o").iterdir()] == [run["file"].split("/")[-1]]
+    names = [p.name for p in (tmp_path / "o").iterdir() if p.name != ".msmctl.lock"]
+    assert names == [run["file"].split("/")[-1]]
 
 
 BAD_CASES = {

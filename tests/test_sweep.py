@@ -114,7 +114,7 @@ def test_local_pool_matches_serial_run(local_sweep, tmp_path):
     assert [Path(r.file).name for r in serial.runs] == [Path(r.file).name for r in result.runs]
     for r in serial.runs:
         assert_same_bits(Path(r.file), out / Path(r.file).name)
-    assert not list(out.glob(".*"))  # no temporaries left
+    assert [p.name for p in out.glob(".*")] == [".msmctl.lock"]  # no temporaries left
 
 
 def test_dask_cluster_matches_local_pool(local_sweep, tmp_path, cli):
@@ -220,7 +220,8 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig):
     assert not any(_alive(k) for k in kids), "a worker outlived the killed sweep"
     if sig == signal.SIGINT:
         assert proc.returncode == 130
-    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary left"
+    hidden = [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".msmctl.lock"]
+    assert not hidden, "temporary left"
     done = {read_run(p, load_model=False).attrs["config_hash"] for p in run_files(out)
             if read_run(p, load_model=False).status == "completed"}
     assert 0 < len(done) < 12, "the sweep was not stopped midway"

@@ -82,6 +82,8 @@ def run(
     start_timeout: Annotated[float, typer.Option(
         "--start-timeout", min=0.1, max=600,
         help="udp: seconds to wait for the target to acknowledge START.")] = 10.0,
+    force: Annotated[bool, typer.Option("--force", help="Recompute runs whose result is "
+                                        "already stored in the output directory.")] = False,
 ) -> None:
     """Run an experiment spec and write one HDF5 run file per grid point."""
     from rich.console import Console
@@ -113,7 +115,8 @@ def run(
     with reporter.bar:
         execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs,
                             backend=backend, target=target, timeout_periods=timeout_periods,
-                            start_timeout=start_timeout)
+                            start_timeout=start_timeout, force=force,
+                            on_wait=lambda m: err.print(f"msmctl: {m}", markup=False))
     if json_:
         typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
         _table(execution, err)

@@ -22,6 +22,8 @@ _Scheduler = Annotated[str | None, typer.Option(
 _Out = Annotated[Path | None, typer.Option("--out", help="Output directory (default "
                                            "results/<name>).")]
 _Json = Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout.")]
+_Force = Annotated[bool, typer.Option("--force", help="Recompute runs whose result is "
+                                      "already stored in the output directory.")]
 
 
 class _RichSweepReporter:
@@ -48,6 +50,9 @@ class _RichSweepReporter:
 
     def finish(self, outcome) -> None:
         self.bar.advance(self.task)
+
+    def wait(self, message: str) -> None:
+        self.console.print(f"msmctl: {message}", markup=False, highlight=False)
 
     def failure(self, outcome) -> None:
         self.failed += 1
@@ -82,7 +87,8 @@ def _out_dir(runs, out: Path | None) -> Path:
     return out if out is not None else Path("results") / runs[0].spec.name
 
 
-def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool):
+def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool,
+             force: bool = False):
     from rich.console import Console
 
     from msmctl.runner.pool import run_sweep
@@ -92,7 +98,7 @@ def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool
     try:
         with reporter.bar:
             sweep = run_sweep(runs, out_dir, workers=workers, scheduler=scheduler,
-                              reporter=reporter)
+                              reporter=reporter, use_cache=not force)
     except ValueError as exc:
         fail(str(exc))
     _table(sweep, err if json_ else Console(), k_sweep)
@@ -120,6 +126,7 @@ def sweep(
     out: _Out = None,
     set_: _Set = None,
     json_: _Json = False,
+    force: _Force = False,
 ) -> None:
     """Run a spec's grid in parallel (local pool or Dask); completed runs are reused."""
     from msmctl.errors import SpecError
@@ -134,7 +141,8 @@ def sweep(
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
-    result, _ = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=False)
+    result, _ = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=False,
+                         force=force)
     _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs]}, json_)
 
 
@@ -149,6 +157,7 @@ def sweep_k(
     out: _Out = None,
     set_: _Set = None,
     json_: _Json = False,
+    force: _Force = False,
 ) -> None:
     """Sweep the feedforward gain K across the spec's grid; store and print the best K
     (lowest MSE) per group of the other grid params, and plot MSE against K."""
@@ -165,7 +174,8 @@ def sweep_k(
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
-    result, err = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=True)
+    result, err = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=True,
+                           force=force)
     best = best_k(result.runs)
     files = {}
     if result.runs:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -15,11 +16,18 @@ from typing import Any, Protocol
 import numpy as np
 
 from msmctl.build import preflight
-from msmctl.errors import SpecError
+from msmctl.errors import EnvironmentProblem, SpecError
 from msmctl.kinds import BACKENDS, EXPERIMENTS, HARDWARE_KINDS
 from msmctl.safety import check_current_limits
 from msmctl.spec import RunConfig, load_runs
-from msmctl.store import RunResult, find_run, read_run, write_run
+from msmctl.store import (
+    OutputLock,
+    RunResult,
+    find_run,
+    prepare_output_dir,
+    read_run,
+    write_run,
+)
 
 Progress = Callable[[int, int], None]
 
@@ -132,8 +140,8 @@ def run_file_path(run: RunConfig, out_dir: Path) -> Path:
 def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
             *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
             backend: str = "sim", target: str | None = None,
-            timeout_periods: float | None = None, start_timeout: float | None = None
-            ) -> Execution:
+            timeout_periods: float | None = None, start_timeout: float | None = None,
+            force: bool = False, lock: bool = True, on_wait=None) -> Execution:
     """Run every grid point of a spec and write one run file each.
 
     Parameters
@@ -148,59 +156,91 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         Receives progress.
     runs : list of RunConfig, optional
         Already prepared runs (skips :func:`prepare`).
+    force : bool
+        Recompute runs whose result is already stored (default: take them from the file).
+    lock : bool
+        Hold the output directory's lock (:class:`msmctl.store.OutputLock`) while running;
+        sweep workers run under their parent's lock and pass False.
+    on_wait : callable, optional
+        Told (one message) when another process holds the lock and this one waits.
 
     Returns
     -------
     Execution
-        The outcomes; stops early (``interrupted``) on Ctrl-C, after saving the partial run.
+        The outcomes; stops early (``interrupted``) on Ctrl-C, after saving the partial run
+        (a run file being written when Ctrl-C comes is finished first).
 
     Raises
     ------
     SpecError
         For bad input, before any run starts or any file is written.
+    EnvironmentProblem
+        When the output directory cannot be written (checked before the first run) or a
+        run file cannot be written (a full disk): the runs stored so far stay, no
+        temporary is left behind.
     """
     runs = prepare(spec_path, sets, backend) if runs is None else runs
     hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods,
           "start_timeout": start_timeout} if backend != "sim" else {}
+    dirs = [Path(out) if out is not None else Path("results") / r.spec.name for r in runs]
     result = Execution()
-    for index, run in enumerate(runs):
-        spec = run.spec
-        out_dir = Path(out) if out is not None else Path("results") / spec.name
-        path = run_file_path(run, out_dir)
-        if reporter is not None:
-            reporter.start(index, len(runs), run.label)
-        hit = cached_outcome(run, out_dir) if not hw else None  # resume by config hash
-        if hit is not None:
-            result.runs.append(hit)
-            if reporter is not None:
-                reporter.finish(hit)
-            continue
-        interrupted = False
-        try:
-            res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,
-                                         **hw)
-        except KeyboardInterrupt:
-            res = RunResult(status="interrupted", message="interrupted before any sample ran")
-            interrupted = True
-        except Exception as exc:  # a bug or an unforeseen input: record it, go on
-            res = RunResult(status="failed", message=f"{type(exc).__name__}: {exc}")
-        interrupted = interrupted or res.status == "interrupted"
-        try:
-            write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
-                      seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
-                      name=spec.name, params=run.params, overrides=run.overrides)
-        except KeyboardInterrupt:
-            interrupted = True
-        outcome = RunOutcome(file=str(path), status=res.status, params=run.params,
-                             metrics=dict(res.metrics), config_hash=run.config_hash,
-                             label=run.label, message=res.message)
-        result.runs.append(outcome)
-        if reporter is not None:
-            reporter.finish(outcome)
-        if interrupted:
-            result.interrupted = True
-            break
+    with ExitStack() as stack:
+        for directory in sorted(set(dirs)):
+            prepare_output_dir(directory)
+            if lock:
+                stack.enter_context(OutputLock(directory, on_wait=on_wait))
+        for index, (run, out_dir) in enumerate(zip(runs, dirs, strict=True)):
+            outcome = _execute_one(run, out_dir, index, len(runs), reporter, hw, force)
+            result.runs.append(outcome)
+            if outcome.status == "interrupted" or outcome.message.endswith(INTERRUPTED_NOTE):
+                result.interrupted = True
+                break
     return result
+
+
+#: appended to a run's message when Ctrl-C came while its file was being written (the
+#: file was finished first)
+INTERRUPTED_NOTE = "(Ctrl-C came while the file was written; the file is complete)"
+
+
+def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
+                 reporter: Reporter | None, hw: dict, force: bool) -> RunOutcome:
+    """Run one grid point (or take it from its stored file) and store it."""
+    spec = run.spec
+    path = run_file_path(run, out_dir)
+    if reporter is not None:
+        reporter.start(index, count, run.label)
+    hit = cached_outcome(run, out_dir) if not (hw or force) else None  # resume by hash
+    if hit is not None:
+        if reporter is not None:
+            reporter.finish(hit)
+        return hit
+    try:
+        res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,
+                                     **hw)
+    except KeyboardInterrupt:
+        res = RunResult(status="interrupted", message="interrupted before any sample ran")
+    except (MemoryError, SpecError):
+        raise
+    except Exception as exc:  # a bug or an unforeseen input: record it, go on
+        res = RunResult(status="failed", message=f"{type(exc).__name__}: {exc}")
+    message = res.message
+    try:
+        write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
+                  seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
+                  name=spec.name, params=run.params, overrides=run.overrides)
+    except KeyboardInterrupt:  # delivered right after the write, which finished
+        message = f"{message}; {INTERRUPTED_NOTE}" if message else INTERRUPTED_NOTE
+    except OSError as exc:
+        raise EnvironmentProblem(f"cannot write the run file {path} "
+                                 f"({exc.strerror or exc}); the runs before it are "
+                                 f"stored") from None
+    outcome = RunOutcome(file=str(path), status=res.status, params=run.params,
+                         metrics=dict(res.metrics), config_hash=run.config_hash,
+                         label=run.label, message=message)
+    if reporter is not None:
+        reporter.finish(outcome)
+    return outcome
 
 
 def cached_outcome(run: RunConfig, out_dir: str | os.PathLike) -> RunOutcome | None:

@@ -44,7 +44,7 @@ from msmctl.runner.execute import (
 )
 from msmctl.runner.worker import run_chunk
 from msmctl.spec import RunConfig
-from msmctl.store import remove_stale_temporaries
+from msmctl.store import OutputLock, prepare_output_dir
 
 #: a task should hold at least this many samples of simulation (coarse tasks) ...
 TASK_MIN_SAMPLES = 400_000
@@ -103,15 +103,12 @@ def chunk_runs(runs: Sequence[RunConfig], workers: int) -> list[list[RunConfig]]
     return [list(runs[i:i + size]) for i in range(0, len(runs), size)]
 
 
-#: true while a pool worker executes a task (its parent-death watchdog waits for it)
-_BUSY = False
-
-
 def _worker_init(parent: int) -> None:
     """Pool worker set-up: the parent handles Ctrl-C; SIGTERM stops the current run cleanly
-    (execute records it as interrupted and the store removes its temporary file); a
-    watchdog thread does the same when the parent dies (e.g. SIGKILL), so no worker is left
-    behind."""
+    (execute records it as interrupted and the store removes its temporary file). When the
+    parent dies (e.g. SIGKILL) a watchdog thread ends the worker within 0.1 s without
+    writing anything more: a sweep's files are written only while its parent lives (a
+    temporary cut short is removed by the next command)."""
     import signal
     import threading
     import time
@@ -125,13 +122,7 @@ def _worker_init(parent: int) -> None:
 
     def _watch() -> None:
         while os.getppid() == parent:
-            time.sleep(0.25)
-        if _BUSY:
-            os.kill(os.getpid(), signal.SIGTERM)  # stop and store the run in progress
-            for _ in range(300):  # at most 30 s
-                if not _BUSY:
-                    break
-                time.sleep(0.1)
+            time.sleep(0.05)
         os._exit(1)
 
     threading.Thread(target=_watch, daemon=True, name="msmctl-parent-watchdog").start()
@@ -143,13 +134,8 @@ def run_task(chunk: list[RunConfig], out_dir: str) -> list[RunOutcome]:
     Uses :func:`msmctl.runner.execute.execute`, so a run file from a sweep is the same file
     ``msmctl run`` writes.
     """
-    global _BUSY
-
-    _BUSY = True
-    try:
-        return execute("", out=Path(out_dir), runs=chunk).runs
-    finally:
-        _BUSY = False
+    # the parent sweep holds the directory's lock
+    return execute("", out=Path(out_dir), runs=chunk, lock=False).runs
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
@@ -212,9 +198,15 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
     address = scheduler_address(scheduler)
-    out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out)
+    out = prepare_output_dir(Path(out_dir).resolve())
+    with OutputLock(out, on_wait=getattr(reporter, "wait", None)):
+        return _sweep_locked(runs, out, workers, address, reporter, use_cache)
+
+
+def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
+                  address: str | None, reporter: SweepReporter | None,
+                  use_cache: bool) -> Sweep:
+    """:func:`run_sweep` once it holds the output directory's lock."""
     done: dict[int, RunOutcome] = {}
     todo: list[int] = []
     for i, run in enumerate(runs):
@@ -287,8 +279,29 @@ def _run_local(chunks, out: str, workers: int, collect) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                               initializer=_worker_init, initargs=(os.getpid(),))
+    # one BLAS thread per worker, set before the worker imports numpy (spawned workers
+    # read it from the environment): two workers with a BLAS pool each fight for 2 cores
+    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
+    try:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                   initializer=_worker_init, initargs=(os.getpid(),))
+        _run_local_pool(pool, chunks, out, collect)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+#: thread-count variables of the BLAS and OpenMP runtimes numpy and scipy may use
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _run_local_pool(pool, chunks, out: str, collect) -> None:
+    from concurrent.futures import as_completed
+
     futures = {pool.submit(run_task, chunk, out): chunk for chunk in chunks}
     try:
         for fut in as_completed(futures):

@@ -4,8 +4,7 @@ imported (their cache setting is fixed when they are decorated), then run the ch
 This module imports only :mod:`msmctl._numba` at module level, on purpose: a Dask worker
 unpickles the task function by importing its module, and everything msmctl runs is
 imported only after :func:`~msmctl._numba.enable_cache`. Local pool workers inherit the
-parent's choice through the environment and call :func:`msmctl.runner.pool.run_task`,
-which does what :func:`run_chunk` does and also tells the parent-death watchdog it is busy.
+parent's choice through the environment and call :func:`msmctl.runner.pool.run_task`.
 """
 
 from __future__ import annotations
@@ -22,4 +21,4 @@ def run_chunk(chunk: list[Any], out_dir: str) -> list[Any]:
     # only now, after enable_cache (see the module docstring)
     from msmctl.runner.execute import execute
 
-    return execute("", out=Path(out_dir), runs=chunk).runs
+    return execute("", out=Path(out_dir), runs=chunk, lock=False).runs  # the client locks
