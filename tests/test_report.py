@@ -54,24 +54,31 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     assert result.exit_code == 0, result.output
     files = {p.name: read_run(p, load_model=False) for p in results.rglob("*.h5")}
     t52 = read_csv(results / "tables" / "table5_2.csv")
-    assert t52[0] == ["Feedforward integral gain [A/(m s)]", "Mean Square Error [m^2]",
-                      "run file"]
-    both = {n: r for n, r in files.items() if r.attrs["name"] == "table5_2_tuning"
-            and r.params["controller.mode"] == "both"}
-    assert len(t52) - 1 == len(both) == 3
+    head = t52[0]
+    assert head[:3] == ["Technique", "K (thesis) [as printed]", "K (msmctl) [A/(m s)]"]
+    assert "msmctl [m^2]" in head and "thesis [mm^2, as printed]" in head
+    col, fcol = head.index("msmctl [m^2]"), head.index("run file")
+    runs52 = {n: r for n, r in files.items() if r.attrs["name"] == "table5_2_tuning"}
+    rows = [row for row in t52[1:] if row[fcol]]
+    assert len(rows) == len(runs52) == 6
     ks = []
-    for label, mse, name in t52[1:]:
-        rec = both[name]
-        assert float(mse) == rec.metrics["mse_m2"]  # the exact stored value (repr)
-        assert label == f"K = {rec.params['controller.feedforward.K']:.0e}"
-        ks.append(rec.params["controller.feedforward.K"])
-    assert ks == sorted(ks)
+    for row in rows:
+        rec = runs52[row[fcol]]
+        assert float(row[col]) == rec.metrics["mse_m2"]  # the exact stored value (repr)
+        assert float(row[2]) == rec.params["controller.feedforward.K"]
+        assert row[0] == {"feedforward": "Feedforward",
+                          "both": "Feedback + Feedforward"}[rec.params["controller.mode"]]
+        if row[0] != "Feedforward":
+            ks.append(rec.params["controller.feedforward.K"])
+    assert ks == sorted(ks)  # in the thesis's order: 1e6, 3e6, 1e7
     t53 = read_csv(results / "tables" / "table5_3.csv")
-    assert t53[0][2] == "Mean Square Error [m^2]"
-    assert len(t53) - 1 == 6
+    col, fcol = t53[0].index("msmctl [m^2]"), t53[0].index("run file")
+    rows = [row for row in t53[1:] if row[fcol]]
+    assert len(rows) == 6
     techniques = {"feedback": "Feedback", "feedforward": "Feedforward",
                   "both": "Feedback + Feedforward"}
-    for tech, ref, mse, name in t53[1:]:
+    for row in rows:
+        tech, ref, mse, name = row[0], row[1], row[col], row[fcol]
         rec = files[name]
         assert float(mse) == rec.metrics["mse_m2"]
         assert tech == techniques[rec.params["controller.mode"]]
@@ -79,8 +86,8 @@ def test_thesis_tables_equal_the_run_files(results, cli):
         assert ref == f"Sinusoidal {peak_mm:.3g} mm"
     report = (results / "report.md").read_text()
     assert "Table 5.2" in report and "Table 5.3" in report
-    assert "Table 5.1: no runs named table5_1*" in report
-    assert "Mean Square Error [m^2]" in result.stdout  # thesis tables on stdout
+    assert "Table 5.1" in report and "no runs named table5_1" in report
+    assert "msmctl [m^2]" in result.stdout  # thesis tables on stdout
     generic = read_csv(results / "tables" / "runs_tiny.csv")
     assert "model.n" in generic[0] and "y_pp [model units]" in generic[0]
     for row in generic[1:]:

@@ -26,7 +26,13 @@ from pathlib import Path
 
 from msmctl.report.figures import _figures
 from msmctl.report.runs import collect_runs
-from msmctl.report.tables import FORMATS, Table, experiment_tables, thesis_tables
+from msmctl.report.tables import FORMATS, Table, experiment_tables
+from msmctl.report.thesis import (
+    differences_section,
+    load_values,
+    thesis_comparisons,
+    verdict_lines,
+)
 from msmctl.store import write_text_atomic
 
 # --------------------------------------------------------------------------- tables
@@ -82,7 +88,13 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     if not root.is_dir():
         raise ValueError(f"{root}: not a directory")
     runs, problems = collect_runs(root)
-    thesis, notes = thesis_tables(runs)
+    try:
+        values = load_values()
+        comparisons, figure_marks = thesis_comparisons(runs, values)
+    except (OSError, ValueError) as exc:  # the data file missing (a wheel without it)
+        problems.append(f"thesis values: {exc}")
+        values, comparisons, figure_marks = None, [], []
+    thesis = [c.table for c in comparisons]
     tables = thesis + experiment_tables(runs)
     tdir, fdir = root / "tables", root / "figures"
     tdir.mkdir(exist_ok=True)
@@ -98,8 +110,20 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
              "marked.", ""]
     if problems:
         lines += ["## Problems", "", *(f"- {p}" for p in problems), ""]
-    lines += ["## Thesis tables", ""]
-    lines += [t.to_md() for t in thesis] + [f"- {n}" for n in notes] + [""]
+    lines += ["## Thesis tables", "",
+              "Each thesis table beside msmctl's runs: the thesis's value as printed, read in "
+              "msmctl's SI unit (the reading is in the title and argued in "
+              "`msmctl/report/thesis_values.yaml`), msmctl's value and their ratio; below "
+              "it, each conclusion the thesis draws, marked from the numbers. Runs of one "
+              "experiment whose resolved configs differ (a 10 s and a 50 s run) are separate "
+              "groups, named by the keys that differ.", ""]
+    for c in comparisons:
+        lines += [c.table.to_md(), *verdict_lines(c.verdicts), ""]
+    if figure_marks:
+        lines += ["**Conclusions the thesis draws from Figs. 5.8-5.9**", "",
+                  *verdict_lines(figure_marks), ""]
+    if values is not None:
+        lines += differences_section(comparisons, figure_marks, runs, values)
     lines += ["## Experiments", ""] + [t.to_md() for t in tables[len(thesis):]]
     lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures]
     report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")

@@ -111,12 +111,69 @@ def reference_text(run: Run) -> str:
         return "-"
     kind = {"sine": "Sinusoidal", "ramp": "Slope", "step": "Step",
             "multi_step": "Steps"}.get(str(ref.get("type")), str(ref.get("type")))
-    peak = None
-    if "r" in run.signals and run.signals["r"][0].size:
+    peak = _nominal_peak(ref)
+    if peak is None and "r" in run.signals and run.signals["r"][0].size:
         peak = float(np.max(run.signals["r"][0]))
     if peak is None or not math.isfinite(peak):
         return str(ref.get("label") or kind)
     return f"{kind} {peak * 1e3:.3g} mm"
+
+
+def _nominal_peak(ref: dict[str, Any]) -> float | None:
+    """The peak a reference is written to reach (m): from its config, so a shortened run of
+    the 50 s slope is still "Slope 0.2 mm"; None for a type without one."""
+    try:
+        kind = ref.get("type")
+        if kind == "sine":
+            return float(ref["offset"]) + abs(float(ref["amplitude"]))
+        if kind == "ramp":
+            return max(float(ref["start"]), float(ref["end"]))
+        if kind == "step":
+            return float(ref["level"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return None
+
+
+def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: repr(node)}
+
+
+#: config keys that never make two runs different experiments
+_IGNORED_KEYS = ("description",)
+
+
+def config_variants(runs: Sequence[Run]) -> dict[Path, str]:
+    """Per run, the resolved-config keys (outside its grid params) that differ between the
+    runs of its experiment, as ``key=value, ...`` ("" when its experiment has one config).
+
+    Two runs of one experiment with the same text and the same grid values have the same
+    resolved config, so a report row keyed by (experiment, variant, grid values) never
+    merges two configs; a 10 s and a 50 s run of a spec differ by ``sim.duration=...``.
+    """
+    by_name: dict[str, list[Run]] = {}
+    for r in runs:
+        by_name.setdefault(r.name, []).append(r)
+    out: dict[Path, str] = {}
+    for group in by_name.values():
+        flat = {r.path: _flatten(r.config) for r in group}
+        keys = sorted({k for f in flat.values() for k in f})
+        differ = [k for k in keys if len({f.get(k) for f in flat.values()}) > 1
+                  and not k.startswith(_IGNORED_KEYS)]
+        for r in group:
+            mine = [k for k in differ if not any(k == p or k.startswith(p + ".")
+                                                 for p in r.params)]
+            out[r.path] = ", ".join(f"{k}={_short(flat[r.path].get(k))}" for k in mine)
+    return out
+
+
+def _short(text: str | None) -> str:
+    return "(unset)" if text is None else text.replace("'", "")[:40]
 
 
 def mean_slope(r: Run) -> float | None:

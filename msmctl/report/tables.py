@@ -10,7 +10,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from msmctl.report.runs import Run, _get, _safe, reference_text, run_k, run_mode
+from msmctl.report.runs import Run, _safe, config_variants
 from msmctl.spec import grid_label
 
 FORMATS = ("md", "csv", "tex")
@@ -104,85 +104,27 @@ def metric_header(name: str) -> str:
     return name
 
 
-def _k_rows(runs: Sequence[Run], metric: str = "mse_m2") -> list[list[Any]]:
-    rows = [(run_k(r), r.metrics.get(metric), r.path.name) for r in runs if run_k(r) is not None]
-    return [[f"K = {k:.3g}", v if v is not None else "-", name] for k, v, name in sorted(
-        rows, key=lambda row: row[0])]
-
-
-def _technique_rows(runs: Sequence[Run], metric: str) -> list[list[Any]]:
-    order = list(TECHNIQUES)
-    rows = []
-    for r in runs:
-        mode = run_mode(r)
-        rows.append((reference_text(r), order.index(mode) if mode in order else 9,
-                     TECHNIQUES.get(mode or "", mode or "-"), r.metrics.get(metric),
-                     r.path.name))
-    rows.sort(key=lambda row: (row[0], row[1]))
-    return [[tech, ref, v if v is not None else "-", name] for ref, _, tech, v, name in rows]
-
-
-def thesis_tables(runs: Sequence[Run]) -> tuple[list[Table], list[str]]:
-    """Tables 5.1-5.4 from the runs named ``table5_1*`` ... ``table5_4*``.
-
-    Returns the tables found and, for each missing one, a note naming the expected runs.
-    """
-    def named(prefix: str) -> list[Run]:
-        return [r for r in runs if r.name.startswith(prefix)]
-
-    tables, notes = [], []
-    t51 = named("table5_1")
-    if t51:
-        rows = []
-        for adaptive in (False, True):
-            part = [r for r in t51 if bool(_get(r.config, "identifier.adaptive")) == adaptive]
-            label = "adaptive" if adaptive else "identified, then fixed"
-            rows += [[k, label, v, name] for k, v, name in _k_rows(part)]
-        tables.append(Table("table5_1", "Table 5.1: Adaptive control. Mean Square Error of the "
-                            "adaptive simulation comparing the different gain K",
-                            ["Feedforward integral gain [A/(m s)]", "Identifier during control",
-                             "Mean Square Error [m^2]", "run file"], rows))
-    t52 = [r for r in named("table5_2") if run_mode(r) == "both"]
-    if t52:
-        tables.append(Table("table5_2", "Table 5.2: Tuning. Mean Square Error of the "
-                            "simulation with both feedback and feedforward in the window",
-                            ["Feedforward integral gain [A/(m s)]", "Mean Square Error [m^2]",
-                             "run file"], _k_rows(t52)))
-    t53 = named("table5_3")
-    if t53:
-        tables.append(Table("table5_3", "Table 5.3: Control system simulation. Mean Square "
-                            "Error per technique and reference in the window",
-                            ["Control system technique", "Reference signal (peak)",
-                             "Mean Square Error [m^2]", "run file"],
-                            _technique_rows(t53, "mse_m2")))
-    t54 = named("table5_4")
-    if t54:
-        tables.append(Table("table5_4", "Table 5.4: Control system. Index of the energy "
-                            "consumption E = sum i^2 dt over the entire run",
-                            ["Control system technique", "Reference signal (peak)",
-                             "Control cost [A^2 s]", "run file"],
-                            _technique_rows(t54, "energy_A2s")))
-    for i, prefix in enumerate(("table5_1", "table5_2", "table5_3", "table5_4"), start=1):
-        if not any(t.name == prefix for t in tables):
-            notes.append(f"Table 5.{i}: no runs named {prefix}*"
-                         + (" with controller.mode both" if i == 2 and named(prefix) else ""))
-    return tables, notes
-
-
 def experiment_tables(runs: Sequence[Run]) -> list[Table]:
     """One table per experiment name: every run with its params and metrics."""
     by_name: dict[str, list[Run]] = {}
     for r in runs:
         by_name.setdefault(r.name or "unnamed", []).append(r)
     tables = []
+    variants = config_variants(runs)
     for name, group in by_name.items():
         params = sorted({k for r in group for k in r.params})
         metrics = sorted({k for r in group for k in r.metrics})
-        rows = [[r.path.name, r.status, *(r.params.get(k, "") for k in params),
+        # runs of one experiment with different resolved configs: a column says how
+        differ = any(variants.get(r.path) for r in group)
+        group = sorted(group, key=lambda r: (variants.get(r.path, ""), r.path.name))
+        rows = [[r.path.name, r.status,
+                 *([variants.get(r.path) or "-"] if differ else []),
+                 *(r.params.get(k, "") for k in params),
                  *(r.metrics.get(k, "") for k in metrics)] for r in group]
         tables.append(Table(f"runs_{_safe(name)}", f"Experiment {name}: every run",
-                            ["run file", "status", *params, *map(metric_header, metrics)],
-                            rows))
+                            ["run file", "status",
+                             *(["config that differs"] if differ else []), *params,
+                             *map(metric_header, metrics)], rows))
     return tables
 
 

@@ -1,0 +1,428 @@
+"""The thesis beside msmctl's numbers: Tables 5.1-5.4 with thesis value, msmctl value in the
+same unit and their ratio, and each conclusion of the thesis marked reproduced or not from
+the numbers (:data:`VALUES_FILE` holds every thesis number and unit reading).
+
+A conclusion is a small check (``argmin``, ``best_technique``, ``compare``, ...) evaluated
+on a series of values: once on the thesis's own numbers (it must hold there, or the check
+misreads the thesis) and once per group of msmctl runs (one experiment, one resolved config).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from msmctl.report.runs import Run, _get, config_variants, reference_text, run_k, run_mode
+from msmctl.report.tables import TECHNIQUES, Table
+
+#: the data file: the thesis's Tables 5.1-5.4 as printed, with their unit readings
+VALUES_FILE = Path(__file__).with_name("thesis_values.yaml")
+
+REPRODUCED, NOT_REPRODUCED, NOT_MEASURED = "reproduced", "NOT reproduced", "not measured"
+
+#: series key: (technique, reference text) or (technique, K as the thesis writes it)
+Key = tuple[str, Any]
+
+
+def load_values(path: Path = VALUES_FILE) -> dict[str, Any]:
+    """The thesis values data file, parsed (see its header comment for the readings)."""
+    from msmctl.spec.yaml import load_yaml
+
+    data = load_yaml(path.read_text(encoding="utf-8"))
+    if not isinstance(data, dict) or data.get("schema") != 1:
+        raise ValueError(f"{path}: not a thesis values file (schema 1)")
+    return data
+
+
+@dataclass
+class Verdict:
+    """One conclusion checked on the thesis's numbers and on one group of msmctl runs."""
+
+    table: str
+    id: str
+    text: str
+    group: str
+    mark: str
+    thesis_holds: bool | None
+    detail: str
+
+
+@dataclass
+class Comparison:
+    """A thesis table beside msmctl's runs: the table and the marked conclusions."""
+
+    table: Table
+    verdicts: list[Verdict] = field(default_factory=list)
+
+
+def thesis_key(entry: dict[str, Any]) -> Key:
+    """A thesis row's key: ``(technique, reference)`` or ``(technique, K)``."""
+    if "K" in entry:
+        return (str(entry.get("technique", "")), float(entry["K"]))
+    return (str(entry["technique"]), str(entry["reference"]))
+
+
+def _same_k(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=1e-3)
+
+
+def evaluate(check: dict[str, Any], values: dict[Key, float]) -> tuple[bool | None, str]:
+    """Evaluate one conclusion's check on ``values`` (key -> value in the SI unit).
+
+    Returns
+    -------
+    holds : bool or None
+        None when a value the check needs is missing (not measured).
+    detail : str
+        The numbers the verdict rests on.
+    """
+    kind = check["type"]
+    ok = {k: v for k, v in values.items() if isinstance(v, float) and math.isfinite(v)}
+    if kind in ("argmin", "argmax", "within_factor_of_best"):
+        tech = check.get("mode")
+        pts = {k[1]: v for k, v in ok.items() if tech is None or k[0] == tech}
+        if len(pts) < 2:
+            return None, "fewer than two gains measured"
+        best = min(pts, key=pts.get)
+        if kind == "argmin":
+            return _same_k(best, check["expect"]), f"lowest at K = {best:.0e}"
+        if kind == "argmax":
+            worst = max(pts, key=pts.get)
+            return _same_k(worst, check["expect"]), f"highest at K = {worst:.0e}"
+        found = [k for k in pts if any(_same_k(k, w) for w in check["keys"])]
+        if len(found) < len(check["keys"]):
+            return None, "a gain is not measured"
+        ratios = {k: pts[k] / pts[best] for k in found}
+        text = ", ".join(f"K = {k:.0e}: {r:.3g} x best" for k, r in sorted(ratios.items()))
+        return all(r <= check["factor"] for r in ratios.values()), text
+    refs = check.get("reference", check.get("references"))
+    refs = [refs] if isinstance(refs, str) else list(refs)
+    if kind == "best_technique":
+        parts, holds = [], True
+        for ref in refs:
+            pts = {k[0]: v for k, v in ok.items() if k[1] == ref}
+            if len(pts) < 3:
+                return None, f"{ref}: fewer than three techniques measured"
+            best = min(pts, key=pts.get)
+            holds = holds and best == check["expect"]
+            parts.append(f"{ref}: best {TECHNIQUES.get(best, best)}")
+            if "max_rmse_m" in check:
+                rmse = math.sqrt(pts[check["expect"]])
+                holds = holds and rmse < check["max_rmse_m"]
+                parts[-1] += f", its RMS error {rmse * 1e6:.3g} um"
+        return holds, "; ".join(parts)
+    if kind == "compare":
+        (ref,) = refs
+        lo, hi = ok.get((check["lower"], ref)), ok.get((check["higher"], ref))
+        if lo is None or hi is None:
+            return None, f"{ref}: a technique is not measured"
+        margin = float(check.get("margin", 1.0))
+        return hi > margin * lo, (f"{ref}: {TECHNIQUES[check['higher']]} / "
+                                  f"{TECHNIQUES[check['lower']]} = {hi / lo:.3g}")
+    if kind in ("ratio_above", "ratio_below", "ratio_within"):
+        parts, holds = [], True
+        for ref in refs:
+            num, den = ok.get((check["num"], ref)), ok.get((check["den"], ref))
+            if num is None or den is None:
+                return None, f"{ref}: a technique is not measured"
+            q = num / den
+            if kind == "ratio_above":
+                holds = holds and q > check["threshold"]
+            elif kind == "ratio_below":
+                holds = holds and q < check["threshold"]
+            else:
+                holds = holds and abs(q - 1.0) <= check["tolerance"]
+            parts.append(f"{ref}: {q - 1.0:+.1%}")
+        return holds, f"{TECHNIQUES[check['num']]} vs {TECHNIQUES[check['den']]}: " + \
+            ", ".join(parts)
+    raise ValueError(f"thesis values: unknown check type {kind!r}")
+
+
+def _mark(holds: bool | None) -> str:
+    return NOT_MEASURED if holds is None else (REPRODUCED if holds else NOT_REPRODUCED)
+
+
+def _series_key(run: Run, spec: dict[str, Any]) -> Key | None:
+    """The thesis-table key a run stands for (None: not one of the table's rows)."""
+    mode = run_mode(run) or ""
+    if spec.get("key") == "K":
+        k = run_k(run)
+        return None if k is None else (mode, k / float(spec.get("k_factor", 1.0)))
+    return (mode, reference_text(run))
+
+
+def _groups(runs: Sequence[Run], table: str) -> dict[str, list[Run]]:
+    """msmctl's runs for one table, grouped by resolved config (never two configs in a
+    group): experiment name and the config keys that differ between runs of that name."""
+    variants = config_variants(runs)
+    out: dict[str, list[Run]] = {}
+    for r in runs:
+        if not r.name.startswith(table) and r.name != table:
+            continue
+        label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
+        if table == "table5_1":  # the identifier's two settings are two series
+            adaptive = bool(_get(r.config, "identifier.adaptive"))
+            label += ", identifier adaptive during control" if adaptive else \
+                ", identified then fixed"
+        out.setdefault(label, []).append(r)
+    return out
+
+
+def _fmt(v: Any) -> Any:
+    return v if v is not None else "-"
+
+
+def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Comparison:
+    """One thesis table beside msmctl's runs (see the module docstring)."""
+    factor = float(spec["si_factor"])
+    si, stated = spec["si_units"], spec["stated_units"]
+    metric = spec["metric"]
+    thesis_rows = {thesis_key({"technique": spec.get("mode", "feedforward"), **e}):
+                   float(e["value"]) for e in spec["rows"]}
+    thesis_si = {k: v * factor for k, v in thesis_rows.items()}
+    by_k = spec.get("key") == "K"
+    header = (["Technique", "K (thesis) [as printed]", "K (msmctl) [A/(m s)]"] if by_k
+              else ["Technique", "Reference signal"])
+    header += ["msmctl runs (experiment [config that differs])", "duration [s]",
+               "window [s]", f"thesis [{stated}, as printed]", f"thesis read as [{si}]",
+               f"msmctl [{si}]", "msmctl / thesis [1]", "run file"]
+    rows: list[list[Any]] = []
+    verdicts: list[Verdict] = []
+    groups = _groups(runs, name)
+    keys_seen: set[Key] = set()
+    order: list[tuple[str, tuple[int, Any, int]]] = []
+    for label, group in groups.items():
+        values: dict[Key, float] = {}
+        for r in group:
+            key = _series_key(r, spec)
+            v = r.metrics.get(metric)
+            if key is None:
+                continue
+            match = next((k for k in thesis_rows if k[0] == key[0] and (
+                _same_k(k[1], key[1]) if by_k else k[1] == key[1])), None)
+            key = match or key
+            if isinstance(v, int | float):
+                values[key] = float(v)
+            keys_seen.add(key)
+            t_si = thesis_si.get(key)
+            ratio = float(v) / t_si if isinstance(v, int | float) and t_si else None
+            row = [TECHNIQUES.get(key[0], key[0])]
+            row += [_k_text(key[1]), run_k(r)] if by_k else [key[1]]
+            order.append((label, _order(key, thesis_rows)))
+            row += [label, _get(r.config, "sim.duration"),
+                    _window(r), _fmt(thesis_rows.get(key)), _fmt(t_si), _fmt(v), _fmt(ratio),
+                    r.path.name]
+            rows.append(row)
+        for c in spec.get("conclusions", []):
+            holds, detail = evaluate(c["check"], values)
+            t_holds, _ = evaluate(c["check"], thesis_si)
+            verdicts.append(Verdict(name, c["id"], c["text"], label, _mark(holds), t_holds,
+                                    detail))
+    # thesis rows no run stands for: shown, so the thesis column is whole
+    for key, value in thesis_rows.items():
+        if key not in keys_seen:
+            row = [TECHNIQUES.get(key[0], key[0])]
+            row += [_k_text(key[1]), None] if by_k else [key[1]]
+            order.append(("~", _order(key, thesis_rows)))
+            rows.append(row + ["(no run)", None, None, value, thesis_si[key], "-", "-", ""])
+    rows = [row for _, row in sorted(zip(order, rows, strict=True), key=lambda p: p[0])]
+    if not groups:
+        for c in spec.get("conclusions", []):
+            t_holds, _ = evaluate(c["check"], thesis_si)
+            verdicts.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED,
+                                    t_holds, f"no runs named {name}*"))
+    return Comparison(Table(name, spec["title"] + f" (thesis {stated} read as {si}: "
+                            f"{spec['reading']})", header, rows), verdicts)
+
+
+def _k_text(k: Any) -> Any:
+    return f"{k:.0e}" if isinstance(k, float) else k
+
+
+def _order(key: Key, thesis_rows: dict[Key, float]) -> tuple[int, Any, int]:
+    """Thesis rows in the thesis's order, then the rest by key; techniques in their order."""
+    keys = list(thesis_rows)
+    tech = list(TECHNIQUES).index(key[0]) if key[0] in TECHNIQUES else 9
+    if key in thesis_rows:
+        return (keys.index(key), "", tech)
+    second = [k[1] for k in keys]
+    pos = second.index(key[1]) if key[1] in second else len(keys)
+    return (pos, str(key[1]), tech)
+
+
+def _window(r: Run) -> str:
+    w = _get(r.config, "window", "control.window")
+    return f"{w[0]:g}-{w[1]:g}" if isinstance(w, list | tuple) and len(w) == 2 else "-"
+
+
+def figure_verdicts(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> list[Verdict]:
+    """The conclusions the thesis draws from a figure, marked on that experiment's runs."""
+    out = []
+    variants = config_variants(runs)
+    groups: dict[str, dict[Key, float]] = {}
+    for r in runs:
+        if r.name != spec["experiment"]:
+            continue
+        label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
+        v = r.metrics.get(spec["metric"])
+        if isinstance(v, int | float):
+            groups.setdefault(label, {})[(run_mode(r) or "", reference_text(r))] = float(v)
+    for c in spec.get("conclusions", []):
+        if not groups:
+            out.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED, None,
+                               f"no runs named {spec['experiment']}"))
+        for label, values in groups.items():
+            holds, detail = evaluate(c["check"], values)
+            out.append(Verdict(name, c["id"], c["text"], label, _mark(holds), None, detail))
+    return out
+
+
+def thesis_comparisons(runs: Sequence[Run], values: dict[str, Any] | None = None
+                       ) -> tuple[list[Comparison], list[Verdict]]:
+    """Every thesis table beside the runs, and the figure conclusions.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        The report's runs (any experiments; each table picks its own by name).
+    values : dict, optional
+        The parsed data file (default :func:`load_values`).
+
+    Returns
+    -------
+    comparisons : list of Comparison
+        Tables 5.1-5.4 in order, each with its verdicts.
+    figure_marks : list of Verdict
+        The conclusions drawn from Figs. 5.8 and 5.9.
+    """
+    values = load_values() if values is None else values
+    comps = [compare_table(name, spec, runs) for name, spec in values["tables"].items()]
+    figs = [v for name, spec in values.get("figures", {}).items()
+            for v in figure_verdicts(name, spec, runs)]
+    return comps, figs
+
+
+def verdict_lines(verdicts: Sequence[Verdict]) -> list[str]:
+    """Markdown bullet lines, one per verdict."""
+    lines = []
+    for v in verdicts:
+        thesis = "" if v.thesis_holds is None else (
+            " (holds on the thesis's numbers)" if v.thesis_holds else
+            " (does NOT hold on the thesis's own numbers as read)")
+        lines.append(f"- **{v.mark}** -- thesis: {v.text}{thesis}; msmctl, {v.group}: "
+                     f"{v.detail}")
+    return lines
+
+
+# --------------------------------------------------------------------------- measured reasons
+def _sig(r: Run, *names: str):
+    for n in names:
+        if n in r.signals:
+            return r.signals[n][0]
+    return None
+
+
+def _window_mask(r: Run, t):
+    import numpy as np
+
+    w = _get(r.config, "window", "control.window")
+    if isinstance(w, list | tuple) and len(w) == 2:
+        return (t >= w[0] - 1e-12) & (t <= w[1] + 1e-12)
+    return np.ones(t.size, dtype=bool)
+
+
+def _run_facts(r: Run) -> str:
+    """What a run did, measured from its signals: RMS error in the window, the share of
+    the window at a current limit, and the PI's and feedforward's mean and spread."""
+    import numpy as np
+
+    t, u = _sig(r, "t", "ctrl_t"), _sig(r, "u", "ctrl_u")
+    if "ctrl_t" in r.signals:
+        t, u = _sig(r, "ctrl_t"), _sig(r, "ctrl_u")
+    facts = []
+    rmse = r.metrics.get("rmse_m")
+    if isinstance(rmse, int | float):
+        facts.append(f"RMS error {rmse * 1e6:.3g} um")
+    if t is not None and u is not None and t.size == u.size and t.size:
+        m = _window_mask(r, t)
+        lo, hi = (_get(r.config, "plant.current_limits") or [0.0, 5.0])[:2]
+        sat = float(np.mean((u[m] <= lo + 1e-9) | (u[m] >= hi - 1e-9)))
+        facts.append(f"current at a limit {sat:.0%} of the window")
+    half = slice((u.size // 2) if u is not None else 0, None)
+    ufb, uff = _sig(r, "u_fb"), _sig(r, "u_ff", "ctrl_u_ff")
+    if ufb is not None and run_mode(r) != "feedforward":
+        facts.append(f"PI current mean {np.mean(ufb[half]):.3g} A, std {np.std(ufb[half]):.3g} A"
+                     " (second half)")
+    if uff is not None and run_mode(r) != "feedback":
+        facts.append(f"feedforward current mean {np.mean(uff[half]):.3g} A, std "
+                     f"{np.std(uff[half]):.3g} A")
+    gain = r.metrics.get("ff_loop_gain")
+    if isinstance(gain, int | float) and run_mode(r) != "feedback":
+        facts.append(f"feedforward loop gain K h s = {gain:.3g}")
+    return "; ".join(facts)
+
+
+def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, Any]
+                     ) -> list[str]:
+    """The measurements behind a not-reproduced verdict: the facts of each run the
+    conclusion's check reads (same experiment group), plus the data file's context note."""
+    spec = values["tables"].get(verdict.table) or values.get("figures", {}).get(verdict.table)
+    conclusion = next(c for c in spec["conclusions"] if c["id"] == verdict.id)
+    check = conclusion["check"]
+    refs = check.get("reference", check.get("references"))
+    refs = [refs] if isinstance(refs, str) else (list(refs) if refs else None)
+    exp = spec.get("experiment", verdict.table)
+    variants = config_variants(runs)
+    lines = []
+    for r in runs:
+        if not r.name.startswith(exp):
+            continue
+        label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
+        if not verdict.group.startswith(label):
+            continue
+        if verdict.table == "table5_1" and (("adaptive during" in verdict.group) !=
+                                            bool(_get(r.config, "identifier.adaptive"))):
+            continue
+        if refs and reference_text(r) not in refs:
+            continue
+        if check.get("mode") and run_mode(r) != check["mode"]:
+            continue
+        k = run_k(r)
+        what = TECHNIQUES.get(run_mode(r) or "", "")
+        what += f", K = {k / float(spec.get('k_factor', 1.0)):.0e}" if k and \
+            spec.get("key") == "K" else ""
+        what += f", {reference_text(r)}" if spec.get("key") != "K" else ""
+        lines.append(f"  - {what}: {_run_facts(r)}")
+    if conclusion.get("context"):
+        lines.append(f"  - context: {conclusion['context']}")
+    return lines
+
+
+def differences_section(comparisons: Sequence[Comparison], figure_marks: Sequence[Verdict],
+                        runs: Sequence[Run], values: dict[str, Any] | None = None
+                        ) -> list[str]:
+    """Markdown lines: every not-reproduced conclusion, with its measured reasons."""
+    values = load_values() if values is None else values
+    lines = ["## Differences from the thesis", "",
+             "Every thesis conclusion the runs do not reproduce, with what the runs measured "
+             "(window = the run's MSE window; second half = the run's last half).", ""]
+    missing = [v for c in comparisons for v in c.verdicts] + list(figure_marks)
+    bad = [v for v in missing if v.mark == NOT_REPRODUCED]
+    shown: set[tuple[str, ...]] = set()
+    for v in bad:
+        lines.append(f"- {v.table}: thesis: {v.text}. msmctl ({v.group}): {v.detail}.")
+        reasons = measured_reasons(v, runs, values)
+        # the same runs behind several conclusions: their facts once
+        key = (v.table, v.group, *reasons)
+        lines += reasons if key not in shown else ["  - (the runs measured as above)"]
+        shown.add(key)
+    if not bad:
+        lines.append("- none among the conclusions measured")
+    unmeasured = [v for v in missing if v.mark == NOT_MEASURED]
+    if unmeasured:
+        lines += ["", "Not measured (no runs for them in this directory): "
+                  + "; ".join(f"{v.table} {v.id}" for v in unmeasured)]
+    return lines + [""]
