@@ -1,5 +1,6 @@
 """Identification of hysteresis models: online recursive Preisach (on H(u) itself, or
-through a known linear path), offline NNLS (plain and refined) and KP fits.
+through a known linear path, and recursive NNLS on the level through it), offline NNLS
+(plain and refined) and KP fits.
 
 All follow the estimator habit: settings in ``__init__``, ``fit(u, y)`` returns ``self``,
 fitted attributes end in ``_``, ``partial_fit`` for online updates.
@@ -13,7 +14,9 @@ from msmctl.identification.recursive import (
     RecursivePreisachIdentifier,
 )
 from msmctl.identification.relays import RelayIndex, relay_groups, relay_states
+from msmctl.identification.rls import RecursiveNNLSIdentifier
 
 __all__ = ["FilteredPreisachIdentifier", "KPFit", "LinearPath", "PreisachNNLS",
-           "RecursivePreisachIdentifier", "RefinedPreisachNNLS", "RelayIndex",
+           "RecursiveNNLSIdentifier", "RecursivePreisachIdentifier", "RefinedPreisachNNLS",
+           "RelayIndex",
            "filtered_relay_regressors", "refine_relays", "relay_groups", "relay_states"]

@@ -39,7 +39,9 @@ from msmctl.errors import SpecError
 from msmctl.identification import (
     FilteredPreisachIdentifier,
     KPFit,
+    LinearPath,
     PreisachNNLS,
+    RecursiveNNLSIdentifier,
     RecursivePreisachIdentifier,
     RefinedPreisachNNLS,
 )
@@ -56,7 +58,7 @@ from msmctl.spec.schema import DynamicsSpec, PlantSpec, PreisachSpec, TrackingEx
 from msmctl.store import RunResult
 from msmctl.thesis import ACTUATOR_DELAY_S, LASER_NOISE_STD_M, SENSOR_FILTER_HZ
 
-METHODS = ("recursive", "recursive_unfiltered", "nnls", "kp")
+METHODS = ("recursive", "recursive_unfiltered", "nnls", "kp", "rls")
 
 
 # ---------------------------------------------------------------------------------------
@@ -117,10 +119,12 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
         Input (A).
     fs : float
         Sampling rate (Hz).
-    method : {"recursive", "recursive_unfiltered", "nnls", "kp"}
+    method : {"recursive", "recursive_unfiltered", "nnls", "kp", "rls"}
         ``recursive`` uses :class:`RecursivePreisachIdentifier` when the path is trivial and
         :class:`FilteredPreisachIdentifier` otherwise; ``recursive_unfiltered`` is the
-        thesis's approach (filtered data, unfiltered model) kept for comparison.
+        thesis's approach (filtered data, unfiltered model) kept for comparison; ``rls`` is
+        :class:`RecursiveNNLSIdentifier` (online NNLS on the level through the path;
+        ``refine_after`` in s).
     dynamics, noise_std, filter_hz, seed, delay_s, g_tf, quantisation
         Measurement chain (see :func:`measure`); the identifiers' path is built from the
         same dynamics, delay and filter.
@@ -150,7 +154,7 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
     path = make_path(fs, dynamics, filter_hz, delay_s, g_tf)
     metrics: dict[str, float] = {}
     signals = {"u": u, "x_h": meas["x_h"], "y": y}
-    if method in ("recursive", "recursive_unfiltered", "nnls"):
+    if method in ("recursive", "recursive_unfiltered", "nnls", "rls"):
         alpha, beta = mesh_thresholds(grid)
         tw = None
         if hasattr(true_model, "weights") and getattr(true_model, "alpha", None) is not None \
@@ -161,6 +165,11 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
         est = FilteredPreisachIdentifier(alpha, beta, path, true_weights=tw, **opts).fit(u, y)
     elif method in ("recursive", "recursive_unfiltered"):
         est = RecursivePreisachIdentifier(alpha, beta, true_weights=tw, **opts).fit(u, y)
+    elif method == "rls":
+        if "refine_after" in opts:
+            opts["refine_after"] = max(1, int(round(float(opts["refine_after"]) * fs)))
+        est = RecursiveNNLSIdentifier(alpha, beta, path if path is not None else LinearPath(),
+                                      true_weights=tw, **opts).fit(u, y)
     elif method == "nnls":
         refine = opts.pop("refine", None)
         refine_fraction = opts.pop("refine_fraction", None)
@@ -362,9 +371,11 @@ METHOD_SETTINGS = {
     "recursive_unfiltered": ("initial_weight", "gain", "offset_gain"),
     "nnls": ("step", "refine", "refine_fraction"),
     "kp": ("step",),
+    "rls": ("initial_weight", "step", "refine", "refine_fraction", "cd_steps", "ridge",
+            "refine_after"),
 }
 _ALL_SETTINGS = ("initial_weight", "gain", "eps", "offset_gain", "step", "refine",
-                 "refine_fraction")
+                 "refine_fraction", "cd_steps", "ridge", "refine_after")
 
 
 def excitation_input(spec: Any) -> np.ndarray:

@@ -565,6 +565,15 @@ class TrackingExperiment(ExperimentBase):
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     reference: SignalSpec
     window: Window | None = None
+    allow_beyond_stroke: bool = False
+
+    @model_serializer(mode="wrap")
+    def _omit_default_flag(self, handler):
+        # kept out of the dump at its default: existing config hashes stay the same
+        data = handler(self)
+        if not self.allow_beyond_stroke and isinstance(data, dict):
+            data.pop("allow_beyond_stroke", None)
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> TrackingExperiment:
@@ -594,12 +603,14 @@ class MeshSpec(Block):
 class IdentifierSpec(Block):
     """How to identify: ``method`` (recursive: eqs. 4.1-4.6 online, through the sensor's
     filter when there is one; recursive_unfiltered: the thesis's filtered data against an
-    unfiltered model; nnls: offline non-negative least squares; kp: offline KP fit), the
+    unfiltered model; nnls: offline non-negative least squares; kp: offline KP fit; rls:
+    online recursive NNLS on the measurement's level through the path, optionally refining
+    the mesh after ``refine_after`` s), the
     mesh, and the estimator's settings (left out: the estimator's defaults). ``refine: M``
     (nnls): fit the mesh, then again with the mesh M times finer around the relays that
     carry more than ``refine_fraction`` (default 1 %) of the weight."""
 
-    method: Literal["recursive", "recursive_unfiltered", "nnls", "kp"] = "recursive"
+    method: Literal["recursive", "recursive_unfiltered", "nnls", "kp", "rls"] = "recursive"
     label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+=-]{1,40}$")] | None = None
     mesh: MeshSpec = Field(default_factory=MeshSpec)
     initial_weight: NonNegFloat | None = None
@@ -612,6 +623,22 @@ class IdentifierSpec(Block):
     through_path: bool = True
     duration: PosFloat | None = None
     adaptive: bool = False
+    # rls (online recursive NNLS on the level, RecursiveNNLSIdentifier): coordinate steps
+    # per sample, ridge (in rows), and the time (s) of the online refinement (``refine``)
+    cd_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
+    ridge: NonNegFloat | None = None
+    refine_after: PosFloat | None = None
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_rls(self, handler):
+        # keys added later stay out of the dump while unset, so the config hashes (run
+        # identities) of existing specs do not change
+        data = handler(self)
+        if isinstance(data, dict):
+            for key in ("cd_steps", "ridge", "refine_after"):
+                if data.get(key) is None:
+                    data.pop(key, None)
+        return data
 
 
 class IdentPlantSpec(Block):
