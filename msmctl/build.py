@@ -115,6 +115,14 @@ def design_gains(spec: Any) -> tuple[float, float, dict[str, float]]:
     return d.kp, d.ki, info
 
 
+def plant_tf_for_design(spec: Any):
+    """``(G, F, delay)`` as the PI design sees them: the plant's linear dynamics (not
+    normalised, as eq. 3.3 did), the sensor filter (or None) and the delay."""
+    dyn = spec.plant.dynamics
+    F = sensor_filter_coefficients(spec.sensor.filter_hz) if spec.sensor.filter_hz else None
+    return (list(dyn.num), list(dyn.den)), F, float(dyn.delay)
+
+
 @lru_cache(maxsize=64)
 def _design(G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float,
             delay: float):

@@ -71,6 +71,47 @@ def _freqresp(tf, w: np.ndarray) -> np.ndarray:
     return np.polyval(num, s) / np.polyval(den, s)
 
 
+def _loop_without_pi(plant_tf, filter_tf, delay: float):
+    """``w -> G(jw) F(jw) exp(-jw tau)``; the coefficients are extracted once, since the
+    margin search evaluates the loop often."""
+    coeffs = {}
+    for name, tf in (("plant_tf", plant_tf), ("filter_tf", filter_tf)):
+        if tf is not None:
+            try:
+                coeffs[name] = _siso_coefficients(tf)
+            except (ValueError, TypeError, AttributeError):
+                raise ValueError(f"{name}: expected a continuous-time SISO transfer function "
+                                 "((num, den) or python-control)") from None
+    g, f = coeffs["plant_tf"], coeffs.get("filter_tf")
+
+    def loop(w):
+        p = _freqresp(g, w) * np.exp(-1j * np.asarray(w) * delay)
+        return p if f is None else p * _freqresp(f, w)
+
+    return loop
+
+
+def pi_margins(kp: float, ki: float, plant_tf, filter_tf, delay: float = ACTUATOR_DELAY_S,
+               w_hint: float = THESIS_BANDWIDTH_RAD_S) -> tuple[float, float, float]:
+    """Crossover (rad/s), phase margin (deg) and gain margin (dB) of ``L = R G F e^{-s tau}``
+    for given PI gains ``R(s) = kp + ki/s`` (see :func:`loop_margins`)."""
+    rest = _loop_without_pi(plant_tf, filter_tf, delay)
+    return loop_margins(lambda w: (kp - 1j * ki / w) * rest(w), w_hint)
+
+
+def stability_problem(phase_margin_deg: float, gain_margin_db: float) -> str | None:
+    """Why a loop with these margins must not run (a negative margin), else
+    None. Margins are those of :func:`loop_margins`."""
+    if phase_margin_deg < 0 or gain_margin_db < 0:  # nan (no crossover found) passes
+        return (f"the closed loop is unstable: phase margin {phase_margin_deg:.1f} deg, gain "
+                f"margin {gain_margin_db:.1f} dB")
+    return None
+
+
+#: below this phase margin a stable PI loop is poorly damped: msmctl warns
+WARN_PHASE_MARGIN_DEG = 30.0
+
+
 def design_pi(
     plant_tf: control.TransferFunction,
     filter_tf: control.TransferFunction | None,
@@ -113,20 +154,7 @@ def design_pi(
     if not (isinstance(delay, (int, float)) and math.isfinite(delay) and delay >= 0):
         raise ValueError(f"delay: expected a time >= 0 s, got {delay!r}")
 
-    coeffs = {}
-    for name, tf in (("plant_tf", plant_tf), ("filter_tf", filter_tf)):
-        if tf is not None:
-            try:
-                coeffs[name] = _siso_coefficients(tf)  # once: the margin search evaluates often
-            except (ValueError, TypeError, AttributeError):
-                raise ValueError(f"{name}: expected a continuous-time SISO transfer function "
-                                 "((num, den) or python-control)") from None
-    plant_tf, filter_tf = coeffs["plant_tf"], coeffs.get("filter_tf")
-
-    def loop_without_r(w):
-        p = _freqresp(plant_tf, w) * np.exp(-1j * np.asarray(w) * delay)
-        return p if filter_tf is None else p * _freqresp(filter_tf, w)
-
+    loop_without_r = _loop_without_pi(plant_tf, filter_tf, delay)
     p = complex(loop_without_r(np.array([bandwidth]))[0])
     if not (np.isfinite(p) and abs(p) > 0):
         raise ValueError(f"bandwidth: the plant's response at {bandwidth:g} rad/s is 0 or infinite")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from msmctl.kinds import tracking
 from msmctl.kinds.hysteresis import run_hysteresis
 from msmctl.kinds.identification import run_identification_spec
 from msmctl.kinds.tracking import run_tracking
@@ -20,8 +21,11 @@ EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
     "tracking": run_tracking,
     "identification": run_identification_spec,
 }
+#: experiment ``kind`` -> check(spec, shown) -> warnings: what can be known before the run
+#: (raises SpecError for what must not run)
+CHECKS: dict[str, Callable[..., list[str]]] = {"tracking": tracking.check}
 #: kinds that can run on the hardware (udp) backend
 HARDWARE_KINDS = ("hysteresis", "tracking")
 BACKENDS = ("sim", "udp")
 
-__all__ = ["BACKENDS", "EXPERIMENTS", "HARDWARE_KINDS"]
+__all__ = ["BACKENDS", "CHECKS", "EXPERIMENTS", "HARDWARE_KINDS"]

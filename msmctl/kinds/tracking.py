@@ -22,7 +22,8 @@ import numpy as np
 
 from msmctl.backends.udp import LoopController, run_udp
 from msmctl.blocks.loop import SIGNAL_UNITS, run_closed_loop
-from msmctl.build import build_blocks
+from msmctl.build import build_blocks, build_model, design_gains, plant_tf_for_design
+from msmctl.design import WARN_PHASE_MARGIN_DEG, pi_margins, stability_problem
 from msmctl.errors import SpecError
 from msmctl.kinds.metrics import tracking_metrics
 from msmctl.safety import HOST_TIMEOUT_PERIODS
@@ -123,3 +124,53 @@ def _run_on_target(spec, r, controller, info, target, timeout_periods=None,
                      status=status, message=res.reason or "")
 
 
+
+
+def check(spec: Any, shown: str) -> list[str]:
+    """What can be known about a tracking run before it runs; raises :class:`SpecError`
+    for what must not run, returns warnings for what may.
+
+    * The PI's closed loop (the loop its design uses: ``R G F exp(-s tau)``) must not have
+      a negative margin unless ``controller.allow_unstable``; below 30 deg of phase margin
+      a warning says it is poorly damped.
+    * The reference must stay within the plant's stroke (the output range of its major
+      loop over the current limits, 10 % either side) unless ``allow_beyond_stroke``.
+    """
+    warnings: list[str] = []
+    ctl = spec.controller
+    if ctl.mode in ("feedback", "both"):
+        kp, ki, info = design_gains(spec)
+        if "pi_phase_margin_deg" in info:
+            pm, gm = info["pi_phase_margin_deg"], info["pi_gain_margin_db"]
+        else:
+            G, F, delay = plant_tf_for_design(spec)
+            _, pm, gm = pi_margins(kp, ki, G, F, delay)
+        problem = stability_problem(pm, gm)
+        if problem is not None and not ctl.allow_unstable:
+            raise SpecError(f"{problem} (kp = {kp:.4g} A/m, ki = {ki:.4g} A/(m s)); set "
+                            f"controller.allow_unstable: true to run it anyway", file=shown,
+                            key="controller.pi")
+        if problem is None and pm < WARN_PHASE_MARGIN_DEG:
+            warnings.append(f"{shown}: controller.pi: phase margin {pm:.1f} deg is below "
+                            f"{WARN_PHASE_MARGIN_DEG:g} deg: the loop is poorly damped")
+    if not spec.allow_beyond_stroke:
+        lo, hi = spec.plant.current_limits
+        if spec.plant.hysteresis is not None:
+            model = build_model(spec.plant.hysteresis, seed=spec.seed)
+            up = np.linspace(lo, hi, 2001)
+            y = model.apply(np.concatenate([up, up[::-1]]))
+            y_lo, y_hi = float(y.min()), float(y.max())
+        else:  # the linear plant: G's static gain over the current range
+            num, den = spec.plant.dynamics.num, spec.plant.dynamics.den
+            dc = num[-1] / den[-1] if den[-1] else float("inf")
+            y_lo, y_hi = sorted((dc * lo, dc * hi))
+        margin = 0.1 * (y_hi - y_lo)
+        r = generate(spec.reference, spec.sim.fs, spec.sim.n_samples, seed=spec.seed,
+                     stream=1)
+        r_lo, r_hi = float(np.min(r)), float(np.max(r))
+        if r_lo < y_lo - margin or r_hi > y_hi + margin:
+            raise SpecError(f"the reference spans [{r_lo:.4g}, {r_hi:.4g}] m, beyond the "
+                            f"plant's stroke [{y_lo:.4g}, {y_hi:.4g}] m; set "
+                            f"allow_beyond_stroke: true to run it anyway", file=shown,
+                            key="reference")
+    return warnings

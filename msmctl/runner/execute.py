@@ -7,6 +7,7 @@ from its file and marked ``cached``.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ import numpy as np
 
 from msmctl.build import preflight
 from msmctl.errors import EnvironmentProblem, SpecError
-from msmctl.kinds import BACKENDS, EXPERIMENTS, HARDWARE_KINDS
+from msmctl.kinds import BACKENDS, CHECKS, EXPERIMENTS, HARDWARE_KINDS
 from msmctl.safety import check_current_limits
 from msmctl.spec import RunConfig, load_runs
 from msmctl.store import (
@@ -115,6 +116,7 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
     SpecError
         For the first run that cannot run.
     """
+    warned: set[str] = set()
     for run in runs:
         if backend != "sim" and run.spec.kind not in HARDWARE_KINDS:
             raise SpecError(f"kind {run.spec.kind!r} runs on the simulation backend only "
@@ -129,7 +131,53 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
             raise SpecError(f"no experiment function for kind {run.spec.kind!r}",
                             file=shown, key="kind")
         preflight(run, shown)
+        _check_memory(run, shown)
+        check = CHECKS.get(run.spec.kind)
+        if check is not None:
+            try:
+                for note in check(run.spec, shown):
+                    if note not in warned:
+                        warned.add(note)
+                        print(f"msmctl: warning: {note}", file=sys.stderr)
+            except SpecError as exc:
+                if run.params and exc.file:
+                    raise SpecError(f"{exc.message} (grid point {run.label})", file=exc.file,
+                                    key=exc.key) from None
+                raise
     return runs
+
+
+#: bytes a run holds per sample at its peak (about a dozen float64 signals, twice over
+#: while they are concatenated and written)
+BYTES_PER_SAMPLE = 12 * 8 * 2
+
+
+def _check_memory(run: RunConfig, shown: str) -> None:
+    """Refuse a run that cannot fit in the machine's available memory, before it starts
+    (instead of a MemoryError halfway through)."""
+    n = int(getattr(getattr(run.spec, "sim", None), "n_samples", 0) or 0)
+    need = n * BYTES_PER_SAMPLE
+    ident = getattr(run.spec, "identifier", None)
+    if ident is not None and ident.method == "nnls":  # the regressor matrix
+        L = ident.mesh.n * (ident.mesh.n + 1) // 2 * (ident.refine or 1) ** 2
+        need += (n * len(run.spec.excitation) // (ident.step or 10)) * L * 8
+    free = _available_memory()
+    if free is not None and need > free:
+        raise SpecError(f"the run needs about {need / 2**30:.3g} GiB of memory, the machine "
+                        f"has {free / 2**30:.3g} GiB available; expected a shorter "
+                        f"sim.duration or lower sim.fs", file=shown, key="sim")
+
+
+def _available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo in bytes (None where there is none)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
 
 
 def run_file_path(run: RunConfig, out_dir: Path) -> Path:

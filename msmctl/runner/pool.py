@@ -276,7 +276,7 @@ def _run_inline(chunks, out: str, collect) -> None:
 
 def _run_local(chunks, out: str, workers: int, collect) -> None:
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
 
     ctx = multiprocessing.get_context("spawn")
     # one BLAS thread per worker, set before the worker imports numpy (spawned workers
