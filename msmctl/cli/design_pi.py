@@ -127,6 +127,9 @@ def design_pi_command(
                                                "sensor: {filter_hz}; other keys ignored.")]
     = None,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+    allow_unstable: Annotated[bool, typer.Option(
+        "--allow-unstable", help="Print a design whose closed loop is unstable (negative "
+        "margins) instead of refusing it.")] = False,
 ) -> None:
     """PI regulator R(s) = kp + ki/s by Bode synthesis for L = R G F (thesis eq. 3.2).
 
@@ -134,7 +137,7 @@ def design_pi_command(
     with its delay. Defaults: the thesis's G (eq. 2.5, 2 ms delay) and F at 10 Hz.
     """
     from msmctl.blocks.lti import actuator_tf, sensor_filter_tf
-    from msmctl.design import design_pi
+    from msmctl.design import WARN_PHASE_MARGIN_DEG, design_pi, stability_problem
     from msmctl.errors import SpecError
     from msmctl.thesis import ACTUATOR_DELAY_S, SENSOR_FILTER_HZ
 
@@ -150,6 +153,13 @@ def design_pi_command(
         fail(exc.one_line())
     except ValueError as exc:
         fail(str(exc))
+    problem = stability_problem(d.phase_margin_deg, d.gain_margin_db)
+    if problem is not None and not allow_unstable:
+        fail(f"--bandwidth {bandwidth:g}: {problem} (kp = {d.kp:.4g} A/m, ki = {d.ki:.4g} "
+             f"A/(m s)); lower --bandwidth, or --allow-unstable to print it anyway")
+    if problem is None and d.phase_margin_deg < WARN_PHASE_MARGIN_DEG:
+        typer.echo(f"msmctl: warning: phase margin {d.phase_margin_deg:.1f} deg is below "
+                   f"{WARN_PHASE_MARGIN_DEG:g} deg: the loop is poorly damped", err=True)
     if json_:
         # inf gain margin (no phase crossover) is not JSON: write null
         doc = {k: (v if math.isfinite(v) else None) for k, v in d.as_dict().items()}

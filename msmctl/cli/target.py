@@ -27,7 +27,8 @@ def target(
         help="Fault injection for tests, e.g. 'drop=0.05,delay=0.001,reorder=0.01,"
         "corrupt=0.01,garbage=0.01,silent_after=1.0,drop_in=0,seed=1'.",
     ),
-    runs: int = typer.Option(None, help="Exit after this many runs (default: until Ctrl-C)."),
+    runs: int = typer.Option(None, min=1, help="Exit after this many runs (default: until "
+                             "Ctrl-C)."),
 ) -> None:
     """Run the target emulator until Ctrl-C (or --runs runs); prints the bound port."""
     try:
