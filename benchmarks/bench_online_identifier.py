@@ -1,0 +1,68 @@
+"""Throughput of the online recursive NNLS identifier (``method: rls``) beside the existing
+recursive identifiers, in the same run, on the Fig. 4.8 data (actuator staircase through
+normalised G + 2 ms delay + 8 um noise + 10 Hz filter, 140 s at 2 kHz).
+
+Run: ``.venv/bin/python benchmarks/bench_online_identifier.py``. Not a test: the figures
+depend on the machine. Compilation is excluded (a warm-up run first); the figures are
+medians of repeats.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from msmctl.blocks.hysteresis import PiecewiseActuator
+from msmctl.build import make_path, mesh_thresholds
+from msmctl.identification import (
+    FilteredPreisachIdentifier,
+    RecursiveNNLSIdentifier,
+    RecursivePreisachIdentifier,
+)
+from msmctl.kinds.identification import fig4_8_inputs, measure
+from msmctl.thesis import LASER_NOISE_STD_M, SENSOR_FILTER_HZ
+
+FS = 2000.0
+
+
+def _median_seconds(make, u, y, repeat: int) -> float:
+    make().fit(u[:2000], y[:2000])  # compile / warm up
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        make().fit(u, y)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main(repeat: int = 5) -> None:
+    true = PiecewiseActuator()
+    u = fig4_8_inputs(FS, 3)["rich"]
+    y = measure(true, u, FS, dynamics=True, noise_std=LASER_NOISE_STD_M,
+                filter_hz=SENSOR_FILTER_HZ, seed=3)["y"]
+    path = make_path(FS, True, SENSOR_FILTER_HZ)
+    a, b = mesh_thresholds({"n": 35})
+    cases = {
+        "rls, n = 35 (630 relays), step 10, cd_steps 2":
+            lambda: RecursiveNNLSIdentifier(a, b, path),
+        "rls, n = 35, step 20, cd_steps 1":
+            lambda: RecursiveNNLSIdentifier(a, b, path, step=20, cd_steps=1),
+        "recursive NLMS with filtered regressors (method recursive), n = 35":
+            lambda: FilteredPreisachIdentifier(a, b, path, gain=0.05, eps=10.0),
+        "plain recursive (eqs. 4.1-4.6, no path), n = 35":
+            lambda: RecursivePreisachIdentifier(a, b, gain=0.05),
+        "rls refined online (fig4_8_online.yaml: refine 4 after 20 s, cd_steps 8)":
+            lambda: RecursiveNNLSIdentifier(a, b, path, cd_steps=8, refine=4,
+                                            refine_after=40000),
+    }
+    print(f"{u.size / FS:.0f} s at {FS:.0f} Hz, medians of {repeat} runs")
+    for name, make in cases.items():
+        rep = repeat if "refined" not in name else max(1, repeat // 2)
+        sec = _median_seconds(make, u, y, rep)
+        print(f"{name}: {u.size / sec / 1e6:.3f} M samples/s, "
+              f"{u.size / FS / sec:,.0f}x real time")
+
+
+if __name__ == "__main__":
+    main()
