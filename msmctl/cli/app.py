@@ -10,13 +10,46 @@ means a bug in msmctl.
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import typer
+from typer.core import TyperGroup
 
 from msmctl.cli import design_pi, report, reproduce, run, sweep, target, validate
 from msmctl.cli._common import guard
 
+# typer vendors click; its exception classes are reached through the ones it exports
+_UsageError = typer.BadParameter.__mro__[1]
+_ClickException = typer.BadParameter.__mro__[2]
+
+
+class _OneLineErrors(TyperGroup):
+    """The app's click group: a usage error (unknown option, bad option value, missing
+    argument) is one line on stderr and exit status 2, like every other user mistake,
+    not click's framed usage block."""
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except _UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "msmctl"
+            message = " ".join(exc.format_message().split())
+            if message:  # no_args_is_help: the help was the answer
+                typer.echo(f"msmctl: error: {where}: {message}", err=True)
+            rv = exc.exit_code
+        except _ClickException as exc:
+            typer.echo(f"msmctl: error: {' '.join(exc.format_message().split())}", err=True)
+            rv = exc.exit_code
+        except typer.Abort:
+            typer.echo("msmctl: interrupted", err=True)
+            rv = 130
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=_OneLineErrors,
     name="msmctl",
     help="Experiment runner for hysteresis modelling, identification and position control "
     "of Magnetic Shape Memory (MSM) actuators.",
