@@ -58,7 +58,8 @@ def default_cache_dir() -> str:
     return os.path.join(base, "msmctl", "numba", _source_hash())
 
 
-def _writable(directory: str) -> bool:
+def writable_dir(directory: str) -> bool:
+    """Whether ``directory`` exists (or can be created) and takes a new file."""
     try:
         os.makedirs(directory, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=directory, prefix=".probe"):
@@ -79,7 +80,7 @@ def enable_cache() -> str | None:
     if _CACHE["enabled"]:
         return _CACHE["dir"]
     directory = os.environ.get("NUMBA_CACHE_DIR") or default_cache_dir()
-    if not _writable(directory):
+    if not writable_dir(directory):
         if not _CACHE["warned"]:
             print(f"msmctl: note: numba cache {directory} is not writable; compiling in "
                   f"memory (each process compiles its kernels once)", file=sys.stderr)

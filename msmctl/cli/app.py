@@ -84,9 +84,17 @@ app.command("reproduce")(guard(reproduce.reproduce))
 
 def main() -> None:
     """Console-script entry point: switch numba's on-disk cache on, then run the app."""
-    from msmctl._numba import enable_cache
+    import os
+    import tempfile
+
+    from msmctl._numba import enable_cache, writable_dir
 
     enable_cache()
+    # matplotlib writes a font cache under ~/.config: without a writable home it would
+    # warn on every run; give it a private temporary directory instead
+    mpl = os.path.join(os.path.expanduser("~"), ".config", "matplotlib")
+    if "MPLCONFIGDIR" not in os.environ and not writable_dir(mpl):
+        os.environ["MPLCONFIGDIR"] = tempfile.mkdtemp(prefix="msmctl-matplotlib-")
     try:
         app()
     except ValueError as exc:  # user errors that escaped a command
