@@ -247,6 +247,7 @@ def test_random_mutations_never_give_a_traceback(cli, tmp_path, text):
     if res.exit_code == 2:
         assert len(res.stderr.strip().splitlines()) == 1
         assert res.stderr.startswith("msmctl: error: ")
+        assert not list((tmp_path / "out").glob("*.h5")), "a run file was written"
     else:
         assert all(r["status"] in ("completed", "diverged")
                    for r in json.loads(res.stdout)["runs"])
