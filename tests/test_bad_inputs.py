@@ -13,7 +13,6 @@ import copy
 from pathlib import Path
 
 import pytest
-
 from conftest import TINY_SPEC, write_yaml
 
 TRACK = {
