@@ -515,17 +515,25 @@ def deferred_sigint():
 
     Around HDF5 I/O: a KeyboardInterrupt raised inside h5py can be swallowed by its
     clean-up code ("Exception ignored in ... WeakValueDictionary") or cut a write short;
-    held back, the I/O finishes and the interrupt arrives right after it. Only the main
-    thread can hold signals back; elsewhere this does nothing.
+    held back, the I/O finishes and the interrupt arrives right after it. The Python-level
+    handler is swapped (a signal mask would not do: the signal may land in another thread,
+    and Python still raises in the main one). Only the main thread handles signals;
+    elsewhere this does nothing.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, None)  # the default handler raises KeyboardInterrupt
+            elif previous == signal.SIG_DFL:
+                raise KeyboardInterrupt
 
 
 def prepare_output_dir(path: str | os.PathLike, key: str = "--out") -> Path:
