@@ -241,13 +241,14 @@ def mutated_specs(draw):
 def test_random_mutations_never_give_a_traceback(cli, tmp_path, text):
     spec = tmp_path / "m.yaml"
     spec.write_text(text)
+    before = set((tmp_path / "out").glob("*.h5"))  # examples share tmp_path
     res = cli("run", spec, "--out", tmp_path / "out", "--json")
     assert res.exception is None or isinstance(res.exception, SystemExit), res.exc_info
     assert res.exit_code in (0, 2), res.stderr
     if res.exit_code == 2:
         assert len(res.stderr.strip().splitlines()) == 1
         assert res.stderr.startswith("msmctl: error: ")
-        assert not list((tmp_path / "out").glob("*.h5")), "a run file was written"
+        assert set((tmp_path / "out").glob("*.h5")) == before, "a run file was written"
     else:
         assert all(r["status"] in ("completed", "diverged")
                    for r in json.loads(res.stdout)["runs"])
