@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -88,6 +89,10 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     assert "Table 5.2" in report and "Table 5.3" in report
     assert "Table 5.1" in report and "no runs named table5_1" in report
     assert "msmctl [m^2]" in result.stdout  # thesis tables on stdout
+    # progress on stderr: runs read, tables, figures, each with the elapsed time
+    assert re.search(r"msmctl report: \d+ run files read; tables \(\d+ s elapsed\)",
+                     result.stderr)
+    assert re.search(r"msmctl report: \d+ figures written", result.stderr)
     generic = read_csv(results / "tables" / "runs_tiny.csv")
     assert "model.n" in generic[0] and "y_pp [model units]" in generic[0]
     for row in generic[1:]:
@@ -98,7 +103,11 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     figs = {p.name for p in (results / "figures").glob("*.png")}
     assert "loops_tiny.png" in figs and "mse_vs_k_table5_2_tuning.png" in figs
     assert "bode_loop_1.png" in figs and "bode_feedforward_sensitivity.png" in figs
-    assert any(f.startswith("tracking_table5_3") for f in figs)
+    # one figure per thesis figure, named after it; per-run figures in a subfolder
+    assert {"fig5_5.png", "fig5_6.png", "fig5_7a.png", "fig5_7b.png"} <= figs
+    assert not any(f.startswith("tracking_") for f in figs)
+    runs_figs = {p.name for p in (results / "figures" / "runs").glob("*.png")}
+    assert any(f.startswith("tracking_table5_3") for f in runs_figs)
     assert any(f.startswith("density_tiny") for f in figs)
 
 
@@ -186,6 +195,7 @@ def test_report_keeps_the_callers_backend_and_never_loads_pyplot(results, tmp_pa
                    "ident_density_tiny_ident"):
         assert any(n.startswith(prefix) for n in names), prefix
     fdir = root / "figures"
-    assert sorted(p.name for p in fdir.iterdir()) == sorted(names)  # no temporaries left
-    for name in names:
+    written = sorted(p.relative_to(fdir).as_posix() for p in fdir.rglob("*") if p.is_file())
+    assert written == sorted(p.split("/figures/")[-1] for p in out["figures"])  # no temporaries
+    for name in written:
         assert (fdir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name

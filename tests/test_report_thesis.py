@@ -203,3 +203,16 @@ def test_every_conclusion_holds_on_the_thesis_numbers_as_read():
             # has no printed MSE) is None; every other one holds
             assert v.thesis_holds is not False, (comp.table.name, v.id)
     assert sum(v.thesis_holds is True for c in comps for v in c.verdicts) == 11
+
+
+def test_reproduce_reports_progress_on_stderr(tmp_path, capsys):
+    from conftest import TINY_SPEC
+
+    from msmctl.runner.reproduce import main
+
+    spec = write_yaml(tmp_path / "tiny.yaml", {**TINY_SPEC, "grid": {"model.n": [4, 6]}})
+    assert main([spec], results=tmp_path / "out", workers=1) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"\[0/2 runs\] .*tiny\.yaml: 2 runs starting \(\d+ s elapsed\)", err)
+    assert re.search(r"\[2/2 runs\] .*tiny\.yaml: done", err)
+    assert "[2/2 runs] writing the report" in err and "report: 2 run files read" in err

@@ -19,10 +19,18 @@ def report(
     """Write DIR/report.md, DIR/tables/*.csv and DIR/figures/*.png: the thesis's Tables
     5.1-5.4, a table per experiment, loops, time series, MSE vs K, densities and Bode
     plots."""
+    import time
+
     from msmctl.report import format_tables, write_report
 
+    start = time.perf_counter()
+
+    def progress(text: str) -> None:  # stderr: stdout carries the tables
+        typer.echo(f"msmctl report: {text} ({time.perf_counter() - start:.0f} s elapsed)",
+                   err=True)
+
     try:
-        rep = write_report(directory, format_)
+        rep = write_report(directory, format_, progress=progress)
     except ValueError as exc:
         fail(str(exc))
     shown = [t for t in rep.tables if t.name.startswith("table5_")] or rep.tables

@@ -21,6 +21,7 @@ in the report's "Problems" section (and returned); the rest of the report is sti
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,7 +61,8 @@ class Report:
     n_runs: int
 
 
-def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
+def write_report(root: str | os.PathLike, fmt: str = "md",
+                 progress: Callable[[str], None] | None = None) -> Report:
     """Write ``report.md``, ``tables/*.csv`` (and ``*.tex`` with ``fmt="tex"``) and
     ``figures/*.png`` for the run files under ``root``.
 
@@ -71,6 +73,8 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     fmt : {"md", "csv", "tex"}
         The table format :func:`format_tables` gives back; ``tex`` also writes
         ``tables/*.tex``.
+    progress : callable, optional
+        Called with a short text at each stage (runs read, tables, figures).
 
     Returns
     -------
@@ -87,7 +91,9 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     root = Path(root)
     if not root.is_dir():
         raise ValueError(f"{root}: not a directory")
+    say = progress or (lambda _text: None)
     runs, problems = collect_runs(root)
+    say(f"{len(runs)} run files read; tables")
     try:
         values = load_values()
         comparisons, figure_marks = thesis_comparisons(runs, values)
@@ -104,7 +110,9 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
         table_files.append(write_text_atomic(tdir / f"{t.name}.csv", t.to_csv()))
         if fmt == "tex":
             table_files.append(write_text_atomic(tdir / f"{t.name}.tex", t.to_tex()))
+    say(f"{len(tables)} tables written; figures")
     figures = _figures(runs, fdir, problems)
+    say(f"{len(figures)} figures written")
     lines = [f"# msmctl report: {root}", "", f"{len(runs)} run files read.", "",
              "MSE in m^2 and energy in A^2 s (SI, as stored); figures show mm or um where "
              "marked.", ""]
@@ -125,7 +133,8 @@ def write_report(root: str | os.PathLike, fmt: str = "md") -> Report:
     if values is not None:
         lines += differences_section(comparisons, figure_marks, runs, values)
     lines += ["## Experiments", ""] + [t.to_md() for t in tables[len(thesis):]]
-    lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures]
+    lines += ["## Figures", ""] + [f"![{p.stem}]({p.relative_to(root).as_posix()})"
+                                   for p in figures]
     report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")
     return Report(report, tables, table_files, figures, problems, len(runs))
 

@@ -368,18 +368,22 @@ def _figures(runs: Sequence[Run], fdir: Path, problems: list[str]) -> list[Path]
         if path is not None:
             figures.append(path)
 
+    rdir = fdir / "runs"
+    rdir.mkdir(exist_ok=True)
     try:
+        figures += thesis_figures(runs, fdir)
         for name, group in by_name.items():
             safe = _safe(name)
             if any(r.kind == "hysteresis" for r in group):
                 add(hysteresis_figure(name, [r for r in group if r.kind == "hysteresis"],
                                       fdir / f"loops_{safe}.png"))
+            # one figure per run: in a subfolder, the thesis-named figures come first
             tracking = [r for r in group if "r" in r.signals]
             for r in tracking[:MAX_FIGURES_PER_EXPERIMENT]:
-                add(tracking_figure(r, fdir / f"tracking_{safe}_{_safe(r.path.stem)}.png"))
+                add(tracking_figure(r, rdir / f"tracking_{safe}_{_safe(r.path.stem)}.png"))
             ident = [r for r in group if r.kind == "identification"]
             for r in ident[:MAX_FIGURES_PER_EXPERIMENT]:
-                for path in identification_figures(r, fdir, f"{safe}_{_safe(r.path.stem)}"):
+                for path in identification_figures(r, rdir, f"{safe}_{_safe(r.path.stem)}"):
                     add(path)
             outcomes = _k_outcomes(group)
             if len({o.params.get("controller.feedforward.K") for o in outcomes}) > 1:
@@ -396,3 +400,113 @@ def _figures(runs: Sequence[Run], fdir: Path, problems: list[str]) -> list[Path]
     except Exception as exc:  # a figure must not cost the tables
         problems.append(f"figures: {type(exc).__name__}: {exc}")
     return figures
+
+
+# --------------------------------------------------------------------------- thesis figures
+#: thesis figure -> (experiment, which runs, what the curves are, title); ``select`` is a
+#: reference text or a controller mode, ``by`` the curves' parameter (technique or K)
+THESIS_FIGURES: tuple[tuple[str, str, str | None, str, str], ...] = (
+    ("fig5_3", "table5_1_adaptive", "fixed", "K",
+     "Fig. 5.3: adaptive control, effect of the gain K (identified model, then fixed)"),
+    ("fig5_5", "table5_2_tuning", "feedforward", "K",
+     "Fig. 5.5: tuning, feedforward alone against K"),
+    ("fig5_6", "table5_2_tuning", "both", "K",
+     "Fig. 5.6: tuning, feedback + feedforward against K"),
+    ("fig5_7a", "table5_3_tracking", "Sinusoidal 0.22 mm", "technique",
+     "Fig. 5.7a: sinusoidal reference, 0.22 mm"),
+    ("fig5_7b", "table5_3_tracking", "Sinusoidal 0.1 mm", "technique",
+     "Fig. 5.7b: sinusoidal reference, 0.1 mm"),
+    ("fig5_8", "fig5_8_slope", "Slope 0.2 mm", "technique", "Fig. 5.8: slope reference, 0.2 mm"),
+    ("fig5_9a", "fig5_9_steps", "Step 0.2 mm", "technique", "Fig. 5.9a: step reference, 0.2 mm"),
+    ("fig5_9b", "fig5_9_steps", "Step 0.1 mm", "technique", "Fig. 5.9b: step reference, 0.1 mm"),
+)
+
+
+def _curves(r: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """``t, r, x, u`` of a tracking run or of an identification run's control phase."""
+    p = "ctrl_" if "ctrl_t" in r.signals else ""
+    names = [f"{p}t", f"{p}r", f"{p}x", f"{p}u"]
+    if not all(n in r.signals for n in names):
+        return None
+    t, ref, x, u = (r.signals[n][0] for n in names)
+    n = min(a.size for a in (t, ref, x, u))
+    return t[:n], ref[:n], x[:n], u[:n]
+
+
+def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path
+                     ) -> Path | None:
+    """The thesis's layout: the reference and each curve's displacement overlaid (mm, or
+    µm below 0.1 mm), the MSE window shaded, and the coil current below (A)."""
+    data = [(label, r, c) for label, r in curves if (c := _curves(r)) is not None]
+    if not data:
+        return None
+    peak = max(float(np.nanmax(np.abs(c[1]))) for _, _, c in data)
+    scale, unit = (1e3, "mm") if peak >= 1e-4 else (1e6, "µm")
+    fig = _figure((7.5, 5.5))
+    a1, a2 = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
+    t0, ref0 = data[0][2][0], data[0][2][1]
+    a1.plot(t0, ref0 * scale, color="k", lw=1.1, ls="--", label="reference", zorder=20)
+    # the last curve (the highest K, often a rail-to-rail oscillation) drawn first, at the
+    # back, so it does not hide the others
+    for i in reversed(range(len(data))):
+        label, _r, (t, _ref, x, u) = data[i]
+        a1.plot(t, x * scale, lw=0.9, color=f"C{i}", label=label, zorder=2 + len(data) - i)
+        a2.plot(t, u, lw=0.7, color=f"C{i}", zorder=2 + len(data) - i)
+    w = _get(data[0][1].config, "window", "control.window")
+    if isinstance(w, list | tuple) and len(w) == 2:
+        for a in (a1, a2):
+            a.axvspan(w[0], w[1], color="0.85", zorder=0,
+                      label="MSE window" if a is a1 else None)
+    a1.set_ylabel(f"displacement [{unit}]")
+    a2.set_ylabel("coil current [A]")
+    a2.set_xlabel("time [s]")
+    a1.set_title(title, fontsize="medium")
+    handles, labels = a1.get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda j: (labels[j] != "reference",
+                                                      labels[j] == "MSE window",
+                                                      -j if j else 0))
+    a1.legend([handles[j] for j in order], [labels[j] for j in order], fontsize="small",
+              loc="best", framealpha=0.85)
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    return _save(fig, path, dpi=110)
+
+
+def thesis_figures(runs: Sequence[Run], fdir: Path) -> list[Path]:
+    """One figure per thesis figure of chapter 5 (:data:`THESIS_FIGURES`), named after it
+    (``fig5_7a.png``); an experiment with several resolved configs gets one per config
+    (``fig5_7a.png``, ``fig5_7a_2.png``, ...), never two configs in one figure."""
+    from msmctl.report.runs import config_variants, reference_text
+
+    variants = config_variants(runs)
+    out = []
+    for stem, exp, select, by, title in THESIS_FIGURES:
+        groups: dict[str, list[Run]] = {}
+        for r in runs:
+            if r.name != exp:
+                continue
+            if select == "fixed" and bool(_get(r.config, "identifier.adaptive")):
+                continue
+            if select in TECHNIQUES and run_mode(r) != select:
+                continue
+            if select not in TECHNIQUES and select != "fixed" and \
+                    reference_text(r) != select:
+                continue
+            groups.setdefault(variants.get(r.path, ""), []).append(r)
+        for i, (variant, group) in enumerate(sorted(groups.items())):
+            if by == "K":
+                k_div = 1.1e-4 if exp.startswith("table5_1") else 1.0
+                group = sorted(group, key=lambda r: run_k(r) or 0.0)
+                curves = [(f"K = {(run_k(r) or 0.0) * k_div:.0e}"
+                           + (" (thesis K)" if k_div != 1.0 else ""), r) for r in group]
+            else:
+                order = list(TECHNIQUES)
+                group = sorted(group, key=lambda r: order.index(run_mode(r))
+                               if run_mode(r) in order else 9)
+                curves = [(TECHNIQUES.get(run_mode(r) or "", "?"), r) for r in group]
+            name = f"{stem}.png" if i == 0 else f"{stem}_{i + 1}.png"
+            full = title + (f"\n[{variant}]" if variant else "")
+            path = composite_figure(full, curves, fdir / name)
+            if path is not None:
+                out.append(path)
+    return out

@@ -42,6 +42,11 @@ def _line(outcome) -> str:
     return f"  {outcome.status:<11} {outcome.label[:48]:<48} {'  '.join(parts)}{cached}"
 
 
+def _progress(text: str, start: float) -> None:
+    print(f"msmctl reproduce: {text} ({time.perf_counter() - start:.0f} s elapsed)",
+          file=sys.stderr, flush=True)
+
+
 def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "results",
          workers: int | None = None) -> int:
     """Run each spec, then the report.
@@ -67,13 +72,18 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
     if not specs:  # e.g. a wheel built without its data
         print(f"msmctl: error: no thesis specs in {THESIS_DIR}", file=sys.stderr)
         return 2
+    prepared = []
     for spec in specs:
         try:
-            runs = prepare(spec)
+            prepared.append((spec, prepare(spec)))
         except SpecError as exc:
             print(f"msmctl: error: {exc.one_line()}", file=sys.stderr)
             worst = max(worst, 2)
-            continue
+    total, done = sum(len(runs) for _, runs in prepared), 0
+    for spec, runs in prepared:
+        # progress on stderr (stdout keeps the results): runs done of total, spec, elapsed
+        _progress(f"[{done}/{total} runs] {resources.shown_path(spec)}: {len(runs)} runs "
+                  f"starting", start)
         t0 = time.perf_counter()
         sweep = run_sweep(runs, results / runs[0].spec.name, workers=workers)
         # experiments/thesis/x.yaml, in a checkout and in an installed package alike
@@ -82,9 +92,12 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
         for outcome in sweep.runs:
             print(_line(outcome))
         worst = max(worst, sweep.exit_code)
+        done += len(runs)
+        _progress(f"[{done}/{total} runs] {resources.shown_path(spec)}: done", start)
         if sweep.interrupted:
             return 130
-    report = write_report(results)
+    _progress(f"[{done}/{total} runs] writing the report", start)
+    report = write_report(results, progress=lambda text: _progress(f"report: {text}", start))
     print(f"report: {report.report}  ({time.perf_counter() - start:.0f} s in all)")
     for problem in report.problems:
         print(f"  note: {problem}")
