@@ -614,6 +614,11 @@ class OutputLock:
             self._fh = None
 
 
+#: set by a sweep worker: a check that its parent is alive, asked right before a finished
+#: file is renamed into place, so nothing lands after the parent's end
+WRITE_ALLOWED = None
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike):
     """Write a file atomically: yields a temporary path in the same directory; when the
@@ -626,6 +631,8 @@ def atomic_path(path: str | os.PathLike):
     tmp = temporary_path(path)
     try:
         yield tmp
+        if WRITE_ALLOWED is not None and not WRITE_ALLOWED():
+            raise OSError(f"{path}: not written: the process that asked for it has ended")
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -213,3 +213,14 @@ def test_stored_config_with_a_model_file_reruns_bit_for_bit_elsewhere(tmp_path):
     assert refused.returncode == 2
     assert "has changed since this config was stored" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1
+
+
+def test_report_into_an_unwritable_place_fails_in_one_line_and_leaves_no_temporary(cli,
+                                                                                  tmp_path):
+    (tmp_path / "tables").write_text("a file where the tables directory should be")
+    res = cli("report", tmp_path)
+    assert res.exit_code == 1
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("msmctl: error: ") and "tables" in lines[-1]
+    assert "Traceback" not in res.stderr
+    assert not [p for p in tmp_path.rglob(".*") if p.name.endswith(".tmp")]

@@ -209,15 +209,22 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig):
         kids = _children(proc.pid)
         proc.send_signal(sig)
         proc.wait(timeout=60)
+        ended = time.monotonic()
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-    # the pool's workers stop by themselves, also when their parent was SIGKILLed
+    files_at_end = set(run_files(out))
+    # the pool's workers stop by themselves, also when their parent was SIGKILLed: within
+    # 0.5 s by design (a 50 ms watchdog); 5 s here for a loaded machine
     deadline = time.monotonic() + 45
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
-        time.sleep(0.1)
+        time.sleep(0.02)
     assert not any(_alive(k) for k in kids), "a worker outlived the killed sweep"
+    if sig == signal.SIGKILL:
+        assert time.monotonic() - ended < 5.0, "workers took long to stop"
+        time.sleep(0.3)
+        assert set(run_files(out)) == files_at_end, "a worker wrote after its parent died"
     if sig == signal.SIGINT:
         assert proc.returncode == 130
     hidden = [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".msmctl.lock"]

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from msmctl import store
 from msmctl.runner.execute import (
     Execution,
     RunOutcome,
@@ -124,6 +125,8 @@ def _worker_init(parent: int) -> None:
         while os.getppid() == parent:
             time.sleep(0.05)
         os._exit(1)
+
+    store.WRITE_ALLOWED = lambda: os.getppid() == parent
 
     threading.Thread(target=_watch, daemon=True, name="msmctl-parent-watchdog").start()
 
