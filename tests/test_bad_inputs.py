@@ -96,6 +96,8 @@ CASES = [
     ("duration-zero", "run", with_(T, "sim.duration", 0), [], 2, ["sim.duration"]),
     ("duration-text", "run", with_(T, "sim.duration", "long"), [], 2, ["sim.duration"]),
     ("too-many-samples", "run", with_(T, "sim.duration", 1e9), [], 2, ["sim", "samples"]),
+    ("more-than-memory", "run", with_(T, "sim.duration", 99_999.0), [], 2,
+     ["sim", "GiB of memory"]),
     # --- hysteresis models
     ("model-type", "run", with_(T, "model.type", "magic"), [], 2, ["model.type"]),
     ("mesh-zero", "run", with_(T, "model.n", 0), [], 2, ["model.n"]),

@@ -224,3 +224,19 @@ def test_report_into_an_unwritable_place_fails_in_one_line_and_leaves_no_tempora
     assert lines[-1].startswith("msmctl: error: ") and "tables" in lines[-1]
     assert "Traceback" not in res.stderr
     assert not [p for p in tmp_path.rglob(".*") if p.name.endswith(".tmp")]
+
+
+def test_no_writable_home_compiles_in_memory_with_one_note(tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "MSMCTL_NUMBA_CACHE",
+                        "MPLCONFIGDIR")}
+    env["HOME"] = "/proc/msmctl-no-home"  # nothing can be created under /proc
+    spec = write_yaml(tmp_path / "t.yaml", TINY_SPEC)
+    res = subprocess.run([sys.executable, "-m", "msmctl", "run", str(spec), "--out",
+                          str(tmp_path / "out"), "--json"], env=env, capture_output=True,
+                         text=True, timeout=300, check=False)
+    assert res.returncode == 0, res.stderr[-2000:]
+    notes = [line for line in res.stderr.splitlines() if "numba cache" in line]
+    assert len(notes) == 1 and "compiling in memory" in notes[0]
+    assert "Traceback" not in res.stderr
+    assert json.loads(res.stdout)["runs"][0]["status"] == "completed"
