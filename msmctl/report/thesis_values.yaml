@@ -70,7 +70,7 @@ tables:
     conclusions:
       - id: best_k_both
         text: "with feedback + feedforward the best gain is K = 1e6"
-        check: {type: argmin, expect: 1.0e6}
+        check: {type: argmin, expect: 1.0e6, mode: both}
       - id: best_k_ff
         text: "feedforward alone is best at K = 3e6 (Fig. 5.5; no MSE printed)"
         check: {type: argmin, expect: 3.0e6, mode: feedforward}
