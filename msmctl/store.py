@@ -417,24 +417,35 @@ CACHED_STATUSES = ("completed", "diverged")
 STALE_TEMP_S = 60.0
 
 
-def find_run(config_hash: str, out_dir: str | os.PathLike) -> Path | None:
+def run_index(out_dir: str | os.PathLike) -> dict[str, list[Path]]:
+    """The run files of ``out_dir`` by the 8-character hash in their names, read once (a
+    grid of thousands of runs looks each up in this, not in a glob per run)."""
+    index: dict[str, list[Path]] = {}
+    directory = Path(out_dir)
+    if not directory.is_dir():
+        return index
+    for path in sorted(directory.glob("*.h5")):
+        stem = path.stem
+        if not path.name.startswith(".") and len(stem) > 9 and stem[-9] == "-":
+            index.setdefault(stem[-8:], []).append(path)
+    return index
+
+
+def find_run(config_hash: str, out_dir: str | os.PathLike,
+             index: dict[str, list[Path]] | None = None) -> Path | None:
     """The run file in ``out_dir`` that already holds the result of the run with this
     config hash, if any (resume).
 
     Any ``*-<hash8>.h5`` file (the label part may differ: the same config reached through
     another grid) whose ``config_hash`` attribute equals ``config_hash`` in full and whose
     status is ``completed`` or ``diverged``. Unreadable files are ignored (they are re-run
-    and replaced).
+    and replaced). ``index`` (:func:`run_index` of ``out_dir``) saves the directory scan.
     """
     import h5py
 
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        return None
-    # hidden temporaries (".<name>.<pid>.tmp") never match this pattern
-    for path in sorted(out_dir.glob(f"*-{config_hash[:8]}.h5")):
-        if path.name.startswith("."):
-            continue
+    if index is None:
+        index = run_index(out_dir)
+    for path in index.get(config_hash[:8], ()):
         try:
             with deferred_sigint(), h5py.File(path, "r") as f:
                 attrs = f.attrs

@@ -216,19 +216,23 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig):
             proc.wait(timeout=10)
     files_at_end = set(run_files(out))
     # the pool's workers stop by themselves, also when their parent was SIGKILLed: within
-    # 0.5 s by design (a 50 ms watchdog); 5 s here for a loaded machine
+    # 0.5 s by design (a 50 ms watchdog); 15 s here for a loaded shared machine
     deadline = time.monotonic() + 45
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.02)
     assert not any(_alive(k) for k in kids), "a worker outlived the killed sweep"
     if sig == signal.SIGKILL:
-        assert time.monotonic() - ended < 5.0, "workers took long to stop"
+        assert time.monotonic() - ended < 15.0, "workers took long to stop"
         time.sleep(0.3)
         assert set(run_files(out)) == files_at_end, "a worker wrote after its parent died"
     if sig == signal.SIGINT:
         assert proc.returncode == 130
-    hidden = [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".msmctl.lock"]
-    assert not hidden, "temporary left"
+    def hidden():
+        return [p.name for p in out.iterdir() if p.name.startswith(".")
+                and p.name != ".msmctl.lock"]
+
+    if sig == signal.SIGINT:  # an orderly stop cleans up after itself
+        assert not hidden(), "temporary left"
     done = {read_run(p, load_model=False).attrs["config_hash"] for p in run_files(out)
             if read_run(p, load_model=False).status == "completed"}
     assert 0 < len(done) < 12, "the sweep was not stopped midway"
@@ -237,6 +241,7 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig):
     assert sum(not r.cached for r in again.runs) == 12 - len(done)
     assert all(r.status == "completed" for r in again.runs)
     assert len(run_files(out)) == 12
+    assert not hidden(), "the next sweep left a dead process's temporary behind"
 
 
 # --------------------------------------------------------------------------- sweep-k

@@ -12,25 +12,36 @@ from msmctl.cli._common import fail
 
 
 class _RichReporter:
-    """Progress bars (one per run) on stderr."""
+    """One progress bar for the whole run on stderr: runs done of total, the current run,
+    its own progress and the elapsed time (one bar, not one per run: redrawing a bar per
+    run made a 1,600-point grid quadratic)."""
 
     def __init__(self, console) -> None:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+        )
 
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                            TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
-                            console=console, transient=False)
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), console=console, transient=False)
         self.task = None
+        self.label = ""
 
     def start(self, index: int, count: int, label: str) -> None:
-        self.task = self.bar.add_task(f"[{index + 1}/{count}] {label}", total=None)
+        if self.task is None:
+            self.task = self.bar.add_task("", total=count)
+        self.label = label
+        self.bar.update(self.task, description=label)
 
     def progress(self, done: int, total: int) -> None:
-        self.bar.update(self.task, completed=done, total=total)
+        pct = 100.0 * done / total if total else 100.0
+        self.bar.update(self.task, description=f"{self.label} {pct:3.0f}%")
 
     def finish(self, outcome) -> None:
-        self.bar.update(self.task, description=f"{self.bar.tasks[-1].description} "
-                        f"{outcome.status}")
+        self.bar.update(self.task, advance=1, description=f"{self.label} {outcome.status}")
 
 
 #: metrics the summary table shows when any run has them: (key, column header)

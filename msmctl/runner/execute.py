@@ -27,6 +27,7 @@ from msmctl.store import (
     find_run,
     prepare_output_dir,
     read_run,
+    run_index,
     write_run,
 )
 
@@ -237,8 +238,12 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
             prepare_output_dir(directory)
             if lock:
                 stack.enter_context(OutputLock(directory, on_wait=on_wait))
+        indexes = {d: run_index(d) for d in set(dirs)}  # each directory scanned once
         for index, (run, out_dir) in enumerate(zip(runs, dirs, strict=True)):
-            outcome = _execute_one(run, out_dir, index, len(runs), reporter, hw, force)
+            outcome = _execute_one(run, out_dir, index, len(runs), reporter, hw, force,
+                                   indexes[out_dir])
+            if not outcome.cached:  # a later grid point may be the same config
+                indexes[out_dir].setdefault(run.config_hash[:8], []).append(Path(outcome.file))
             result.runs.append(outcome)
             if outcome.status == "interrupted" or outcome.message.endswith(INTERRUPTED_NOTE):
                 result.interrupted = True
@@ -252,13 +257,14 @@ INTERRUPTED_NOTE = "(Ctrl-C came while the file was written; the file is complet
 
 
 def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
-                 reporter: Reporter | None, hw: dict, force: bool) -> RunOutcome:
+                 reporter: Reporter | None, hw: dict, force: bool,
+                 files: dict[str, list[Path]] | None = None) -> RunOutcome:
     """Run one grid point (or take it from its stored file) and store it."""
     spec = run.spec
     path = run_file_path(run, out_dir)
     if reporter is not None:
         reporter.start(index, count, run.label)
-    hit = cached_outcome(run, out_dir) if not (hw or force) else None  # resume by hash
+    hit = cached_outcome(run, out_dir, files) if not (hw or force) else None  # resume
     if hit is not None:
         if reporter is not None:
             reporter.finish(hit)
@@ -291,9 +297,11 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
     return outcome
 
 
-def cached_outcome(run: RunConfig, out_dir: str | os.PathLike) -> RunOutcome | None:
-    """The outcome of a run already stored in ``out_dir`` (see :func:`msmctl.store.find_run`)."""
-    path = find_run(run.config_hash, out_dir)
+def cached_outcome(run: RunConfig, out_dir: str | os.PathLike,
+                   index: dict[str, list[Path]] | None = None) -> RunOutcome | None:
+    """The outcome of a run already stored in ``out_dir`` (see :func:`msmctl.store.find_run`;
+    ``index``: :func:`msmctl.store.run_index` of ``out_dir``, read once by the caller)."""
+    path = find_run(run.config_hash, out_dir, index)
     if path is None:
         return None
     try:

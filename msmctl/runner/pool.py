@@ -45,7 +45,7 @@ from msmctl.runner.execute import (
 )
 from msmctl.runner.worker import run_chunk
 from msmctl.spec import RunConfig
-from msmctl.store import OutputLock, prepare_output_dir
+from msmctl.store import OutputLock, prepare_output_dir, run_index
 
 #: a task should hold at least this many samples of simulation (coarse tasks) ...
 TASK_MIN_SAMPLES = 400_000
@@ -212,8 +212,9 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
     """:func:`run_sweep` once it holds the output directory's lock."""
     done: dict[int, RunOutcome] = {}
     todo: list[int] = []
+    files = run_index(out) if use_cache else {}  # the directory scanned once
     for i, run in enumerate(runs):
-        hit = cached_outcome(run, out) if use_cache else None
+        hit = cached_outcome(run, out, files) if use_cache else None
         if hit is None:
             todo.append(i)
         else:
