@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import (
     BaseModel,
@@ -49,9 +49,25 @@ CURRENT_RANGE = thesis.RATED_CURRENT_A
 
 
 class Block(BaseModel):
-    """Base of every spec block: unknown keys and non-finite numbers are rejected."""
+    """Base of every spec block: unknown keys and non-finite numbers are rejected.
+
+    Keys added after a schema version shipped are listed in ``_LATER_KEYS``: they stay out
+    of the dump while they hold their default, so the config hashes (run identities) of
+    existing specs do not change.
+    """
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+    _LATER_KEYS: ClassVar[tuple[str, ...]] = ()
+
+    @model_serializer(mode="wrap")
+    def _omit_later_keys_at_default(self, handler):
+        data = handler(self)
+        if self._LATER_KEYS and isinstance(data, dict):
+            fields = type(self).model_fields
+            for key in self._LATER_KEYS:
+                if key in data and getattr(self, key) == fields[key].default:
+                    data.pop(key)
+        return data
 
 
 PosFloat = Annotated[float, Field(gt=0)]
@@ -512,14 +528,7 @@ class ControllerSpec(Block):
     feedforward: FeedforwardSpec = Field(default_factory=FeedforwardSpec)
     allow_unstable: bool = False
 
-    @model_serializer(mode="wrap")
-    def _omit_default_flag(self, handler):
-        # a key added later stays out of the dump at its default, so the config hashes
-        # (run identities) of existing specs do not change
-        data = handler(self)
-        if not self.allow_unstable and isinstance(data, dict):
-            data.pop("allow_unstable", None)
-        return data
+    _LATER_KEYS = ("allow_unstable",)
 
 
 Window = Pair
@@ -567,13 +576,7 @@ class TrackingExperiment(ExperimentBase):
     window: Window | None = None
     allow_beyond_stroke: bool = False
 
-    @model_serializer(mode="wrap")
-    def _omit_default_flag(self, handler):
-        # kept out of the dump at its default: existing config hashes stay the same
-        data = handler(self)
-        if not self.allow_beyond_stroke and isinstance(data, dict):
-            data.pop("allow_beyond_stroke", None)
-        return data
+    _LATER_KEYS = ("allow_beyond_stroke",)
 
     @model_validator(mode="after")
     def _check(self) -> TrackingExperiment:
@@ -629,16 +632,7 @@ class IdentifierSpec(Block):
     ridge: NonNegFloat | None = None
     refine_after: PosFloat | None = None
 
-    @model_serializer(mode="wrap")
-    def _omit_unset_rls(self, handler):
-        # keys added later stay out of the dump while unset, so the config hashes (run
-        # identities) of existing specs do not change
-        data = handler(self)
-        if isinstance(data, dict):
-            for key in ("cd_steps", "ridge", "refine_after"):
-                if data.get(key) is None:
-                    data.pop(key, None)
-        return data
+    _LATER_KEYS = ("cd_steps", "ridge", "refine_after")
 
 
 class IdentPlantSpec(Block):
