@@ -153,10 +153,13 @@ def test_a_live_writers_temporary_is_kept(tmp_path):
 
 
 # --------------------------------------------------------------------------- two at once
-def test_two_runs_into_one_directory_compute_each_run_once(tmp_path):
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_two_commands_into_one_directory_compute_each_run_once(tmp_path, command):
     spec = _grid_spec(tmp_path, seeds=4, duration=2.0)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "msmctl", "run", str(spec), "--out", str(out), "--json"]
+    cmd = [sys.executable, "-m", "msmctl", command, str(spec), "--out", str(out), "--json"]
+    if command == "sweep":
+        cmd += ["--workers", "1"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for _ in range(2)]
     outputs = [p.communicate(timeout=300) for p in procs]
