@@ -163,6 +163,9 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     for folder in ("configs", "experiments"):
         for path in (CHECKOUT / folder).rglob("*.yaml"):
             assert f"msmctl/_data/{folder}/{path.relative_to(CHECKOUT / folder)}" in names
+    # data files inside the package itself (the report's thesis values)
+    for path in (CHECKOUT / "msmctl").rglob("*.yaml"):
+        assert path.relative_to(CHECKOUT).as_posix() in names
 
     # a fresh venv; msmctl from the wheel, its dependencies from this environment's
     # site-packages through a plain path line (so .pth files there, such as the editable
