@@ -243,3 +243,14 @@ def test_no_writable_home_compiles_in_memory_with_one_note(tmp_path):
     assert len(notes) == 1 and "compiling in memory" in notes[0]
     assert "Traceback" not in res.stderr
     assert json.loads(res.stdout)["runs"][0]["status"] == "completed"
+
+
+def test_report_removes_what_a_killed_report_left(cli, tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / "figures").mkdir()
+    left = tmp_path / "figures" / f".x.png.{store._host_tag()}-{dead.pid}.tmp"
+    left.write_bytes(b"half a figure")
+    res = cli("report", tmp_path)
+    assert res.exit_code == 0, res.stderr
+    assert not left.exists()

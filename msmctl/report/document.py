@@ -34,7 +34,7 @@ from msmctl.report.thesis import (
     thesis_comparisons,
     verdict_lines,
 )
-from msmctl.store import write_text_atomic
+from msmctl.store import remove_stale_temporaries, write_text_atomic
 
 # --------------------------------------------------------------------------- tables
 
@@ -105,6 +105,8 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
     tdir, fdir = root / "tables", root / "figures"
     tdir.mkdir(exist_ok=True)
     fdir.mkdir(exist_ok=True)
+    for d in (root, tdir, fdir, fdir / "runs"):  # what a killed report left behind
+        remove_stale_temporaries(d)
     table_files = []
     for t in tables:
         table_files.append(write_text_atomic(tdir / f"{t.name}.csv", t.to_csv()))
