@@ -8,7 +8,15 @@ numba passes each array argument as its seven struct fields, so a call to a step
 over several state arrays costs more than its arithmetic. An inlined body must stay free
 of array slices, allocations and branchy helpers that are themselves inlined more than once
 (e.g. the piecewise model's ``_interp_flat``, left as a plain call): those put reference
-counting into the caller's loop (measured: 45-80 ns per sample instead of 6).
+counting into the caller's loop (measured: 45-80 ns per sample instead of 6). The rule
+behind it: numba increfs each array an inlined body binds and decrefs it after its last
+use; LLVM prunes the pair only when that last use (so the decref) lies in one block with
+no call between. So an inlined step reads every array last in one unconditional block (one
+exit; see ``_preisach_fast_step``, ``_interp_flat``), and the closed loop keeps scalars
+(G's and F's states, the integrator, the delay's position) in registers through the
+``*_core`` step functions, which return them. Run-time flags inside the loop defeat this
+(every dead branch keeps its own decref): ``msmctl.blocks.loop.kernel`` compiles one
+variant per mode and block kinds, with those as closure constants.
 
 The on-disk cache is switched on explicitly, by :func:`enable_cache` (the CLI, Dask
 workers and :func:`msmctl.run_spec` call it before any kernel module is imported; child

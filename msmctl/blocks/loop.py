@@ -30,8 +30,16 @@ import numpy as np
 from msmctl._numba import njit
 from msmctl.blocks.feedforward import ff_step
 from msmctl.blocks.hysteresis._kernels import KIND_PREISACH_RELAY, hyst_step
-from msmctl.blocks.lti import DelayLine, DiscreteLTI, delay_step, lti_output, lti_step, lti_update
-from msmctl.blocks.pi import pi_step, saturate
+from msmctl.blocks.lti import (
+    DelayLine,
+    DiscreteLTI,
+    delay_core,
+    lti2_coefs,
+    lti2_next,
+    lti2_out,
+    lti_output,
+)
+from msmctl.blocks.pi import pi_core, saturate
 from msmctl.blocks.sensor import measure
 from msmctl.identification.recursive import M_OFFSET, MEM_SIZE, ident_step
 
@@ -51,15 +59,58 @@ def plant_output(gC, gx):
 
 
 @njit(inline="always")
+def plant_core(kind, has_delay, pf, pi, sf, si, g, gx0, gx1, dbuf, dpos, u):
+    """:func:`plant_advance` with G's state and the delay's position in registers.
+
+    ``g`` starts with G's ``(a00, a01, a10, a11, b0, b1)`` (as from
+    :func:`~msmctl.blocks.lti.lti2_coefs`); ``has_delay`` is ``len(dbuf) > 0`` (a constant
+    in the compiled closed loop). Returns ``(H(u), gx0, gx1, dpos)``. The one definition of
+    the plant's sample: :func:`plant_advance` (the UDP target) and the closed-loop kernel
+    both call it.
+    """
+    h = u if kind == KIND_LINEAR else hyst_step(kind, pf, pi, sf, si, u)
+    d = h
+    if has_delay:
+        d, dpos = delay_core(dbuf, dpos, h)
+    gx0, gx1 = lti2_next(g[0], g[1], g[2], g[3], g[4], g[5], gx0, gx1, d)
+    return h, gx0, gx1, dpos
+
+
+@njit(inline="always")
 def plant_advance(kind, pf, pi, sf, si, gA, gB, gx, dbuf, dpos, u):
     """Advance the plant with current ``u`` (A): ``H(u)`` -> delay -> ``G`` state update.
 
     Returns the hysteresis output ``H(u)`` (m for the actuator models; ``u`` itself for
     :data:`KIND_LINEAR`).
     """
-    h = u if kind == KIND_LINEAR else hyst_step(kind, pf, pi, sf, si, u)
-    lti_update(gA, gB, gx, delay_step(dbuf, dpos, h))
+    g = (gA[0, 0], gA[0, 1], gA[1, 0], gA[1, 1], gB[0], gB[1])
+    h, gx[0], gx[1], dpos[0] = plant_core(kind, dbuf.shape[0] > 0, pf, pi, sf, si, g,
+                                          gx[0], gx[1], dbuf, dpos[0], u)
     return h
+
+
+@njit(inline="always")
+def controller_core(
+    use_fb, use_ff, r, y_meas, fc, fx0, fx1,
+    kp, ki, integ,
+    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
+    Ts, u_lo, u_hi,
+):  # fmt: skip
+    """:func:`controller_step` with the filter's and the integrator's state in registers.
+
+    ``fc`` is F's :func:`~msmctl.blocks.lti.lti2_coefs` tuple. Returns ``(u, y, u_ff, u_fb,
+    y_model, fx0, fx1, integ)``. The one definition of the controller's sample:
+    :func:`controller_step` (the UDP host) and the closed-loop kernel both call it.
+    """
+    y = lti2_out(fc[6], fc[7], fc[8], fx0, fx1, y_meas)
+    fx0, fx1 = lti2_next(fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fx0, fx1, y_meas)
+    u_ff = 0.0
+    if use_ff:
+        u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
+    u_fb = 0.0
+    if use_fb:
+        u_fb, integ = pi_core(kp, ki, Ts, u_lo, u_hi, integ, r - y, u_ff)
+    return saturate(u_ff + u_fb, u_lo, u_hi), y, u_ff, u_fb, ff_state[1], fx0, fx1, integ
 
 
 @njit(inline="always")
@@ -76,21 +127,116 @@ def controller_step(
     ``r - y`` (its anti-windup sees the feedforward share), and limits the sum to
     ``[u_lo, u_hi]``. ``out`` receives ``[y, u_ff, u_fb, y_model]``.
     """
-    y = lti_step(fA, fB, fC, fD, fx, y_meas)
-    u_ff = 0.0
-    if use_ff:
-        u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
-    u_fb = 0.0
-    if use_fb:
-        u_fb = pi_step(kp, ki, Ts, u_lo, u_hi, pi_state, r - y, u_ff)
-    out[0] = y
-    out[1] = u_ff
-    out[2] = u_fb
-    out[3] = ff_state[1]
-    return saturate(u_ff + u_fb, u_lo, u_hi)
+    u, out[0], out[1], out[2], out[3], fx[0], fx[1], pi_state[0] = controller_core(
+        use_fb, use_ff, r, y_meas, lti2_coefs(fA, fB, fC, fD), fx[0], fx[1],
+        kp, ki, pi_state[0], K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
+        Ts, u_lo, u_hi,
+    )  # fmt: skip
+    return u
 
 
-@njit
+#: compiled variants of the closed loop, one per :func:`variant_key`
+_KERNELS: dict[tuple, object] = {}
+
+
+def variant_key(use_fb: bool, use_ff: bool, use_id: bool, pkind: int, mkind: int,
+                substeps: int, delay: int) -> tuple:
+    """The compile-time constants of a closed-loop run: ``(use_fb, use_ff, use_id, plant
+    kind, feedforward model kind, one sub-step, has a delay)``; blocks a mode leaves out
+    are normalised away, so e.g. every feedback-only run shares one variant."""
+    if not use_ff:
+        mkind, substeps = KIND_LINEAR, 1
+    return (bool(use_fb), bool(use_ff), bool(use_id), int(pkind), int(mkind),
+            int(substeps) == 1, int(delay) > 0)
+
+
+def kernel(key: tuple):
+    """The closed-loop kernel compiled for ``key`` (see :func:`variant_key`), memoised.
+
+    The flags and block kinds are closure constants, which numba compiles as constants: the
+    unused blocks' branches vanish before reference counting is placed, so one variant's
+    loop is as lean as a loop written by hand for that mode (the run-time flags of a single
+    kernel cost 245-335 ns per sample in reference counting and dispatch, against 4-8 ns
+    of arithmetic). numba caches closures on disk, keyed by the values of their cells, so
+    every variant used is compiled once per kernel-source version (see
+    :func:`msmctl._numba.enable_cache`).
+    """
+    k = _KERNELS.get(key)
+    if k is None:
+        k = _KERNELS[key] = _build(*key)
+    return k
+
+
+def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay):
+    """Compile :func:`simulate`'s loop for one combination of constants."""
+
+    @njit
+    def closed_loop(
+        r, noise, q,
+        ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
+        fA, fB, fC, fD, fx,
+        kp, ki, pi_state,
+        K, h_ff, substeps, mpf, mpi, msf, msi, ff_state,
+        Ts, u_lo, u_hi,
+        alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
+        o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
+    ):  # fmt: skip
+        # block coefficients and small states in registers for the whole run; the states
+        # go back to their arrays at every exit
+        g = lti2_coefs(gA, gB, gC, 0.0)
+        fc = lti2_coefs(fA, fB, fC, fD)
+        gx0, gx1 = gx[0], gx[1]
+        fx0, fx1 = fx[0], fx[1]
+        integ = pi_state[0]
+        dp = dpos[0]
+        u_prev = 0.0
+        done = r.shape[0]
+        for k in range(r.shape[0]):
+            x = lti2_out(g[6], g[7], 0.0, gx0, gx1, 0.0)  # plant_output
+            y_meas = measure(x, noise[k], q)
+            if use_id:
+                # x_k is the plant's answer to u_{k-1}: pair them (the identifier sees H)
+                if k > 0:
+                    o_e[k] = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted,
+                                        istate, w, imem, idx, sgn, wold, u_prev, y_meas)
+                    mpf[1] = imem[M_OFFSET]
+                else:
+                    o_e[k] = 0.0
+            if one_substep:
+                u, y, u_ff, u_fb, y_model, fx0, fx1, integ = controller_core(
+                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, kp, ki, integ,
+                    K, h_ff, 1, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi,
+                )  # fmt: skip
+            else:
+                u, y, u_ff, u_fb, y_model, fx0, fx1, integ = controller_core(
+                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, kp, ki, integ,
+                    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi,
+                )  # fmt: skip
+            if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
+                done = k
+                break
+            h, gx0, gx1, dp = plant_core(pkind, has_delay, ppf, ppi, psf, psi, g, gx0, gx1,
+                                         dbuf, dp, u)
+            u_prev = u
+            o_u[k] = u
+            o_x[k] = x
+            o_h[k] = h
+            o_ymeas[k] = y_meas
+            o_y[k] = y
+            o_uff[k] = u_ff
+            o_ufb[k] = u_fb
+            o_ymodel[k] = y_model
+        gx[0] = gx0
+        gx[1] = gx1
+        fx[0] = fx0
+        fx[1] = fx1
+        pi_state[0] = integ
+        dpos[0] = dp
+        return done
+
+    return closed_loop
+
+
 def simulate(
     use_fb, use_ff, use_id, r, noise, q,
     pkind, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
@@ -112,36 +258,20 @@ def simulate(
     and ``o_e`` receives its e(k): ``w`` is a view of ``mpf`` (the feedforward model's
     weights, relay layout), so the feedforward uses every correction from the next sample
     on (the adaptive mode of section 5.1). Without it, those arrays are zero-length.
+
+    The flags, the two kinds, ``substeps == 1`` and ``len(dbuf) > 0`` pick the compiled
+    variant (:func:`kernel`); the loop is the composition of :func:`plant_core` (as
+    :func:`plant_output` / :func:`plant_advance`), :func:`measure` and
+    :func:`controller_core`, the functions the UDP target and host run.
     """
-    tmp = np.empty(4)
-    u_prev = 0.0
-    for k in range(r.shape[0]):
-        x = plant_output(gC, gx)
-        y_meas = measure(x, noise[k], q)
-        if use_id:
-            # x_k is the plant's answer to u_{k-1}: pair them (the identifier sees H directly)
-            if k > 0:
-                o_e[k] = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, istate,
-                                    w, imem, idx, sgn, wold, u_prev, y_meas)
-                mpf[1] = imem[M_OFFSET]
-            else:
-                o_e[k] = 0.0
-        u = controller_step(
-            use_fb, use_ff, r[k], y_meas, fA, fB, fC, fD, fx, kp, ki, pi_state,
-            K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi, tmp,
-        )  # fmt: skip
-        if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
-            return k
-        o_h[k] = plant_advance(pkind, ppf, ppi, psf, psi, gA, gB, gx, dbuf, dpos, u)
-        u_prev = u
-        o_u[k] = u
-        o_x[k] = x
-        o_ymeas[k] = y_meas
-        o_y[k] = tmp[0]
-        o_uff[k] = tmp[1]
-        o_ufb[k] = tmp[2]
-        o_ymodel[k] = tmp[3]
-    return r.shape[0]
+    run = kernel(variant_key(use_fb, use_ff, use_id, pkind, mkind, substeps, dbuf.shape[0]))
+    return run(
+        r, noise, q, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
+        fA, fB, fC, fD, fx, kp, ki, pi_state,
+        K, h_ff, substeps, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi,
+        alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
+        o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
+    )  # fmt: skip
 
 
 # --- Python side: blocks that own parameters and state --------------------------------
@@ -341,8 +471,10 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
     n = r.size
     ka = _NO_IDENTIFIER if identifier is None else _identifier_arrays(controller, identifier)
     names = ("u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
-    out = {k: np.zeros(n) for k in names}
-    e = np.zeros(n if identifier is not None else 0)
+    # empty, not zeros: the kernel writes every sample up to the count returned, and the
+    # signals are cut there (zeroing 8 signals cost as much as a third of the run)
+    out = {k: np.empty(n) for k in names}
+    e = np.empty(n if identifier is not None else 0)
     fil, pi, ff, lim = controller.kernel_args()
     done = simulate(
         controller.use_fb, controller.use_ff, identifier is not None, r, noise,
@@ -352,7 +484,7 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
         *fil, *pi, *ff, *lim, *(ka[k] for k in _IDENTIFIER_KEYS),
         *(out[k] for k in names), e,
     )  # fmt: skip
-    signals = {"t": np.arange(n) / controller.fs, "r": r}
+    signals = {"t": np.arange(n, dtype=np.float64) / controller.fs, "r": r}
     signals.update(out)
     if identifier is not None:
         identifier.weights_[:] = ka["w"]

@@ -332,6 +332,31 @@ class DiscreteLTI:
 
 
 @njit(inline="always")
+def lti2_out(c0, c1, d, x0, x1, u):
+    """Output ``d u + c0 x0 + c1 x1`` of a second-order block with its state in scalars.
+
+    The one definition of the output arithmetic: :func:`lti_output` (state in an array,
+    for the hardware loop) and the closed-loop kernel (state in registers) both call it,
+    so the two give the same bits.
+    """
+    return d * u + c0 * x0 + c1 * x1
+
+
+@njit(inline="always")
+def lti2_next(a00, a01, a10, a11, b0, b1, x0, x1, u):
+    """Next state ``(x0, x1) <- A x + B u`` of a second-order block, state in scalars (the
+    one definition of the update, see :func:`lti2_out`)."""
+    return a00 * x0 + a01 * x1 + b0 * u, a10 * x0 + a11 * x1 + b1 * u
+
+
+@njit(inline="always")
+def lti2_coefs(A, B, C, D):
+    """``(a00, a01, a10, a11, b0, b1, c0, c1, d)``: a block's arrays as a tuple of scalars,
+    read once before a loop so the loop keeps them in registers."""
+    return A[0, 0], A[0, 1], A[1, 0], A[1, 1], B[0], B[1], C[0], C[1], D
+
+
+@njit(inline="always")
 def lti_output(C, D, x, u):
     """Output ``C x + D u`` of a discrete state-space block from its current state (no update).
 
@@ -340,19 +365,15 @@ def lti_output(C, D, x, u):
     (``D == 0``, as ZOH gives for G), then :func:`lti_update` once the input is known.
     Blocks are second order (:data:`KERNEL_ORDER`; lower orders are zero-padded).
     """
-    return D * u + C[0] * x[0] + C[1] * x[1]
+    return lti2_out(C[0], C[1], D, x[0], x[1], u)
 
 
 @njit(inline="always")
 def lti_update(A, B, x, u):
     """Advance the state in place: ``x <- A x + B u`` (second order, allocation-free)."""
-    # branch- and loop-free on purpose: numba inlines this into the closed-loop kernel, and
-    # branches or loops here (with lti_output beside it) put reference counting into that
-    # loop: 45-80 ns per sample instead of 6 ns (measured)
-    x0 = x[0]
-    x1 = x[1]
-    x[0] = A[0, 0] * x0 + A[0, 1] * x1 + B[0] * u
-    x[1] = A[1, 0] * x0 + A[1, 1] * x1 + B[1] * u
+    # branch- and loop-free on purpose: inlined, branches or loops here put reference
+    # counting into the caller's loop
+    x[0], x[1] = lti2_next(A[0, 0], A[0, 1], A[1, 0], A[1, 1], B[0], B[1], x[0], x[1], u)
 
 
 @njit(inline="always")
@@ -463,20 +484,31 @@ class DelayLine:
 
 
 @njit(inline="always")
+def delay_core(buf, p, u):
+    """Delay ``u`` by ``len(buf) > 0`` samples with the ring position ``p`` in a register:
+    returns ``(u stored len(buf) steps ago, next p)``; ``buf`` is updated in place.
+
+    The one ring-buffer rule (:func:`delay_step` wraps it). Branch-free apart from the wrap,
+    and ``buf`` is last used in its first block: inlined into a loop it needs no reference
+    counting.
+    """
+    out = buf[p]
+    buf[p] = u
+    p += 1
+    if p == buf.shape[0]:
+        p = 0
+    return out, p
+
+
+@njit(inline="always")
 def delay_step(buf, pos, u):
     """Delay ``u`` by ``len(buf)`` samples: return the sample stored ``len(buf)`` steps ago.
 
     ``buf`` (float64, length d) and ``pos`` (int64, length 1) are updated in place. A
     length-0 buffer means no delay: ``u`` is returned unchanged.
     """
-    n = buf.shape[0]
     out = u
-    if n > 0:  # one exit only: an early return puts reference counting into inlined loops
-        p = pos[0]
-        out = buf[p]
-        buf[p] = u
-        p += 1
-        if p == n:
-            p = 0
+    if buf.shape[0] > 0:  # one exit only: an early return puts reference counting into loops
+        out, p = delay_core(buf, pos[0], u)
         pos[0] = p
     return out

@@ -22,6 +22,20 @@ if TYPE_CHECKING:
 
 
 @njit(inline="always")
+def pi_core(kp, ki, Ts, u_lo, u_hi, integ, e, u_other):
+    """:func:`pi_step` with the integrator in a register: returns ``(u_fb, next I)``.
+
+    The one definition of the PI arithmetic; :func:`pi_step` (state in an array, for the
+    hardware loop) and the closed-loop kernel both call it.
+    """
+    u_fb = kp * e + integ
+    u_tot = u_other + u_fb
+    if not ((u_tot > u_hi and e > 0.0) or (u_tot < u_lo and e < 0.0)):
+        integ = integ + ki * Ts * e
+    return u_fb, integ
+
+
+@njit(inline="always")
 def pi_step(kp, ki, Ts, u_lo, u_hi, state, e, u_other):
     """One sample of the discrete PI with anti-windup; returns the feedback current ``u_fb``.
 
@@ -35,11 +49,8 @@ def pi_step(kp, ki, Ts, u_lo, u_hi, state, e, u_other):
     integrator holds. ``u_fb`` itself is returned unlimited: the caller applies the
     limiter to the total. Infinite limits give a plain PI.
     """
-    integ = state[0]
-    u_fb = kp * e + integ
-    u_tot = u_other + u_fb
-    if not ((u_tot > u_hi and e > 0.0) or (u_tot < u_lo and e < 0.0)):
-        state[0] = integ + ki * Ts * e
+    u_fb, integ = pi_core(kp, ki, Ts, u_lo, u_hi, state[0], e, u_other)
+    state[0] = integ  # unconditional: a held integrator stores its own value
     return u_fb
 
 

@@ -97,52 +97,54 @@ def _count_le(pf, off, n, inv_step, x):
     """How many of the sorted ``pf[off : off + n]`` are ``<= x``.
 
     ``inv_step > 0`` marks evenly spaced values: an O(1) guess from the spacing, then an
-    exact correction for float edges; otherwise a binary search. No slices, so no
-    reference counting per sample.
+    exact correction for float edges; otherwise a binary search. No slices and one exit,
+    so no reference counting per sample.
     """
     if x < pf[off]:
-        return 0
-    if x >= pf[off + n - 1]:
-        return n
-    if inv_step > 0.0:
+        g = 0
+    elif x >= pf[off + n - 1]:
+        g = n
+    elif inv_step > 0.0:
         g = min(max(int((x - pf[off]) * inv_step) + 1, 1), n - 1)
         while g < n and pf[off + g] <= x:
             g += 1
         while g > 0 and pf[off + g - 1] > x:
             g -= 1
-        return g
-    lo, hi = 0, n  # invariant: vals[lo-1] <= x < vals[hi]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if pf[off + mid] <= x:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
+    else:
+        lo, hi = 0, n  # invariant: vals[lo-1] <= x < vals[hi]
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if pf[off + mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        g = lo
+    return g
 
 
 @njit(inline="always")
 def _count_lt(pf, off, n, inv_step, x):
     """How many of the sorted ``pf[off : off + n]`` are ``< x`` (see :func:`_count_le`)."""
     if x <= pf[off]:
-        return 0
-    if x > pf[off + n - 1]:
-        return n
-    if inv_step > 0.0:
+        g = 0
+    elif x > pf[off + n - 1]:
+        g = n
+    elif inv_step > 0.0:
         g = min(max(int((x - pf[off]) * inv_step) + 1, 1), n - 1)
         while g < n and pf[off + g] < x:
             g += 1
         while g > 0 and pf[off + g - 1] >= x:
             g -= 1
-        return g
-    lo, hi = 0, n
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if pf[off + mid] < x:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
+    else:
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if pf[off + mid] < x:
+                lo = mid + 1
+            else:
+                hi = mid
+        g = lo
+    return g
 
 
 @njit(inline="always")
@@ -168,31 +170,36 @@ def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
     c = p + s
     k = state_i[0]
     o = FAST_HEADER_I + 3 * k  # entry j lives at state_i[1 + 3j : 4 + 3j] = (c, p, s)
-    if c == state_i[o]:
-        return params_f[1] + params_f[0] * state_f[k]
-    if c > state_i[o]:
-        if (k & 1) == 0:  # top is the maximum of the current rise: extend it
-            k -= 1
-        while c >= state_i[FAST_HEADER_I + 3 * (k - 1)]:  # wiping out: drop (min, max) pairs
-            k -= 2
-        sm = state_i[FAST_HEADER_I + 3 * k + 2]
-        row = t0 + p * nt
-        y = state_f[k] + 2.0 * (params_f[row + s] - params_f[row + sm])
-    else:
-        if (k & 1) == 1:  # top is the minimum of the current fall: extend it
-            k -= 1
-        while c <= state_i[FAST_HEADER_I + 3 * (k - 1)]:
-            k -= 2
-        row = t0 + state_i[FAST_HEADER_I + 3 * k + 1] * nt
-        y = state_f[k] - 2.0 * (
-            params_f[row + state_i[FAST_HEADER_I + 3 * k + 2]] - params_f[row + s]
-        )
-    k += 1
-    o = FAST_HEADER_I + 3 * k
+    # One exit, and every array's last use in the final block: numba reference-counts
+    # the arrays of an inlined step, and its pruning of those counts fails when their
+    # last uses (so their decrefs) fall in different branches (measured: 6 atomic
+    # operations per sample). Hence the unconditional stores of k and y at the end (on a
+    # repeat they store the values already there).
+    y = state_f[k]
+    if c != state_i[o]:
+        if c > state_i[o]:
+            if (k & 1) == 0:  # top is the maximum of the current rise: extend it
+                k -= 1
+            while c >= state_i[FAST_HEADER_I + 3 * (k - 1)]:  # wiping out: drop pairs
+                k -= 2
+            sm = state_i[FAST_HEADER_I + 3 * k + 2]
+            row = t0 + p * nt
+            y = state_f[k] + 2.0 * (params_f[row + s] - params_f[row + sm])
+        else:
+            if (k & 1) == 1:  # top is the minimum of the current fall: extend it
+                k -= 1
+            while c <= state_i[FAST_HEADER_I + 3 * (k - 1)]:
+                k -= 2
+            row = t0 + state_i[FAST_HEADER_I + 3 * k + 1] * nt
+            y = state_f[k] - 2.0 * (
+                params_f[row + state_i[FAST_HEADER_I + 3 * k + 2]] - params_f[row + s]
+            )
+        k += 1
+        o = FAST_HEADER_I + 3 * k
+        state_i[o] = c
+        state_i[o + 1] = p
+        state_i[o + 2] = s
     state_i[0] = k
-    state_i[o] = c
-    state_i[o + 1] = p
-    state_i[o + 2] = s
     state_f[k] = y
     return params_f[1] + params_f[0] * y
 
@@ -249,26 +256,63 @@ def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
     state_i[0] = k
 
 
-# --- piecewise actuator ---------------------------------------------------------------
 @njit
+def cumulative_table(ia, ib, w, table):
+    """Fill ``table`` (zeroed here) with the fast evaluator's cumulative weights, in place.
+
+    ``table[a, b]`` = summed weight of the relays of alpha rank ``< a`` and beta rank
+    ``< b``: relay ``r`` adds ``w[r]`` to cell ``(ia[r] + 1, ib[r] + 1)`` in relay order,
+    then the cells are summed down the rows, then along them -- the order of
+    ``np.add.at`` and two ``cumsum`` calls, so the same bits, without their copies.
+    """
+    table[:, :] = 0.0
+    for r in range(ia.shape[0]):
+        table[ia[r] + 1, ib[r] + 1] += w[r]
+    na1, nb1 = table.shape
+    for a in range(1, na1):
+        for b in range(nb1):
+            table[a, b] += table[a - 1, b]
+    for a in range(na1):
+        for b in range(1, nb1):
+            table[a, b] += table[a, b - 1]
+
+
+# --- piecewise actuator ---------------------------------------------------------------
+@njit(inline="always")
 def _interp_flat(pf, ox, oy, n, x):
-    """Piecewise-linear curve through the knots ``pf[ox:ox+n]``, ``pf[oy:oy+n]`` (abscissae
-    increasing), flat outside. Offsets and one exit, no slices: see :func:`_piecewise_step`."""
+    """Piecewise-linear curve through the knots ``pf[ox:ox+n]``, ``pf[oy:oy+n]`` (``n >= 2``,
+    abscissae increasing), flat outside.
+
+    Offsets, no slices, one exit, and ``pf`` read last in one unconditional block (the
+    branches after it see only scalars): so inlined into a loop it needs no reference
+    counting (numba cannot prune the counts of an array whose last uses fall in several
+    branches). The flat ends take the end knots' values unchanged.
+    """
+    case = 2
     if x <= pf[ox]:
-        y = pf[oy]
+        j = 1
+        case = 0
     elif x >= pf[ox + n - 1]:
-        y = pf[oy + n - 1]
+        j = n - 1
+        case = 1
     else:
         j = 1
         while pf[ox + j] < x:
             j += 1
-        x0 = pf[ox + j - 1]
-        y0 = pf[oy + j - 1]
-        y = y0 + (pf[oy + j] - y0) * (x - x0) / (pf[ox + j] - x0)
+    x0 = pf[ox + j - 1]
+    x1 = pf[ox + j]
+    y0 = pf[oy + j - 1]
+    y1 = pf[oy + j]
+    if case == 0:
+        y = y0
+    elif case == 1:
+        y = y1
+    else:
+        y = y0 + (y1 - y0) * (x - x0) / (x1 - x0)
     return y
 
 
-@njit
+@njit(inline="always")
 def _piecewise_step(params_f, params_i, state_f, x):
     # offsets into params_f rather than slices: slices are new arrays, whose reference
     # counting in the inlined closed loop cost ~60 ns per sample
