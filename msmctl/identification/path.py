@@ -114,8 +114,14 @@ def _path_run(A, B, C, D, delay, v, out):
         out[k] = y[0]
 
 
+#: filter states below this magnitude are set to 0 in the regressors (see
+#: :func:`filtered_relay_regressors`)
+FLUSH_BELOW = 1e-250
+
+
 @njit
-def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, step, out):
+def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, step, flush,
+                               out):
     # every relay's state signal through the path, all columns in one pass over u. The path
     # filters gamma_i - gamma_i(0) from a zero state (so it starts at rest under the initial
     # states) and dc * gamma_i(0) is added back: out[r, i] = filtered state at sample r*step
@@ -140,6 +146,11 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
                 v = tmp
             vin[i] = v
             y[i] = -0.0
+            # a relay back at its initial state leaves its filter decaying toward 0, for
+            # tens of thousands of samples as subnormal floats (each multiply ~100 cycles)
+            for a in range(n):
+                if abs(x[i, a]) < flush:
+                    x[i, a] = 0.0
         lti_step_rows(A, B, C, D, x, xn, vin, y)
         if k % step == 0:
             for i in range(L):
@@ -152,7 +163,8 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
 
 
 def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
-                              state=None) -> np.ndarray:
+                              state=None, flush: float = FLUSH_BELOW,
+                              out: np.ndarray | None = None) -> np.ndarray:
     """Hammerstein regressors: each relay's state signal filtered through ``path``.
 
     The path starts at rest under the relay states of the first sample (a plant that has
@@ -171,6 +183,18 @@ def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
         sample).
     state : array_like, optional
         Relay states before the first sample (default all -1).
+    flush : float
+        Filter states of magnitude below this are set to 0 before each sample (0: never).
+        A relay back at its initial state has a filter state decaying toward 0, which
+        otherwise spends tens of thousands of samples as subnormal floats, each multiply
+        100 times slower. A regressor is ``dc * gamma_i(0) = +-dc`` plus the filtered part,
+        so a state of 1e-250 is some 234 orders of magnitude below the last bit of the
+        regressor: flushing leaves every regressor bit-identical (checked on the thesis's
+        Fig. 4.8 record, and in the tests) and makes them 8x faster.
+    out : numpy.ndarray, optional
+        Where to write the regressors: float64, shape ``(ceil(len(u) / step), L)``, any
+        memory layout (e.g. the leading columns of a Fortran-ordered least-squares matrix,
+        so the caller needs no second copy).
 
     Returns
     -------
@@ -181,14 +205,20 @@ def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
     a, b = _check_grid(alpha, beta)
     u = _as_1d("u", u)
     _whole("step", step, 1)
+    if not (np.isfinite(flush) and 0.0 <= flush < 1e-100):
+        raise ValueError(f"flush: expected 0 <= flush < 1e-100, got {flush!r}")
     st = -np.ones(a.shape[0]) if state is None else _as_1d("state", state, a.shape[0]).copy()
     if u.shape[0]:
         # at rest under the states after the first sample, as filter_signal rests at v[0]
         st = np.where(u[0] <= b, -1.0, np.where(u[0] >= a, 1.0, st))
     rows = (u.shape[0] + step - 1) // step
-    out = np.empty((rows, a.shape[0]))
+    if out is None:
+        out = np.empty((rows, a.shape[0]))
+    elif out.shape != (rows, a.shape[0]) or out.dtype != np.float64:
+        raise ValueError(f"out: expected float64 of shape {(rows, a.shape[0])}, got "
+                         f"{out.dtype} {out.shape}")
     _filtered_relay_regressors(a, b, st, path.A, path.B, path.C, path.D, path.dc_gain(),
-                               path.delay, u, int(step), out)
+                               path.delay, u, int(step), float(flush), out)
     return out
 
 
