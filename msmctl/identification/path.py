@@ -130,13 +130,25 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
     g0 = state.copy()
     x = np.zeros((L, n))
     xn = np.zeros(n)
-    vin = np.zeros(L)
-    y = np.zeros(L)
     buf = np.zeros((max(delay, 1), L))
+    # the rows the path must step this sample, gathered. A relay whose last step left its
+    # filter state unchanged (a fixed point: at rest at 0, or settled under its switched
+    # input) and whose input is the same again would repeat that step exactly, so it is
+    # skipped: only relays near the input cost anything. (Its state may be the other zero,
+    # +-0.0, from the one it would have; out adds dc * g0 != 0, so the bits are the same.)
+    skip_steady = dc != 0.0
+    rows = np.empty(L, dtype=np.int64)
+    steady = np.zeros(L, dtype=np.bool_)
+    vprev = np.zeros(L)
+    xa = np.zeros((L, n))
+    va = np.zeros(L)
+    ya = np.zeros(L)
+    y = np.zeros(L)
     p = 0
     r = 0
     for k in range(u.shape[0]):
         xk = u[k]
+        m = 0
         for i in range(L):
             relay_rule(state, i, alpha[i], beta[i], xk)
             v = state[i] - g0[i]
@@ -144,14 +156,31 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
                 tmp = buf[p, i]
                 buf[p, i] = v
                 v = tmp
-            vin[i] = v
-            y[i] = -0.0
+            if steady[i] and v == vprev[i]:
+                continue
             # a relay back at its initial state leaves its filter decaying toward 0, for
             # tens of thousands of samples as subnormal floats (each multiply ~100 cycles)
             for a in range(n):
-                if abs(x[i, a]) < flush:
+                xv = x[i, a]
+                if abs(xv) < flush:
+                    xv = 0.0
                     x[i, a] = 0.0
-        lti_step_rows(A, B, C, D, x, xn, vin, y)
+                xa[m, a] = xv
+            va[m] = v
+            ya[m] = -0.0
+            rows[m] = i
+            vprev[i] = v
+            m += 1
+        lti_step_rows(A, B, C, D, xa[:m], xn, va[:m], ya[:m])
+        for j in range(m):
+            i = rows[j]
+            same = skip_steady
+            for a in range(n):
+                if xa[j, a] != x[i, a]:
+                    same = False
+                x[i, a] = xa[j, a]
+            steady[i] = same
+            y[i] = ya[j]
         if k % step == 0:
             for i in range(L):
                 out[r, i] = y[i] + dc * g0[i]
@@ -190,7 +219,8 @@ def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
         100 times slower. A regressor is ``dc * gamma_i(0) = +-dc`` plus the filtered part,
         so a state of 1e-250 is some 234 orders of magnitude below the last bit of the
         regressor: flushing leaves every regressor bit-identical (checked on the thesis's
-        Fig. 4.8 record, and in the tests) and makes them 8x faster.
+        Fig. 4.8 record, and in the tests); a relay whose filter has reached a fixed
+        point under an unchanged input is skipped (it would repeat its step exactly).
     out : numpy.ndarray, optional
         Where to write the regressors: float64, shape ``(ceil(len(u) / step), L)``, any
         memory layout (e.g. the leading columns of a Fortran-ordered least-squares matrix,
