@@ -3,13 +3,18 @@
 Run: ``.venv/bin/python benchmarks/bench_preisach.py [--repeats 5]``. Prints the fast
 evaluator at n = 35 and n = 1000, the numba relay loop at n = 35 and a plain per-sample
 vectorised numpy evaluation at n = 35 (``np.where`` over all relays per sample), each the
-median of several repeats after a warm-up, plus the ratio fast / numpy at n = 35.
+median of several repeats after a warm-up, plus the ratio fast / numpy at n = 35. Then the
+memory of building an n = 3000 mesh (4.5 M relays, fresh processes, ``tracemalloc``): its
+peak against what the model keeps, beside the straightforward numpy construction of the
+same tables (``np.unique`` ranks, ``np.add.at``, two ``cumsum``, ``np.concatenate``).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -92,5 +97,49 @@ def main() -> None:
     print(f"fast at n=1000: {rates[cases[1][0]] / FS:,.0f}x real time (target >= 1000x)")
 
 
+MESH_PROBE = """
+import gc, sys, tracemalloc
+import numpy as np
+from msmctl.blocks.hysteresis import Preisach
+from msmctl.blocks.hysteresis.preisach import grid_density, grid_thresholds
+Preisach.grid(10)  # compile the table kernel first
+gc.collect()
+tracemalloc.start()
+if sys.argv[1] == "msmctl":
+    m = Preisach.grid(3000, density="random", seed=0)
+else:  # the plain numpy way: copies of the mesh, unique's inverse, add.at, cumsum, concat
+    a = np.linspace(4.99, 0.001, 3000)
+    b = np.linspace(0.001, 4.99, 3000)
+    ia = np.repeat(np.arange(3000), np.arange(3000, 0, -1))
+    ib = np.concatenate([np.arange(3000 - i) for i in range(3000)])
+    alpha, beta = a[ia].copy(), b[ib].copy()
+    w = 1e-9 + (1.0 - 1e-9) * np.random.default_rng(0).random(alpha.size)
+    w = w / w.sum()
+    keep = (alpha.copy(), beta.copy(), w.copy(), -np.ones(alpha.size))
+    del a, b, ia, ib, alpha, beta, w
+    avals, ra = np.unique(keep[0], return_inverse=True)
+    bvals, rb = np.unique(keep[1], return_inverse=True)
+    cell = np.zeros((avals.size + 1, bvals.size + 1))
+    np.add.at(cell, (ra + 1, rb + 1), keep[2])
+    table = cell.cumsum(axis=0).cumsum(axis=1)
+    pf = np.concatenate([np.zeros(5), table.ravel(), avals, bvals])
+    m = (keep, pf, ra.astype(np.int64), rb.astype(np.int64))
+    del cell, table, avals, bvals, ra, rb
+cur, peak = tracemalloc.get_traced_memory()
+print(cur, peak)
+"""
+
+
+def mesh_memory() -> None:
+    """Peak vs kept memory of an n = 3000 mesh build, msmctl's and the plain numpy way."""
+    for how in ("msmctl", "numpy"):
+        cur, peak = (int(v) for v in subprocess.run(
+            [sys.executable, "-c", MESH_PROBE, how], capture_output=True, text=True,
+            check=True).stdout.split())
+        print(f"n=3000 mesh (4,501,500 relays), {how:6s} build: kept {cur / 2**20:5.0f} MiB, "
+              f"peak {peak / 2**20:5.0f} MiB, peak / kept {peak / cur:.2f} (target <= 1.3)")
+
+
 if __name__ == "__main__":
     main()
+    mesh_memory()

@@ -351,3 +351,19 @@ def test_diagonal_rounding_is_accepted():
     m = Preisach.grid(n=8)
     assert np.any(m.beta > m.alpha)
     assert np.max(m.beta - m.alpha) < 1e-14
+
+
+@pytest.mark.parametrize("density", ["random", "gaussian", "uniform"])
+def test_fast_tables_built_in_place_equal_the_numpy_construction(density):
+    # np.unique ranks, np.add.at, two cumsum, concatenate: the tables as first written
+    m = Preisach.grid(40, density=density, seed=5)
+    avals, ia = np.unique(m.alpha, return_inverse=True)
+    bvals, ib = np.unique(m.beta, return_inverse=True)
+    cell = np.zeros((avals.size + 1, bvals.size + 1))
+    np.add.at(cell, (ia + 1, ib + 1), m.weights)
+    table = cell.cumsum(axis=0).cumsum(axis=1)
+    pf, _ = m.kernel_params()
+    assert pf[5:].tobytes() == np.concatenate([table.ravel(), avals, bvals]).tobytes()
+    assert np.array_equal(m._ranks[0], ia) and np.array_equal(m._ranks[1], ib)
+    # the mesh is handed over without a copy, and stays read-only
+    assert not (m.alpha.flags.writeable or m.beta.flags.writeable or m.weights.flags.writeable)

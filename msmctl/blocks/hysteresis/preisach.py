@@ -25,7 +25,13 @@ EVALUATORS = ("auto", "fast", "relay")
 
 
 def _float_vector(name: str, value: Any) -> np.ndarray:
-    arr = np.array(value, dtype=np.float64, copy=True)
+    # a read-only float64 array is taken as is (the model makes its arrays read-only, so
+    # sharing one is safe): Preisach.grid hands its mesh over without a second copy
+    if (isinstance(value, np.ndarray) and value.dtype == np.float64 and value.base is None
+            and not value.flags.writeable and value.flags.c_contiguous):
+        arr = value
+    else:
+        arr = np.array(value, dtype=np.float64, copy=True)
     if arr.ndim != 1:
         raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -70,9 +76,9 @@ def grid_thresholds(n: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarra
         raise ValueError(f"lo, hi: need lo < hi, got lo={lo!r}, hi={hi!r}")
     a = np.linspace(hi, lo, n)
     b = np.linspace(lo, hi, n)
-    ia = np.repeat(np.arange(n), np.arange(n, 0, -1))
-    ib = np.concatenate([np.arange(n - i) for i in range(n)])
-    return a[ia].copy(), b[ib].copy()
+    # the values themselves, repeated: no int64 index arrays (n = 3000: 4.5 M relays, each
+    # index array 36 MB)
+    return np.repeat(a, np.arange(n, 0, -1)), np.concatenate([b[: n - i] for i in range(n)])
 
 
 def grid_density(
@@ -103,8 +109,11 @@ def grid_density(
     if density == "uniform":
         return np.full(size, 1.0 / size)
     if density == "random":
-        w = RANDOM_W0 + (1.0 - RANDOM_W0) * np.random.default_rng(seed).random(size)
-        return w / w.sum()
+        w = np.random.default_rng(seed).random(size)
+        w *= 1.0 - RANDOM_W0  # in place: W0 + (1 - W0) r, then / sum, the same bits
+        w += RANDOM_W0
+        w /= w.sum()
+        return w
     if density == "gaussian":
         span = hi - lo
         ca, cb = (lo + 0.6 * span, lo + 0.4 * span) if centre is None else centre
@@ -251,6 +260,8 @@ class Preisach(HysteresisModel):
         w = grid_density(
             density, alpha, beta, lo=float(lo), hi=float(hi), seed=seed, centre=centre, width=width
         )
+        for arr in (alpha, beta, w):  # read-only: the model takes them without a copy
+            arr.flags.writeable = False
         return cls(
             alpha, beta, w, scale=scale, offset=offset, evaluator=evaluator,
             n=int(n), lo=float(lo), hi=float(hi),
@@ -260,20 +271,30 @@ class Preisach(HysteresisModel):
         if self.evaluator == "relay":
             pf = np.concatenate([[self.scale, self.offset], self.alpha, self.beta, self.weights])
             return pf, np.array([self.alpha.size], dtype=np.int64)
-        avals, ia = np.unique(self.alpha, return_inverse=True)
-        bvals, ib = np.unique(self.beta, return_inverse=True)
+        # built in place (n = 3000: 4.5 M relays, a 72 MB table): ranks by searchsorted
+        # rather than unique's inverse (which sorts and keeps three more arrays of L), and
+        # the table filled and summed inside the final parameter array, no copies
+        avals = np.unique(self.alpha)
+        bvals = np.unique(self.beta)
+        ia = np.searchsorted(avals, self.alpha)
+        ib = np.searchsorted(bvals, self.beta)
         na, nb = avals.size, bvals.size
-        cell = np.zeros((na + 1, nb + 1))
-        np.add.at(cell, (ia + 1, ib + 1), self.weights)
-        table = cell.cumsum(axis=0).cumsum(axis=1)  # table[a, b]: ranks < a and < b
+        nt = (na + 1) * (nb + 1)
+        pf = np.empty(K.FAST_HEADER_F + nt + na + nb)
+        table = pf[K.FAST_HEADER_F: K.FAST_HEADER_F + nt].reshape(na + 1, nb + 1)
+        # table[a, b]: summed weight of the relays of ranks < a and < b (as np.add.at and
+        # cumsum along each axis: the same sums in the same order, so the same bits)
+        K.cumulative_table(ia, ib, self.weights, table)
         total = float(self.weights.sum())
-        head = [self.scale, self.offset, total, _inverse_spacing(avals), _inverse_spacing(bvals)]
-        pf = np.concatenate([head, table.ravel(), avals, bvals])
+        pf[: K.FAST_HEADER_F] = [self.scale, self.offset, total, _inverse_spacing(avals),
+                                 _inverse_spacing(bvals)]
+        pf[K.FAST_HEADER_F + nt: K.FAST_HEADER_F + nt + na] = avals
+        pf[K.FAST_HEADER_F + nt + na:] = bvals
         # the stack holds alternating extrema with distinct chain indices in 0..na+nb,
         # plus two sentinels and the slot being written
         cap = na + nb + 4
         pi = np.array([na, nb, cap], dtype=np.int64)
-        self._ranks = (ia.astype(np.int64), ib.astype(np.int64))
+        self._ranks = (ia, ib)  # searchsorted gives int64
         return pf, pi
 
     # -- HysteresisModel ----------------------------------------------------------------
