@@ -291,3 +291,31 @@ def test_refined_nnls_finds_off_mesh_thresholds_the_coarse_mesh_cannot():
 
     assert fine.n_relays > coarse.n_relays
     assert err(fine) < 0.1 * err(coarse)
+
+
+def test_regressors_flushed_and_at_rest_skipped_are_bit_identical(small):
+    # long holds: each relay's filter decays through the subnormals, then sits at rest
+    model, rng = small
+    lv = level_input(model.alpha, model.beta, 12, rng)
+    u = np.repeat(lv, 3000)
+    path = make_path(FS, dynamics=True, filter_hz=10.0)
+    exact = filtered_relay_regressors(model.alpha, model.beta, u, path, step=3, flush=0.0)
+    fast = filtered_relay_regressors(model.alpha, model.beta, u, path, step=3)
+    assert exact.tobytes() == fast.tobytes()
+    out = np.empty((exact.shape[1], exact.shape[0])).T  # any layout
+    filtered_relay_regressors(model.alpha, model.beta, u, path, step=3, out=out)
+    assert np.array_equal(out, exact)
+
+
+def test_nnls_qr_reduction_solves_the_same_problem(small):
+    model, rng = small
+    u = np.clip(np.cumsum(rng.normal(0, 0.05, 6000)) + 2.5, 0, 5)
+    path = make_path(FS, dynamics=True, filter_hz=10.0)
+    y = measure(model, u, FS, dynamics=True, filter_hz=10.0, noise_std=1e-3, seed=2)["y"]
+    fits = [PreisachNNLS(model.alpha, model.beta, path=path, step=5, solver=s).fit(u, y)
+            for s in ("qr", "direct")]
+    np.testing.assert_allclose(fits[0].weights_, fits[1].weights_, rtol=0, atol=1e-9)
+    assert fits[0].offset_ == pytest.approx(fits[1].offset_, abs=1e-9)
+    assert fits[0].residual_rms_ == pytest.approx(fits[1].residual_rms_, rel=1e-9)
+    with pytest.raises(ValueError, match="solver"):
+        PreisachNNLS(model.alpha, model.beta, solver="lu")

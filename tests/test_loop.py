@@ -172,3 +172,40 @@ def test_substeps_stabilise_a_high_gain():
     e1 = np.sqrt(np.mean((r[tail] - sig1["y_model"][tail]) ** 2))
     e8 = np.sqrt(np.mean((r[tail] - sig8["y_model"][tail]) ** 2))
     assert e8 < 0.2 * e1
+
+
+def test_kernel_equals_the_host_and_target_step_functions_sample_by_sample():
+    # the compiled variant (mode both, fast Preisach feedforward, staircase plant) against
+    # Controller.step / Plant.output / Plant.advance called from Python, as UDP runs them
+    from msmctl.blocks.sensor import measure
+
+    def blocks():
+        model = Preisach.grid(n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4)
+        plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), ACTUATOR_DELAY_S, FS)
+        ff = Feedforward(model, 1e6, FS)
+        ctrl = Controller("both", Sensor(fs=FS), DiscretePI(11279.0, 306138.0, FS), ff, FS)
+        return plant, ctrl
+
+    n = 400
+    t = np.arange(n) / FS
+    r = 1.1e-4 + 1e-4 * np.sin(2 * np.pi * 2.0 * t)
+    noise = np.random.default_rng(0).normal(0.0, 8e-6, n)
+    plant, ctrl = blocks()
+    sig, done = run_closed_loop(plant, ctrl, r, noise)
+    plant, ctrl = blocks()
+    x, u = np.empty(n), np.empty(n)
+    for k in range(n):
+        x[k] = plant.output()
+        u[k] = ctrl.step(r[k], measure(x[k], noise[k], 0.0))
+        plant.advance(u[k])
+    assert done == n
+    assert x.tobytes() == sig["x"].tobytes() and u.tobytes() == sig["u"].tobytes()
+
+
+def test_variants_normalise_what_a_mode_leaves_out():
+    from msmctl.blocks.loop import variant_key
+
+    assert variant_key(True, False, False, -1, 1, 4, 4) == variant_key(True, False, False, -1,
+                                                                       3, 1, 4)
+    assert variant_key(True, True, False, 2, 1, 1, 4) != variant_key(True, True, False, 2, 1,
+                                                                     2, 4)

@@ -9,6 +9,31 @@ from msmctl.identification.base import _PreisachEstimatorBase
 from msmctl.identification.path import LinearPath, filtered_relay_regressors
 from msmctl.identification.relays import _as_1d, _check_uy, _whole, relay_groups, relay_states
 
+#: least-squares strategies of :class:`PreisachNNLS`
+SOLVERS = ("direct", "qr")
+
+
+def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
+          ) -> tuple[np.ndarray, float]:
+    """``min ||A x - b||`` over ``lb <= x <= ub`` by BVLS, for ``X = [A, b]`` (Fortran
+    order, overwritten by ``"qr"``). Returns ``(x, residual sum of squares)``."""
+    from scipy.optimize import lsq_linear
+
+    m, k1 = X.shape[0], X.shape[1] - 1
+    if solver == "qr" and m > k1:
+        from scipy.linalg.lapack import dgeqrf
+
+        qr, _, _, info = dgeqrf(X, overwrite_a=True)
+        if info != 0:
+            raise RuntimeError(f"QR factorisation failed (LAPACK info {info})")
+        R = np.triu(qr[: k1 + 1, :])
+        del qr
+        A, b, extra = R[:k1, :k1], R[:k1, k1], float(R[k1, k1]) ** 2
+    else:
+        A, b, extra = X[:, :k1], X[:, k1], 0.0
+    res = lsq_linear(A, b, bounds=(lb, ub), method="bvls", tol=1e-12, lsmr_tol="auto")
+    return res.x, float(np.sum((A @ res.x - b) ** 2)) + extra
+
 
 class PreisachNNLS(_PreisachEstimatorBase):
     """Offline Preisach weights by non-negative least squares, with a free offset.
@@ -35,7 +60,14 @@ class PreisachNNLS(_PreisachEstimatorBase):
         (:func:`relay_groups`) and share the group's weight equally among its relays:
         the same least-squares problem without its indistinguishable columns, so a fine
         mesh costs only its distinct columns.
-
+    solver : {"direct", "qr"}
+        ``"direct"`` (default) runs BVLS on the full matrix, with the same results as
+        before to the bit. ``"qr"`` factors ``[Phi, 1, y] = Q R`` once, in place, and runs
+        BVLS on the square ``R``: the same problem (``||X w - y||^2 = ||R_w w -
+        Q^T y||^2 + r^2``), but BVLS's repeated least-squares solves see ``columns + 1``
+        rows instead of one per kept sample, in 2/3 of the memory; its weights agree with
+        ``"direct"`` to rounding (Fig. 4.8, n = 35: 7.7e-19 on weights of 2e-5) but not
+        to the bit.
     Attributes
     ----------
     weights_, offset_ : as for the online identifiers
@@ -48,9 +80,12 @@ class PreisachNNLS(_PreisachEstimatorBase):
     """
 
     def __init__(self, alpha, beta, path: LinearPath | None = None, step: int = 10,
-                 skip: int = 0, merge: bool = True) -> None:
+                 skip: int = 0, merge: bool = True, solver: str = "direct") -> None:
         self._init_grid(alpha, beta, 0.0, None, None)
         self.merge = bool(merge)
+        if solver not in SOLVERS:
+            raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
+        self.solver = solver
         if path is not None and not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath or None")
         _whole("step", step, 1)
@@ -73,48 +108,54 @@ class PreisachNNLS(_PreisachEstimatorBase):
 
     def fit(self, u, y) -> PreisachNNLS:
         """Fit on a record (``u`` in A, ``y`` measured, same length)."""
-        from scipy.optimize import lsq_linear
-
         u, y = _check_uy(u, y)
         if self.merge:
             rep, group, sw = relay_groups(self.alpha, self.beta, u)
             # one column per switched group; unswitched relays are constant columns
             cols = rep[sw[rep]]
-            sub = (self.alpha[cols], self.beta[cols])
-            if self.path is None:
-                phi = relay_states(*sub, u)[:: self.step].astype(np.float64)
-            else:
-                phi = filtered_relay_regressors(*sub, u, self.path, self.step)
         else:
-            phi, sw = self.regressors(u)
+            g = relay_states(self.alpha, self.beta, u)
+            sw = np.any(g != g[:1], axis=0)
+            del g
             cols = np.nonzero(sw)[0]
-            phi = phi[:, cols]
+        sub = (self.alpha[cols], self.beta[cols])
         yr = y[:: self.step]
         r0 = (self.skip + self.step - 1) // self.step
-        phi, yr = phi[r0:], yr[r0:]
-        if yr.shape[0] < 2:
+        if yr.shape[0] - r0 < 2:
             raise ValueError("u: record too short for the given step and skip")
-        X = np.column_stack([phi, np.full(yr.shape[0], self.path.dc_gain()
-                                          if self.path is not None else 1.0)])
-        lb = np.concatenate([np.zeros(cols.size), [-np.inf]])
-        res = lsq_linear(X, yr, bounds=(lb, np.full(cols.size + 1, np.inf)), method="bvls",
-                         tol=1e-12, lsmr_tol="auto")
+        k = cols.size
+        # the least-squares matrix [Phi, const, y], Fortran-ordered so LAPACK can factor it
+        # in place; the regressors are written straight into its leading columns (n = 70:
+        # one 220 MB matrix instead of the regressors, their column_stack and BVLS's copies)
+        X = np.empty((yr.shape[0], k + 2), order="F")
+        if self.path is None:
+            X[:, :k] = relay_states(*sub, u)[:: self.step]
+        else:
+            filtered_relay_regressors(*sub, u, self.path, self.step, out=X[:, :k])
+        X[:, k] = self.path.dc_gain() if self.path is not None else 1.0
+        X[:, k + 1] = yr
+        if r0:
+            X = np.asfortranarray(X[r0:])
+        rows = X.shape[0]
+        lb = np.concatenate([np.zeros(k), [-np.inf]])
+        x, rss = _bvls(X, lb, np.full(k + 1, np.inf), self.solver)
+        del X
         w = np.zeros(self.n_relays)
         if self.merge:
             # share each group's weight equally (any split gives the same fit)
             gw = np.zeros(rep.size)
-            gw[_positions(rep, cols)] = res.x[:-1]
+            gw[_positions(rep, cols)] = x[:-1]
             size = np.bincount(group, minlength=rep.size)
             w = np.where(sw, gw[group] / size[group], 0.0)
         else:
-            w[cols] = res.x[:-1]
+            w[cols] = x[:-1]
         # dropped relays sat at their initial state (-1) the whole time: weight 0, offset
         # absorbs them
         self.weights_ = w
-        self._offset = float(res.x[-1])
+        self._offset = float(x[-1])
         self.switched_ = sw
-        self.n_columns_ = int(cols.size)
-        self.residual_rms_ = float(np.sqrt(np.mean((X @ res.x - yr) ** 2)))
+        self.n_columns_ = int(k)
+        self.residual_rms_ = float(np.sqrt(rss / rows))
         return self
 
     @property
@@ -137,7 +178,7 @@ class RefinedPreisachNNLS(PreisachNNLS):
 
     Parameters
     ----------
-    alpha, beta, path, step, skip, merge
+    alpha, beta, path, step, skip, merge, solver
         As for :class:`PreisachNNLS` (the coarse mesh).
     subdivisions : int
         The refined spacing is the coarse spacing divided by this.
@@ -154,8 +195,9 @@ class RefinedPreisachNNLS(PreisachNNLS):
 
     def __init__(self, alpha, beta, path: LinearPath | None = None, step: int = 10,
                  skip: int = 0, merge: bool = True, subdivisions: int = 8,
-                 fraction: float = 0.01) -> None:
-        super().__init__(alpha, beta, path=path, step=step, skip=skip, merge=merge)
+                 fraction: float = 0.01, solver: str = "direct") -> None:
+        super().__init__(alpha, beta, path=path, step=step, skip=skip, merge=merge,
+                         solver=solver)
         _whole("subdivisions", subdivisions, 1)
         if not 0 <= fraction < 1:
             raise ValueError(f"fraction: expected 0 <= fraction < 1, got {fraction!r}")
@@ -164,7 +206,8 @@ class RefinedPreisachNNLS(PreisachNNLS):
 
     def fit(self, u, y) -> RefinedPreisachNNLS:
         """Fit the coarse mesh, refine it around the weighted relays, fit again."""
-        kw = {"path": self.path, "step": self.step, "skip": self.skip, "merge": self.merge}
+        kw = {"path": self.path, "step": self.step, "skip": self.skip, "merge": self.merge,
+              "solver": self.solver}
         self.coarse_ = PreisachNNLS(self.alpha, self.beta, **kw).fit(u, y)
         thresholds = np.unique(np.concatenate([self.alpha, self.beta]))
         gaps = np.diff(thresholds)
