@@ -6,9 +6,9 @@ No ``fastmath``: relay switching at thresholds must not depend on reordered arit
 Step functions that the closed loop calls every sample are ``@njit(inline="always")``:
 numba passes each array argument as its seven struct fields, so a call to a step function
 over several state arrays costs more than its arithmetic. An inlined body must stay free
-of array slices, allocations and branchy helpers that are themselves inlined more than once
-(e.g. the piecewise model's ``_interp_flat``, left as a plain call): those put reference
-counting into the caller's loop (measured: 45-80 ns per sample instead of 6). The rule
+of array slices, allocations and branches after which an array is still used (the
+piecewise model's ``_interp_flat`` was a plain call until it was rewritten so): those put
+reference counting into the caller's loop (measured: 45-80 ns per sample instead of 6). The rule
 behind it: numba increfs each array an inlined body binds and decrefs it after its last
 use; LLVM prunes the pair only when that last use (so the decref) lies in one block with
 no call between. So an inlined step reads every array last in one unconditional block (one
