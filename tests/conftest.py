@@ -9,13 +9,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from msmctl._numba import enable_cache
-from msmctl.cli.app import app  # the command modules import no kernel at module level
-
-# numba's disk cache on, before any kernel module is imported (as the CLI does): kernels
-# compiled by in-process tests are then loaded, not compiled again, by the many msmctl
-# subprocesses the tests start (each variant of the closed loop costs seconds to compile)
-enable_cache()
+from msmctl.cli.app import app
 
 #: a valid, fast hysteresis spec (a 5x5 mesh, 0.2 s at 2 kHz)
 TINY_SPEC = {
