@@ -460,13 +460,15 @@ def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path
     a1.set_ylabel(f"displacement [{unit}]")
     a2.set_ylabel("coil current [A]")
     a2.set_xlabel("time [s]")
-    a1.set_title(title, fontsize="medium")
+    fig.suptitle(title, fontsize="medium")
     handles, labels = a1.get_legend_handles_labels()
     order = sorted(range(len(labels)), key=lambda j: (labels[j] != "reference",
                                                       labels[j] == "MSE window",
                                                       -j if j else 0))
+    # above the axes, in one or two rows: inside them it covered the curves
     a1.legend([handles[j] for j in order], [labels[j] for j in order], fontsize="small",
-              loc="best", framealpha=0.85)
+              loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=min(len(labels), 3),
+              frameon=False)
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
     return _save(fig, path, dpi=110)
