@@ -151,6 +151,35 @@ UNITS = {
 }
 
 
+@dataclass(frozen=True)
+class Link:
+    """How the host reaches a real-time target: what ``--backend udp`` gives every kind.
+
+    Attributes
+    ----------
+    target : str
+        ``HOST:PORT`` of the target.
+    key_file : str, optional
+        The shared key's file (default: :func:`msmctl.backends.protocol.default_key_file`).
+    timeout_periods : float
+        The host's patience: silence from the target for longer than this many sampling
+        periods fails the run (the target's own watchdog is separate, and fixed).
+    start_timeout : float
+        Seconds to wait for the target's answer to START.
+    """
+
+    target: str
+    key_file: str | None = None
+    timeout_periods: float = HOST_TIMEOUT_PERIODS
+    start_timeout: float = 10.0
+
+    def run(self, r: np.ndarray, fs: float, controller: Controller,
+            limits: tuple[float, float]) -> UdpRun:
+        """:func:`run_udp` on this link, with the given current ``limits`` (A)."""
+        return run_udp(self.target, r, fs, controller, limits=limits,
+                       timeout_periods=self.timeout_periods, start_timeout=self.start_timeout)
+
+
 def parse_target(text: str) -> tuple[str, int]:
     """Parse ``HOST:PORT`` into ``(host, port)``; raises ``ValueError`` naming ``--target``."""
     host, sep, port = str(text).rpartition(":")

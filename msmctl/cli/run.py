@@ -93,6 +93,9 @@ def run(
     start_timeout: Annotated[float, typer.Option(
         "--start-timeout", min=0.1, max=600,
         help="udp: seconds to wait for the target to acknowledge START.")] = 10.0,
+    key_file: Annotated[Path | None, typer.Option(
+        "--key-file", help="udp: the key shared with the target (default: "
+        "$MSMCTL_KEY_FILE or ~/.config/msmctl/target.key).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Recompute runs whose result is "
                                         "already stored in the output directory.")] = False,
 ) -> None:
@@ -126,7 +129,7 @@ def run(
     with reporter.bar:
         execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs,
                             backend=backend, target=target, timeout_periods=timeout_periods,
-                            start_timeout=start_timeout, force=force,
+                            start_timeout=start_timeout, key_file=key_file, force=force,
                             on_wait=lambda m: err.print(f"msmctl: {m}", markup=False))
     if json_:
         typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))

@@ -9,19 +9,17 @@ from typing import Any
 import numpy as np
 
 from msmctl.backends.sim import run_open_loop
-from msmctl.backends.udp import OpenLoop, run_udp
+from msmctl.backends.udp import Link, OpenLoop
 from msmctl.build import build_model
-from msmctl.errors import SpecError
-from msmctl.safety import HOST_TIMEOUT_PERIODS, RATED_CURRENT
+from msmctl.safety import RATED_CURRENT
 from msmctl.signals import generate, time_vector
 from msmctl.store import RunResult
 
 Progress = Callable[[int, int], None]
 
 
-def run_hysteresis(spec: Any, *, progress: Progress | None = None, backend: str = "sim",
-                   target: str | None = None, timeout_periods: float | None = None,
-                   start_timeout: float | None = None) -> RunResult:
+def run_hysteresis(spec: Any, *, progress: Progress | None = None,
+                   link: Link | None = None) -> RunResult:
     """Open-loop response of a hysteresis model to an input signal (thesis section 2.3).
 
     Signals: ``t`` (s), ``u`` (the input's units), ``y`` (the model's output units).
@@ -35,8 +33,8 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None, backend: str 
     n = spec.sim.n_samples
     fs = spec.sim.fs
     u = generate(spec.input, fs, n, seed=spec.seed, stream=1)
-    if backend == "udp":
-        return _open_loop_on_target(u, fs, target, timeout_periods, start_timeout)
+    if link is not None:
+        return open_loop_on_target(u, fs, link)
     # compile (or load from cache) on a throw-away copy, so wall time is evaluation only
     build_model(spec.model, seed=spec.seed).apply(u[:2])
     start = time.perf_counter()
@@ -63,17 +61,13 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None, backend: str 
     )
 
 
-def _open_loop_on_target(u: np.ndarray, fs: float, target: str | None,
-                         timeout_periods: float | None, start_timeout: float | None
-                         ) -> RunResult:
-    """Drive a real-time target with the current ``u`` (A), clamped to the rated range, and
-    record its readings."""
+def open_loop_on_target(u: np.ndarray, fs: float, link: Link,
+                        limits: tuple[float, float] = RATED_CURRENT) -> RunResult:
+    """Drive a real-time target with the current ``u`` (A), clamped to ``limits``, and
+    record its readings: signals ``t`` (s), ``u`` (A, as applied by the host) and ``y``
+    (the laser reading, m); metrics ``udp_*`` from :func:`msmctl.backends.udp.run_udp`."""
 
-    if not target:
-        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
-    res = run_udp(target, u, fs, OpenLoop(), limits=RATED_CURRENT,
-                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS,
-                  **({"start_timeout": start_timeout} if start_timeout else {}))
+    res = link.run(u, fs, OpenLoop(), limits)
     sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
     metrics: dict[str, Any] = {f"udp_{k}": v for k, v in res.metrics.items()}
     y = sig.get("y_meas", np.zeros(0))

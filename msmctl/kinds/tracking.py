@@ -20,13 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from msmctl.backends.udp import LoopController, run_udp
+from msmctl.backends.udp import Link, LoopController
 from msmctl.blocks.loop import SIGNAL_UNITS, run_closed_loop
 from msmctl.build import build_blocks, build_model, design_gains, plant_tf_for_design
 from msmctl.design import WARN_PHASE_MARGIN_DEG, pi_margins, stability_problem
 from msmctl.errors import SpecError
 from msmctl.kinds.metrics import tracking_metrics
-from msmctl.safety import HOST_TIMEOUT_PERIODS
 from msmctl.signals import generate
 from msmctl.store import RunResult
 
@@ -34,18 +33,16 @@ from msmctl.store import RunResult
 CHUNK = 20_000
 
 
-def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str | None = None,
-                 timeout_periods: float | None = None, start_timeout: float | None = None,
+def run_tracking(spec: Any, *, progress=None, link: Link | None = None,
                  shown: str | None = None) -> RunResult:
-    """Run a tracking spec on the simulation (``sim``) or hardware (``udp``) backend."""
+    """Run a tracking spec on the simulation backend, or on hardware through ``link``."""
 
     fs = spec.sim.fs
     n = spec.sim.n_samples
     r = generate(spec.reference, fs, n, seed=spec.seed, stream=1)
     plant, controller, info = build_blocks(spec, shown=shown)
-    if backend == "udp":
-        return _run_on_target(spec, r, controller, info, target, timeout_periods,
-                              start_timeout)
+    if link is not None:
+        return _run_on_target(spec, r, controller, info, link)
 
     noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
         if controller.sensor.noise_std > 0 else np.zeros(n)
@@ -91,22 +88,15 @@ def run_tracking(spec: Any, *, progress=None, backend: str = "sim", target: str 
                      metrics=metrics, model=model, status=status, message=message)
 
 
-def _run_on_target(spec, r, controller, info, target, timeout_periods=None,
-                   start_timeout=None) -> RunResult:
+def _run_on_target(spec, r, controller, info, link: Link) -> RunResult:
     """The same controller, paced by a real-time target over UDP.
 
     On hardware the true displacement is unknown: the metrics use the laser reading
     ``y_meas`` (``error_signal``), and samples lost on the wire are left out of them.
     """
 
-    if not target:
-        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
     fs = spec.sim.fs
-
-    res = run_udp(target, r, fs, LoopController(controller),
-                  limits=(controller.u_lo, controller.u_hi),
-                  timeout_periods=timeout_periods or HOST_TIMEOUT_PERIODS,
-                  **({"start_timeout": start_timeout} if start_timeout else {}))
+    res = link.run(r, fs, LoopController(controller), (controller.u_lo, controller.u_hi))
     sig = {k: np.asarray(v) for k, v in res.signals.items()}
     n = sig["t"].size if "t" in sig else 0
     metrics: dict[str, Any] = dict(info)

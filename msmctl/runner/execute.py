@@ -181,6 +181,26 @@ def _available_memory() -> int | None:
     return None
 
 
+def hardware_link(target: str | None, timeout_periods: float | None = None,
+                  start_timeout: float | None = None,
+                  key_file: str | os.PathLike | None = None):
+    """The :class:`msmctl.backends.udp.Link` of the ``udp`` backend (defaults where None)."""
+    from msmctl.backends.udp import Link, parse_target
+
+    if not target:
+        raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
+    try:
+        parse_target(target)
+    except ValueError as exc:
+        raise SpecError(str(exc), key="--target") from None
+    kw: dict[str, Any] = {}
+    if timeout_periods:
+        kw["timeout_periods"] = float(timeout_periods)
+    if start_timeout:
+        kw["start_timeout"] = float(start_timeout)
+    return Link(str(target), None if key_file is None else str(key_file), **kw)
+
+
 def run_file_path(run: RunConfig, out_dir: Path) -> Path:
     """``<out_dir>/<label>-<hash8>.h5``."""
     return out_dir / f"{run.label}-{run.config_hash[:8]}.h5"
@@ -190,7 +210,8 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
             *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
             backend: str = "sim", target: str | None = None,
             timeout_periods: float | None = None, start_timeout: float | None = None,
-            force: bool = False, lock: bool = True, on_wait=None) -> Execution:
+            key_file: str | os.PathLike | None = None, force: bool = False,
+            lock: bool = True, on_wait=None) -> Execution:
     """Run every grid point of a spec and write one run file each.
 
     Parameters
@@ -229,8 +250,8 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         temporary is left behind.
     """
     runs = prepare(spec_path, sets, backend) if runs is None else runs
-    hw = {"backend": backend, "target": target, "timeout_periods": timeout_periods,
-          "start_timeout": start_timeout} if backend != "sim" else {}
+    hw = {"link": hardware_link(target, timeout_periods, start_timeout, key_file)} \
+        if backend != "sim" else {}
     dirs = [Path(out) if out is not None else Path("results") / r.spec.name for r in runs]
     result = Execution()
     with ExitStack() as stack:
