@@ -37,7 +37,8 @@ def main() -> None:
     with TargetProcess(max_runs=1, idle_timeout=args.seconds + 30) as tp:
         t0 = time.perf_counter()
         res = run_udp(
-            ("127.0.0.1", tp.port), r, fs, PIStandIn(fs=fs), timeout_periods=args.timeout_periods
+            ("127.0.0.1", tp.port), r, fs, PIStandIn(fs=fs), key=tp.key,
+            timeout_periods=args.timeout_periods
         )
         wall = time.perf_counter() - t0
         runs = tp.join(30.0)

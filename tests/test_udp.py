@@ -26,6 +26,7 @@ FS = 2000.0
 R = 1e-4  # 0.1 mm step reference
 # generous silence timeout where the test is not about it: the machine is shared
 PATIENT = 100
+KEY = bytes(range(32))  # where no target answers
 
 
 def _target(**kw) -> TargetProcess:
@@ -35,6 +36,7 @@ def _target(**kw) -> TargetProcess:
 def _run(tp: TargetProcess, seconds: float = 0.5, **kw):
     r = np.full(round(FS * seconds), R)
     kw.setdefault("timeout_periods", PATIENT)
+    kw.setdefault("key", tp.key)
     res = run_udp(("127.0.0.1", tp.port), r, FS, kw.pop("controller", PIStandIn(fs=FS)), **kw)
     runs = tp.join(10.0)
     assert len(runs) == 1
@@ -79,15 +81,17 @@ def test_garbage_and_corruption_towards_the_host_are_counted_and_ignored():
     inj = tr.stats.injected
     assert res.status == "ok", res.reason
     assert inj["garbage"] > 10 and inj["corrupt"] > 5
-    # CRC32 catches every one-byte change; random bytes never carry the magic
-    assert res.metrics["malformed"] == inj["garbage"] + inj["corrupt"]
+    # the MAC catches every one-byte change (a changed magic or version is malformed)
+    assert res.metrics["malformed"] + res.metrics["mac_failures"] == \
+        inj["garbage"] + inj["corrupt"]
+    assert res.metrics["mac_failures"] > 0
     assert res.metrics["lost"] == inj["corrupt"]
 
 
 def test_garbage_towards_the_target_is_counted_and_ignored():
     rng = np.random.default_rng(11)
     junk = [rng.bytes(int(rng.integers(0, 80))) for _ in range(150)]
-    junk += [p.encode_command(12345, 3, 4.0)] * 10  # well formed, but another run id
+    junk += [p.Codec(bytes(32)).command(12345, 3, 3, 4.0)] * 10  # well formed, other key
     with _target() as tp:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
@@ -103,7 +107,8 @@ def test_garbage_towards_the_target_is_counted_and_ignored():
         th.join(5.0)
         sock.close()
     assert res.status == "ok", res.reason
-    assert tr.stats.malformed == 150 and tr.stats.foreign == 10
+    # one host per run: everything from another address is dropped on the address alone
+    assert tr.stats.foreign == 160 and tr.stats.malformed == tr.stats.mac_failures == 0
     assert abs(res.signals["y_meas"][-50:].mean() - R) < 0.1 * R
 
 
@@ -123,7 +128,8 @@ def test_silent_target_makes_the_host_command_zero_and_fail_quickly():
         r = np.full(round(FS * 1.0), R)
         t0 = time.perf_counter()
         # 10 ms, not the default 2.5 ms: a loaded machine can stall the target that long
-        res = run_udp(("127.0.0.1", tp.port), r, FS, PIStandIn(fs=FS), timeout_periods=20)
+        res = run_udp(("127.0.0.1", tp.port), r, FS, PIStandIn(fs=FS), timeout_periods=20,
+                      key=tp.key)
         elapsed = time.perf_counter() - t0
         runs = tp.join(10.0)
     assert res.status == "failed" and "no sample from the target" in res.reason
@@ -143,20 +149,29 @@ def test_silent_target_makes_the_host_command_zero_and_fail_quickly():
     assert tr.u.size < 0.25 * FS + 0.2 * FS
 
 
-def _fake_host(port: int, run_id: int, seconds: float, current: float, answer_for: float):
+def _fake_host(port: int, key: bytes, run_id: int, seconds: float, current: float,
+               answer_for: float):
     """START a run and answer SAMPLEs with ``current`` for ``answer_for`` s, then go silent."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.settimeout(0.05)
     sock.connect(("127.0.0.1", port))
-    sock.send(p.encode_start(run_id, FS, seconds))
+    hs, host_nonce = p.Codec(key), p.nonce()
+    sock.send(hs.start(run_id, 0, FS, seconds, RATED_CURRENT, host_nonce))
+    codec = None
     t_end = time.monotonic() + seconds + 2.0
     t_quiet = None
     answered = 0
     while time.monotonic() < t_end:
         try:
-            msg = p.decode(sock.recv(100))
+            data = sock.recv(100)
         except TimeoutError:
             continue
+        if codec is None:
+            ack = hs.decode(data)
+            if isinstance(ack, p.Message) and ack.kind == p.ACK:
+                codec = p.Codec(key, host_nonce, ack.c[1])
+            continue
+        msg = codec.decode(data)
         if not isinstance(msg, p.Message):
             continue
         if msg.kind == p.STOP:
@@ -165,15 +180,15 @@ def _fake_host(port: int, run_id: int, seconds: float, current: float, answer_fo
             if t_quiet is None:
                 t_quiet = time.monotonic() + answer_for
             if time.monotonic() < t_quiet:
-                sock.send(p.encode_command(run_id, msg.seq, current))
                 answered += 1
+                sock.send(codec.command(run_id, answered, msg.a, current))
     sock.close()
     return answered
 
 
 def test_silent_host_makes_the_target_current_zero_within_its_watchdog():
     with _target() as tp:
-        answered = _fake_host(tp.port, 9, seconds=0.4, current=7.0, answer_for=0.15)
+        answered = _fake_host(tp.port, tp.key, 9, seconds=0.4, current=7.0, answer_for=0.15)
         (tr,) = tp.join(10.0)
     assert answered > 100
     assert tr.status == "done" and tr.stats.commands == answered
@@ -217,7 +232,7 @@ def test_host_clamps_the_controller_to_the_spec_limits():
 
 def test_spec_limits_outside_the_rated_range_are_refused_before_any_traffic():
     with pytest.raises(SpecError, match="rated range"):
-        run_udp("127.0.0.1:9", np.zeros(10), FS, PIStandIn(), limits=(0.0, 6.0))
+        run_udp("127.0.0.1:9", np.zeros(10), FS, PIStandIn(), limits=(0.0, 6.0), key=KEY)
     with pytest.raises(SpecError, match="controller.limits"):
         check_current_limits(-0.1, 2.0)
     with pytest.raises(SpecError, match="above"):
@@ -233,7 +248,8 @@ def test_no_target_fails_cleanly_after_the_start_timeout():
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()  # nobody listens here now
-    res = run_udp(("127.0.0.1", port), np.zeros(10), FS, PIStandIn(), start_timeout=0.3)
+    res = run_udp(("127.0.0.1", port), np.zeros(10), FS, PIStandIn(), start_timeout=0.3,
+                  key=KEY)
     assert res.status == "failed" and "START" in res.reason
     assert res.signals["t"].size == 0
 
@@ -242,9 +258,11 @@ def test_bad_arguments_name_themselves():
     with pytest.raises(ValueError, match="--target"):
         parse_target("localhost")
     with pytest.raises(ValueError, match="fs"):
-        run_udp("127.0.0.1:9", np.zeros(10), -1.0, PIStandIn())
+        run_udp("127.0.0.1:9", np.zeros(10), -1.0, PIStandIn(), key=KEY)
     with pytest.raises(ValueError, match="r:"):
-        run_udp("127.0.0.1:9", np.array([np.nan]), FS, PIStandIn())
+        run_udp("127.0.0.1:9", np.array([np.nan]), FS, PIStandIn(), key=KEY)
+    with pytest.raises(ValueError, match="key"):
+        run_udp("127.0.0.1:9", np.zeros(10), FS, PIStandIn(), key=b"short")
     with pytest.raises(ValueError, match="drop"):
         Faults.parse("drop=1.5")
     with pytest.raises(ValueError, match="--fault"):
@@ -265,7 +283,7 @@ def test_target_command_reports_bad_input_on_one_line():
 @pytest.mark.skipif(not hasattr(os, "getpid"), reason="needs processes")
 def test_a_refused_start_fails_with_the_reason():
     with _target() as tp:
-        res = run_udp(("127.0.0.1", tp.port), np.zeros(10), 1e6, PIStandIn(fs=1e6))
+        res = run_udp(("127.0.0.1", tp.port), np.zeros(10), 1e6, PIStandIn(fs=1e6), key=tp.key)
         tp.stop()
     assert res.status == "failed" and "refused" in res.reason
 
@@ -292,8 +310,10 @@ def test_thesis_loop_over_udp_tracks_like_the_simulation():
     sim, done = run_closed_loop(plant, ctrl, r, np.zeros(n))
     assert done == n
     plant, ctrl = blocks()
+    host = LoopController(ctrl)
+    host.reset()  # compile the controller's step first: the idle target would not wait
     with _target(plant=LoopPlant(plant)) as tp:
-        res = run_udp(("127.0.0.1", tp.port), r, FS, LoopController(ctrl), timeout_periods=PATIENT)
+        res = run_udp(("127.0.0.1", tp.port), r, FS, host, timeout_periods=PATIENT, key=tp.key)
         (tr,) = tp.join(10.0)
     assert res.status == "ok", res.reason
     half = slice(n // 2, n)  # after the start-up transient

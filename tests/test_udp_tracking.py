@@ -31,6 +31,12 @@ def spec(tmp_path):
     return path
 
 
+def _hw(tp: TargetProcess) -> list[str]:
+    """The hardware options of a run against ``tp`` (its own key, a patient host)."""
+    return ["--backend", "udp", "--target", f"127.0.0.1:{tp.port}", "--key-file",
+            str(tp.key_file), "--timeout-periods", "100"]
+
+
 def _run(*args):
     res = CliRunner().invoke(app, ["run", *map(str, args), "--json"])
     assert res.exit_code == 0, res.output
@@ -40,9 +46,8 @@ def _run(*args):
 
 def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
     sim = _run(spec, "--out", tmp_path / "sim")
-    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=20.0) as tp:
-        hw = _run(spec, "--out", tmp_path / "udp", "--backend", "udp",
-                  "--target", f"127.0.0.1:{tp.port}", "--timeout-periods", "100")
+    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=120.0) as tp:
+        hw = _run(spec, "--out", tmp_path / "udp", *_hw(tp))
         (tr,) = tp.join(20.0)
     assert hw["status"] == "completed", hw["message"]
     m = hw["metrics"]
@@ -62,10 +67,13 @@ def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
 
 
 def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
+    from msmctl.backends.protocol import create_key
+
+    create_key(tmp_path / "k")
     # nothing listens on this loopback port: START is never answered
     res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
                                    "127.0.0.1:9", "--start-timeout", "0.5", "--out",
-                                   str(tmp_path), "--json"])
+                                   str(tmp_path), "--json", "--key-file", str(tmp_path / "k")])
     assert res.exit_code == 1
     (run,) = json.loads(res.stdout)["runs"]
     assert run["status"] == "failed"
@@ -74,6 +82,8 @@ def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
 @pytest.mark.parametrize("args,needle", [
     (["--backend", "udp"], "--target"),
     (["--backend", "udp", "--target", "nowhere"], "HOST:PORT"),
+    (["--backend", "udp", "--target", "127.0.0.1:9", "--key-file", "/nonexistent/k"],
+     "no key file"),
     (["--backend", "tcp"], "backend"),
     (["--set", "plant.current_limits=[0, 6]"], "rated range"),
 ])
@@ -98,9 +108,8 @@ def test_hysteresis_spec_measures_the_loop_on_the_emulator(tmp_path):
 
     spec = tmp_path / "h.yaml"
     spec.write_text(HYSTERESIS_SPEC)
-    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=20.0) as tp:
-        run = _run(spec, "--out", tmp_path / "udp", "--backend", "udp",
-                   "--target", f"127.0.0.1:{tp.port}", "--timeout-periods", "100")
+    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=120.0) as tp:
+        run = _run(spec, "--out", tmp_path / "udp", *_hw(tp))
         (tr,) = tp.join(20.0)
     assert run["status"] == "completed", run["message"]
     rec = read_run(run["file"])

@@ -124,6 +124,7 @@ class UdpRun:
     signals : dict of str to ndarray
         One entry per sample up to the last one received: ``t`` (s), ``r``, ``y_meas``,
         ``y`` (m; NaN where the sample was lost), ``u`` (A, held over lost samples),
+        ``u_applied`` (A, the current the target applied at that sample, NaN where lost),
         ``received`` (bool), ``latency`` (s, NaN where lost), ``t_target`` (s).
     units : dict of str to str
         Units of each signal.
@@ -145,6 +146,7 @@ UNITS = {
     "y_meas": "m",
     "y": "m",
     "u": "A",
+    "u_applied": "A",
     "received": "1",
     "latency": "s",
     "t_target": "s",
@@ -173,10 +175,14 @@ class Link:
     timeout_periods: float = HOST_TIMEOUT_PERIODS
     start_timeout: float = 10.0
 
+    def key(self) -> bytes:
+        """The shared key (``ValueError`` with a one-line reason if it cannot be read)."""
+        return proto.load_key(self.key_file or proto.default_key_file())
+
     def run(self, r: np.ndarray, fs: float, controller: Controller,
             limits: tuple[float, float]) -> UdpRun:
         """:func:`run_udp` on this link, with the given current ``limits`` (A)."""
-        return run_udp(self.target, r, fs, controller, limits=limits,
+        return run_udp(self.target, r, fs, controller, key=self.key(), limits=limits,
                        timeout_periods=self.timeout_periods, start_timeout=self.start_timeout)
 
 
@@ -194,28 +200,34 @@ def run_udp(
     fs: float,
     controller: Controller,
     *,
+    key: bytes,
     limits: tuple[float, float] = (0.0, 5.0),
     timeout_periods: float = HOST_TIMEOUT_PERIODS,
     start_timeout: float = 10.0,
     deadline: float | None = None,
     run_id: int | None = None,
 ) -> UdpRun:
-    """Run one closed-loop experiment against a target over UDP.
+    """Run one closed-loop experiment against a target over UDP (protocol version 2).
 
     Parameters
     ----------
     target : str or (str, int)
         The target's address, ``"HOST:PORT"`` or a tuple.
     r : ndarray
-        Reference displacement (m), one sample per period; the run lasts ``len(r) / fs``.
+        Reference (m, or A for :class:`OpenLoop`), one sample per period; the run lasts
+        ``len(r) / fs``.
     fs : float
         Sampling rate (Hz).
     controller : Controller
         Called once per received sample.
+    key : bytes
+        The key shared with the target (:func:`msmctl.backends.protocol.load_key`).
     limits : (float, float)
-        Current limits (A); must lie within the rated range, every command is clamped to them.
+        Current limits (A); must lie within the rated range. Every command is clamped to
+        them here, and they go to the target in START, which enforces them too.
     timeout_periods : float
-        Silence from the target longer than this many periods fails the run.
+        The host's patience: silence from the target longer than this many periods fails
+        the run (the coil is safe meanwhile: the target's watchdog is its own).
     start_timeout : float
         Time (s) to wait for the target's ACK of START and first sample.
     deadline : float, optional
@@ -237,6 +249,7 @@ def run_udp(
         raise ValueError(f"fs: must be a positive number of Hz, got {fs}")
     if not timeout_periods > 0:
         raise ValueError(f"timeout_periods: must be > 0, got {timeout_periods}")
+    hs = proto.Codec(key)  # raises ValueError for a bad key
     n = r.size
     ts = 1.0 / fs
     deadline_ns = int((0.5 * ts if deadline is None else deadline) * 1e9)
@@ -245,6 +258,7 @@ def run_udp(
         run_id = int.from_bytes(os.urandom(4), "little")
 
     sig_u = np.zeros(n)
+    sig_ua = np.full(n, np.nan)
     sig_y = np.full(n, np.nan)
     sig_ym = np.full(n, np.nan)
     sig_lat = np.full(n, np.nan)
@@ -255,6 +269,7 @@ def run_udp(
         late=0,
         out_of_order=0,
         malformed=0,
+        mac_failures=0,
         foreign=0,
         deadline_misses=0,
         clamped=0,
@@ -266,11 +281,18 @@ def run_udp(
     buf = bytearray(2048)
     view = memoryview(buf)
     status, reason = "ok", ""
-    last = -1  # newest sample seq handled
+    last = -1  # newest sample handled
+    last_seq = 0  # the target's newest datagram counter accepted
+    tx = [0]  # this side's datagram counter
     u_last = 0.0
     min_offset = None
     silent_for = 0.0  # s from the last sample to the decision to fail
+    codec: proto.Codec | None = None
     controller.reset()
+
+    def seq() -> int:
+        tx[0] += 1
+        return tx[0]
 
     def send(data: bytes) -> None:
         try:
@@ -280,14 +302,19 @@ def run_udp(
 
     def safe_stop(code: int) -> None:
         # coil off first, then end the run on the target
-        send(proto.encode_command(run_id, max(last, 0), 0.0, time.perf_counter_ns()))
-        send(proto.encode_stop(run_id, code))
+        if codec is None:
+            return
+        send(codec.command(run_id, seq(), max(last, 0), 0.0, time.perf_counter_ns()))
+        send(codec.stop(run_id, seq(), code))
 
     gc_was = gc.isenabled()
     gc.disable()  # no collector pauses inside the real-time loop
     try:
-        status, reason = _start(sock, buf, run_id, fs, n * ts, start_timeout, send)
+        host_nonce = proto.nonce()
+        status, reason, target_nonce = _start(sock, buf, hs, run_id, fs, n * ts, (lo, hi),
+                                              host_nonce, start_timeout, send)
         if status == "ok":
+            codec = proto.Codec(key, host_nonce, target_nonce)
             last_heard = time.perf_counter_ns()
             first = True
             while True:
@@ -317,13 +344,17 @@ def run_udp(
                     time.sleep(min(wait * 1e-9, ts))
                     continue
                 t_recv = time.perf_counter_ns()
-                msg = proto.decode(view[:nb])
+                msg = codec.decode(view[:nb])
                 if isinstance(msg, proto.DecodeError):
-                    c["malformed"] += 1
+                    c["mac_failures" if msg is proto.DecodeError.MAC else "malformed"] += 1
                     continue
                 if msg.run_id != run_id:
                     c["foreign"] += 1
                     continue
+                if msg.seq <= last_seq:  # replayed, or overtaken on the wire
+                    c["out_of_order"] += 1
+                    continue
+                last_seq = msg.seq
                 if msg.kind == proto.STOP:
                     if last < n - 1:
                         c["lost"] += n - 1 - last
@@ -332,14 +363,14 @@ def run_udp(
                     break
                 if msg.kind != proto.SAMPLE:
                     continue
-                k = msg.seq
+                k = msg.a
                 if k <= last or k >= n:
                     c["out_of_order"] += 1
                     continue
                 # the controller and the command: the time-critical part
-                uc, y = controller.step(k, r[k], msg.b)
+                uc, y = controller.step(k, r[k], msg.c)
                 u = lo if not uc >= lo else hi if uc > hi else uc  # NaN -> lo
-                send(proto.encode_command(run_id, k, u, t_recv))
+                send(codec.command(run_id, seq(), k, u, t_recv))
                 t_sent = time.perf_counter_ns()
                 # bookkeeping, after the command is out
                 if u != uc:
@@ -350,19 +381,19 @@ def run_udp(
                 lat = t_sent - t_recv
                 if lat > deadline_ns:
                     c["deadline_misses"] += 1
-                offset = t_recv - msg.a
+                offset = t_recv - msg.b
                 if min_offset is None or offset < min_offset:
                     min_offset = offset
                 elif offset - min_offset > ts * 1e9:
                     c["late"] += 1
-                sig_u[k], sig_y[k], sig_ym[k] = u, y, msg.b
-                sig_lat[k], sig_tt[k], got[k] = lat * 1e-9, msg.a * 1e-9, True
+                sig_u[k], sig_y[k], sig_ym[k], sig_ua[k] = u, y, msg.c, msg.d
+                sig_lat[k], sig_tt[k], got[k] = lat * 1e-9, msg.b * 1e-9, True
                 last, u_last, last_heard, first = k, u, t_recv, False
                 if k == n - 1:
                     break
             if status == "ok":
-                send(proto.encode_command(run_id, max(last, 0), 0.0, time.perf_counter_ns()))
-                send(proto.encode_stop(run_id, proto.STOP_DONE))
+                send(codec.command(run_id, seq(), max(last, 0), 0.0, time.perf_counter_ns()))
+                send(codec.stop(run_id, seq(), proto.STOP_DONE))
     except KeyboardInterrupt:
         status, reason = "interrupted", f"interrupted by the user after sample {last}"
         safe_stop(proto.STOP_USER)
@@ -384,6 +415,7 @@ def run_udp(
         "latency_max": float(lat.max()) if lat.size else math.nan,
         "deadline": deadline_ns * 1e-9,
         "silent_for": silent_for,
+        "timeout": silence_ns * 1e-9,
         "deadline_miss_ratio": c["deadline_misses"] / lat.size if lat.size else math.nan,
         **{k: float(v) for k, v in c.items()},
     }
@@ -393,6 +425,7 @@ def run_udp(
         "y_meas": sig_ym[:m],
         "y": sig_y[:m],
         "u": sig_u[:m],
+        "u_applied": sig_ua[:m],
         "received": got[:m],
         "latency": sig_lat[:m],
         "t_target": sig_tt[:m],
@@ -400,14 +433,24 @@ def run_udp(
     return UdpRun(status, reason, signals, dict(UNITS), metrics)
 
 
-def _start(sock, buf, run_id, fs, duration, start_timeout, send) -> tuple[str, str]:
-    """Send START until the target ACKs it (resent every 0.1 s, up to ``start_timeout``)."""
+def _start(sock, buf, hs: proto.Codec, run_id: int, fs: float, duration: float,
+           limits: tuple[float, float], host_nonce: int, start_timeout: float, send
+           ) -> tuple[str, str, int]:
+    """Send START until the target ACKs it (resent every 0.1 s, up to ``start_timeout``);
+    ``(status, reason, target nonce)``."""
     t_end = time.monotonic() + start_timeout
-    start = proto.encode_start(run_id, fs, duration)
+    start = hs.start(run_id, 0, fs, duration, limits, host_nonce)
+    old_version = None
     while True:
         left = t_end - time.monotonic()
         if left <= 0:
-            return "failed", f"no answer to START from the target within {start_timeout} s"
+            if old_version is not None:
+                return "failed", (f"the target speaks protocol version {old_version}, this "
+                                  f"host version {proto.VERSION}: run the same msmctl "
+                                  "version on both"), 0
+            return "failed", (f"no answer to START from the target within {start_timeout} s "
+                              "(not running, or another key: check --key-file on both "
+                              "sides)"), 0
         send(start)
         t_resend = time.monotonic() + min(0.1, left)
         while (wait := t_resend - time.monotonic()) > 0:
@@ -419,14 +462,19 @@ def _start(sock, buf, run_id, fs, duration, start_timeout, send) -> tuple[str, s
             except ConnectionError:
                 time.sleep(min(wait, 0.01))
                 break
-            msg = proto.decode(memoryview(buf)[:nb])
-            if (
-                isinstance(msg, proto.Message)
-                and msg.kind == proto.ACK
-                and msg.run_id == run_id
-                and msg.a[0] == proto.START
-            ):
-                if msg.a[1] == proto.ACK_OK:
-                    return "ok", ""
-                what = "busy with another run" if msg.a[1] == proto.ACK_BUSY else "refused"
-                return "failed", f"target {what}: START(fs={fs} Hz, duration={duration} s)"
+            msg = hs.decode(memoryview(buf)[:nb])
+            if msg is proto.DecodeError.VERSION:
+                old_version = proto.peek_version(memoryview(buf)[:nb])
+            if not (isinstance(msg, proto.Message) and msg.kind == proto.ACK
+                    and msg.run_id == run_id and msg.a[0] == proto.START
+                    and msg.c[0] == host_nonce):
+                continue
+            status = msg.a[1]
+            if status == proto.ACK_OK:
+                return "ok", "", msg.c[1]
+            if status == proto.ACK_BUSY:
+                return "failed", "target busy with another host's run", 0
+            why = proto.REFUSE_TEXT.get(msg.d, "refused")
+            return "failed", (f"target refused START(fs={fs:g} Hz, duration={duration:g} s, "
+                              f"limits [{limits[0]:g}, {limits[1]:g}] A): {why}: "
+                              f"{msg.b:g}"), 0

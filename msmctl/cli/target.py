@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from msmctl.cli._common import fail
@@ -29,20 +31,39 @@ def target(
     ),
     runs: int = typer.Option(None, min=1, help="Exit after this many runs (default: until "
                              "Ctrl-C)."),
+    key_file: str = typer.Option(
+        None, "--key-file", help="The key shared with the host; created (owner-only) when "
+        "missing. Default: $MSMCTL_KEY_FILE or ~/.config/msmctl/target.key."),
+    max_duration: float = typer.Option(
+        3600.0, "--max-duration", min=0.001, max=3600.0,
+        help="Longest run accepted (s): the target holds its records in memory."),
 ) -> None:
-    """Run the target emulator until Ctrl-C (or --runs runs); prints the bound port."""
+    """Run the target emulator until Ctrl-C (or --runs runs); prints the bound port.
+
+    One line per event goes to stderr: each START with its sender and the current range
+    applied, refusals, BUSY answers, the first MAC failure per sender, watchdog trips,
+    and each run's end with its counters.
+    """
     try:
         host, port = parse_bind(bind)
+        from msmctl.backends import protocol as proto
         from msmctl.backends.target import Faults, TargetEmulator
         from msmctl.build import emulator_plant
         from msmctl.resources import resolve_spec_path
 
+        path = Path(key_file) if key_file else proto.default_key_file()
+        key, created = proto.load_or_create_key(path)
         if plant is not None and plant.endswith((".yaml", ".yml")):
             plant = str(resolve_spec_path(plant))
-        emu = TargetEmulator((host, port), plant=emulator_plant(plant),
-                             faults=Faults.parse(fault))
+        built = emulator_plant(plant)
+        fs = getattr(built, "fs", None) or 2000.0
+        emu = TargetEmulator((host, port), plant=built, faults=Faults.parse(fault), key=key,
+                             max_samples=max(1, round(max_duration * fs)),
+                             log=lambda line: typer.echo(f"msmctl target: {line}", err=True))
     except (ValueError, OSError) as exc:
         fail(str(exc))
+    typer.echo(f"msmctl target: {'created' if created else 'using'} key file {path} "
+               "(copy it to the host, owner-only)", err=True)
     typer.echo(f"msmctl target: listening on {host}:{emu.port}", err=True)
     try:
         emu.serve(max_runs=runs)
@@ -50,12 +71,4 @@ def target(
         pass
     finally:
         emu.stop()
-    for r in emu.runs:
-        s = r.stats
-        typer.echo(
-            f"run {r.run_id}: {r.status}, {r.u.size} samples at {r.fs:g} Hz, "
-            f"{s.commands} commands ({s.late_commands} late, {s.out_of_order} out of order), "
-            f"{s.malformed} malformed, watchdog {s.watchdog_trips} trips / "
-            f"{s.watchdog_periods} periods, {s.overruns} overruns",
-            err=True,
-        )
+    typer.echo(f"msmctl target: served {len(emu.runs)} runs", err=True)
