@@ -198,7 +198,12 @@ def hardware_link(target: str | None, timeout_periods: float | None = None,
         kw["timeout_periods"] = float(timeout_periods)
     if start_timeout:
         kw["start_timeout"] = float(start_timeout)
-    return Link(str(target), None if key_file is None else str(key_file), **kw)
+    link = Link(str(target), None if key_file is None else str(key_file), **kw)
+    try:
+        link.key()  # before any run: a missing or unsafe key is the user's to mend
+    except ValueError as exc:
+        raise SpecError(str(exc), key="--key-file") from None
+    return link
 
 
 def run_file_path(run: RunConfig, out_dir: Path) -> Path:
