@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from msmctl.backends.udp import Link
 from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
 from msmctl.blocks.loop import (
     run_closed_loop,
@@ -45,7 +46,10 @@ from msmctl.identification import (
     RecursivePreisachIdentifier,
     RefinedPreisachNNLS,
 )
+from msmctl.kinds.hysteresis import open_loop_on_target
 from msmctl.kinds.metrics import tracking_metrics, validate, validation_metrics
+from msmctl.kinds.recorded import Recorded, fill_lost, lost_problem, read_recorded
+from msmctl.safety import check_current_limits
 from msmctl.signals import (
     generate,
     increasing_sine,
@@ -145,22 +149,74 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
     """
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    opts = dict(options or {})
     u = np.ascontiguousarray(excitation_u, dtype=np.float64)
     meas = measure(true_model, u, fs, dynamics=dynamics, noise_std=noise_std,
                    filter_hz=filter_hz, seed=seed, delay_s=delay_s, g_tf=g_tf,
                    quantisation=quantisation)
-    y = meas["y"]
     path = make_path(fs, dynamics, filter_hz, delay_s, g_tf)
+    res = identify_measured(u, meas["y"], fs, method, path=path, grid=grid, options=options,
+                            through_path=through_path,
+                            true_weights=_true_weights(true_model, method, grid))
+    res["signals"] = {"u": u, "x_h": meas["x_h"], **res["signals"]}
+    res["metrics"]["model_rmse_on_excitation"] = float(
+        np.sqrt(np.mean((res["signals"]["y_model"] - meas["x_h"])**2)))
+    return res
+
+
+def _true_weights(true_model, method: str, grid: dict[str, Any] | None):
+    """The true model's weights (times its scale) where it is a Preisach model on the
+    identifier's own mesh (for the weight-error history), else None."""
+    if method not in ("recursive", "recursive_unfiltered", "nnls", "rls"):
+        return None
+    alpha, beta = mesh_thresholds(grid)
+    if hasattr(true_model, "weights") and getattr(true_model, "alpha", None) is not None \
+            and np.array_equal(true_model.alpha, alpha) \
+            and np.array_equal(true_model.beta, beta):
+        return np.asarray(true_model.weights) * float(getattr(true_model, "scale", 1.0))
+    return None
+
+
+def identify_measured(u: np.ndarray, y: np.ndarray, fs: float, method: str = "recursive", *,
+                      path: LinearPath | None = None, grid: dict[str, Any] | None = None,
+                      options: dict[str, Any] | None = None, through_path: bool = True,
+                      true_weights: np.ndarray | None = None) -> dict[str, Any]:
+    """Identify a hysteresis model from a measurement alone: current ``u`` (A) in,
+    measurement ``y`` (m, or the model's units) out, through the known linear ``path``.
+
+    What :func:`identify` does after simulating its measurement, and what identification
+    from recorded data and on hardware does with theirs.
+
+    Parameters
+    ----------
+    u, y : array_like
+        Current (A) and measurement, one sample each per period.
+    fs : float
+        Sampling rate (Hz).
+    method : {"recursive", "recursive_unfiltered", "nnls", "kp", "rls"}
+        See :func:`identify`.
+    path : LinearPath or None
+        What lies between the hysteresis and ``y`` (:func:`msmctl.build.make_path`).
+    grid, options, through_path
+        See :func:`identify`.
+    true_weights : numpy.ndarray, optional
+        Known true weights on the mesh (simulation only), for ``weight_error``.
+
+    Returns
+    -------
+    dict
+        ``signals`` (y, y_model = the identified model on ``u``, diff_error and
+        weight_error where the method has them), ``metrics``, ``model``, ``estimator``.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    opts = dict(options or {})
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
     metrics: dict[str, float] = {}
-    signals = {"u": u, "x_h": meas["x_h"], "y": y}
+    signals = {"y": y}
     if method in ("recursive", "recursive_unfiltered", "nnls", "rls"):
         alpha, beta = mesh_thresholds(grid)
-        tw = None
-        if hasattr(true_model, "weights") and getattr(true_model, "alpha", None) is not None \
-                and np.array_equal(true_model.alpha, alpha) \
-                and np.array_equal(true_model.beta, beta):
-            tw = np.asarray(true_model.weights) * float(getattr(true_model, "scale", 1.0))
+    tw = true_weights
     if method == "recursive" and path is not None:
         est = FilteredPreisachIdentifier(alpha, beta, path, true_weights=tw, **opts).fit(u, y)
     elif method in ("recursive", "recursive_unfiltered"):
@@ -204,10 +260,53 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
             signals["weight_error"] = est.weight_error_
             metrics["weight_error_final"] = float(est.weight_error_[-1])
     model.reset()
-    y_model = model.apply(u)
-    signals["y_model"] = y_model
-    metrics["model_rmse_on_excitation"] = float(np.sqrt(np.mean((y_model - meas["x_h"])**2)))
+    signals["y_model"] = model.apply(u)
     return {"signals": signals, "metrics": metrics, "model": model, "estimator": est}
+
+
+def through_chain(model, u: np.ndarray, fs: float, chain: dict[str, Any]) -> np.ndarray:
+    """A model's output passed through the measurement chain without noise: what the
+    measurement would read if the model were the plant (same blocks as :func:`measure`).
+
+    Parameters
+    ----------
+    model : HysteresisModel
+        Reset, then driven by ``u`` (A).
+    u : array_like
+        Current (A).
+    fs : float
+        Sampling rate (Hz).
+    chain : dict
+        :func:`measure`'s keywords ``dynamics``, ``filter_hz``, ``delay_s``, ``g_tf``.
+
+    Returns
+    -------
+    numpy.ndarray
+        The filtered reading (model units, m for a metre model).
+    """
+    return measure(model, u, fs, noise_std=0.0, **chain)["y"]
+
+
+def measured_validation(model, u: np.ndarray, y: np.ndarray, fs: float,
+                        chain: dict[str, Any], start: int = 0) -> dict[str, float]:
+    """Compare a model with a measurement: the model's output through the chain
+    (:func:`through_chain`) against ``y``, from sample ``start`` on.
+
+    The model is driven by the whole ``u`` (its memory sees the history before ``start``);
+    only the samples from ``start`` on are compared (a held-out tail).
+
+    Returns
+    -------
+    dict
+        ``val_rmse`` (y's units), ``val_nrmse`` (RMSE / peak-to-peak of the measurement),
+        ``val_max_abs``, ``val_p2p``, and ``y_path`` (the model through the chain, array).
+    """
+    y_path = through_chain(model, u, fs, chain)
+    err = y_path[start:] - y[start:]
+    rmse = float(np.sqrt(np.mean(err**2)))
+    p2p = float(np.ptp(y[start:]))
+    return {"val_rmse": rmse, "val_nrmse": rmse / p2p if p2p > 0 else float("nan"),
+            "val_max_abs": float(np.max(np.abs(err))), "val_p2p": p2p, "y_path": y_path}
 
 
 def validation_input(u_exc: np.ndarray, fs: float, duration: float = 20.0,
@@ -394,29 +493,96 @@ def excitation_input(spec: Any) -> np.ndarray:
                            for i, seg in enumerate(spec.excitation)])
 
 
-def run_identification_spec(spec: Any, *, progress=None) -> RunResult:
+def run_identification_spec(spec: Any, *, progress=None, link: Link | None = None
+                            ) -> RunResult:
     """Run an ``identification`` spec (thesis ch. 4; Table 5.1 with a ``control`` phase).
 
-    The true ``model`` is driven by the concatenated excitation, measured through
-    ``plant.dynamics`` (null: none; normalised to unit DC gain) and the ``sensor`` (noise,
-    quantisation, filter), identified with ``identifier`` (only its settings that are set
-    and that the method's estimator takes, see :data:`METHOD_SETTINGS`) and validated
-    against the true ``H(u)`` on :func:`validation_input`.
+    Three sources of the measurement, one identification (:func:`identify_measured`):
 
-    Metrics: ``val_nrmse``; ``val_rmse_m`` (m) for a metre-scale true model, else
-    ``val_rmse`` in the model's units (``output_units`` says which); ``n_relays``,
-    ``n_unswitched``; ``diff_error_rms_first_s`` / ``_last_s`` (online methods); with a
-    control phase, the tracking metrics of :func:`control_phase` (``mse_m2`` for a metre
-    model, else ``mse`` in the model's units squared).
+    * simulation (:func:`run_simulated`): the true ``model`` measured through
+      ``plant.dynamics`` and the ``sensor``, validated against the true ``H(u)``;
+    * hardware (``link`` given, :func:`run_on_target`): the excitation drives the target,
+      validated against a second measured run;
+    * recorded data (``measurement: {from: FILE}``, :func:`run_recorded`), validated
+      against a held-out part of the measurement or a second file.
 
-    Signals: ``t`` (s), ``u`` (A), ``x_h`` = H(u), ``y`` (measurement), ``y_model`` (the
-    identified model on ``u``), ``diff_error`` (online methods), all in the model's units;
-    with a control phase also ``ctrl_*`` (see :func:`control_phase`).
+    Parameters
+    ----------
+    spec : IdentificationExperiment
+        The validated spec.
+    progress : callable, optional
+        ``progress(done, total)``.
+    link : msmctl.backends.udp.Link, optional
+        The hardware link (``--backend udp``); None on the simulation backend.
 
     Returns
     -------
     RunResult
         ``model`` is the identified model (after the control phase if it adapted).
+
+    Raises
+    ------
+    SpecError
+        A recorded measurement on the udp backend, or bad recorded data.
+    """
+    if spec.measurement is not None:
+        if link is not None:
+            raise SpecError("a recorded measurement is identified on the host; run it "
+                            "without --backend udp", key="measurement")
+        return run_recorded(spec, progress=progress)
+    if link is not None:
+        return run_on_target(spec, link, progress=progress)
+    return run_simulated(spec, progress=progress)
+
+
+def _settings(spec: Any) -> tuple[dict[str, Any], list[str], dict[str, Any]]:
+    """``(options, ignored, mesh)``: the identifier settings the method's estimator takes
+    (only those set), the names of the others that are set, and the mesh."""
+    ids = spec.identifier
+    dyn = spec.plant.dynamics
+    key = "recursive_filtered" if ids.method == "recursive" and (
+        dyn is not None or spec.sensor.filter_hz is not None) else ids.method
+    given = {k: getattr(ids, k) for k in _ALL_SETTINGS if getattr(ids, k) is not None}
+    opts = {k: v for k, v in given.items() if k in METHOD_SETTINGS[key]}
+    mesh = {"n": ids.mesh.n, "lo": ids.mesh.lo, "hi": ids.mesh.hi}
+    return opts, sorted(set(given) - set(opts)), mesh
+
+
+def _chain(spec: Any) -> dict[str, Any]:
+    """The measurement chain of a spec as :func:`measure`'s keywords: ``dynamics``,
+    ``filter_hz``, ``delay_s``, ``g_tf`` (the identifiers' path is built from the same)."""
+    dyn = spec.plant.dynamics
+    g_tf, delay_s = dynamics_tf(dyn) if dyn is not None else (None, 0.0)
+    return {"dynamics": dyn is not None, "filter_hz": spec.sensor.filter_hz,
+            "delay_s": delay_s, "g_tf": g_tf}
+
+
+def _limits(spec: Any) -> tuple[float, float]:
+    """The spec's coil current limits (A), checked within the rated range."""
+    return check_current_limits(*spec.plant.current_limits, key="plant.current_limits")
+
+
+def run_simulated(spec: Any, *, progress=None) -> RunResult:
+    """An identification spec on the simulation backend.
+
+    The true ``model`` is driven by the concatenated excitation (clamped to
+    ``plant.current_limits``), measured through ``plant.dynamics`` (null: none; normalised
+    to unit DC gain) and the ``sensor`` (noise, quantisation, filter), identified with
+    ``identifier`` (only its settings that are set and that the method's estimator takes,
+    see :data:`METHOD_SETTINGS`) and validated against the true ``H(u)`` on
+    :func:`validation_input`.
+
+    Metrics: ``val_reference = "true_model"``; ``val_nrmse``; ``val_rmse_m`` (m) for a
+    metre-scale true model, else ``val_rmse`` in the model's units (``output_units`` says
+    which); ``val_meas_rmse_m`` (``val_meas_rmse``): the identified model through the chain
+    against a simulated measurement of the validation input, as the hardware and recorded
+    runs validate; ``n_relays``, ``n_unswitched``; ``diff_error_rms_first_s`` / ``_last_s``
+    (online methods); with a control phase, the tracking metrics of :func:`control_phase`
+    (``mse_m2`` for a metre model, else ``mse`` in the model's units squared).
+
+    Signals: ``t`` (s), ``u`` (A), ``x_h`` = H(u), ``y`` (measurement), ``y_model`` (the
+    identified model on ``u``), ``diff_error`` (online methods), all in the model's units;
+    with a control phase also ``ctrl_*`` (see :func:`control_phase`).
     """
 
     start = time.perf_counter()
@@ -431,32 +597,28 @@ def run_identification_spec(spec: Any, *, progress=None) -> RunResult:
         raise SpecError(f"expected identifier.duration < sim.duration "
                         f"({spec.sim.duration:g} s), got {ids.duration:g}",
                         key="identifier.duration")
-    u = excitation_input(spec)
-    dyn = spec.plant.dynamics
-    g_tf, delay_s = dynamics_tf(dyn) if dyn is not None else (None, 0.0)
-    filter_hz = spec.sensor.filter_hz
+    lo, hi = _limits(spec)
+    u = np.clip(excitation_input(spec), lo, hi)
+    chain = _chain(spec)
     method = ids.method
-    key = "recursive_filtered" if method == "recursive" and (
-        dyn is not None or filter_hz is not None) else method
-    given = {k: getattr(ids, k) for k in _ALL_SETTINGS if getattr(ids, k) is not None}
-    opts = {k: v for k, v in given.items() if k in METHOD_SETTINGS[key]}
-    ignored = sorted(set(given) - set(opts))
-    mesh = {"n": ids.mesh.n, "lo": ids.mesh.lo, "hi": ids.mesh.hi}
-    res = identify(true, u, fs, method, dynamics=dyn is not None,
-                   noise_std=float(spec.sensor.noise_std), filter_hz=filter_hz,
+    opts, ignored, mesh = _settings(spec)
+    res = identify(true, u, fs, method, dynamics=chain["dynamics"],
+                   noise_std=float(spec.sensor.noise_std), filter_hz=chain["filter_hz"],
                    grid=mesh, seed=spec.seed + 7919, options=opts,
-                   through_path=ids.through_path, delay_s=delay_s, g_tf=g_tf,
-                   quantisation=float(spec.sensor.quantisation))
+                   through_path=ids.through_path, delay_s=chain["delay_s"],
+                   g_tf=chain["g_tf"], quantisation=float(spec.sensor.quantisation))
     if progress is not None:
         progress(1, 2 if spec.control is None else 3)
     model = res["model"]
     metrics: dict[str, Any] = {"method": method, "output_units": units,
-                               "excitation_s": u.size / fs, "mesh_n": ids.mesh.n}
+                               "excitation_s": u.size / fs, "mesh_n": ids.mesh.n,
+                               "val_reference": "true_model"}
     if ignored:
         metrics["ignored_settings"] = ",".join(ignored)
     metrics.update(res["metrics"])
     u_val = validation_input(u, fs, spec.validation.duration, spec.validation.seed)
     metrics.update(validation_metrics(model, true, u_val, units))
+    metrics.update(_simulated_measured_validation(spec, true, model, u_val, chain, units))
     sig = res["signals"]
     signals = {"t": (np.arange(u.size) / fs, "s"), "u": (u, "A")}
     for name in ("x_h", "y", "y_model", "diff_error"):
@@ -485,6 +647,268 @@ def run_identification_spec(spec: Any, *, progress=None) -> RunResult:
         progress(1, 1)
     return RunResult(signals=signals, metrics=metrics, model=model, status=status,
                      message=message)
+
+
+def _simulated_measured_validation(spec: Any, true, model, u_val: np.ndarray,
+                                   chain: dict[str, Any], units: str) -> dict[str, float]:
+    """``val_meas_rmse_m`` (``val_meas_rmse`` for a unit-scale model) and
+    ``val_meas_nrmse``: the validation input measured on the simulated plant (noise drawn
+    with the validation's seed) against the identified model through the same chain,
+    the comparison a hardware or recorded run makes (without the true model)."""
+    meas = measure(true, u_val, spec.sim.fs, noise_std=float(spec.sensor.noise_std),
+                   seed=spec.validation.seed + 7919,
+                   quantisation=float(spec.sensor.quantisation), **chain)
+    v = measured_validation(model, u_val, meas["y"], spec.sim.fs, chain)
+    name = "val_meas_rmse_m" if units == "m" else "val_meas_rmse"
+    return {name: v["val_rmse"], "val_meas_nrmse": v["val_nrmse"]}
+
+
+# ---------------------------------------------------------------------------------------
+# identification from measured data: recorded files and hardware
+# ---------------------------------------------------------------------------------------
+
+
+def identify_from_data(spec: Any, u: np.ndarray, y: np.ndarray,
+                       val: tuple[np.ndarray, np.ndarray] | None = None,
+                       *, t: np.ndarray | None = None, val_t: np.ndarray | None = None
+                       ) -> tuple[dict[str, tuple[np.ndarray, str]], dict[str, Any], Any]:
+    """Identify a model from a measurement alone and validate it against measured data.
+
+    The identification is :func:`identify_measured` through the spec's path (plant.dynamics
+    G, its delay and the sensor filter F); the validation compares the identified model's
+    output through the same chain (:func:`measured_validation`) with the measurement.
+
+    Parameters
+    ----------
+    spec : IdentificationExperiment
+        Its identifier, plant.dynamics, sensor.filter_hz and validation are used.
+    u, y : numpy.ndarray
+        Current (A) and measurement (m, after the path), at ``sim.fs``.
+    val : (u_val, y_val), optional
+        A second measurement to validate on. Without it the last ``validation.duration``
+        seconds of ``u, y`` are held out: the model is fitted on the samples before, then
+        driven by the whole record (its memory sees the history) and compared on the tail.
+    t, val_t : numpy.ndarray, optional
+        Time stamps (s) to store (default ``k / fs``).
+
+    Returns
+    -------
+    signals : dict
+        ``t`` (s), ``u`` (A), ``y``, ``y_model`` (the model on u), ``y_path`` (the model
+        through the chain, comparable to ``y``), ``diff_error`` (online methods), all m;
+        with ``val`` also ``val_t``, ``val_u``, ``val_y``, ``val_y_path``.
+    metrics : dict
+        ``val_reference = "measurement"``, ``val_rmse_m`` (= ``val_meas_rmse_m``),
+        ``val_nrmse``, ``val_max_abs_m``, ``val_p2p_m``, ``fit_rmse_m`` (the model through the
+        chain on the samples it was fitted to), ``excitation_s``, ``validation_s`` and the
+        method's own metrics.
+    model : HysteresisModel
+        The identified model.
+    """
+    fs = spec.sim.fs
+    ids = spec.identifier
+    n_fit = u.size - (0 if val is not None else hold_out_samples(spec, u.size))
+    chain = _chain(spec)
+    opts, ignored, mesh = _settings(spec)
+    path = make_path(fs, chain["dynamics"], chain["filter_hz"], chain["delay_s"],
+                     chain["g_tf"])
+    res = identify_measured(u[:n_fit], y[:n_fit], fs, ids.method, path=path, grid=mesh,
+                            options=opts, through_path=ids.through_path)
+    model = res["model"]
+    metrics: dict[str, Any] = {"method": ids.method, "output_units": "m",
+                               "excitation_s": n_fit / fs, "mesh_n": ids.mesh.n,
+                               "val_reference": "measurement"}
+    if ignored:
+        metrics["ignored_settings"] = ",".join(ignored)
+    metrics.update(res["metrics"])
+    if val is None:
+        v = measured_validation(model, u, y, fs, chain, start=n_fit)
+        y_path = v["y_path"]
+        metrics["validation_s"] = (u.size - n_fit) / fs
+    else:
+        v = measured_validation(model, val[0], val[1], fs, chain)
+        y_path = through_chain(model, u, fs, chain)
+        metrics["validation_s"] = val[0].size / fs
+    fit = y_path[:n_fit] - y[:n_fit]
+    metrics["fit_rmse_m"] = float(np.sqrt(np.mean(fit**2)))
+    metrics.update(val_rmse_m=v["val_rmse"], val_meas_rmse_m=v["val_rmse"],
+                   val_rmse=v["val_rmse"], val_nrmse=v["val_nrmse"],
+                   val_max_abs_m=v["val_max_abs"], val_p2p_m=v["val_p2p"])
+    model.reset()
+    signals = {"t": (np.arange(u.size) / fs if t is None else t, "s"), "u": (u, "A"),
+               "y": (y, "m"), "y_model": (model.apply(u), "m"), "y_path": (y_path, "m")}
+    if "diff_error" in res["signals"]:
+        signals["diff_error"] = (res["signals"]["diff_error"], "m")
+    if val is not None:
+        signals.update(val_t=(np.arange(val[0].size) / fs if val_t is None else val_t, "s"),
+                       val_u=(val[0], "A"), val_y=(val[1], "m"),
+                       val_y_path=(v["y_path"], "m"))
+    return signals, metrics, model
+
+
+def hold_out_samples(spec: Any, n: int, shown: str | None = None) -> int:
+    """Samples at the end of an ``n``-sample measurement held out for validation (the last
+    ``validation.duration`` s); refuses a hold-out that leaves too little to identify."""
+    fs = spec.sim.fs
+    n_val = int(round(spec.validation.duration * fs))
+    if n - n_val < max(2, int(round(0.5 * fs))):
+        raise SpecError(f"expected a held-out validation shorter than the measurement "
+                        f"({n / fs:g} s) by at least 0.5 s, got {spec.validation.duration:g} "
+                        f"s (or validate on a second file: validation.from)", file=shown,
+                        key="validation.duration")
+    return n_val
+
+
+def load_recorded(spec: Any, shown: str | None = None) -> tuple[Recorded, Recorded | None]:
+    """The recorded measurement of a spec and its validation file (None: held out).
+
+    Raises
+    ------
+    SpecError
+        Bad data (see :func:`msmctl.kinds.recorded.read_recorded`) or a hold-out too long.
+    """
+    m = spec.measurement
+    cols = {"t": m.t, "u": m.u, "y": m.y}
+    rec = read_recorded(m.from_, cols, spec.sim.fs, key="measurement", shown=shown,
+                        max_samples=spec.sim.n_samples)
+    val = None
+    v = spec.validation
+    if v.from_ is not None:
+        val = read_recorded(v.from_, {"t": v.t, "u": v.u, "y": v.y}, spec.sim.fs,
+                            key="validation", shown=shown)
+    else:
+        hold_out_samples(spec, rec.u.size, shown)
+    return rec, val
+
+
+def check(spec: Any, shown: str) -> list[str]:
+    """What can be known before an identification run: a recorded measurement (and
+    validation file) is read and checked. Returns warnings (none so far)."""
+    if getattr(spec, "measurement", None) is not None:
+        load_recorded(spec, shown)
+    return []
+
+
+def run_recorded(spec: Any, *, progress=None) -> RunResult:
+    """Identify from a recorded measurement (``measurement: {from: FILE}``).
+
+    The file's current and position (see :mod:`msmctl.kinds.recorded`) go through
+    :func:`identify_from_data`; validation on its last ``validation.duration`` s or on the
+    file ``validation.from``. Metrics add ``measurement_source`` (``csv``, ``hdf5``,
+    ``run:<kind>``), ``measurement_samples``, ``measurement_rate_hz`` and ``lost_samples``
+    (readings a udp run file lost on the wire, interpolated).
+    """
+    start = time.perf_counter()
+    rec, val = load_recorded(spec)
+    signals, metrics, model = identify_from_data(
+        spec, rec.u, rec.y, None if val is None else (val.u, val.y), t=rec.t,
+        val_t=None if val is None else val.t)
+    metrics.update(measurement_source=rec.source, measurement_samples=int(rec.u.size),
+                   measurement_rate_hz=rec.rate_hz, lost_samples=rec.lost)
+    if val is not None:
+        metrics["val_lost_samples"] = val.lost
+    metrics["wall_time_s"] = time.perf_counter() - start
+    if progress is not None:
+        progress(1, 1)
+    return RunResult(signals=signals, metrics=metrics, model=model)
+
+
+def record_on_target(u: np.ndarray, spec: Any, link: Link) -> dict[str, Any]:
+    """Drive the target with the current ``u`` (A) open loop and make its readings a
+    measurement: lost readings interpolated (:func:`msmctl.kinds.recorded.fill_lost`, at
+    most 5 ms in a row and 1 % of the run), the sensor filter F applied on the host (as the
+    tracking controller applies it), and with ``plant.dynamics: null`` the readings moved
+    one sample earlier (a sampled loop reads ``H(u_{k-1})`` at tick k).
+
+    Returns
+    -------
+    dict
+        ``u`` (A, as applied), ``y`` (m, filtered and aligned), ``y_meas`` (m, the raw
+        reading, NaN where lost), ``t`` (s), ``metrics`` (``udp_*``, ``lost_samples``,
+        ``lost_longest_gap``), ``status`` and ``message`` (why it cannot be used).
+    """
+    fs = spec.sim.fs
+    res = open_loop_on_target(u, fs, link, _limits(spec))
+    sig = {k: v for k, (v, _units) in res.signals.items()}
+    out = {"u": sig.get("u", np.zeros(0)), "y_meas": sig.get("y", np.zeros(0)),
+           "t": sig.get("t", np.zeros(0)), "metrics": dict(res.metrics),
+           "status": res.status, "message": res.message}
+    if res.status != "completed":
+        return out
+    if out["y_meas"].size != u.size:
+        return {**out, "status": "failed", "message": f"the target sent "
+                f"{out['y_meas'].size} of {u.size} samples"}
+    try:
+        y, lost, longest = fill_lost(out["y_meas"])
+    except ValueError as exc:
+        return {**out, "status": "failed", "message": str(exc)}
+    out["metrics"].update(lost_samples=lost, lost_longest_gap=longest)
+    problem = lost_problem(y.size, lost, longest, fs)
+    if problem is not None:
+        return {**out, "status": "failed", "message": problem}
+    if spec.sensor.filter_hz is not None:
+        sens = Sensor(fs=fs, filter_hz=spec.sensor.filter_hz)
+        y = sens.measure(y, seed=0, state=sens.new_state(y[0]))[1]
+    u_applied = out["u"]
+    if spec.plant.dynamics is None:
+        y, u_applied = y[1:], u_applied[:-1]
+    return {**out, "y": y, "u": u_applied, "t": out["t"][: u_applied.size]}
+
+
+def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
+    """Identify on hardware: the excitation (clamped to ``plant.current_limits``) drives
+    the target open loop, the model is identified from the measurement alone
+    (:func:`identify_from_data`), and :func:`validation_input` is a second run on the
+    target, compared with the model through the chain (``val_reference =
+    "measurement"``).
+
+    Signals as :func:`identify_from_data`, plus ``y_meas`` and ``val_y_meas`` (m, the raw
+    readings, NaN where lost); metrics add the excitation run's ``udp_*``,
+    ``lost_samples``, ``lost_longest_gap`` and the validation run's ``val_udp_*``,
+    ``val_lost_samples``, ``val_lost_longest_gap``.
+    """
+    start = time.perf_counter()
+    lo, hi = _limits(spec)
+    u = np.clip(excitation_input(spec), lo, hi)
+    exc = record_on_target(u, spec, link)
+    if progress is not None:
+        progress(1, 3)
+    if exc["status"] != "completed":
+        return _target_failure(exc, "excitation")
+    u_val = validation_input(exc["u"], spec.sim.fs, spec.validation.duration,
+                             spec.validation.seed)
+    val = record_on_target(u_val, spec, link)
+    if progress is not None:
+        progress(2, 3)
+    if val["status"] != "completed":
+        res = _target_failure(val, "validation")
+        res.signals.update({f"exc_{k}": v for k, v in _raw_signals(exc).items()})
+        return res
+    signals, metrics, model = identify_from_data(spec, exc["u"], exc["y"],
+                                                 (val["u"], val["y"]), t=exc["t"],
+                                                 val_t=val["t"])
+    signals["y_meas"] = (exc["y_meas"], "m")
+    signals["val_y_meas"] = (val["y_meas"], "m")
+    metrics.update(exc["metrics"])
+    metrics.update({f"val_{k}": v for k, v in val["metrics"].items()})
+    metrics["wall_time_s"] = time.perf_counter() - start
+    if progress is not None:
+        progress(1, 1)
+    return RunResult(signals=signals, metrics=metrics, model=model)
+
+
+def _raw_signals(rec: dict[str, Any]) -> dict[str, tuple[np.ndarray, str]]:
+    return {"t": (rec["t"], "s"), "u": (rec["u"], "A"), "y_meas": (rec["y_meas"], "m")}
+
+
+def _target_failure(rec: dict[str, Any], what: str) -> RunResult:
+    """The run result of a target run that cannot be identified from: its raw signals,
+    its metrics, status failed (or the run's own, e.g. interrupted)."""
+    status = rec["status"] if rec["status"] != "completed" else "failed"
+    if status not in ("failed", "interrupted", "diverged"):
+        status = "failed"
+    return RunResult(signals=_raw_signals(rec), metrics=dict(rec["metrics"]), status=status,
+                     message=f"{what} run on the target: {rec['message'] or status}")
 
 
 def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, Any]:

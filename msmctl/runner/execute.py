@@ -119,6 +119,9 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
     """
     warned: set[str] = set()
     for run in runs:
+        if backend != "sim" and getattr(run.spec, "measurement", None) is not None:
+            raise SpecError("a recorded measurement is identified on the host; run it "
+                            "without --backend", file=shown, key="measurement")
         if backend != "sim" and run.spec.kind not in HARDWARE_KINDS:
             raise SpecError(f"kind {run.spec.kind!r} runs on the simulation backend only "
                             f"(hardware: {', '.join(HARDWARE_KINDS)})", file=shown,
@@ -161,7 +164,8 @@ def _check_memory(run: RunConfig, shown: str) -> None:
     ident = getattr(run.spec, "identifier", None)
     if ident is not None and ident.method == "nnls":  # the regressor matrix
         L = ident.mesh.n * (ident.mesh.n + 1) // 2 * (ident.refine or 1) ** 2
-        need += (n * len(run.spec.excitation) // (ident.step or 10)) * L * 8
+        segments = len(run.spec.excitation or [None])  # a recorded measurement: one
+        need += (n * segments // (ident.step or 10)) * L * 8
     free = _available_memory()
     if free is not None and need > free:
         raise SpecError(f"the run needs about {need / 2**30:.3g} GiB of memory, the machine "

@@ -65,8 +65,11 @@ class Block(BaseModel):
         if self._LATER_KEYS and isinstance(data, dict):
             fields = type(self).model_fields
             for key in self._LATER_KEYS:
-                if key in data and getattr(self, key) == fields[key].default:
-                    data.pop(key)
+                if getattr(self, key) != fields[key].default:
+                    continue
+                for name in (key, fields[key].alias):  # dumped by name or by alias
+                    if name is not None:
+                        data.pop(name, None)
         return data
 
 
@@ -636,16 +639,59 @@ class IdentifierSpec(Block):
 
 
 class IdentPlantSpec(Block):
-    """What lies between the hysteresis and the sensor: ``dynamics`` (null: nothing)."""
+    """What lies between the hysteresis and the sensor: ``dynamics`` (null: nothing), and
+    the coil's ``current_limits`` (A): the excitation is clamped to them on either backend
+    (on hardware the host clamps every command; they must lie within the rated range)."""
 
     dynamics: DynamicsSpec | None = Field(default_factory=DynamicsSpec)
+    current_limits: Pair = CURRENT_RANGE
+
+    _LATER_KEYS = ("current_limits",)
+
+    @model_validator(mode="after")
+    def _limits(self) -> IdentPlantSpec:
+        _check_pair(self.current_limits, "plant.current_limits")
+        return self
+
+
+#: a column (CSV header name) or dataset (HDF5 path) name in a recorded measurement file
+ColumnName = Annotated[str, Field(min_length=1, max_length=200)]
+
+
+class RecordedSpec(Block):
+    """A measurement recorded elsewhere: ``{from: FILE, t, u, y}``.
+
+    ``FILE`` is an msmctl run file (a ``hysteresis`` or ``identification`` run, either
+    backend; ``t``/``u``/``y`` name its signals), or a CSV file (a header row naming the
+    columns) or HDF5 file (datasets) holding time (s), coil current (A) and position (m).
+    ``t``, ``u``, ``y`` are the column names (default ``t``, ``u``, ``y``). The position is
+    the measurement as it reached the logger: ``plant.dynamics`` and ``sensor.filter_hz``
+    describe the path it went through. Relative paths are relative to the spec's
+    directory; composition makes them absolute and adds the file's ``sha256``.
+    """
+
+    from_: str = Field(alias="from", min_length=1)
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")] | None = None
+    t: ColumnName = "t"
+    u: ColumnName = "u"
+    y: ColumnName = "y"
 
 
 class ValidationSpec(Block):
-    """The held-out validation input: its ``duration`` (s) and ``seed``."""
+    """The held-out validation: in simulation an input of ``duration`` (s) drawn with
+    ``seed``; with a recorded ``measurement``, the measurement's last ``duration`` s, or a
+    second recorded file ``from`` with columns ``t``, ``u``, ``y`` (as
+    :class:`RecordedSpec`)."""
 
     duration: PosFloat = 20.0
     seed: Seed = 12345
+    from_: str | None = Field(default=None, alias="from", min_length=1)
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")] | None = None
+    t: ColumnName = "t"
+    u: ColumnName = "u"
+    y: ColumnName = "y"
+
+    _LATER_KEYS = ("from_", "sha256", "t", "u", "y")
 
 
 class ControlPhaseSpec(Block):
@@ -663,16 +709,22 @@ class IdentificationExperiment(ExperimentBase):
     ``identifier``, validated on a held-out input; optionally followed by ``control``."""
 
     kind: Literal["identification"]
-    model: ModelSpec
+    model: ModelSpec | None = None
     plant: IdentPlantSpec = Field(default_factory=IdentPlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
     identifier: IdentifierSpec = Field(default_factory=IdentifierSpec)
-    excitation: Annotated[list[SignalSpec], Field(min_length=1, max_length=64)]
+    excitation: Annotated[list[SignalSpec], Field(min_length=1, max_length=64)] | None = None
     validation: ValidationSpec = Field(default_factory=ValidationSpec)
     control: ControlPhaseSpec | None = None
+    measurement: RecordedSpec | None = None
+
+    # model and excitation are required without a measurement (the validator says so);
+    # left out, they stay out of the dump
+    _LATER_KEYS = ("measurement", "model", "excitation")
 
     @model_validator(mode="after")
     def _check(self) -> IdentificationExperiment:
+        self._check_sources()
         if self.plant.dynamics is not None:
             _check_delay(self.plant.dynamics.delay, self.sim.fs, "plant.dynamics.delay")
         if self.control is not None:
@@ -686,6 +738,24 @@ class IdentificationExperiment(ExperimentBase):
             _check_pair(self.control.window, "control.window")
             _check_window(self.control.window, ident, self.sim.duration, "control.window")
         return self
+
+    def _check_sources(self) -> None:
+        """A simulated run needs ``model`` and ``excitation``; a recorded ``measurement``
+        replaces both (and cannot be followed by a simulated control phase)."""
+        if self.measurement is None:
+            for key in ("model", "excitation"):
+                if getattr(self, key) is None:
+                    raise ValueError(f"{key}: required key is missing (or give a recorded "
+                                     f"measurement: {{from: FILE}})")
+            if self.validation.from_ is not None:
+                raise ValueError("validation.from: a recorded validation needs a recorded "
+                                 "measurement (measurement: {from: FILE}); a simulated "
+                                 "run validates against its true model")
+            return
+        for key in ("model", "excitation", "control"):
+            if getattr(self, key) is not None:
+                raise ValueError(f"{key}: not with a recorded measurement (measurement.from "
+                                 f"holds the data; there is no simulated plant)")
 
 
 # Add new kinds here (and their functions to msmctl.runner.execute.EXPERIMENTS).
