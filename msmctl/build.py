@@ -265,8 +265,9 @@ def emulator_plant(text: str | None):
 
 
 def spec_plant(path: str) -> LoopPlant:
-    """The plant side of a spec file (its first run): a tracking spec's actuator + laser, or
-    a hysteresis spec's model read one sample later.
+    """The plant side of a spec file (its first run): a tracking spec's actuator + laser, a
+    hysteresis spec's model read one sample later, or an identification spec's true model
+    behind its dynamics (:func:`identification_plant`).
 
     The same builder as the simulation backend (:func:`target_plant`), so the emulator's
     plant is the simulated one, bit for bit.
@@ -277,7 +278,29 @@ def spec_plant(path: str) -> LoopPlant:
         # an open-loop spec: the model alone, read one sample later (no dynamics, no noise)
         return LoopPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
                                spec.sim.fs))
+    if spec.kind == "identification":
+        return identification_plant(spec)
     if spec.kind != "tracking":
-        raise ValueError(f"--plant: {path}: expected a tracking or hysteresis spec, got kind "
-                         f"{spec.kind!r}")
+        raise ValueError(f"--plant: {path}: expected a tracking, hysteresis or "
+                         f"identification spec, got kind {spec.kind!r}")
     return target_plant(spec)
+
+
+def identification_plant(spec: Any) -> LoopPlant:
+    """The plant an identification spec simulates, for the UDP target emulator: the true
+    ``model``, then ``plant.dynamics`` (normalised unless ``normalise: false``; null: the
+    model read one sample later) and the sensor's noise and quantisation (the filter is the
+    host's). The same blocks and noise seed as the simulated measurement.
+    """
+    if spec.model is None:
+        raise ValueError("--plant: an identification spec with a recorded measurement has no "
+                         "plant to emulate")
+    true = build_model(spec.model, seed=spec.seed)
+    dyn = spec.plant.dynamics
+    if dyn is None:
+        plant = hysteresis_only_plant(true, spec.sim.fs)
+    else:
+        G, delay = dynamics_tf(dyn)
+        plant = Plant(true, G, delay, spec.sim.fs)
+    return LoopPlant(plant, noise=float(spec.sensor.noise_std),
+                     quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)

@@ -222,8 +222,9 @@ CASES = [
     ("udp-no-target", "run", I, ["--backend", "udp"], 2, ["--target"]),
     ("udp-bad-target", "run", I, ["--backend", "udp", "--target", "nowhere"], 2,
      ["nowhere"]),
-    ("udp-identification", "run", S, ["--backend", "udp", "--target", "127.0.0.1:9"], 2,
-     ["kind"]),
+    # identification runs on hardware now: its current limits are checked before the link
+    ("udp-identification-limits", "run", with_(S, "plant.current_limits", [0.0, 6.0]),
+     ["--backend", "udp", "--target", "127.0.0.1:9"], 2, ["plant.current_limits"]),
     ("ident-limits-reversed", "run", with_(S, "plant.current_limits", [3.0, 1.0]), [], 2,
      ["current_limits"]),
     ("ident-no-model", "run", with_(S, "model", None), [], 2, ["model", "measurement"]),

@@ -22,7 +22,8 @@ def target(
     bind: str = typer.Option("127.0.0.1:0", help="Address to bind, HOST:PORT (0: ephemeral)."),
     plant: str = typer.Option(
         None, help="Plant to simulate: 'thesis' (default: the staircase actuator + normalised "
-        "G + 8 um laser, 2 kHz), a tracking or hysteresis spec file, or 'first-order[:...]'."
+        "G + 8 um laser, 2 kHz), a tracking, hysteresis or identification spec file, or "
+        "'first-order[:...]'."
     ),
     fault: str = typer.Option(
         None,

@@ -26,7 +26,7 @@ EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
 CHECKS: dict[str, Callable[..., list[str]]] = {"tracking": tracking.check,
                                                "identification": identification.check}
 #: kinds that can run on the hardware (udp) backend
-HARDWARE_KINDS = ("hysteresis", "tracking")
+HARDWARE_KINDS = ("hysteresis", "tracking", "identification")
 BACKENDS = ("sim", "udp")
 
 __all__ = ["BACKENDS", "CHECKS", "EXPERIMENTS", "HARDWARE_KINDS"]
