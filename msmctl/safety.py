@@ -18,8 +18,10 @@ from msmctl.thesis import RATED_CURRENT_A
 RATED_CURRENT: tuple[float, float] = RATED_CURRENT_A
 #: the target commands 0 A after this many sampling periods without a COMMAND
 WATCHDOG_PERIODS: int = 5
-#: default host silence timeout, in sampling periods without a SAMPLE
-HOST_TIMEOUT_PERIODS: int = 5
+#: the host's default patience, in sampling periods without a SAMPLE (100 ms at 2 kHz): a
+#: shared 2-core machine stalls either process for tens of ms (36 ms seen); the coil is safe
+#: meanwhile, the target's watchdog above is its own
+HOST_TIMEOUT_PERIODS: int = 200
 
 
 def check_current_limits(

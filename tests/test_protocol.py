@@ -87,8 +87,8 @@ def test_each_kind_of_bad_datagram_is_classified():
     assert RUN.decode(_remac(RUN, good[:5] + bytes([99]) + good[6:])) is p.DecodeError.KIND
     assert RUN.decode(RUN.command(1, 2, 3, math.nan)) is p.DecodeError.VALUE
     assert RUN.decode(RUN.sample(1, 2, 0, 0, math.inf, 0.0)) is p.DecodeError.VALUE
-    assert HS.decode(HS.start(1, 0, -2000.0, 1.0, (0, 5), HN)) is p.DecodeError.VALUE
-    assert HS.decode(HS.start(1, 0, 2000.0, 1.0, (0, math.nan), HN)) is p.DecodeError.VALUE
+    # a START's values go to the target as they are: it refuses them with a reason
+    assert HS.decode(HS.start(1, 0, -2000.0, 1.0, (0, math.nan), HN)).a == -2000.0
 
 
 def test_version_1_datagrams_are_told_apart():

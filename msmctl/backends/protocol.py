@@ -54,7 +54,8 @@ own figure the START contradicted (its plant's ``fs``, its longest run in s, ...
 
 :meth:`Codec.decode` never raises: garbage, truncated, foreign (bad magic), old-version,
 unauthenticated, unknown-kind and non-finite-value datagrams come back as a
-:class:`DecodeError` member. Ordering (``seq``) is checked by the caller.
+:class:`DecodeError` member. A START's values are passed on as they are, for the target to
+refuse with a reason. Ordering (``seq``) is checked by the caller.
 """
 
 from __future__ import annotations
@@ -89,13 +90,14 @@ KIND_NAMES = {
 ACK_OK, ACK_REFUSED, ACK_BUSY = 0, 1, 2
 
 # why a START was refused (ACK w4)
-REFUSE_NONE, REFUSE_FS, REFUSE_DURATION, REFUSE_LIMITS, REFUSE_REPLAY = 0, 1, 2, 3, 4
+REFUSE_NONE, REFUSE_FS, REFUSE_DURATION, REFUSE_LIMITS, REFUSE_REPLAY, REFUSE_VALUE = range(6)
 REFUSE_TEXT = {
     REFUSE_NONE: "refused",
     REFUSE_FS: "sampling rate differs from the target plant's (value: its fs, Hz)",
     REFUSE_DURATION: "duration beyond what the target can hold (value: its longest run, s)",
     REFUSE_LIMITS: "current limits leave no range within the rated one (value: 0)",
     REFUSE_REPLAY: "START replayed: its nonce was used before",
+    REFUSE_VALUE: "a NaN, infinite or non-positive rate or duration (value: 0)",
 }
 
 # STOP reasons
@@ -261,11 +263,9 @@ def _fields(kind: int, run_id: int, seq: int, w: tuple[bytes, ...]) -> Message |
         if not math.isfinite(i):
             return DecodeError.VALUE
         return Message(COMMAND, run_id, seq, u64(w[0]), i, u64(w[2]))
-    if kind == START:
-        fs, dur, lo, hi = f64(w[0]), f64(w[1]), f64(w[2]), f64(w[3])
-        if not (all(map(math.isfinite, (fs, dur, lo, hi))) and fs > 0.0 and dur > 0.0):
-            return DecodeError.VALUE
-        return Message(START, run_id, seq, fs, dur, (lo, hi), u64(w[4]))
+    if kind == START:  # its values are the target's to check: it answers with the reason
+        return Message(START, run_id, seq, f64(w[0]), f64(w[1]), (f64(w[2]), f64(w[3])),
+                       u64(w[4]))
     if kind == ACK:
         value = f64(w[1])
         if not math.isfinite(value):

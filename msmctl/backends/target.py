@@ -55,6 +55,7 @@ from typing import Protocol
 import numpy as np
 
 from msmctl.backends import protocol as proto
+from msmctl.backends.realtime import realtime_priority
 from msmctl.blocks import loop
 from msmctl.blocks.hysteresis import PiecewiseActuator
 from msmctl.blocks.lti import actuator_coefficients
@@ -532,11 +533,14 @@ class TargetEmulator:
         """Check a START; refuse it (ACK with the reason) or run it."""
         fs, duration, (lo, hi), host_nonce = msg.a, msg.b, msg.c, msg.d
         plant_fs = getattr(self.plant, "fs", None)
-        n = round(fs * duration)
         r_lo, r_hi = RATED_CURRENT
+        finite = all(map(math.isfinite, (fs, duration, lo, hi))) and fs > 0 and duration > 0
+        n = min(round(fs * duration), self.max_samples + 1) if finite else 0
         eff = (max(lo, r_lo), min(hi, r_hi))
         refusal = None
-        if host_nonce in self._nonces:
+        if not finite:
+            refusal = (proto.REFUSE_VALUE, 0.0)
+        elif host_nonce in self._nonces:
             refusal = (proto.REFUSE_REPLAY, 0.0)
         elif not FS_RANGE[0] <= fs <= FS_RANGE[1] or (
                 plant_fs is not None and abs(fs - plant_fs) > 1e-9 * plant_fs):
@@ -564,7 +568,8 @@ class TargetEmulator:
                    f"rated [{r_lo:g}, {r_hi:g}])")
         self._send(ack, addr)
         codec = proto.Codec(self._key, host_nonce, target_nonce)
-        run = self._run(msg.run_id, fs, n, addr, codec, ack, host_nonce, eff)
+        with realtime_priority():
+            run = self._run(msg.run_id, fs, n, addr, codec, ack, host_nonce, eff)
         s = run.stats
         self.event(f"run {run.run_id}: {run.status} after {run.u.size} of {n} samples: "
                    f"{s.commands} commands ({s.late_commands} late), {s.clamped} clamped to "
@@ -618,7 +623,7 @@ class TargetEmulator:
     def _busy(self, data, addr, run_id: int, host, st: TargetStats) -> None:
         m = self._hs.decode(data)
         if not isinstance(m, proto.Message):
-            self._dropped(m, addr, data, st)
+            self._dropped(m, addr, data)  # logged once; counted as foreign, not as the host's
             return
         st.busy_answers += 1
         self._once("busy", addr, f"busy: START of run {m.run_id} from {_addr(addr)} while "

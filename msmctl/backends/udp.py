@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from msmctl.backends import protocol as proto
+from msmctl.backends.realtime import realtime_priority
 from msmctl.safety import HOST_TIMEOUT_PERIODS, check_current_limits
 
 
@@ -309,6 +310,8 @@ def run_udp(
 
     gc_was = gc.isenabled()
     gc.disable()  # no collector pauses inside the real-time loop
+    rt = realtime_priority()
+    rt.__enter__()  # the paced loop at real-time priority where the OS allows it
     try:
         host_nonce = proto.nonce()
         status, reason, target_nonce = _start(sock, buf, hs, run_id, fs, n * ts, (lo, hi),
@@ -401,6 +404,7 @@ def run_udp(
         safe_stop(proto.STOP_FAULT)
         raise
     finally:
+        rt.__exit__(None, None, None)
         if gc_was:
             gc.enable()
         sock.close()

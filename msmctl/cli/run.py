@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from msmctl.cli._common import fail
+from msmctl.safety import HOST_TIMEOUT_PERIODS
 
 
 class _RichReporter:
@@ -87,9 +88,10 @@ def run(
     target: Annotated[str | None, typer.Option("--target", help="HOST:PORT of the target "
                                                "(udp backend).")] = None,
     timeout_periods: Annotated[float, typer.Option(
-        "--timeout-periods", min=1, max=1000,
-        help="udp: silence from the target longer than this many periods stops the run "
-        "at 0 A.")] = 5.0,
+        "--timeout-periods", min=1, max=10_000,
+        help="udp: the host's patience: silence from the target longer than this many "
+        "periods fails the run at 0 A (the target's own watchdog is fixed: 5 periods).")
+    ] = float(HOST_TIMEOUT_PERIODS),
     start_timeout: Annotated[float, typer.Option(
         "--start-timeout", min=0.1, max=600,
         help="udp: seconds to wait for the target to acknowledge START.")] = 10.0,
