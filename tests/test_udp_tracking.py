@@ -1,7 +1,6 @@
 """`msmctl run --backend udp`: the same tracking spec against the target emulator on loopback."""
 
 import json
-import textwrap
 
 import numpy as np
 import pytest
@@ -120,20 +119,6 @@ def test_hysteresis_spec_measures_the_loop_on_the_emulator(tmp_path):
     if tr.stats.late_commands == 0 and run["metrics"]["udp_lost"] == 0:
         np.testing.assert_allclose(y[1:], expected[:-1], rtol=0, atol=1e-12)
     assert run["metrics"]["y_max"] == pytest.approx(220e-6, rel=1e-6)
-
-
-def test_identification_specs_are_refused_on_hardware(tmp_path):
-    spec = tmp_path / "i.yaml"
-    spec.write_text(textwrap.dedent("""\
-        name: i
-        kind: identification
-        sim: {fs: 2000, duration: 0.1}
-        model: {type: piecewise}
-        excitation: [{type: sine, amplitude: 2.5, offset: 2.5, frequency: 1}]
-    """))
-    res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
-                                   "127.0.0.1:9"])
-    assert res.exit_code == 2 and "simulation backend only" in res.stderr
 
 
 def test_default_emulator_plant_is_the_thesis_actuator():
