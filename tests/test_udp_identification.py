@@ -21,8 +21,10 @@ import pytest
 from typer.testing import CliRunner
 
 from msmctl.backends.target import Faults, TargetProcess
-from msmctl.build import emulator_plant
+from msmctl.build import build_model, dynamics_tf, emulator_plant
 from msmctl.cli.app import app
+from msmctl.kinds.identification import excitation_input, measure
+from msmctl.spec import load_runs
 from msmctl.store import read_run
 
 IDENT = """\
@@ -55,6 +57,25 @@ controller:
 reference: {{type: sine, units: m, amplitude: 5.0e-5, offset: 1.0e-4, frequency: 0.5}}
 window: [1.0, 3.0]
 """
+
+
+def test_the_emulated_plant_reads_what_the_simulation_measures(tmp_path):
+    # no wire: the emulator's plant stepped as the target steps it (tick k applies the
+    # host's answer to sample k - 1) reads the simulated measurement bit for bit, noise
+    # included; on time, hardware and simulation identify from the same data
+    path = tmp_path / "ident.yaml"
+    path.write_text(IDENT)
+    (run,) = load_runs(path)
+    spec = run.spec
+    plant = emulator_plant(str(path))
+    u = np.clip(excitation_input(spec), 0.0, 4.5)
+    plant.reset(spec.sim.fs, u.size)
+    y = np.array([plant.step(k, u[k - 1] if k else 0.0)[1] for k in range(u.size)])
+    g, delay = dynamics_tf(spec.plant.dynamics)
+    ref = measure(build_model(spec.model), u, spec.sim.fs, dynamics=True, g_tf=g,
+                  delay_s=delay, noise_std=float(spec.sensor.noise_std),
+                  seed=spec.seed + 7919)["y_meas"]
+    np.testing.assert_array_equal(y, ref)
 
 
 def _hw(tp: TargetProcess) -> list[str]:
