@@ -231,7 +231,8 @@ def _attr_value(value: Any) -> Any:
 def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
               config_hash: str, seed: int, schema_version: int, kind: str = "",
               name: str = "", params: dict[str, Any] | None = None,
-              overrides: Sequence[str] = (), command: str | None = None) -> Path:
+              overrides: Sequence[str] = (), command: str | None = None,
+              backend: str = "sim") -> Path:
     """Write one run file atomically (temporary name, then ``os.replace``).
 
     Parameters
@@ -250,6 +251,9 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
         The run's ``--set`` strings, stored as the JSON list ``overrides``.
     command : str, optional
         The ``command_line`` attribute; default :func:`command_line` (at write time).
+    backend : str
+        Where the run ran (``sim``, ``udp``): the ``backend`` attribute. A hardware run is
+        another result of the same config, so resume looks for the same backend.
 
     Returns
     -------
@@ -281,6 +285,7 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
             a["kind"] = kind
             a["name"] = name
             a["config_hash"] = config_hash
+            a["backend"] = backend
             a["params"] = json.dumps(params or {}, default=str, sort_keys=True)
             f.create_dataset("config", data=config_text, dtype=h5py.string_dtype("utf-8"))
             sig = f.create_group("signals")
@@ -432,14 +437,16 @@ def run_index(out_dir: str | os.PathLike) -> dict[str, list[Path]]:
 
 
 def find_run(config_hash: str, out_dir: str | os.PathLike,
-             index: dict[str, list[Path]] | None = None) -> Path | None:
+             index: dict[str, list[Path]] | None = None, backend: str = "sim"
+             ) -> Path | None:
     """The run file in ``out_dir`` that already holds the result of the run with this
-    config hash, if any (resume).
+    config hash on this backend, if any (resume).
 
     Any ``*-<hash8>.h5`` file (the label part may differ: the same config reached through
-    another grid) whose ``config_hash`` attribute equals ``config_hash`` in full and whose
-    status is ``completed`` or ``diverged``. Unreadable files are ignored (they are re-run
-    and replaced). ``index`` (:func:`run_index` of ``out_dir``) saves the directory scan.
+    another grid) whose ``config_hash`` attribute equals ``config_hash`` in full, whose
+    ``backend`` attribute is ``backend`` (files written before it existed: ``sim``) and
+    whose status is ``completed`` or ``diverged``. Unreadable files are ignored (they are
+    re-run and replaced). ``index`` (:func:`run_index` of ``out_dir``) saves the scan.
     """
     import h5py
 
@@ -450,6 +457,7 @@ def find_run(config_hash: str, out_dir: str | os.PathLike,
             with deferred_sigint(), h5py.File(path, "r") as f:
                 attrs = f.attrs
                 if (str(_plain(attrs.get("config_hash", ""))) == config_hash
+                        and str(_plain(attrs.get("backend", "sim"))) == backend
                         and str(_plain(attrs.get("status", ""))) in CACHED_STATUSES
                         and "signals" in f):
                     return path
@@ -478,7 +486,13 @@ def _pid_alive(pid: int) -> bool:
         return False
     except PermissionError:  # someone else's live process
         return True
-    return True
+    # a zombie answers signal 0 but writes nothing more (an orphan whose init does not
+    # reap it stays one: seen here after kill -9 of a sweep)
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rpartition(b")")[2].split()[0] != b"Z"
+    except (OSError, IndexError):
+        return True
 
 
 def remove_stale_temporaries(out_dir: str | os.PathLike, age_s: float = STALE_TEMP_S

@@ -19,7 +19,8 @@ clock (sleep most of the period, spin the last :data:`SPIN_NS`); at every tick i
 
 A COMMAND answering SAMPLE ``k`` is due before tick ``k + 1``; it is counted late when it
 is drained at a later tick. The run ends after ``fs * duration`` ticks (the target sends
-STOP) or on a STOP from the host. Records grow chunk by chunk as the run goes.
+STOP) or on a STOP from the host. Records grow chunk by chunk as the run goes. Between
+runs no current is applied (a real target's output stage holds 0 A while no run is on).
 
 Every event (START with its sender, refusal, BUSY, first MAC failure per sender, watchdog
 trip, end of run with its counters) is one line in :attr:`TargetEmulator.events` and is
@@ -329,6 +330,7 @@ class TargetRun:
     tick_ns: np.ndarray  #: tick time since START (ns)
     host: tuple[str, int] = ("", 0)  #: the address that started the run
     limits: tuple[float, float] = RATED_CURRENT  #: current range applied (A)
+    started: float = 0.0  #: wall-clock time of the first tick (s since the epoch)
 
 
 class _Record:
@@ -660,6 +662,7 @@ class TargetEmulator:
         status = "done"
         lo, hi = limits
         t0 = time.perf_counter_ns() + int(period)  # first tick one period after START
+        started = time.time() + period * 1e-9
         k = 0
         while k < n:
             due = t0 + int(k * period)
@@ -737,7 +740,7 @@ class TargetEmulator:
                 self._send(codec.stop(run_id, self._next_seq(), proto.STOP_DONE), host)
         u_rec, x_rec, y_rec, tick_rec = rec.arrays()
         return TargetRun(run_id, fs, status, st, u_rec, x_rec, y_rec, tick_rec,
-                         host=host, limits=limits)
+                         host=host, limits=limits, started=started)
 
     def _emit(self, data: bytes, k: int, delay_ticks: int, pending, rng, st: TargetStats) -> None:
         """Queue one SAMPLE through the fault injector."""

@@ -24,6 +24,33 @@ _Out = Annotated[Path | None, typer.Option("--out", help="Output directory (defa
 _Json = Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout.")]
 _Force = Annotated[bool, typer.Option("--force", help="Recompute runs whose result is "
                                       "already stored in the output directory.")]
+_Backend = Annotated[str, typer.Option("--backend", help="sim (numba simulation, in "
+                                       "parallel) or udp (one target, one run at a time).")]
+_Target = Annotated[str | None, typer.Option("--target", help="HOST:PORT of the target "
+                                             "(udp backend).")]
+_KeyFile = Annotated[Path | None, typer.Option(
+    "--key-file", help="udp: the key shared with the target (default: $MSMCTL_KEY_FILE or "
+    "~/.config/msmctl/target.key).")]
+_Patience = Annotated[float | None, typer.Option(
+    "--timeout-periods", min=1, max=10_000, help="udp: the host's patience in sampling "
+    "periods (default 200).")]
+_StartTimeout = Annotated[float | None, typer.Option(
+    "--start-timeout", min=0.1, max=600, help="udp: seconds to wait for the target to "
+    "acknowledge START (default 10).")]
+
+
+def _link(backend: str, target, key_file, timeout_periods, start_timeout):
+    """The hardware link of ``--backend udp`` (None for sim); SpecError for bad input."""
+    from msmctl.errors import SpecError
+    from msmctl.kinds import BACKENDS
+    from msmctl.runner.execute import hardware_link
+
+    if backend not in BACKENDS:
+        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}",
+                        key="--backend")
+    if backend == "sim":
+        return None
+    return hardware_link(target, timeout_periods, start_timeout, key_file)
 
 
 class _RichSweepReporter:
@@ -88,7 +115,7 @@ def _out_dir(runs, out: Path | None) -> Path:
 
 
 def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool,
-             force: bool = False):
+             force: bool = False, link=None):
     from rich.console import Console
 
     from msmctl.runner.pool import run_sweep
@@ -98,7 +125,7 @@ def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool
     try:
         with reporter.bar:
             sweep = run_sweep(runs, out_dir, workers=workers, scheduler=scheduler,
-                              reporter=reporter, use_cache=not force)
+                              reporter=reporter, use_cache=not force, link=link)
     except ValueError as exc:
         fail(str(exc))
     _table(sweep, err if json_ else Console(), k_sweep)
@@ -127,8 +154,14 @@ def sweep(
     set_: _Set = None,
     json_: _Json = False,
     force: _Force = False,
+    backend: _Backend = "sim",
+    target: _Target = None,
+    key_file: _KeyFile = None,
+    timeout_periods: _Patience = None,
+    start_timeout: _StartTimeout = None,
 ) -> None:
-    """Run a spec's grid in parallel (local pool or Dask); completed runs are reused."""
+    """Run a spec's grid in parallel (local pool or Dask), or one run after the other on a
+    hardware target (--backend udp); completed runs are reused."""
     from msmctl.errors import SpecError
     from msmctl.resources import resolve_spec_path
     from msmctl.runner.execute import prepare
@@ -137,12 +170,13 @@ def sweep(
     spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
         scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
-        runs = prepare(spec, set_ or [])
+        link = _link(backend, target, key_file, timeout_periods, start_timeout)
+        runs = prepare(spec, set_ or [], backend)
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
     result, _ = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=False,
-                         force=force)
+                         force=force, link=link)
     _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs]}, json_)
 
 
@@ -158,9 +192,15 @@ def sweep_k(
     set_: _Set = None,
     json_: _Json = False,
     force: _Force = False,
+    backend: _Backend = "sim",
+    target: _Target = None,
+    key_file: _KeyFile = None,
+    timeout_periods: _Patience = None,
+    start_timeout: _StartTimeout = None,
 ) -> None:
-    """Sweep the feedforward gain K across the spec's grid; store and print the best K
-    (lowest MSE) per group of the other grid params, and plot MSE against K."""
+    """Sweep the feedforward gain K across the spec's grid (in simulation, or on a hardware
+    target with --backend udp); store and print the best K (lowest MSE) per group of the
+    other grid params, and plot MSE against K."""
     from msmctl.errors import SpecError
     from msmctl.report.figures import plot_mse_vs_k
     from msmctl.resources import resolve_spec_path
@@ -170,12 +210,17 @@ def sweep_k(
     spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
         scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
+        link = _link(backend, target, key_file, timeout_periods, start_timeout)
         runs = plan_k_sweep(spec, parse_k(k), set_ or [])
+        if link is not None:
+            from msmctl.runner.execute import check_runs
+
+            runs = check_runs(runs, str(spec), backend)
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
     result, err = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=True,
-                           force=force)
+                           force=force, link=link)
     best = best_k(result.runs)
     files = {}
     if result.runs:

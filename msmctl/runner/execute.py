@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -210,9 +211,11 @@ def hardware_link(target: str | None, timeout_periods: float | None = None,
     return link
 
 
-def run_file_path(run: RunConfig, out_dir: Path) -> Path:
-    """``<out_dir>/<label>-<hash8>.h5``."""
-    return out_dir / f"{run.label}-{run.config_hash[:8]}.h5"
+def run_file_path(run: RunConfig, out_dir: Path, backend: str = "sim") -> Path:
+    """``<out_dir>/<label>-<hash8>.h5``; a hardware run ``<label>-<backend>-<hash8>.h5``
+    (the same config's hardware result beside its simulated one)."""
+    tag = "" if backend == "sim" else f"-{backend}"
+    return out_dir / f"{run.label}{tag}-{run.config_hash[:8]}.h5"
 
 
 def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
@@ -220,7 +223,7 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
             backend: str = "sim", target: str | None = None,
             timeout_periods: float | None = None, start_timeout: float | None = None,
             key_file: str | os.PathLike | None = None, force: bool = False,
-            lock: bool = True, on_wait=None) -> Execution:
+            lock: bool = True, on_wait=None, link=None) -> Execution:
     """Run every grid point of a spec and write one run file each.
 
     Parameters
@@ -242,6 +245,11 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         sweep workers run under their parent's lock and pass False.
     on_wait : callable, optional
         Told (one message) when another process holds the lock and this one waits.
+    backend, target, timeout_periods, start_timeout, key_file
+        The hardware backend (``udp``) and its :class:`msmctl.backends.udp.Link`'s
+        settings; or ``link`` itself. On hardware the runs go one after the other, the
+        coil resting at 0 A for the spec's ``hardware.settle_s`` between two of them;
+        resume takes only runs stored from the same backend.
 
     Returns
     -------
@@ -258,9 +266,12 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         run file cannot be written (a full disk): the runs stored so far stay, no
         temporary is left behind.
     """
+    if link is not None:
+        backend = "udp"
     runs = prepare(spec_path, sets, backend) if runs is None else runs
-    hw = {"link": hardware_link(target, timeout_periods, start_timeout, key_file)} \
-        if backend != "sim" else {}
+    if backend != "sim" and link is None:
+        link = hardware_link(target, timeout_periods, start_timeout, key_file)
+    hw = {"link": link} if link is not None else {}
     dirs = [Path(out) if out is not None else Path("results") / r.spec.name for r in runs]
     result = Execution()
     with ExitStack() as stack:
@@ -269,9 +280,12 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
             if lock:
                 stack.enter_context(OutputLock(directory, on_wait=on_wait))
         indexes = {d: run_index(d) for d in set(dirs)}  # each directory scanned once
+        ran = False  # a run has driven the target in this call: settle before the next
         for index, (run, out_dir) in enumerate(zip(runs, dirs, strict=True)):
+            settle = run.spec.hardware.settle_s if hw and ran else 0.0
             outcome = _execute_one(run, out_dir, index, len(runs), reporter, hw, force,
-                                   indexes[out_dir])
+                                   indexes[out_dir], backend, settle)
+            ran = ran or not outcome.cached
             if not outcome.cached:  # a later grid point may be the same config
                 indexes[out_dir].setdefault(run.config_hash[:8], []).append(Path(outcome.file))
             result.runs.append(outcome)
@@ -288,18 +302,22 @@ INTERRUPTED_NOTE = "(Ctrl-C came while the file was written; the file is complet
 
 def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
                  reporter: Reporter | None, hw: dict, force: bool,
-                 files: dict[str, list[Path]] | None = None) -> RunOutcome:
-    """Run one grid point (or take it from its stored file) and store it."""
+                 files: dict[str, list[Path]] | None = None, backend: str = "sim",
+                 settle_s: float = 0.0) -> RunOutcome:
+    """Run one grid point (or take it from its stored file) and store it; on hardware,
+    wait ``settle_s`` first (the target is idle: the coil at 0 A)."""
     spec = run.spec
-    path = run_file_path(run, out_dir)
+    path = run_file_path(run, out_dir, backend)
     if reporter is not None:
         reporter.start(index, count, run.label)
-    hit = cached_outcome(run, out_dir, files) if not (hw or force) else None  # resume
+    hit = None if force else cached_outcome(run, out_dir, files, backend)  # resume
     if hit is not None:
         if reporter is not None:
             reporter.finish(hit)
         return hit
     try:
+        if settle_s > 0:
+            time.sleep(settle_s)
         res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,
                                      **hw)
     except KeyboardInterrupt:
@@ -312,7 +330,8 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
     try:
         write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
                   seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
-                  name=spec.name, params=run.params, overrides=run.overrides)
+                  name=spec.name, params=run.params, overrides=run.overrides,
+                  backend=backend)
     except KeyboardInterrupt:  # delivered right after the write, which finished
         message = f"{message}; {INTERRUPTED_NOTE}" if message else INTERRUPTED_NOTE
     except OSError as exc:
@@ -328,10 +347,12 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
 
 
 def cached_outcome(run: RunConfig, out_dir: str | os.PathLike,
-                   index: dict[str, list[Path]] | None = None) -> RunOutcome | None:
-    """The outcome of a run already stored in ``out_dir`` (see :func:`msmctl.store.find_run`;
-    ``index``: :func:`msmctl.store.run_index` of ``out_dir``, read once by the caller)."""
-    path = find_run(run.config_hash, out_dir, index)
+                   index: dict[str, list[Path]] | None = None, backend: str = "sim"
+                   ) -> RunOutcome | None:
+    """The outcome of a run already stored in ``out_dir`` from ``backend`` (see
+    :func:`msmctl.store.find_run`; ``index``: :func:`msmctl.store.run_index` of
+    ``out_dir``, read once by the caller)."""
+    path = find_run(run.config_hash, out_dir, index, backend)
     if path is None:
         return None
     try:

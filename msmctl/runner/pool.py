@@ -131,14 +131,17 @@ def _worker_init(parent: int) -> None:
     threading.Thread(target=_watch, daemon=True, name="msmctl-parent-watchdog").start()
 
 
-def run_task(chunk: list[RunConfig], out_dir: str) -> list[RunOutcome]:
-    """Worker side of one task: run and store every run of ``chunk`` in order.
+def run_task(chunk: list[RunConfig], out_dir: str, link=None, force: bool = False
+             ) -> list[RunOutcome]:
+    """Worker side of one task: run and store every run of ``chunk`` in order (on the
+    hardware ``link`` when given; ``force``: even those already stored).
 
     Uses :func:`msmctl.runner.execute.execute`, so a run file from a sweep is the same file
     ``msmctl run`` writes.
     """
     # the parent sweep holds the directory's lock
-    return execute("", out=Path(out_dir), runs=chunk, lock=False).runs
+    return execute("", out=Path(out_dir), runs=chunk, lock=False, link=link,
+                   force=force).runs
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
@@ -174,7 +177,8 @@ def _require_dask(from_env: bool) -> None:
 
 def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
               workers: int | None = None, scheduler: str | None = None,
-              reporter: SweepReporter | None = None, use_cache: bool = True) -> Sweep:
+              reporter: SweepReporter | None = None, use_cache: bool = True,
+              link=None) -> Sweep:
     """Execute runs in parallel and store one run file each in ``out_dir``.
 
     Parameters
@@ -192,6 +196,11 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
         Receives progress and, at once, each failed run.
     use_cache : bool
         Take completed or diverged runs from existing files (default) instead of re-running.
+    link : msmctl.backends.udp.Link, optional
+        Run on this hardware target instead of the simulation: one run at a time from this
+        process (``workers`` above 1 and a scheduler are refused: the target drives one
+        coil), the spec's ``hardware.settle_s`` at 0 A between runs, resume from runs stored
+        from the hardware only.
 
     Returns
     -------
@@ -201,20 +210,29 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
     address = scheduler_address(scheduler)
+    if link is not None:
+        if address is not None:
+            raise ValueError("--scheduler: a hardware sweep runs from this host against its "
+                             "one target; leave out --scheduler (and $DASK_SCHEDULER_ADDRESS)")
+        if workers is not None and int(workers) > 1:
+            raise ValueError(f"--workers {workers}: a hardware sweep runs one run at a time "
+                             "(the target drives one coil); use --workers 1 or leave it out")
+        workers = 1
     out = prepare_output_dir(Path(out_dir).resolve())
     with OutputLock(out, on_wait=getattr(reporter, "wait", None)):
-        return _sweep_locked(runs, out, workers, address, reporter, use_cache)
+        return _sweep_locked(runs, out, workers, address, reporter, use_cache, link)
 
 
 def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
                   address: str | None, reporter: SweepReporter | None,
-                  use_cache: bool) -> Sweep:
+                  use_cache: bool, link=None) -> Sweep:
     """:func:`run_sweep` once it holds the output directory's lock."""
     done: dict[int, RunOutcome] = {}
     todo: list[int] = []
+    backend = "sim" if link is None else "udp"
     files = run_index(out) if use_cache else {}  # the directory scanned once
     for i, run in enumerate(runs):
-        hit = cached_outcome(run, out, files) if use_cache else None
+        hit = cached_outcome(run, out, files, backend) if use_cache else None
         if hit is None:
             todo.append(i)
         else:
@@ -222,18 +240,23 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
     n_workers = int(workers or os.cpu_count() or 1)
     pending = [runs[i] for i in todo]
     index_of = {id(r): i for i, r in zip(todo, pending, strict=True)}
-    chunks = chunk_runs(pending, n_workers if address is None else max(1, n_workers))
+    if link is not None:  # one task: the settle time goes between every two runs
+        chunks = [pending] if pending else []
+    else:
+        chunks = chunk_runs(pending, n_workers if address is None else max(1, n_workers))
     sweep = Sweep()
     if reporter is not None:
-        reporter.begin(len(runs), len(done), len(chunks),
-                       f"dask {address}" if address else f"{n_workers} local workers")
+        where = f"target {link.target}" if link is not None else \
+            f"dask {address}" if address else f"{n_workers} local workers"
+        reporter.begin(len(runs), len(done), len(chunks), where)
         for i in sorted(done):
             reporter.finish(done[i])
 
     def collect(chunk: list[RunConfig], result: list[RunOutcome] | BaseException) -> None:
         for j, run in enumerate(chunk):
             if isinstance(result, BaseException):
-                outcome = RunOutcome(file=str(run_file_path(run, out)), status="failed",
+                outcome = RunOutcome(file=str(run_file_path(run, out, backend)),
+                                     status="failed",
                                        params=run.params, metrics={},
                                        config_hash=run.config_hash, label=run.label,
                                        message=f"task failed: {type(result).__name__}: "
@@ -251,11 +274,12 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
     if chunks:
         try:
             if address is None and n_workers == 1:
-                _run_inline(chunks, str(out), collect)
+                _run_inline(chunks, str(out), collect, link, not use_cache)
             elif address is None:
-                _run_local(chunks, str(out), min(n_workers, len(chunks)), collect)
+                _run_local(chunks, str(out), min(n_workers, len(chunks)), collect,
+                           not use_cache)
             else:
-                _run_dask(chunks, str(out), address, collect)
+                _run_dask(chunks, str(out), address, collect, not use_cache)
         except KeyboardInterrupt:
             sweep.interrupted = True
     sweep.runs = [done[i] for i in sorted(done)]
@@ -264,12 +288,12 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
     return sweep
 
 
-def _run_inline(chunks, out: str, collect) -> None:
+def _run_inline(chunks, out: str, collect, link=None, force: bool = False) -> None:
     """One worker: run the tasks in this process (no start-up cost; Ctrl-C is handled by
     :func:`msmctl.runner.execute.execute`, which stores the interrupted run)."""
     for chunk in chunks:
         try:
-            result = run_task(chunk, out)
+            result = run_task(chunk, out, link, force)
         except Exception as exc:  # noqa: BLE001 (recorded as the task's failure)
             collect(chunk, exc)
             continue
@@ -278,7 +302,7 @@ def _run_inline(chunks, out: str, collect) -> None:
             raise KeyboardInterrupt
 
 
-def _run_local(chunks, out: str, workers: int, collect) -> None:
+def _run_local(chunks, out: str, workers: int, collect, force: bool = False) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -290,7 +314,7 @@ def _run_local(chunks, out: str, workers: int, collect) -> None:
     try:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                    initializer=_worker_init, initargs=(os.getpid(),))
-        _run_local_pool(pool, chunks, out, collect)
+        _run_local_pool(pool, chunks, out, collect, force)
     finally:
         for k, v in saved.items():
             if v is None:
@@ -303,10 +327,10 @@ def _run_local(chunks, out: str, workers: int, collect) -> None:
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _run_local_pool(pool, chunks, out: str, collect) -> None:
+def _run_local_pool(pool, chunks, out: str, collect, force: bool = False) -> None:
     from concurrent.futures import as_completed
 
-    futures = {pool.submit(run_task, chunk, out): chunk for chunk in chunks}
+    futures = {pool.submit(run_task, chunk, out, None, force): chunk for chunk in chunks}
     try:
         for fut in as_completed(futures):
             exc = fut.exception()
@@ -327,7 +351,7 @@ def _run_local_pool(pool, chunks, out: str, collect) -> None:
     pool.shutdown(wait=True)
 
 
-def _run_dask(chunks, out: str, address: str, collect) -> None:
+def _run_dask(chunks, out: str, address: str, collect, force: bool = False) -> None:
     from distributed import Client, as_completed
 
     try:
@@ -336,7 +360,8 @@ def _run_dask(chunks, out: str, address: str, collect) -> None:
         raise ValueError(f"--scheduler {address}: cannot connect to the Dask scheduler "
                          f"({exc})") from None
     try:
-        futures = client.map(run_chunk, chunks, [out] * len(chunks), pure=False)
+        futures = client.map(run_chunk, chunks, [out] * len(chunks), [force] * len(chunks),
+                             pure=False)
         chunk_of = {fut.key: chunk for fut, chunk in zip(futures, chunks, strict=True)}
         try:
             for fut in as_completed(futures):

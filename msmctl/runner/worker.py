@@ -15,10 +15,12 @@ from typing import Any
 from msmctl._numba import enable_cache
 
 
-def run_chunk(chunk: list[Any], out_dir: str) -> list[Any]:
-    """Run and store every run of ``chunk`` (a list of RunConfig) in ``out_dir``."""
+def run_chunk(chunk: list[Any], out_dir: str, force: bool = False) -> list[Any]:
+    """Run and store every run of ``chunk`` (a list of RunConfig) in ``out_dir``
+    (``force``: even those already stored there)."""
     enable_cache()
     # only now, after enable_cache (see the module docstring)
     from msmctl.runner.execute import execute
 
-    return execute("", out=Path(out_dir), runs=chunk, lock=False).runs  # the client locks
+    # the client holds the lock
+    return execute("", out=Path(out_dir), runs=chunk, lock=False, force=force).runs

@@ -62,10 +62,11 @@ class Block(BaseModel):
     @model_serializer(mode="wrap")
     def _omit_later_keys_at_default(self, handler):
         data = handler(self)
-        if self._LATER_KEYS and isinstance(data, dict):
+        later = {k for c in type(self).__mro__ for k in getattr(c, "_LATER_KEYS", ())}
+        if later and isinstance(data, dict):
             fields = type(self).model_fields
-            for key in self._LATER_KEYS:
-                if getattr(self, key) != fields[key].default:
+            for key in sorted(later):
+                if getattr(self, key) != fields[key].get_default(call_default_factory=True):
                     continue
                 for name in (key, fields[key].alias):  # dumped by name or by alias
                     if name is not None:
@@ -538,8 +539,17 @@ Window = Pair
 
 
 # --------------------------------------------------------------------------- experiments
+class HardwareSpec(Block):
+    """What only the hardware backend uses: ``settle_s``, the time (s) the coil rests at
+    0 A between two runs of a sweep on the target (the actuator's state relaxes; default
+    1 s). The simulation backend ignores it."""
+
+    settle_s: Annotated[float, Field(ge=0, le=3600)] = 1.0
+
+
 class ExperimentBase(Block):
-    """Keys every experiment spec has."""
+    """Keys every experiment spec has; ``hardware`` (:class:`HardwareSpec`) only matters on
+    the hardware backend."""
 
     schema_version: Literal[1] = SCHEMA_VERSION
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
@@ -547,6 +557,9 @@ class ExperimentBase(Block):
     seed: Seed = 0
     sim: SimSpec
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] | None = None
+    hardware: HardwareSpec = Field(default_factory=HardwareSpec)
+
+    _LATER_KEYS = ("hardware",)
 
 
 class HysteresisExperiment(ExperimentBase):
