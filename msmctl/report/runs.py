@@ -31,6 +31,7 @@ class Run:
     signals: dict[str, tuple[np.ndarray, str]]
     model_class: str | None
     model_arrays: tuple[dict[str, np.ndarray], dict[str, Any]] | None
+    backend: str = "sim"  #: where it ran (sim | udp)
 
 
 def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
@@ -71,7 +72,8 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
                         status=rec.status, params=rec.params, metrics=rec.metrics,
                         config=config if isinstance(config, dict) else {},
                         signals={k: (v, rec.units[k]) for k, v in rec.signals.items()},
-                        model_class=cls, model_arrays=rec.model_arrays))
+                        model_class=cls, model_arrays=rec.model_arrays,
+                        backend=str(rec.attrs.get("backend", "sim"))))
     if not paths:
         problems.append(f"{root}: no run files (*.h5) found")
     elif not runs:
@@ -154,14 +156,15 @@ def config_variants(runs: Sequence[Run]) -> dict[Path, str]:
 
     Two runs of one experiment with the same text and the same grid values have the same
     resolved config, so a report row keyed by (experiment, variant, grid values) never
-    merges two configs; a 10 s and a 50 s run of a spec differ by ``sim.duration=...``.
+    merges two configs; a 10 s and a 50 s run of a spec differ by ``sim.duration=...``, a
+    simulated and a hardware run of one config by ``backend=...``.
     """
     by_name: dict[str, list[Run]] = {}
     for r in runs:
         by_name.setdefault(r.name, []).append(r)
     out: dict[Path, str] = {}
     for group in by_name.values():
-        flat = {r.path: _flatten(r.config) for r in group}
+        flat = {r.path: {**_flatten(r.config), "backend": r.backend} for r in group}
         keys = sorted({k for f in flat.values() for k in f})
         differ = [k for k in keys if len({f.get(k) for f in flat.values()}) > 1
                   and not k.startswith(_IGNORED_KEYS)]
