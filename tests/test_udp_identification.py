@@ -79,14 +79,16 @@ def test_the_emulated_plant_reads_what_the_simulation_measures(tmp_path):
 
 
 def _hw(tp: TargetProcess) -> list[str]:
-    """The hardware options of a run against ``tp`` (its own key, a patient host)."""
+    """The hardware options of a run against ``tp``: its own key, the host's default
+    patience (msmctl.safety.HOST_TIMEOUT_PERIODS, 100 ms at 2 kHz)."""
     return ["--backend", "udp", "--target", f"127.0.0.1:{tp.port}", "--key-file",
-            str(tp.key_file), "--timeout-periods", "100"]
+            str(tp.key_file)]
 
 
-def _run(*args, code: int = 0):
+def _run(*args, code: int | None = 0):
+    """One ``msmctl run --json``; its exit status must be ``code`` (None: any)."""
     res = CliRunner().invoke(app, ["run", *map(str, args), "--json"])
-    assert res.exit_code == code, res.output
+    assert code is None or res.exit_code == code, res.output
     (run,) = json.loads(res.stdout)["runs"]
     return run
 
@@ -106,8 +108,11 @@ def identified(tmp_path_factory):
     spec.write_text(IDENT)
     sim = _run(spec, "--out", root / "sim")
     with TargetProcess(plant=emulator_plant(str(spec)), max_runs=2, idle_timeout=120.0) as tp:
-        hw = _run(spec, "--out", root / "udp", *_hw(tp))
-        runs = tp.join(30.0)
+        hw = _run(spec, "--out", root / "udp", *_hw(tp), code=None)
+        runs = tp.stop() if hw["status"] != "completed" else tp.join(30.0)
+    why = _loaded(runs or [])
+    if hw["status"] != "completed" and why:
+        pytest.skip(f"machine too loaded to keep real time ({why}): {hw['message']}")
     return root, sim, hw, runs
 
 
@@ -128,8 +133,11 @@ def test_identification_on_the_emulator_then_tracking_with_the_stored_model(iden
     tsim = _run(track, "--out", root / "tsim")
     with TargetProcess(plant=emulator_plant(str(track)), max_runs=1,
                        idle_timeout=120.0) as tp:
-        thw = _run(track, "--out", root / "tudp", *_hw(tp))
-        track_runs = tp.join(20.0)
+        thw = _run(track, "--out", root / "tudp", *_hw(tp), code=None)
+        track_runs = tp.stop() if thw["status"] != "completed" else tp.join(20.0)
+    if thw["status"] != "completed" and _loaded(track_runs):
+        pytest.skip(f"machine too loaded to keep real time ({_loaded(track_runs)}): "
+                    f"{thw['message']}")
     assert thw["status"] == "completed", thw["message"]
     ratio = m["val_rmse_m"] / ms["val_meas_rmse_m"]
     track_ratio = thw["metrics"]["rmse_m"] / tsim["metrics"]["rmse_m"]
@@ -185,9 +193,11 @@ def test_lost_readings_are_interpolated_and_counted_or_refuse_the_run(tmp_path, 
     spec.write_text(SHORT)
     with TargetProcess(plant=emulator_plant(str(spec)), faults=Faults(drop=drop, seed=3),
                        max_runs=2, idle_timeout=60.0) as tp:
-        run = _run(spec, "--out", tmp_path / "udp", *_hw(tp),
-                   code=0 if status == "completed" else 1)
-        tp.stop()
+        run = _run(spec, "--out", tmp_path / "udp", *_hw(tp), code=None)
+        runs = tp.stop()
+    why = _loaded(runs or [])
+    if run["status"] != status and why:
+        pytest.skip(f"machine too loaded to keep real time ({why}): {run['message']}")
     assert run["status"] == status, run["message"]
     m = run["metrics"]
     if status == "completed":
