@@ -13,7 +13,9 @@ above the smallest seen, the clocks' offset being unknown); out-of-order (``seq`
 the last one) and malformed datagrams, dropped.
 
 The controller is any object with ``reset()`` and ``step(k, r, y_meas) -> (u, y)``: ``u`` the
-current (A) before clamping, ``y`` the filtered measurement it fed back (m).
+current (A) before clamping, ``y`` the filtered measurement it fed back (m). One with an
+``applied(u)`` method is told, before each step, the current the target applied at that
+sample (the one that produced ``y_meas``; protocol 2 reports it).
 """
 
 from __future__ import annotations
@@ -290,6 +292,8 @@ def run_udp(
     silent_for = 0.0  # s from the last sample to the decision to fail
     codec: proto.Codec | None = None
     controller.reset()
+    # a controller that learns from the plant is told the current that produced each reading
+    applied = getattr(controller, "applied", None)
 
     def seq() -> int:
         tx[0] += 1
@@ -371,6 +375,8 @@ def run_udp(
                     c["out_of_order"] += 1
                     continue
                 # the controller and the command: the time-critical part
+                if applied is not None:
+                    applied(msg.d)
                 uc, y = controller.step(k, r[k], msg.c)
                 u = lo if not uc >= lo else hi if uc > hi else uc  # NaN -> lo
                 send(codec.command(run_id, seq(), k, u, t_recv))

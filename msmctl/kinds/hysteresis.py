@@ -64,8 +64,10 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None,
 def open_loop_on_target(u: np.ndarray, fs: float, link: Link,
                         limits: tuple[float, float] = RATED_CURRENT) -> RunResult:
     """Drive a real-time target with the current ``u`` (A), clamped to ``limits``, and
-    record its readings: signals ``t`` (s), ``u`` (A, as applied by the host) and ``y``
-    (the laser reading, m); metrics ``udp_*`` from :func:`msmctl.backends.udp.run_udp`."""
+    record its readings: signals ``t`` (s), ``u`` (A, as sent by the host), ``y`` (the
+    laser reading, m) and ``u_applied`` (A, the current the target applied at each tick,
+    NaN where the sample was lost); metrics ``udp_*`` from
+    :func:`msmctl.backends.udp.run_udp`."""
 
     res = link.run(u, fs, OpenLoop(), limits)
     sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
@@ -77,6 +79,6 @@ def open_loop_on_target(u: np.ndarray, fs: float, link: Link,
         metrics.update(y_min=float(y[ok].min()), y_max=float(y[ok].max()),
                        y_pp=float(np.ptp(y[ok])))
     signals = {"t": (sig.get("t", np.zeros(0)), "s"), "u": (sig.get("u", np.zeros(0)), "A"),
-               "y": (y, "m")}
+               "y": (y, "m"), "u_applied": (sig.get("u_applied", np.zeros(0)), "A")}
     status = {"ok": "completed"}.get(res.status, res.status)
     return RunResult(signals=signals, metrics=metrics, status=status, message=res.reason or "")

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from msmctl.backends.udp import Link
+from msmctl.backends.udp import Link, LoopController
 from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
 from msmctl.blocks.loop import (
     run_closed_loop,
@@ -832,7 +832,8 @@ def record_on_target(u: np.ndarray, spec: Any, link: Link) -> dict[str, Any]:
     sig = {k: v for k, (v, _units) in res.signals.items()}
     out = {"u": sig.get("u", np.zeros(0)), "y_meas": sig.get("y", np.zeros(0)),
            "t": sig.get("t", np.zeros(0)), "metrics": dict(res.metrics),
-           "status": res.status, "message": res.message}
+           "status": res.status, "message": res.message,
+           "u_applied": sig.get("u_applied", np.zeros(0))}
     if res.status != "completed":
         return out
     if out["y_meas"].size != u.size:
@@ -849,10 +850,31 @@ def record_on_target(u: np.ndarray, spec: Any, link: Link) -> dict[str, Any]:
     if spec.sensor.filter_hz is not None:
         sens = Sensor(fs=fs, filter_hz=spec.sensor.filter_hz)
         y = sens.measure(y, seed=0, state=sens.new_state(y[0]))[1]
-    u_applied = out["u"]
+    u_applied, mismatched = _as_applied(out["u"], out["u_applied"])
+    out["metrics"]["u_not_as_sent"] = mismatched
     if spec.plant.dynamics is None:
         y, u_applied = y[1:], u_applied[:-1]
     return {**out, "y": y, "u": u_applied, "t": out["t"][: u_applied.size]}
+
+
+def _as_applied(u_sent: np.ndarray, u_applied: np.ndarray) -> tuple[np.ndarray, int]:
+    """The current that really drove the plant, in the host's indexing, and how many
+    samples differ from what the host sent.
+
+    The host's ``u[k]`` answers SAMPLE ``k`` and is applied from tick ``k + 1``; each SAMPLE
+    reports the current applied at its tick, so ``u[k]`` as applied is ``u_applied[k + 1]``.
+    It differs from what was sent when the command came late (the target held the one
+    before) or the watchdog set 0 A; lost samples (NaN) and the last one keep the sent
+    value.
+    """
+    u = np.array(u_sent, dtype=np.float64)
+    if u_applied.size != u.size:  # an older host record: as sent
+        return u, 0
+    nxt = u_applied[1:]
+    known = np.isfinite(nxt)
+    differ = known & (nxt != u[:-1])
+    u[:-1][known] = nxt[known]
+    return u, int(differ.sum())
 
 
 def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
@@ -875,7 +897,8 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
         progress(1, 3)
     if exc["status"] != "completed":
         return _target_failure(exc, "excitation")
-    u_val = validation_input(exc["u"], spec.sim.fs, spec.validation.duration,
+    # the intended excitation, as in simulation (what was applied may differ slightly)
+    u_val = validation_input(u, spec.sim.fs, spec.validation.duration,
                              spec.validation.seed)
     val = record_on_target(u_val, spec, link)
     if progress is not None:
@@ -891,10 +914,39 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
     signals["val_y_meas"] = (val["y_meas"], "m")
     metrics.update(exc["metrics"])
     metrics.update({f"val_{k}": v for k, v in val["metrics"].items()})
+    status, message = "completed", ""
+    if spec.control is not None:
+        # Table 5.1 on hardware: the identified model in the feedforward, on the target
+        est = _adaptive_estimator(spec, exc["u"], exc["y"])
+        ctrl = control_on_target(spec, model, est, u.size, link)
+        for name, (v, un) in ctrl["signals"].items():
+            signals[f"ctrl_{name}"] = (v, un)
+        metrics.update({f"ctrl_{k}" if k.startswith("udp_") else k: v
+                        for k, v in ctrl["metrics"].items()})
+        status, message = ctrl["status"], ctrl["message"]
+        model = ctrl["model"]
     metrics["wall_time_s"] = time.perf_counter() - start
     if progress is not None:
         progress(1, 1)
-    return RunResult(signals=signals, metrics=metrics, model=model)
+    return RunResult(signals=signals, metrics=metrics, model=model, status=status,
+                     message=message)
+
+
+def _adaptive_estimator(spec: Any, u: np.ndarray, y: np.ndarray):
+    """With ``identifier.adaptive``, the plain recursive identifier in the state the
+    identification phase left it (fitted again on the same data, with the same settings:
+    the same arithmetic as the fit that gave the model); else None."""
+    ids = spec.identifier
+    if not ids.adaptive:
+        return None
+    chain = _chain(spec)
+    if ids.method != "recursive" or chain["dynamics"] or chain["filter_hz"] is not None:
+        raise SpecError("identifier.adaptive: the adaptive mode needs the plain recursive "
+                        "identifier (method recursive, plant.dynamics null, "
+                        "sensor.filter_hz null)", key="identifier.adaptive")
+    opts, _, mesh = _settings(spec)
+    alpha, beta = mesh_thresholds(mesh)
+    return RecursivePreisachIdentifier(alpha, beta, **opts).fit(u, y)
 
 
 def _raw_signals(rec: dict[str, Any]) -> dict[str, tuple[np.ndarray, str]]:
@@ -931,6 +983,79 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
     """
 
     fs = spec.sim.fs
+    ctl = spec.control
+    plant, controller, info, r, units = _control_blocks(spec, true, model, n_ident)
+    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729) \
+        if controller.sensor.noise_std > 0 else np.zeros(r.size)
+    q = float(spec.sensor.quantisation)
+    extra: dict[str, np.ndarray] = {}
+    if estimator is not None and controller.ff is None:
+        raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
+                        "model; control.controller.mode feedback has none",
+                        key="identifier.adaptive")
+    if estimator is None:
+        sig, done = run_closed_loop(plant, controller, r, noise, q)
+        # mode feedback has no feedforward: the identified model is unchanged
+        final = controller.ff.model if controller.ff is not None else model
+    else:
+        controller.ff.model = _relay_copy(model)
+        controller.reset()
+        sig, done = run_closed_loop(plant, controller, r, noise, q, identifier=estimator)
+        final = _ff_model(controller, model)
+        extra["diff_error"] = sig["diff_error"]
+    t = n_ident / fs + np.arange(sig["r"].size) / fs
+    m = tracking_metrics(t, sig["r"], sig["x"], sig["u"], fs,
+                         tuple(ctl.window) if ctl.window else None)
+    if units != "m":
+        m = {k.replace("_m2", "").replace("_m", "") if k.startswith(("mse", "rmse", "max"))
+             else k: v for k, v in m.items()}
+    metrics = {**info, **m, "adaptive": int(estimator is not None),
+               "control_start_s": n_ident / fs}
+    status, message = "completed", ""
+    if done < r.size:
+        status = "diverged"
+        message = f"non-finite or runaway state at t = {t[-1] if t.size else 0.0:.6g} s"
+    message = _stability_note(info, message)
+    signals = {"t": (t, "s"), "r": (sig["r"], units), "u": (sig["u"], "A"),
+               "u_ff": (sig["u_ff"], "A"), "x": (sig["x"], units),
+               "y_meas": (sig["y_meas"], units), "y_model": (sig["y_model"], units)}
+    signals.update({k: (v, units) for k, v in extra.items()})
+    return {"signals": signals, "metrics": metrics, "model": final, "status": status,
+            "message": message}
+
+
+def _relay_copy(model) -> Preisach:
+    """The identified model, relay-evaluated at scale 1: the form the adaptive loop adapts
+    in place (its weights in output units)."""
+    return Preisach(model.alpha, model.beta, model.weights, scale=1.0, offset=model.offset,
+                    evaluator="relay")
+
+
+def _ff_weights(controller) -> np.ndarray:
+    """The feedforward's relay weights inside the controller's kernel parameters (a view)."""
+    L = int(controller.mpi[0])
+    return controller.mpf[2 + 2 * L: 2 + 3 * L]
+
+
+def _ff_model(controller, model) -> Preisach:
+    """The feedforward's model after an adaptive run: the identified relays, the weights
+    the loop ended with."""
+    return Preisach(model.alpha, model.beta, _ff_weights(controller).copy(), scale=1.0,
+                    offset=float(controller.mpf[1]))
+
+
+def _stability_note(info: dict[str, Any], message: str) -> str:
+    if info.get("ff_beyond_stability_limit"):
+        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
+                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
+        return f"{message}; {note}" if message else note
+    return message
+
+
+def _control_blocks(spec: Any, true, model, n_ident: int):
+    """The control phase's plant, controller (the identified ``model`` as the feedforward),
+    info, reference (the samples after ``n_ident``) and output units."""
+    fs = spec.sim.fs
     n = spec.sim.n_samples
     ctl = spec.control
     units = getattr(true, "output_units", "m")
@@ -959,51 +1084,105 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
         plant = hysteresis_only_plant(true, fs)
     else:
         plant.reset()
-    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729) \
-        if controller.sensor.noise_std > 0 else np.zeros(r.size)
-    q = float(spec.sensor.quantisation)
-    extra: dict[str, np.ndarray] = {}
-    if estimator is not None and controller.ff is None:
-        raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
-                        "model; control.controller.mode feedback has none",
-                        key="identifier.adaptive")
-    if estimator is None:
-        sig, done = run_closed_loop(plant, controller, r, noise, q)
-        # mode feedback has no feedforward: the identified model is unchanged
-        final = controller.ff.model if controller.ff is not None else model
+    return plant, controller, info, r, units
+
+
+class AdaptiveHost:
+    """The host's side of Table 5.1's adaptive loop on hardware: before each controller
+    step the recursive identifier takes one sample, the current that produced the reading
+    (what the target reports it applied: a late command or a watchdog trip is seen as it
+    was; without a report, the current sent one period earlier, the pairing of the
+    simulation kernel) and the reading, and its weights become the feedforward's at once.
+    One identifier step costs about 13 us here (n = 35), well inside the half-period
+    deadline.
+
+    Parameters
+    ----------
+    controller : msmctl.blocks.loop.Controller
+        With a relay-evaluated Preisach feedforward on the identifier's grid, scale 1.
+    estimator : RecursivePreisachIdentifier
+        Fitted on the identification phase; it goes on learning here.
+    """
+
+    def __init__(self, controller, estimator) -> None:
+        self.controller, self.estimator = controller, estimator
+        self._u, self._y = np.zeros(1), np.zeros(1)
+        self._u_prev = 0.0  # the current this host sent last (A)
+        self._applied: float | None = None  # the target's report for this sample (A)
+
+    def reset(self) -> None:
+        """Fresh controller state (compiled first), the identifier's weights in its
+        feedforward."""
+        c = self.controller
+        c.reset()
+        c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
+        c.reset()
+        self._w = _ff_weights(c)  # a view: reset rebuilt the kernel parameters
+        self._w[:] = self.estimator.weights_
+        self._u_prev, self._applied = 0.0, None
+
+    def applied(self, u: float) -> None:
+        """The current the target applied at this sample (A)."""
+        self._applied = u
+
+    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
+        """Identify on ``(u applied, y_meas_k)`` (from the second sample on), then one
+        controller sample: ``(u, y)``."""
+        if k > 0:
+            self._u[0] = self._u_prev if self._applied is None else self._applied
+            self._y[0] = y_meas
+            self.estimator.partial_fit(self._u, self._y)
+            self._w[:] = self.estimator.weights_
+            # and its output offset, as the simulation kernel hands it over
+            self.controller.mpf[1] = self.estimator.offset_
+        u = self.controller.step(r, y_meas)
+        self._u_prev, self._applied = u, None
+        return u, self.controller.out[0]
+
+
+def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
+                      ) -> dict[str, Any]:
+    """:func:`control_phase` on hardware: the same controller, paced by the target, its
+    error signal the laser reading ``y_meas``; with ``estimator`` the identifier keeps
+    learning on the host from ``y_meas`` (:class:`AdaptiveHost`).
+
+    Returns the same dict as :func:`control_phase`; signals ``t``, ``r``, ``u``,
+    ``u_applied``, ``y_meas``, ``y`` (the host's filtered reading) and the metrics with
+    ``error_signal = y_meas`` and the run's ``udp_*``.
+    """
+    fs = spec.sim.fs
+    ctl = spec.control
+    true = build_model(spec.model, seed=spec.seed)  # only to build the blocks' shapes
+    _, controller, info, r, units = _control_blocks(spec, true, model, n_ident)
+    if estimator is not None:
+        if controller.ff is None:
+            raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
+                            "model; control.controller.mode feedback has none",
+                            key="identifier.adaptive")
+        controller.ff.model = _relay_copy(model)
+        host = AdaptiveHost(controller, estimator)
     else:
-        relay = Preisach(model.alpha, model.beta, model.weights, scale=1.0,
-                         offset=model.offset, evaluator="relay")
-        controller.ff.model = relay
-        controller.reset()
-        sig, done = run_closed_loop(plant, controller, r, noise, q, identifier=estimator)
-        L = relay.alpha.size
-        w = controller.mpf[2 + 2 * L: 2 + 3 * L].copy()
-        final = Preisach(model.alpha, model.beta, w, scale=1.0,
-                         offset=float(controller.mpf[1]))
-        extra["diff_error"] = sig["diff_error"]
-    t = n_ident / fs + np.arange(sig["r"].size) / fs
-    m = tracking_metrics(t, sig["r"], sig["x"], sig["u"], fs,
+        host = LoopController(controller)
+    res = link.run(r, fs, host, (controller.u_lo, controller.u_hi))
+    sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
+    t = n_ident / fs + sig["t"]
+    ok = np.isfinite(sig["y_meas"])
+    m = tracking_metrics(t[ok], sig["r"][ok], sig["y_meas"][ok], sig["u"], fs,
                          tuple(ctl.window) if ctl.window else None)
-    if units != "m":
-        m = {k.replace("_m2", "").replace("_m", "") if k.startswith(("mse", "rmse", "max"))
-             else k: v for k, v in m.items()}
     metrics = {**info, **m, "adaptive": int(estimator is not None),
-               "control_start_s": n_ident / fs}
-    status, message = "completed", ""
-    if done < r.size:
-        status = "diverged"
-        message = f"non-finite or runaway state at t = {t[-1] if t.size else 0.0:.6g} s"
-    if info.get("ff_beyond_stability_limit"):
-        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
-                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
-        message = f"{message}; {note}" if message else note
+               "control_start_s": n_ident / fs, "error_signal": "y_meas",
+               **{f"udp_{k}": v for k, v in res.metrics.items()}}
+    final = model
+    if estimator is not None:
+        final = _ff_model(controller, model)
+    elif controller.ff is not None:
+        final = controller.ff.model
+    status = {"ok": "completed"}.get(res.status, res.status)
     signals = {"t": (t, "s"), "r": (sig["r"], units), "u": (sig["u"], "A"),
-               "u_ff": (sig["u_ff"], "A"), "x": (sig["x"], units),
-               "y_meas": (sig["y_meas"], units), "y_model": (sig["y_model"], units)}
-    signals.update({k: (v, units) for k, v in extra.items()})
+               "u_applied": (sig["u_applied"], "A"), "y_meas": (sig["y_meas"], "m"),
+               "y": (sig["y"], "m")}
     return {"signals": signals, "metrics": metrics, "model": final, "status": status,
-            "message": message}
+            "message": _stability_note(info, res.reason or "")}
 
 
 # ---------------------------------------------------------------------------------------
