@@ -166,14 +166,17 @@ REPORT_SCRIPT = textwrap.dedent("""
     before = (matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules)
     from msmctl.report import write_report
     rep = write_report(sys.argv[1])
-    pyplot_after = "matplotlib.pyplot" in sys.modules
-    print(json.dumps({"before": before, "pyplot": pyplot_after,
+    # python-control (the Bode plots' frequency responses) imports pyplot; the report must
+    # still leave pyplot's global figure state alone
+    plt = sys.modules.get("matplotlib.pyplot")
+    pyplot_figures = plt.get_fignums() if plt is not None else []
+    print(json.dumps({"before": before, "pyplot_figures": pyplot_figures,
                       "backend": matplotlib.get_backend(),
                       "figures": [str(p) for p in rep.figures], "problems": rep.problems}))
 """)
 
 
-def test_report_keeps_the_callers_backend_and_never_loads_pyplot(results, tmp_path):
+def test_report_keeps_the_callers_backend_and_makes_no_pyplot_figure(results, tmp_path):
     root = tmp_path / "runs"
     for h5 in results.rglob("*.h5"):  # a copy: the module's results stay as they are
         dest = root / h5.relative_to(results)
@@ -187,7 +190,7 @@ def test_report_keeps_the_callers_backend_and_never_loads_pyplot(results, tmp_pa
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["before"] == ["svg", False]
     assert out["backend"] == "svg"  # not switched to Agg
-    assert out["pyplot"] is False  # pyplot's global figure state never touched
+    assert out["pyplot_figures"] == []  # pyplot's global figure state never touched
     assert out["problems"] == []
     names = {p.split("/")[-1] for p in out["figures"]}
     for prefix in ("loops_tiny", "tracking_table5_3", "mse_vs_k_table5_2", "bode_loop_1",

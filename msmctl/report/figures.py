@@ -1,8 +1,9 @@
 """Report figures (SI in the files, mm or um on the axes).
 
 Drawn with matplotlib's object API only (:class:`matplotlib.figure.Figure`, saved through
-the Agg PNG writer): no ``matplotlib.use`` and no ``matplotlib.pyplot``, so a caller's
-backend (a notebook's inline backend, say) and pyplot's figure list are left alone.
+the Agg PNG writer): no ``matplotlib.use`` and no pyplot figure, so a caller's backend (a
+notebook's inline backend, say) and pyplot's figure list are left alone (python-control,
+used for the Bode plots' frequency responses, imports pyplot; nothing here calls it).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def plot_density(true_model, identified, path: str) -> None:
     _save(fig, path)
 
 
-def plot_diff_error(diff_error: np.ndarray, fs: float, path: str) -> None:
+def plot_diff_error(diff_error: np.ndarray, fs: float, path: str, title: str = "") -> None:
     """|e(k)| over time on a log scale (zeros shown at 1e-10, as in the thesis).
 
     Parameters
@@ -63,6 +64,8 @@ def plot_diff_error(diff_error: np.ndarray, fs: float, path: str) -> None:
         Sampling rate (Hz).
     path : str
         PNG file to write (atomically).
+    title : str
+        Axes title (default: the quantity's name).
     """
     t = np.arange(diff_error.size) / fs
     fig = _figure((7, 3.5))
@@ -70,11 +73,12 @@ def plot_diff_error(diff_error: np.ndarray, fs: float, path: str) -> None:
     ax.semilogy(t, np.maximum(np.abs(diff_error), 1e-10), lw=0.5)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("|differential error| (output units)")
+    ax.set_title(title or "Differential error e(k) of the online identifier", fontsize="small")
     _save(fig, path)
 
 
 def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str,
-               units: str = "m", data_label: str = "data") -> None:
+               units: str = "m", data_label: str = "data", title: str = "") -> None:
     """Model vs data hysteresis loops (output against input current).
 
     Parameters
@@ -89,6 +93,8 @@ def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str
         Output units; ``"m"`` is drawn in um.
     data_label : str
         Legend entry of ``y_data``.
+    title : str
+        Axes title (default: "Hysteresis loops: model and data").
     """
     k = 1e6 if units == "m" else 1.0
     lab = "um" if units == "m" else units
@@ -98,6 +104,7 @@ def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str
     ax.plot(u, y_model * k, lw=0.8, ls="--", label="model")
     ax.set_xlabel("coil current (A)")
     ax.set_ylabel(f"output ({lab})")
+    ax.set_title(title or "Hysteresis loops: model and data", fontsize="small")
     ax.legend()
     _save(fig, path)
 
@@ -123,8 +130,14 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
         ``path``, or None (and nothing written) when no run has a finite ``metric``.
     """
     series: dict[str, list[tuple[float, float]]] = {}
+    limits: set[float] = set()
     for r in outcomes:
         value = r.metrics.get(metric)
+        gain, lim = r.metrics.get("ff_loop_gain"), r.metrics.get("ff_stability_limit")
+        if K_KEY in r.params and isinstance(gain, int | float) and gain > 0 and \
+                isinstance(lim, int | float):
+            # K at which K h s_max reaches the discrete feedforward's limit (2)
+            limits.add(float(f"{float(r.params[K_KEY]) * lim / gain:.6g}"))
         if K_KEY not in r.params or not isinstance(value, int | float) or \
                 not math.isfinite(value) or value <= 0:
             continue
@@ -138,11 +151,15 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
     for label, points in series.items():
         points.sort()
         ax.loglog([p[0] for p in points], [p[1] for p in points], "o-", label=label)
+    for i, k_lim in enumerate(sorted(limits)[:3]):
+        ax.axvline(k_lim, color="k", lw=0.8, ls="--",
+                   label=f"K h s$_{{max}}$ = 2 at K = {k_lim:.3g} (nominal stability limit)"
+                   if i == 0 else None)
     ax.set_xlabel("feedforward integral gain K [A/(m s)]")
     ax.set_ylabel("mean square error [m$^2$]")
     ax.set_title(title or "MSE against the feedforward gain K")
     ax.grid(True, which="both", alpha=0.3)
-    if len(series) > 1 or next(iter(series)) != "all runs":
+    if limits or len(series) > 1 or next(iter(series)) != "all runs":
         ax.legend(fontsize="small")
     return _save(fig, path, dpi=110)
 
@@ -282,30 +299,8 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
         loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": ACTUATOR_DELAY_S,
                            "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
                            "name": "thesis loop (eq. 3.3)"}
-    w = np.logspace(-1, 4, 2000)
-    s = 1j * w
-    paths = []
-    for i, loop in enumerate(list(loops.values())[:4]):
-        G = np.polyval(loop["num"], s) / np.polyval(loop["den"], s) * np.exp(-s * loop["delay"])
-        wg = 2 * np.pi * loop["filter_hz"] if loop["filter_hz"] else None
-        F = 1 / (1 + s / wg) ** 2 if wg else np.ones_like(s)
-        R = loop["kp"] + loop["ki"] / s
-        L = R * G * F
-        Z = R * G / (1 + L)
-        fig = _figure((7.0, 6.0))
-        am, ap = fig.subplots(2, 1, sharex=True)
-        for resp, label in ((G, "G [m/A]"), (F, "F [1]"), (L, "L = RGF [1]"),
-                            (Z, "Z = RG/(1+L) [1]")):
-            am.semilogx(w, 20 * np.log10(np.abs(resp)), label=label)
-            ap.semilogx(w, np.degrees(np.unwrap(np.angle(resp))), label=label)
-        am.set_ylabel("magnitude [dB]")
-        ap.set_ylabel("phase [deg]")
-        ap.set_xlabel("angular frequency w [rad/s]")
-        am.set_title(f"Bode: {loop['name']} (R = {loop['kp']:.5g} + {loop['ki']:.5g}/s)")
-        am.legend(fontsize="small")
-        for a in (am, ap):
-            a.grid(True, which="both", alpha=0.3)
-        paths.append(_save(fig, fig_dir / f"bode_loop_{i + 1}.png"))
+    paths = [_bode_loop_figure(loop, fig_dir / f"bode_loop_{i + 1}.png")
+             for i, loop in enumerate(list(loops.values())[:4])]
     # eq. 3.8: B(jw) = jw / (jw + K A), a high-pass with its corner at K A rad/s
     k_list = sorted(ks)[:4] or [1e5, 1e6, 1e7]
     a_model = float(np.median(slopes)) if slopes else None
@@ -329,6 +324,64 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
     return paths
 
 
+def _bode_loop_figure(loop: dict[str, Any], path: Path) -> Path:
+    """G, F, the open loop L = R G F and Z = R G / (1 + L), each on its own magnitude and
+    phase axes (frequency responses by python-control, the delay as e^{-j w tau}); the
+    gain crossover with its phase margin and the phase crossover with its gain margin
+    marked on L (:func:`msmctl.design.loop_margins`, the numbers the runs store)."""
+    import control
+
+    from msmctl.design import loop_margins
+
+    w = np.logspace(-1, 3.5, 3000)  # past G's corner; beyond, the delay's phase only
+    G = control.tf(loop["num"], loop["den"])
+    wg = 2 * np.pi * loop["filter_hz"] if loop["filter_hz"] else None
+    F = control.tf([1.0], [1 / wg**2, 2 / wg, 1.0]) if wg else control.tf([1.0], [1.0])
+    R = control.tf([loop["kp"], loop["ki"]], [1.0, 0.0])
+    delay = np.exp(-1j * w * loop["delay"])
+
+    def response(sys) -> np.ndarray:
+        return control.frequency_response(sys, w).frdata[0, 0]
+
+    g, f, rr = response(G) * delay, response(F), response(R)
+    L = rr * g * f
+    Z = rr * g / (1 + L)
+    wc, pm, gm = loop_margins(lambda x: np.interp(x, w, L.real) + 1j * np.interp(x, w, L.imag),
+                              31.4)
+    fig = _figure((9.0, 9.0))
+    axes = fig.subplots(4, 2, sharex=True)
+    rows = (("G [m/A]", g), ("F [1]", f), ("L = R G F [1]", L), ("Z = R G / (1 + L) [1]", Z))
+    for (label, resp), (am, ap) in zip(rows, axes, strict=True):
+        am.semilogx(w, 20 * np.log10(np.abs(resp)), lw=1.0)
+        ap.semilogx(w, np.degrees(np.unwrap(np.angle(resp))), lw=1.0)
+        am.set_ylabel(f"|{label.split(' [')[0]}| [dB]", fontsize="small")
+        ap.set_ylabel(f"phase {label.split(' [')[0].split(' =')[0]} [deg]", fontsize="small")
+        am.set_title(label, fontsize="small")
+        for a in (am, ap):
+            a.grid(True, which="both", alpha=0.3)
+    am, ap = axes[2]
+    phase = np.degrees(np.unwrap(np.angle(L)))
+    if math.isfinite(wc):
+        am.axhline(0.0, color="k", lw=0.6)
+        for a in (am, ap):
+            a.axvline(wc, color="C3", lw=0.8, ls="--")
+        ap.text(0.02, 0.08, f"phase margin {pm:.1f} deg at {wc:.3g} rad/s (dashed)",
+                transform=ap.transAxes, fontsize="x-small", color="C3")
+    below = np.flatnonzero(phase <= -180.0)
+    if below.size and math.isfinite(gm):
+        w180 = float(w[below[0]])
+        ap.axhline(-180.0, color="k", lw=0.6)
+        for a in (am, ap):
+            a.axvline(w180, color="C2", lw=0.8, ls=":")
+        am.text(0.02, 0.08, f"gain margin {gm:.1f} dB at {w180:.3g} rad/s (dotted)",
+                transform=am.transAxes, fontsize="x-small", color="C2")
+    for a in axes[-1]:
+        a.set_xlabel("angular frequency w [rad/s]")
+    fig.suptitle(f"Bode: {loop['name']} (R = {loop['kp']:.5g} + {loop['ki']:.5g}/s, "
+                 f"delay {loop['delay'] * 1e3:g} ms)", fontsize="medium")
+    return _save(fig, path)
+
+
 def identification_figures(r: Run, fdir: Path, stem: str) -> list[Path]:
     """For an identification run: model vs data loops, the differential error over time
     (log scale) and, where the true model is a Preisach model (rebuilt from the stored
@@ -340,11 +393,20 @@ def identification_figures(r: Run, fdir: Path, stem: str) -> list[Path]:
     if {"u", "x_h", "y_model"} <= sig.keys():
         path = fdir / f"ident_loops_{stem}.png"
         plot_loops(sig["u"], sig["x_h"], sig["y_model"], str(path), units=units,
-                   data_label="true H(u)")
+                   data_label="true H(u)",
+                   title=f"{r.name}: identified model against the true H(u)")
+        out.append(path)
+    elif {"u", "y", "y_path"} <= sig.keys():  # measured data: the model through the path
+        path = fdir / f"ident_loops_{stem}.png"
+        plot_loops(sig["u"], sig["y"], sig["y_path"], str(path), units="m",
+                   data_label="measurement",
+                   title=f"{r.name}: identified model through G, delay and F against the "
+                   "measurement")
         out.append(path)
     if "diff_error" in sig and "t" in sig and sig["t"].size > 1:
         path = fdir / f"ident_diff_error_{stem}.png"
-        plot_diff_error(sig["diff_error"], 1.0 / (sig["t"][1] - sig["t"][0]), str(path))
+        plot_diff_error(sig["diff_error"], 1.0 / (sig["t"][1] - sig["t"][0]), str(path),
+                        title=f"{r.name}: differential error e(k) of the online identifier")
         out.append(path)
     if r.model_class == "Preisach" and (r.config.get("model") or {}).get("type") == "preisach":
 
