@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench clean
+.PHONY: run test hardware lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,8 +24,28 @@ $(STAMP_DEV): pyproject.toml setup.py | $(BIN)/python
 run: $(STAMP)
 	$(BIN)/msmctl reproduce
 
+# thesis section 5.4 on hardware: a local emulator per spec, started by the command
+# (a real rig: .venv/bin/msmctl reproduce --backend udp --target HOST:PORT --key-file F)
+hardware: $(STAMP)
+	$(BIN)/msmctl reproduce --backend udp
+
+# make test runs the suite in two phases, both always, and fails if either failed:
+#  1. every test not marked realtime, on TEST_WORKERS processes (pytest-xdist; whole files
+#     to one process, so a file's numba kernels compile once);
+#  2. the realtime tests (tests/test_udp*.py, tests/test_target*.py: the target emulator
+#     at 2 kHz, which falls silent under CPU contention) alone, with nothing else running.
+# PYTEST_OPTS go to both, e.g. make test PYTEST_OPTS='-x --durations=20'
+TEST_WORKERS ?= 2
+PYTEST_OPTS ?=
+PYTEST := $(BIN)/python -m pytest -q $(PYTEST_OPTS)
+
 test: $(STAMP_DEV)
-	$(BIN)/python -m pytest -q
+	@status=0; \
+	echo "$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not realtime'"; \
+	$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not realtime' || [ $$? -eq 5 ] || status=1; \
+	echo "$(PYTEST) -m realtime"; \
+	$(PYTEST) -m realtime || [ $$? -eq 5 ] || status=1; \
+	exit $$status
 
 lint: $(STAMP_DEV)
 	$(BIN)/ruff check msmctl tests benchmarks

@@ -1,7 +1,8 @@
-"""Shared fixtures: a tiny valid spec and a CliRunner helper."""
+"""Shared fixtures: a tiny valid spec and a CliRunner helper; the ``realtime`` marker."""
 
 from __future__ import annotations
 
+import fnmatch
 import textwrap
 from pathlib import Path
 
@@ -22,6 +23,20 @@ TINY_SPEC = {
     "input": {"type": "sine", "amplitude": 2.5, "offset": 2.5, "frequency": 10.0,
               "phase": -1.5707963267948966, "clip": [0.0, 5.0]},
 }
+
+
+#: test files whose tests run against the target emulator in real time (2 kHz): under CPU
+#: contention the target falls silent and they fail, so ``make test`` runs them on their own,
+#: after the parallel run of the rest (``-m realtime`` / ``-m "not realtime"``)
+REALTIME_FILES = ("test_udp*.py", "test_target*.py")
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects by marker
+def pytest_collection_modifyitems(config, items) -> None:
+    """Mark every test of the :data:`REALTIME_FILES` ``realtime``."""
+    for item in items:
+        if any(fnmatch.fnmatch(item.path.name, pattern) for pattern in REALTIME_FILES):
+            item.add_marker(pytest.mark.realtime)
 
 
 def write_yaml(path: Path, data) -> Path:
