@@ -203,15 +203,18 @@ def test_a_flood_from_another_port_trips_no_watchdog():
         # the flood went by on its address alone (what arrived after the run: not counted)
         assert st.foreign > 0.5 * n_flood and st.mac_failures == st.malformed == 0
         # the host's COMMANDs got through it (the last few may come after the last tick)
-        assert st.commands >= 0.99 * res.metrics["n_received"]
-        if st.watchdog_trips == 0:
+        got_through = st.commands >= 0.99 * res.metrics["n_received"]
+        if st.watchdog_trips == 0 and got_through:
             return
-    _, control, _ = _run_with_flood(0)
-    if control.stats.watchdog_trips:
+    control_res, control, _ = _run_with_flood(0)
+    c = control.stats
+    if c.watchdog_trips or c.commands < 0.99 * control_res.metrics["n_received"]:
         # the stalls are this machine's, not the flood's: say so, visibly
-        pytest.skip(f"machine too loaded: {control.stats.watchdog_trips} watchdog trips "
-                    f"without a flood ({st.watchdog_trips} with)")
+        pytest.skip(f"machine too loaded: without a flood {c.watchdog_trips} watchdog trips "
+                    f"and {c.commands} commands applied ({st.watchdog_trips} trips and "
+                    f"{st.commands} with)")
     assert st.watchdog_trips == 0, [e for e in events if "watchdog" in e]
+    assert got_through, f"{st.commands} of {res.metrics['n_received']:g} commands applied"
 
 
 def test_the_start_limits_bind_the_plant_whatever_the_host_sends():

@@ -51,8 +51,14 @@ def test_clean_run_tracks_and_the_target_applies_the_host_commands():
     assert res.metrics["n_received"] == n and res.metrics["lost"] == 0
     assert res.metrics["malformed"] == res.metrics["out_of_order"] == 0
     assert tr.status == "done" and tr.stats.samples_sent == n
-    # the stand-in PI loop settles on the reference (closed form: integral action)
-    assert abs(res.signals["y_meas"][-50:].mean() - R) < 0.1 * R
+    # the stand-in PI loop settles on the reference (closed form: integral action), unless
+    # this machine stalled the loop (the currents then differ from the host's: the
+    # integrator winds up at the 5 A limit; seen with two test suites on the 2 cores)
+    settled = abs(res.signals["y_meas"][-50:].mean() - R) < 0.1 * R
+    if not settled and (tr.stats.watchdog_trips or tr.stats.late_commands > 0.05 * n):
+        pytest.skip(f"machine too loaded: {tr.stats.watchdog_trips} watchdog trips, "
+                    f"{tr.stats.late_commands} late commands")
+    assert settled
     # every current on the plant is one the host sent (or the watchdog's 0 A)
     assert np.all(np.isin(tr.u[tr.u != 0], res.signals["u"]))
     assert np.mean(tr.u[1:] == res.signals["u"][:-1]) > 0.5  # mostly on time, even loaded
