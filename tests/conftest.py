@@ -1,16 +1,23 @@
-"""Shared fixtures: a tiny valid spec and a CliRunner helper; the ``realtime`` marker."""
+"""Shared fixtures: a tiny valid spec and a CliRunner helper; the ``realtime`` marker;
+faster numba compiles (:mod:`compile_speed`; ``MSMCTL_TEST_COMPILE_SPEED=0`` leaves them
+as numba has them)."""
 
 from __future__ import annotations
 
 import fnmatch
+import os
 import textwrap
 from pathlib import Path
 
+import compile_speed
 import pytest
 import yaml
 from typer.testing import CliRunner
 
 from msmctl.cli.app import app
+
+if os.environ.get("MSMCTL_TEST_COMPILE_SPEED", "1") != "0":
+    compile_speed.install()
 
 #: a valid, fast hysteresis spec (a 5x5 mesh, 0.2 s at 2 kHz)
 TINY_SPEC = {
