@@ -24,8 +24,9 @@ from msmctl.safety import RATED_CURRENT, WATCHDOG_PERIODS, check_current_limits,
 
 FS = 2000.0
 R = 1e-4  # 0.1 mm step reference
-# generous silence timeout where the test is not about it: the machine is shared
-PATIENT = 100
+# generous host patience where the test is not about it (200 ms): the machine is shared,
+# and a second test suite on its 2 cores stalled the target for 68 ms
+PATIENT = 400
 KEY = bytes(range(32))  # where no target answers
 
 

@@ -33,7 +33,7 @@ def spec(tmp_path):
 def _hw(tp: TargetProcess) -> list[str]:
     """The hardware options of a run against ``tp`` (its own key, a patient host)."""
     return ["--backend", "udp", "--target", f"127.0.0.1:{tp.port}", "--key-file",
-            str(tp.key_file), "--timeout-periods", "100"]
+            str(tp.key_file), "--timeout-periods", "400"]
 
 
 def _run(*args):
