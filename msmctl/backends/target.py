@@ -37,6 +37,7 @@ builds one from a ``--plant`` string.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import pickle
@@ -570,8 +571,14 @@ class TargetEmulator:
                    f"rated [{r_lo:g}, {r_hi:g}])")
         self._send(ack, addr)
         codec = proto.Codec(self._key, host_nonce, target_nonce)
-        with realtime_priority():
-            run = self._run(msg.run_id, fs, n, addr, codec, ack, host_nonce, eff)
+        gc_was = gc.isenabled()
+        gc.disable()  # no collector pause inside the ticks (seen: a 147 ms silence)
+        try:
+            with realtime_priority():
+                run = self._run(msg.run_id, fs, n, addr, codec, ack, host_nonce, eff)
+        finally:
+            if gc_was:
+                gc.enable()
         s = run.stats
         self.event(f"run {run.run_id}: {run.status} after {run.u.size} of {n} samples: "
                    f"{s.commands} commands ({s.late_commands} late), {s.clamped} clamped to "
