@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from msmctl.backends import protocol as proto
+from msmctl.backends.realtime import realtime_priority
 from msmctl.backends.target import TargetProcess
 from msmctl.backends.udp import LoopController, run_udp
 from msmctl.build import build_blocks, emulator_plant
@@ -40,6 +41,28 @@ def _mac_cost_us(n: int = 20_000) -> float:
     for _ in range(n):
         codec.decode(data)
     return (time.perf_counter() - t0) / n * 1e6
+
+
+def bare_loop_stalls(seconds: float, fs: float = 2000.0) -> tuple[float, int]:
+    """The machine alone: a plain Python loop paced at ``fs`` as the target paces its ticks
+    (sleep, then spin the last 100 us; real-time priority where allowed), no sockets, no
+    msmctl. Returns its largest lateness (s) and how many ticks were more than one period
+    late: stalls of the machine itself, which no loop on it can beat."""
+    period = int(1e9 / fs)
+    late_max, late_ticks = 0, 0
+    with realtime_priority():
+        t0 = time.perf_counter_ns()
+        for k in range(int(seconds * fs)):
+            due = t0 + k * period
+            rest = due - time.perf_counter_ns() - 100_000
+            if rest > 0:
+                time.sleep(rest * 1e-9)
+            while time.perf_counter_ns() < due:
+                pass
+            late = time.perf_counter_ns() - due
+            late_max = max(late_max, late)
+            late_ticks += late > period
+    return late_max * 1e-9, late_ticks
 
 
 def one_run(seconds: float, timeout_periods: float) -> dict[str, float]:
@@ -78,6 +101,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=1, help="runs; medians are printed")
+    ap.add_argument("--bare-seconds", type=float, default=10.0,
+                    help="seconds of the bare paced loop before each run (0: none)")
     ap.add_argument("--timeout-periods", type=float, default=float(HOST_TIMEOUT_PERIODS),
                     help="the host's patience (default the CLI's)")
     args = ap.parse_args()
@@ -86,6 +111,11 @@ def main() -> None:
           f"{_mac_cost_us():.2f} us per MAC check (median of 1)")
     results = []
     for i in range(args.repeat):
+        if args.bare_seconds > 0:
+            worst, ticks = bare_loop_stalls(args.bare_seconds)
+            print(f"machine alone before run {i + 1} (bare Python 2 kHz loop, no msmctl, "
+                  f"{args.bare_seconds:g} s): largest lateness {worst * 1e3:.1f} ms, "
+                  f"{ticks} ticks more than a period late")
         m = one_run(args.seconds, args.timeout_periods)
         results.append(m)
         print(f"run {i + 1}: {m['status']} {m['reason']}".rstrip()
@@ -101,6 +131,8 @@ def main() -> None:
     def med(key: str, scale: float = 1.0) -> float:
         return statistics.median(float(m[key]) * scale for m in results)
 
+    done = sum(m["status"] == "ok" for m in results)
+    print(f"{done} of {len(results)} runs completed")
     print(f"median over {len(results)}: deadline misses {med('deadline_miss_ratio', 100):.3f} "
           f"% (deadline {results[0]['deadline'] * 1e6:.0f} us), latency p50 "
           f"{med('latency_p50', 1e6):.1f} us, p99 {med('latency_p99', 1e6):.1f} us, max "

@@ -227,6 +227,30 @@ def test_ctrl_c_commands_zero_and_returns_interrupted():
     assert tr.status == "stopped" and tr.u.size < 400 and tr.u[-1] == 0.0
 
 
+class _StallAt(PIStandIn):
+    """A host that freezes once for ``seconds`` inside its step (as a VM pause does)."""
+
+    def __init__(self, k_stall: int, seconds: float):
+        super().__init__(fs=FS)
+        self.k_stall, self.seconds = k_stall, seconds
+
+    def step(self, k, r, y_meas):
+        if k == self.k_stall:
+            time.sleep(self.seconds)
+        return super().step(k, r, y_meas)
+
+
+def test_a_stall_of_the_host_itself_is_not_taken_for_a_silent_target():
+    # patience 40 periods (20 ms), a 60 ms freeze of the host: the target kept sending, its
+    # samples wait in the socket, so the host must read them, not fail the run
+    with _target() as tp:
+        res, tr = _run(tp, controller=_StallAt(300, 0.06), timeout_periods=40)
+    assert res.status == "ok", res.reason
+    assert res.metrics["n_received"] + res.metrics["lost"] == res.metrics["n_samples"]
+    assert res.metrics["latency_max"] >= 0.06  # the freeze is in the figures, not hidden
+    assert tr.stats.watchdog_trips >= 1  # the coil went to 0 A meanwhile, as it must
+
+
 def test_host_clamps_the_controller_to_the_spec_limits():
     with _target() as tp:
         res, tr = _run(tp, seconds=0.2, controller=_InterruptAt(-1, u=math.nan), limits=(0.5, 3))

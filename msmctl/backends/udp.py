@@ -328,7 +328,19 @@ def run_udp(
                 wait = (start_timeout * 1e9 if first else silence_ns) - (
                     time.perf_counter_ns() - last_heard
                 )
-                if wait <= 0:
+                # past the patience: one last look at what is already queued, so a stall
+                # of this process (seen here: the whole VM frozen for 106 ms) is not taken
+                # for the target's silence while its samples wait in the socket
+                sock.settimeout(max(wait, 0) * 1e-9)
+                try:
+                    nb = sock.recv_into(buf)
+                except (TimeoutError, BlockingIOError, ConnectionError) as exc:
+                    if isinstance(exc, ConnectionError):  # ICMP: nobody at the port (yet)
+                        c["unreachable"] += 1
+                    if wait > 0:
+                        if isinstance(exc, ConnectionError):
+                            time.sleep(min(wait * 1e-9, ts))
+                        continue
                     if last >= n - 1 - timeout_periods:
                         c["lost"] += n - 1 - last  # trailing samples lost, STOP lost too
                         break
@@ -341,15 +353,6 @@ def run_udp(
                     )
                     safe_stop(proto.STOP_TIMEOUT)
                     break
-                sock.settimeout(wait * 1e-9)
-                try:
-                    nb = sock.recv_into(buf)
-                except TimeoutError:
-                    continue
-                except ConnectionError:  # ICMP: nobody at the target's port (yet)
-                    c["unreachable"] += 1
-                    time.sleep(min(wait * 1e-9, ts))
-                    continue
                 t_recv = time.perf_counter_ns()
                 msg = codec.decode(view[:nb])
                 if isinstance(msg, proto.DecodeError):
