@@ -1,10 +1,13 @@
 """Sweep scaling: a 24-run closed-loop sweep, 1 vs 2 workers, local pool and Dask.
 
-Each run is a 50 s tracking run at 2 kHz with 150 feedforward substeps per sample (over
-1 s of computation on this machine). Every configuration writes into a fresh directory,
-so nothing is cached. Prints wall times and speed-ups; run it on an otherwise idle machine::
+Each run is a 50 s tracking run at 2 kHz with 900 feedforward substeps per sample (about
+1 s of computation on this machine; 150 substeps gave 1 s before the closed-loop kernel got
+7x faster, and with 0.2 s runs the local pool's 0.6 s start-up dominates). Every
+configuration writes into a fresh directory, so nothing is cached; the numba disk cache is
+on (as in the CLI) and warmed by a 2-worker sweep first. Prints wall times and speed-ups; run
+it on an otherwise idle machine::
 
-    .venv/bin/python benchmarks/bench_sweep.py [--runs 24] [--duration 50] [--substeps 150]
+    .venv/bin/python benchmarks/bench_sweep.py [--runs 24] [--duration 50] [--substeps 900]
 """
 
 from __future__ import annotations
@@ -30,11 +33,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=24)
     ap.add_argument("--duration", type=float, default=50.0)
-    ap.add_argument("--substeps", type=int, default=150)
+    ap.add_argument("--substeps", type=int, default=900)
     args = ap.parse_args()
 
     from distributed import LocalCluster
 
+    from msmctl._numba import enable_cache
     from msmctl.runner.execute import prepare
     from msmctl.runner.pool import run_sweep
 
@@ -42,8 +46,10 @@ def main() -> None:
         path = Path(tmp) / "bench.yaml"
         path.write_text(yaml.safe_dump(spec(args.runs, args.duration, args.substeps)))
         runs = prepare(path)
-        # warm the numba cache so no configuration pays for compilation
-        run_sweep(runs[:1], Path(tmp) / "warm", workers=1)
+        # as the CLI does: the disk cache on, so spawned workers load the kernels instead of
+        # compiling them; warm it from the pool itself, so no configuration pays compilation
+        enable_cache()
+        run_sweep(runs[:2], Path(tmp) / "warm", workers=2)
         times: dict[str, float] = {}
         per_run = []
         for workers in (1, 2):
