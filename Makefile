@@ -34,6 +34,10 @@ hardware: $(STAMP)
 #     to one process, so a file's numba kernels compile once);
 #  2. the realtime tests (tests/test_udp*.py, tests/test_target*.py: the target emulator
 #     at 2 kHz, which falls silent under CPU contention) alone, with nothing else running.
+# Both phases, every xdist worker and every child process (CLI runs, the target emulator)
+# share one numba disk cache, so each kernel variant compiles once per suite, not once per
+# process (the realtime phase: 147 s -> 109 s from a cold cache). NUMBA_CACHE_DIR set by
+# the user wins.
 # PYTEST_OPTS go to both, e.g. make test PYTEST_OPTS='-x --durations=20'
 TEST_WORKERS ?= 2
 PYTEST_OPTS ?=
@@ -41,6 +45,7 @@ PYTEST := $(BIN)/python -m pytest -q $(PYTEST_OPTS)
 
 test: $(STAMP_DEV)
 	@status=0; \
+	export NUMBA_CACHE_DIR="$${NUMBA_CACHE_DIR:-$(CURDIR)/.pytest_cache/numba}" MSMCTL_NUMBA_CACHE=1; \
 	echo "$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not realtime'"; \
 	$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not realtime' || [ $$? -eq 5 ] || status=1; \
 	echo "$(PYTEST) -m realtime"; \
