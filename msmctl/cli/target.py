@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from msmctl.cli._common import fail
+from msmctl.cli._common import fail, os_error_line
 
 
 def parse_bind(text: str) -> tuple[str, int]:
@@ -53,7 +53,10 @@ def target(
         from msmctl.resources import resolve_spec_path
 
         path = Path(key_file) if key_file else proto.default_key_file()
-        key, created = proto.load_or_create_key(path)
+        try:
+            key, created = proto.load_or_create_key(path)
+        except OSError as exc:  # the machine's, not the user's input: exit 1
+            fail(f"--key-file {path}: cannot create the key file ({os_error_line(exc)})", 1)
         if plant is not None and plant.endswith((".yaml", ".yml")):
             plant = str(resolve_spec_path(plant))
         built = emulator_plant(plant)

@@ -91,7 +91,8 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
     if only:
         specs = [s for s in specs if fnmatch.fnmatch(Path(s).stem, only)]
     if not specs:  # e.g. a wheel built without its data
-        print(f"msmctl: error: no thesis specs in {THESIS_DIR}"
+        where = THESIS_DIR if backend == "sim" else HARDWARE_DIR
+        print(f"msmctl: error: no thesis specs in {where}"
               + (f" match {only!r}" if only else ""), file=sys.stderr)
         return 2
     prepared = []

@@ -113,6 +113,11 @@ class SimSpec(Block):
 
     @model_validator(mode="after")
     def _size(self) -> SimSpec:
+        if self.duration * self.fs < 1.0 - 1e-9:  # not one whole sample period
+            raise ValueError(
+                f"duration: expected at least one sampling period (1/fs = {1 / self.fs:.3g} "
+                f"s), got {self.duration:.3g} s"
+            )
         if self.n_samples > MAX_SAMPLES:
             raise ValueError(
                 f"fs * duration = {self.fs * self.duration:.3g} samples; expected at most "
