@@ -25,6 +25,7 @@ import math
 import os
 import socket
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -314,8 +315,8 @@ def run_udp(
 
     gc_was = gc.isenabled()
     gc.disable()  # no collector pauses inside the real-time loop
-    rt = realtime_priority()
-    rt.__enter__()  # the paced loop at real-time priority where the OS allows it
+    rt = ExitStack()  # closed in the finally below, with the socket
+    rt.enter_context(realtime_priority())  # the paced loop at real-time priority if allowed
     try:
         host_nonce = proto.nonce()
         status, reason, target_nonce = _start(sock, buf, hs, run_id, fs, n * ts, (lo, hi),
@@ -413,7 +414,7 @@ def run_udp(
         safe_stop(proto.STOP_FAULT)
         raise
     finally:
-        rt.__exit__(None, None, None)
+        rt.close()
         if gc_was:
             gc.enable()
         sock.close()
