@@ -243,6 +243,12 @@ CASES = [
     ("sweep-k-negative", "sweep-k", I, ["--k", "-1,2"], 2, ["--k"]),
     ("sweep-k-duplicate", "sweep-k", I, ["--k", "1e5,1e5"], 2, ["--k", "twice"]),
     ("sweep-k-no-feedforward", "sweep-k", T, ["--k", "1e5,1e6"], 2, ["kind"]),
+    # sweep-k checks what run checks (it did only validation before)
+    ("sweep-k-beyond-stroke", "sweep-k", with_(I, "reference", {
+        "type": "sine", "units": "m", "amplitude": 1e12, "frequency": 0.5}), ["--k", "1e5"],
+     2, ["reference", "stroke"]),
+    ("sweep-k-pi-unstable", "sweep-k", with_(I, "controller", {"mode": "both", "pi": {
+        "kp": 1e8, "ki": 1e10}}), ["--k", "1e5,1e6"], 2, ["unstable", "phase margin"]),
     ("sweep-k-out-file", "sweep-k", I, ["--k", "1e5", "--out", "{dir}/s.yaml"], 2,
      ["directory"]),
     ("design-pi-unstable", "design-pi", None, ["--bandwidth", "1000"], 2,

@@ -211,11 +211,7 @@ def sweep_k(
     try:
         scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
         link = _link(backend, target, key_file, timeout_periods, start_timeout)
-        runs = plan_k_sweep(spec, parse_k(k), set_ or [])
-        if link is not None:
-            from msmctl.runner.execute import check_runs
-
-            runs = check_runs(runs, str(spec), backend)
+        runs = plan_k_sweep(spec, parse_k(k), set_ or [], backend)
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)

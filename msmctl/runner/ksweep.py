@@ -9,10 +9,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from msmctl.build import preflight
 from msmctl.errors import SpecError
-from msmctl.kinds import EXPERIMENTS
-from msmctl.runner.execute import RunOutcome
+from msmctl.runner.execute import RunOutcome, check_runs
 from msmctl.spec import RunConfig, expand, read_yaml
 from msmctl.spec.compose import _label_value, compose
 from msmctl.store import atomic_path, write_text_atomic
@@ -70,11 +68,12 @@ def parse_k(text: str) -> list[float]:
 
 
 def plan_k_sweep(spec_path: str | os.PathLike, k_values: Sequence[float],
-                 sets: Iterable[str] = ()) -> list[RunConfig]:
+                 sets: Iterable[str] = (), backend: str = "sim") -> list[RunConfig]:
     """The runs of a spec's grid crossed with ``controller.feedforward.K`` in ``k_values``.
 
     The spec's own grid axes come first, K last; a K axis already in the spec's grid is
-    replaced. Every run is validated and its models are built once (like ``msmctl run``).
+    replaced. Every run is validated and checked for ``backend`` exactly as ``msmctl run``
+    checks it (:func:`msmctl.runner.execute.check_runs`), its models built once.
 
     Raises
     ------
@@ -101,12 +100,8 @@ def plan_k_sweep(spec_path: str | os.PathLike, k_values: Sequence[float],
     grid = {k: v for k, v in grid.items() if k != K_KEY}
     grid[K_KEY] = [float(k) for k in k_values]
     runs = expand({**data, "grid": grid}, shown, sets)
-    for run in runs:
-        if run.spec.kind not in EXPERIMENTS:
-            raise SpecError(f"no experiment function for kind {run.spec.kind!r}", file=shown,
-                            key="kind")
-        preflight(run, shown)
-    return runs
+    # every check `msmctl run` makes (limits, PI margins, stroke, memory), on this backend
+    return check_runs(runs, shown, backend)
 
 
 def best_k(outcomes: Iterable[RunOutcome], metric: str = "mse_m2") -> list[dict[str, Any]]:
