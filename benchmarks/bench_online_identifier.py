@@ -3,8 +3,9 @@ recursive identifiers, in the same run, on the Fig. 4.8 data (actuator staircase
 normalised G + 2 ms delay + 8 um noise + 10 Hz filter, 140 s at 2 kHz).
 
 Run: ``.venv/bin/python benchmarks/bench_online_identifier.py``. Not a test: the figures
-depend on the machine. Compilation is excluded (a warm-up run first); the figures are
-medians of repeats.
+depend on the machine. Issue 14's goal: the refined identifier in its <= 5 um configuration
+at least 200x real time at 2 kHz (at most 2.5 us per sample on average). Compilation is
+excluded (a warm-up run first); the figures are medians of repeats.
 """
 
 from __future__ import annotations
@@ -52,16 +53,21 @@ def main(repeat: int = 5) -> None:
             lambda: FilteredPreisachIdentifier(a, b, path, gain=0.05, eps=10.0),
         "plain recursive (eqs. 4.1-4.6, no path), n = 35":
             lambda: RecursivePreisachIdentifier(a, b, gain=0.05),
-        "rls refined online (fig4_8_online.yaml: refine 4 after 20 s, cd_steps 8)":
+        "rls refined online, unwhitened rows (the first <= 5 um configuration: refine 4 "
+        "after 20 s, cd_steps 8)":
             lambda: RecursiveNNLSIdentifier(a, b, path, cd_steps=8, refine=4,
                                             refine_after=40000),
+        "rls refined online, whitened rows (fig4_8_online.yaml, the <= 5 um configuration: "
+        "refine 4 after 20 s, prefilter sensor, cd_steps 2)":
+            lambda: RecursiveNNLSIdentifier(a, b, path, cd_steps=2, refine=4,
+                                            refine_after=40000, prefilter="sensor"),
     }
     print(f"{u.size / FS:.0f} s at {FS:.0f} Hz, medians of {repeat} runs")
     for name, make in cases.items():
-        rep = repeat if "refined" not in name else max(1, repeat // 2)
+        rep = repeat if "refined" not in name else max(3, repeat // 2)
         sec = _median_seconds(make, u, y, rep)
         print(f"{name}: {u.size / sec / 1e6:.3f} M samples/s, "
-              f"{u.size / FS / sec:,.0f}x real time")
+              f"{u.size / FS / sec:,.0f}x real time, {sec / u.size * 1e6:.2f} us per sample")
 
 
 if __name__ == "__main__":

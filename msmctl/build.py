@@ -229,7 +229,11 @@ def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = SENSOR
         blocks.append(DiscreteLTI(sensor_filter_coefficients(filter_hz), fs))
     if not blocks and delay == 0:
         return None
-    return LinearPath(blocks, delay)
+    path = LinearPath(blocks, delay)
+    if filter_hz is not None:  # the noise enters before F: F's denominator whitens it
+        f = blocks[-1]
+        path.noise_whitener = np.poly(f.A[:f.order, :f.order])
+    return path
 
 
 def mesh_thresholds(grid: dict[str, Any] | None):

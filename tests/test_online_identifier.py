@@ -35,6 +35,35 @@ def test_normal_equations_match_the_explicit_regression():
     assert np.allclose(rhs, X.T @ y[::5], rtol=1e-9, atol=1e-6)
 
 
+def _fir_from_rest(a, x):
+    """FIR ``a`` along axis 0 of ``x``, the signal resting at its first row before."""
+    pad = np.concatenate([np.repeat(x[:1], a.size - 1, axis=0), x])
+    return sum(a[m] * pad[a.size - 1 - m: pad.shape[0] - m] for m in range(a.size))
+
+
+def test_whitened_normal_equations_match_the_explicit_regression():
+    # prefilter "sensor": F's denominator times a sum over each row's samples, applied to
+    # the measurement and to the on-state regressors through the path alike
+    fs = 2000.0
+    rng = np.random.default_rng(1)
+    a, b = mesh_thresholds({"n": 8})
+    u = np.clip(np.cumsum(rng.normal(0, 0.05, 3000)) + 2.5, 0, 5)
+    y = rng.normal(0, 1, u.size)
+    path = make_path(fs, True, 10.0)
+    assert path.noise_whitener.size == 3  # F is second order
+    est = RecursiveNNLSIdentifier(a, b, path, step=5, cd_steps=0, tol=1e-14,
+                                  prefilter="sensor").fit(u, y)
+    pre = np.convolve(path.noise_whitener, np.ones(5))
+    np.testing.assert_array_equal(est.prefilter, pre)
+    R, rhs = est.normal_equations()
+    phi = 0.5 * (filtered_relay_regressors(a, b, u, path) + path.dc_gain())
+    X = np.column_stack([_fir_from_rest(pre, phi),
+                         np.full(u.size, pre.sum() * path.dc_gain())])[::5]
+    yw = _fir_from_rest(pre, y)[::5]
+    assert np.allclose(R, X.T @ X, rtol=1e-8, atol=1e-9 * np.abs(R).max())
+    assert np.allclose(rhs, X.T @ yw, rtol=1e-8, atol=1e-9 * np.abs(rhs).max())
+
+
 def test_fig4_8_online_data_is_fig4_8_actuator_data():
     # same plant, sensor, excitation and validation as the offline Fig. 4.8 spec
     d = experiments_dir() / "thesis"

@@ -5,8 +5,12 @@
 # one update per sample, bounded cost per sample. Refinement: after 20 s the relays of the
 # n = 35 mesh that carry more than 1 % of the weight are refined 4x (the finer mesh's relay
 # states are tracked from the start), and the normal equations restart on that set.
-# Measured val_rmse_m: 4.92 um (refined, 1542 relays, ~6-20x real time on this shared
-# machine); n = 35 without refinement 13.4 um (the offline NNLS optimum on that mesh).
+# The rows are whitened (prefilter: sensor): F's denominator makes the sensor noise in each
+# row white and a sum over the row's 10 samples keeps every sample's noise, so the path's
+# memory is G's ~40 ms instead of F's ~0.27 s and a row's transients are few.
+# Measured val_rmse_m: 4.82 um (refined, 1536 relays; before the whitening, cd_steps 8:
+# 4.80 um at a quarter of the speed); n = 35 without refinement 13.4 um (the offline NNLS
+# optimum on that mesh); refine: 6 reaches 3.85 um (2660 relays).
 schema_version: 1
 name: fig4_8_online
 kind: identification
@@ -25,7 +29,8 @@ identifier:
   method: rls
   mesh: {n: 35, lo: 0.001, hi: 4.99}
   step: 10                      # every 10th sample is a row of the normal equations
-  cd_steps: 8                   # coordinate-descent steps per sample
+  prefilter: sensor             # rows whitened (F's denominator) and summed over 10 samples
+  cd_steps: 2                   # coordinate-descent steps per sample
   refine: 4                     # online refinement: 4x finer around the weighted relays
   refine_after: 20.0            # s
 excitation:

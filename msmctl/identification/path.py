@@ -31,6 +31,10 @@ class LinearPath:
     A, B, C, D : numpy.ndarray / float
         Composite discrete state space.
     delay : int
+    noise_whitener : numpy.ndarray
+        FIR coefficients that whiten white noise added inside the path (the sensor
+        noise before the filter F: F's denominator, set by :func:`msmctl.build.make_path`);
+        ``[1.0]`` when the noise is added at the end.
     """
 
     def __init__(self, blocks=(), delay: int = 0) -> None:
@@ -58,6 +62,7 @@ class LinearPath:
         self.B = np.ascontiguousarray(B, dtype=np.float64)
         self.C = np.ascontiguousarray(C, dtype=np.float64)
         self.D = float(D)
+        self.noise_whitener = np.ones(1)
 
     @property
     def order(self) -> int:

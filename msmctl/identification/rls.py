@@ -22,38 +22,143 @@ from msmctl.identification.relays import RelayIndex, _as_1d, _whole, switch_rela
 
 #: layout of the scalar memory ``mem`` of :func:`rls_step`
 (R_K, R_N, R_YCUM, R_HEAD, R_COUNT, R_STARTED, R_UPREV, R_CD, R_DC, R_RIDGE, R_STEP,
- R_SKIP, R_NCD, R_YPOS, R_STHETA, R_ELAST) = range(16)
-RMEM_SIZE = 16
+ R_SKIP, R_NCD, R_YPOS, R_STHETA, R_ELAST, R_SPUB, R_EPUB2, R_ECAND2, R_NGATE, R_NSUP,
+ R_CDS, R_NCDS, R_NON, R_NOPEN) = range(25)
+RMEM_SIZE = 25
+#: rows of the integer lists of :func:`rls_step`: the weighted relays and their places,
+#: the on-relays and their places, the relays with switch events within the path's memory
+#: ("open") and their places (-1: not in the list), and each relay's number of such events
+L_SUP, L_SPOS, L_ON, L_ONPOS, L_OPEN, L_OPENPOS, L_EVCNT = range(7)
 
 
 @njit(inline="always")
-def _flush(sl, s, tau, ysnap, oncnt, R, v, theta, b, N, ycum, dc):
+def _flush(sl, s, tau, ysnap, oncnt, R, v, theta, b, N, ycum, dc, lists, mem):
     # relay ``sl`` is about to change state: bring its lazily accumulated products with
-    # every other on-relay up to row N (the rows since the later of the two last changes).
-    # R[:L, :L] holds Q with R_true = Q + Q^T, written by rows only (contiguous), and
-    # v = Q^T theta is kept up to date alongside
+    # every other on-relay (the list lists[L_ON]) up to row N (the rows since the later of
+    # the two last changes). R[:L, :L] holds Q with R_true = Q + Q^T, written by rows only
+    # (contiguous), and v = Q^T theta is kept up to date alongside
     if s[sl] == 1.0:
         dc2 = dc * dc
         ts = tau[sl]
         th = theta[sl]
-        for i in range(s.shape[0]):
-            if s[i] == 1.0:
-                t0 = ts if ts > tau[i] else tau[i]
-                cnt = N - t0
-                if cnt > 0:
-                    c = dc2 * cnt
-                    if i == sl:
-                        c *= 0.5
-                    R[sl, i] += c
+        for q in range(int(mem[R_NON])):
+            i = lists[L_ON, q]
+            t0 = ts if ts > tau[i] else tau[i]
+            cnt = N - t0
+            if cnt > 0:
+                c = dc2 * cnt
+                if i == sl:
+                    c *= 0.5
+                R[sl, i] += c
+                if th != 0.0:  # (v moves only with a weighted relay's row)
                     v[i] += th * c
         oncnt[sl] += N - ts
         b[sl] += dc * (ycum - ysnap[sl])
 
 
+@njit(inline="always")
+def _list_set(lists, row, posrow, mem, slot, j, member):
+    # add relay j to (member) or remove it from the list lists[row] (count mem[slot]),
+    # lists[posrow] holding each relay's place (-1: not in it)
+    n = int(mem[slot])
+    if member:
+        if lists[posrow, j] < 0:
+            lists[posrow, j] = n
+            lists[row, n] = j
+            mem[slot] = n + 1
+    elif lists[posrow, j] >= 0:
+        p = lists[posrow, j]
+        last = lists[row, n - 1]
+        lists[row, p] = last
+        lists[posrow, last] = p
+        lists[posrow, j] = -1
+        mem[slot] = n - 1
+
+
+@njit(inline="always")
+def _drop_event(j, dc, R, v, theta, E, lists, mem):
+    # an event of relay j left the path's memory; with its last one its transient is over,
+    # and the products of its transient with the on-states, held in E[j] meanwhile, are
+    # written (see rls_step)
+    lists[L_EVCNT, j] -= 1
+    if lists[L_EVCNT, j] > 0:
+        return
+    e = E[j]
+    if e != 0.0:
+        c = dc * e
+        thj = theta[j]
+        non = int(mem[R_NON])
+        if thj != 0.0:
+            for q in range(non):
+                i = lists[L_ON, q]
+                R[j, i] -= c
+                v[i] -= thj * c
+        else:
+            for q in range(non):
+                R[j, lists[L_ON, q]] -= c
+    E[j] = 0.0
+    _list_set(lists, L_OPEN, L_OPENPOS, mem, R_NOPEN, j, False)
+
+
+@njit(inline="always")
+def _coordinate(j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists, E, mem,
+                N, ycum, dc, ridge):
+    # one projected coordinate step on theta_j (the offset when j == off); lists[L_SUP]
+    # holds the relays with theta > 0, so the products with theta run over them only
+    dc2 = dc * dc
+    ns = int(mem[R_NSUP])
+    if j == off:
+        acc = dc2 * N * theta[off]
+        for q in range(ns):
+            i = lists[L_SUP, q]
+            acc += (dc2 * (oncnt[i] + s[i] * (N - tau[i])) + R[off, i]) * theta[i]
+        theta[off] -= (acc - dc * ycum) / (dc2 * N)
+        return
+    if ever[j] == 0:
+        return  # a constant column: confounded with the offset
+    sj = s[j]
+    tj = tau[j]
+    ej = dc * E[j]
+    acc = v[j]
+    # the held products: dense dc^2 s_j s_i over the rows since both last changed, and
+    # -dc (E_j s_i + E_i s_j) of the open transients
+    if sj == 1.0:
+        for q in range(ns):
+            i = lists[L_SUP, q]
+            r = R[j, i] - ej * s[i] - dc * E[i]
+            if s[i] == 1.0:
+                t0 = tj if tj > tau[i] else tau[i]
+                r += dc2 * (N - t0)
+            acc += r * theta[i]
+    else:
+        for q in range(ns):
+            i = lists[L_SUP, q]
+            acc += (R[j, i] - ej * s[i]) * theta[i]
+    acc += (dc2 * (oncnt[j] + sj * (N - tj)) + R[off, j]) * theta[off]
+    beff = b[j] + dc * sj * (ycum - ysnap[j])
+    h = 2.0 * R[j, j] + sj * (dc2 * (N - tj) - 2.0 * ej)
+    if h <= 0.0:
+        return
+    old = theta[j]
+    grad = acc - beff + ridge * (old - prior[j])
+    new = old - grad / (h + ridge)
+    if new < 0.0:
+        new = 0.0
+    dth = new - old
+    if dth != 0.0:
+        mem[R_STHETA] += sj * dth
+        theta[j] = new
+        if old == 0.0 or new == 0.0:  # joins or leaves the weighted relays
+            _list_set(lists, L_SUP, L_SPOS, mem, R_NSUP, j, new > 0.0)
+        La = v.shape[0]
+        for i in range(La):
+            v[i] += dth * R[j, i]
+
+
 @njit
 def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn, slot_of,
              s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, ev_slot, ev_t, ev_d, C,
-             apre, ybuf, delta, touched, tlist, mem, u, y):
+             apre, ybuf, delta, touched, tlist, lists, E, theta_pub, mem, u, y):
     """One sample of the recursive NNLS identifier; returns the last row's level error.
 
     Model (see :class:`RecursiveNNLSIdentifier`): ``a(q) y(k) = dc c' + sum_j theta_j
@@ -72,9 +177,9 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
     """
     La = s.shape[0]
     off = La
+    gate = theta_pub.shape[0] > 0
     k = int(mem[R_K])
     dc = mem[R_DC]
-    dc2 = dc * dc
     N = int(mem[R_N])
     ycum = mem[R_YCUM]
     M = C.shape[0]
@@ -90,6 +195,7 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
             if sl >= 0:
                 s[sl] = 1.0 if state[i] > 0.0 else 0.0
                 sth += s[sl] * theta[sl]
+                _list_set(lists, L_ON, L_ONPOS, mem, R_NON, sl, s[sl] == 1.0)
         mem[R_STHETA] = sth
         for i in range(ybuf.shape[0]):
             ybuf[i] = y  # the path rests under the first sample
@@ -105,13 +211,27 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
             old = s[sl]
             if new == old:
                 continue
-            _flush(sl, s, tau, ysnap, oncnt, R, v, theta, b, N, ycum, dc)
+            _flush(sl, s, tau, ysnap, oncnt, R, v, theta, b, N, ycum, dc, lists, mem)
+            # the open transients' held products with s_sl so far were with the old state
+            c0 = dc * (new - old)
+            for q in range(int(mem[R_NOPEN])):
+                jo = lists[L_OPEN, q]
+                e = E[jo]
+                if e != 0.0:
+                    c = c0 * e
+                    R[jo, sl] += c
+                    if theta[jo] != 0.0:
+                        v[sl] += theta[jo] * c
             s[sl] = new
+            _list_set(lists, L_ON, L_ONPOS, mem, R_NON, sl, new == 1.0)
             tau[sl] = N
             ysnap[sl] = ycum
             ever[sl] = 1
             mem[R_STHETA] += (new - old) * theta[sl]
+            if gate:
+                mem[R_SPUB] += (new - old) * theta_pub[sl]
             if count == cap:  # full: drop the oldest event
+                _drop_event(ev_slot[head], dc, R, v, theta, E, lists, mem)
                 head += 1
                 if head == cap:
                     head = 0
@@ -123,6 +243,8 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
             ev_t[pos] = k
             ev_d[pos] = new - old
             count += 1
+            lists[L_EVCNT, sl] += 1
+            _list_set(lists, L_OPEN, L_OPENPOS, mem, R_NOPEN, sl, True)
     # pre-filtered measurement a(q) y
     na = apre.shape[0]
     p = int(mem[R_YPOS])
@@ -139,6 +261,7 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
         p = 0
     mem[R_YPOS] = p
     while count > 0 and k - ev_t[head] >= M:
+        _drop_event(ev_slot[head], dc, R, v, theta, E, lists, mem)
         head += 1
         if head == cap:
             head = 0
@@ -164,17 +287,25 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
             j = tlist[jj]
             pred -= delta[j] * theta[j]
         mem[R_ELAST] = yw - pred
-        # the explicit part of psi psi^T - dc^2 s s^T and of psi yw (psi = dc s - delta),
-        # written by rows into Q (R_true = Q + Q^T), with v = Q^T theta kept up to date
+        if gate:
+            # the same row predicted by the weights in use (see AdaptiveGate)
+            pp = dc * (mem[R_SPUB] + theta_pub[off])
+            for jj in range(nt):
+                j = tlist[jj]
+                pp -= delta[j] * theta_pub[j]
+            mem[R_EPUB2] += (yw - pp) * (yw - pp)
+            mem[R_ECAND2] += mem[R_ELAST] * mem[R_ELAST]
+            mem[R_NGATE] += 1.0
+        # the rest of psi psi^T - dc^2 s s^T and of psi yw (psi = dc s - delta), written
+        # by rows into Q (R_true = Q + Q^T), with v = Q^T theta kept up to date; the
+        # products -dc delta_j s_i with the on-states are held as E_j = sum of delta_j
+        # until relay j's transient is over (or a relay i switches meanwhile)
         for jj in range(nt):
             j = tlist[jj]
             dj = delta[j]
             cdj = dc * dj
             thj = theta[j]
-            for i in range(La):
-                if s[i] == 1.0:
-                    R[j, i] -= cdj
-                    v[i] -= thj * cdj
+            E[j] += dj
             R[off, j] -= cdj
             b[j] -= dj * yw
             for ii in range(nt):
@@ -186,7 +317,9 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
             touched[tlist[jj]] = 0
         ycum += yw
         N += 1
-    # projected coordinate descent on 1/2 theta' R theta - b' theta + ridge/2 |theta - prior|^2
+    # projected coordinate descent on 1/2 theta' R theta - b' theta + ridge/2 |theta - prior|^2:
+    # ``cd_steps`` cyclic steps over every coordinate, then ``support_steps`` over the
+    # weighted ones; a product with theta runs over the weighted relays only
     if N > 0:
         ridge = mem[R_RIDGE]
         cd = int(mem[R_CD])
@@ -195,43 +328,22 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
             cd += 1
             if cd > La:
                 cd = 0
-            if j == off:
-                acc = dc2 * N * theta[off]
-                for i in range(La):
-                    acc += (dc2 * (oncnt[i] + s[i] * (N - tau[i])) + R[off, i]) * theta[i]
-                theta[off] -= (acc - dc * ycum) / (dc2 * N)
-                continue
-            if ever[j] == 0:
-                continue  # a constant column: confounded with the offset
-            sj = s[j]
-            tj = tau[j]
-            acc = v[j]
-            if sj == 1.0:
-                for i in range(La):
-                    r = R[j, i]
-                    if s[i] == 1.0:
-                        t0 = tj if tj > tau[i] else tau[i]
-                        r += dc2 * (N - t0)
-                    acc += r * theta[i]
-            else:
-                for i in range(La):
-                    acc += R[j, i] * theta[i]
-            acc += (dc2 * (oncnt[j] + sj * (N - tj)) + R[off, j]) * theta[off]
-            beff = b[j] + dc * sj * (ycum - ysnap[j])
-            h = 2.0 * R[j, j] + sj * dc2 * (N - tj)
-            if h <= 0.0:
-                continue
-            grad = acc - beff + ridge * (theta[j] - prior[j])
-            new = theta[j] - grad / (h + ridge)
-            if new < 0.0:
-                new = 0.0
-            dth = new - theta[j]
-            if dth != 0.0:
-                mem[R_STHETA] += sj * dth
-                theta[j] = new
-                for i in range(La):
-                    v[i] += dth * R[j, i]
+            _coordinate(j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists,
+                        E, mem, N, ycum, dc, ridge)
         mem[R_CD] = cd
+        cs = int(mem[R_CDS])
+        for _ in range(int(mem[R_NCDS])):
+            ns = int(mem[R_NSUP])
+            if cs >= ns:
+                cs = 0
+                _coordinate(off, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior,
+                            lists, E, mem, N, ycum, dc, ridge)
+                continue
+            j = lists[L_SUP, cs]
+            cs += 1
+            _coordinate(j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists,
+                        E, mem, N, ycum, dc, ridge)
+        mem[R_CDS] = cs
     mem[R_N] = N
     mem[R_YCUM] = ycum
     mem[R_HEAD] = head
@@ -244,12 +356,12 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
 @njit
 def _rls_run(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn, slot_of,
              s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, ev_slot, ev_t, ev_d, C,
-             apre, ybuf, delta, touched, tlist, mem, u, y, e_out):
+             apre, ybuf, delta, touched, tlist, lists, E, theta_pub, mem, u, y, e_out):
     for k in range(u.shape[0]):
         e_out[k] = rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx,
                             sgn, slot_of, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior,
-                            ev_slot, ev_t, ev_d, C, apre, ybuf, delta, touched, tlist, mem,
-                            u[k], y[k])
+                            ev_slot, ev_t, ev_d, C, apre, ybuf, delta, touched, tlist,
+                            lists, E, theta_pub, mem, u[k], y[k])
 
 
 class RecursiveNNLSIdentifier(OnlineIdentifier):
@@ -297,6 +409,16 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
     (``initial_weight``) and are counted in ``n_unswitched_``. The ridge ``ridge``
     (in rows) pulls weights the data hardly sees towards zero; it fades as rows accumulate.
 
+    **Adapting** (:meth:`start_adapting`, :meth:`offer`, :meth:`published`; used by
+    :mod:`msmctl.kinds.adaptive`): the identifier goes on learning while its model
+    compensates the plant, and the weights in use change only at hand-over points. Beyond
+    the above it assumes that the plant restarted at rest just before (no rows for the path's
+    memory), that the closed loop's currents are not correlated with the noise of the rows
+    they explain (the rows' noise is what the feedback reacts to only after the delay, so
+    the whitening ``prefilter="sensor"`` keeps each row's noise out of its regressors), and
+    that a better one-step-ahead prediction of the measurement's level over the last
+    rows means a better model where the loop operates (the gate).
+
     Parameters
     ----------
     alpha, beta : array_like
@@ -313,9 +435,12 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         Coordinate-descent steps per sample (each O(L)).
     ridge : float
         Ridge weight, in rows.
-    prefilter : array_like, optional
+    prefilter : array_like or "sensor", optional
         FIR coefficients ``a_0, a_1, ...`` applied to the measurement and the regressors
-        (default: none).
+        (default: none). ``"sensor"``: the path's ``noise_whitener`` (F's denominator,
+        which makes the sensor noise in each row white) times a sum over the ``step``
+        samples of a row (every sample's noise is in exactly one row); the path's memory
+        shrinks from F's ~0.27 s to G's ~40 ms, and with it the rows' transients.
     tol : float
         Truncation of the (pre-filtered) path's impulse response (relative tail).
     refine : int or None
@@ -326,6 +451,12 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         Relays with more than this fraction of the total weight are refined.
     event_capacity : int
         Size of the switch-event ring (the oldest event is dropped when full).
+    solve_every : int
+        Every this many samples, a few exact (Lawson-Hanson) solves of the normal
+        equations on the weighted relays (0: never; its cost is not bounded per sample).
+    support_steps : int
+        Coordinate steps per sample over the weighted relays only (and the offset), after
+        the ``cd_steps`` cyclic ones over every relay.
     true_weights : array_like, optional
         Known weights on the initial mesh (``weight_error_`` once per ``partial_fit``).
 
@@ -346,7 +477,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
                  ridge: float = 1.0, prefilter=None, tol: float = 1e-6,
                  refine: int | None = None, refine_after: int = 60_000,
                  refine_fraction: float = 0.01, event_capacity: int = 1 << 20,
-                 solve_every: int = 0, true_weights=None) -> None:
+                 solve_every: int = 0, support_steps: int = 0, true_weights=None) -> None:
         self._init_grid(alpha, beta, initial_weight, offset, true_weights)
         self._coarse = (self.alpha.copy(), self.beta.copy())
         if offset is not None:
@@ -371,6 +502,12 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self.step = int(step)
         self.cd_steps = int(cd_steps)
         self.ridge = float(ridge)
+        if isinstance(prefilter, str):
+            if prefilter != "sensor":
+                raise ValueError(f"prefilter: expected 'sensor', FIR coefficients or None, "
+                                 f"got {prefilter!r}")
+            # whiten the sensor noise (F's denominator), then sum each row's step samples
+            prefilter = np.convolve(path.noise_whitener, np.ones(self.step))
         self.prefilter = (np.ones(1) if prefilter is None
                           else _as_1d("prefilter", prefilter).copy())
         self.tol = float(tol)
@@ -380,6 +517,8 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self.event_capacity = int(event_capacity)
         _whole("solve_every", solve_every, 0)
         self.solve_every = int(solve_every)
+        _whole("support_steps", support_steps, 0)
+        self.support_steps = int(support_steps)
 
     # ------------------------------------------------------------------ set-up
     def _effective_response(self) -> np.ndarray:
@@ -420,6 +559,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self.mem_[R_RIDGE] = self.ridge * float(self.C_[-1]) ** 2
         self.mem_[R_STEP] = self.step
         self.mem_[R_NCD] = self.cd_steps
+        self.mem_[R_NCDS] = self.support_steps
         self._ybuf = np.zeros(self.prefilter.size)
         self._set_active(slots, np.full(slots.size, 2.0 * self.initial_weight), 0.0)
 
@@ -463,12 +603,30 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self._delta = np.zeros(La)
         self._touched = np.zeros(La, dtype=np.int8)
         self._tlist = np.zeros(La, dtype=np.int64)
+        self._theta_pub = np.zeros(0)  # the adaptation gate is off
+        self._lists = np.full((7, La), -1, dtype=np.int64)
+        self._lists[L_EVCNT] = 0
+        self._E = np.zeros(La)
         m = self.mem_
-        m[R_N] = m[R_YCUM] = m[R_HEAD] = m[R_COUNT] = m[R_CD] = 0.0
+        m[R_NOPEN] = 0.0
+        m[R_N] = m[R_YCUM] = m[R_HEAD] = m[R_COUNT] = m[R_CD] = m[R_CDS] = 0.0
+        self._rebuild_support()
         m[R_STHETA] = float(self._s @ theta0)
         self.alpha = self._tracked.alpha[slots].copy()
         self.beta = self._tracked.beta[slots].copy()
         self._publish()
+
+    def _rebuild_support(self) -> None:
+        # the lists of weighted relays (the coordinate steps' products run over them) and
+        # of on-relays (the rows' and switches' products run over them)
+        for row, pos, slot, members in ((L_SUP, L_SPOS, R_NSUP, self._theta[:-1] > 0.0),
+                                        (L_ON, L_ONPOS, R_NON, self._s == 1.0)):
+            idx = np.flatnonzero(members)
+            self._lists[row, :] = -1
+            self._lists[pos, :] = -1
+            self._lists[row, :idx.size] = idx
+            self._lists[pos, idx] = np.arange(idx.size)
+            self.mem_[slot] = idx.size
 
     def _refine_now(self) -> None:
         theta = self._theta[:-1]
@@ -483,6 +641,71 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self._set_active(fi, theta0, float(self._theta[-1]))
         self.mem_[R_SKIP] = self.mem_[R_K] + self.C_.size
         self.refined_ = True
+
+    # ------------------------------------------------------------------ adapting
+    def start_adapting(self, gate: bool = True, skip: int | None = None) -> None:
+        """Go on identifying while the model compensates a plant (adaptive control).
+
+        The plant has restarted since the last sample (a fresh control run), so the
+        path's transients before now are not the model's: the next ``skip`` samples (default
+        the path's memory M) add no rows. The weights in use become :meth:`published`.
+        With ``gate`` each row is also predicted by the weights in use, so that
+        :meth:`offer` can hand over new weights only where they predict better.
+
+        Parameters
+        ----------
+        gate : bool
+            Compare the adapting weights with the weights in use before handing them over.
+        skip : int, optional
+            Samples without rows (default: the path's memory).
+        """
+        if self.refine is not None and not self.refined_:
+            raise ValueError("start_adapting: the online refinement has not happened yet "
+                             "(refine_after beyond the identification phase)")
+        m = self.mem_
+        m[R_SKIP] = m[R_K] + (self.C_.size if skip is None else int(skip))
+        self._pub = self._theta.copy()
+        self._theta_pub = self._pub if gate else np.zeros(0)
+        m[R_SPUB] = float(self._s @ self._pub[:-1])
+        m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
+        self.offers_ = self.accepted_ = 0
+
+    def offer(self, margin: float = 0.0) -> bool:
+        """A hand-over point: make the adapting weights the ones in use if they predicted
+        the rows since the last offer better (their one-step-ahead level error, summed in
+        squares, below ``1 - margin`` times that of the weights in use); without the gate
+        always. Returns whether they were taken (:meth:`published` says what is in use)."""
+        m = self.mem_
+        self.offers_ += 1
+        gated = self._theta_pub.shape[0] > 0
+        if gated and not (m[R_NGATE] > 0 and m[R_ECAND2] < (1.0 - margin) * m[R_EPUB2]):
+            m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
+            return False
+        self._pub[:] = self._theta
+        m[R_SPUB] = float(self._s @ self._pub[:-1])
+        m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
+        self.accepted_ += 1
+        return True
+
+    def published(self) -> tuple[np.ndarray, float]:
+        """The weights in use and their offset ``c`` (after :meth:`start_adapting`)."""
+        w = 0.5 * self._pub[:-1]
+        return w, float(self._pub[-1] + w.sum())
+
+    def update(self, u: float, y: float) -> float:
+        """One sample, as ``partial_fit`` on one sample (the same arithmetic) without its
+        bookkeeping: ``weights_`` and ``diff_error_`` are not updated (see
+        :meth:`published`). Returns the last row's level error."""
+        if (self.refine is not None and not self.refined_) or self.solve_every:
+            e, _ = self._run(np.array([float(u)]), np.array([float(y)]))
+            return float(e[0])
+        t = self._tracked
+        return rls_step(*t.arrays(), self._state_t, self._idx_t, self._sgn_t, self._slot_of,
+                        self._s, self._tau, self._ysnap, self._oncnt, self._ever_a, self._R,
+                        self._v, self._b, self._theta, self._prior, *self._ev, self.C_,
+                        self.prefilter, self._ybuf, self._delta, self._touched, self._tlist,
+                        self._lists, self._E, self._theta_pub, self.mem_, float(u),
+                        float(y))
 
     # ------------------------------------------------------------------ running
     def _kernel(self, u: np.ndarray, y: np.ndarray, e: np.ndarray) -> None:
@@ -504,7 +727,8 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         _rls_run(*t.arrays(), self._state_t, self._idx_t, self._sgn_t, self._slot_of,
                  self._s, self._tau, self._ysnap, self._oncnt, self._ever_a, self._R,
                  self._v, self._b, self._theta, self._prior, *self._ev, self.C_, self.prefilter,
-                 self._ybuf, self._delta, self._touched, self._tlist, self.mem_, u, y, e)
+                 self._ybuf, self._delta, self._touched, self._tlist, self._lists,
+                 self._E, self._theta_pub, self.mem_, u, y, e)
 
     def _run(self, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = np.empty(u.shape[0])
@@ -565,6 +789,8 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         t0 = np.maximum(tau[:, None], tau[None, :])
         nr = rel.size
         R[:nr, :nr] += dc * dc * np.where(on[:, None] & on[None, :], N - t0, 0.0)
+        E = self._E[rel]  # the open transients' held products with the on-states
+        R[:nr, :nr] -= dc * (E[:, None] * s[None, :] + s[:, None] * E[None, :])
         b = self._b[cols].copy()
         b[:nr] += dc * s * (m[R_YCUM] - self._ysnap[rel])
         if nr < cols.size:  # the offset is last
@@ -604,3 +830,4 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
             th[sup] = new
         self.mem_[R_STHETA] = float(self._s @ th[:La])
         self._v[:] = self._R[:La, :La].T @ th[:La]
+        self._rebuild_support()

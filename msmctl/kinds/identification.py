@@ -46,6 +46,7 @@ from msmctl.identification import (
     RecursivePreisachIdentifier,
     RefinedPreisachNNLS,
 )
+from msmctl.kinds.adaptive import RLSAdaptiveHost, run_adaptive_rls
 from msmctl.kinds.hysteresis import open_loop_on_target
 from msmctl.kinds.metrics import tracking_metrics, validate, validation_metrics
 from msmctl.kinds.recorded import Recorded, fill_lost, lost_problem, read_recorded
@@ -471,10 +472,11 @@ METHOD_SETTINGS = {
     "nnls": ("step", "refine", "refine_fraction"),
     "kp": ("step",),
     "rls": ("initial_weight", "step", "refine", "refine_fraction", "cd_steps", "ridge",
-            "refine_after"),
+            "refine_after", "prefilter", "support_steps"),
 }
 _ALL_SETTINGS = ("initial_weight", "gain", "eps", "offset_gain", "step", "refine",
-                 "refine_fraction", "cd_steps", "ridge", "refine_after")
+                 "refine_fraction", "cd_steps", "ridge", "refine_after", "prefilter",
+                 "support_steps")
 
 
 def excitation_input(spec: Any) -> np.ndarray:
@@ -629,10 +631,11 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
     status, message = "completed", ""
     if spec.control is not None:
         est = res["estimator"] if ids.adaptive else None
-        if ids.adaptive and not isinstance(est, RecursivePreisachIdentifier):
+        if ids.adaptive and not isinstance(est, (RecursivePreisachIdentifier,
+                                                 RecursiveNNLSIdentifier)):
             raise SpecError("identifier.adaptive: the adaptive mode needs the plain recursive "
                             "identifier (method recursive, plant.dynamics null, "
-                            "sensor.filter_hz null)", key="identifier.adaptive")
+                            "sensor.filter_hz null) or method rls", key="identifier.adaptive")
         ctrl = control_phase(spec, true, model, est, u.size)
         for name, (v, un) in ctrl["signals"].items():
             signals[f"ctrl_{name}"] = (v, un)
@@ -940,6 +943,12 @@ def _adaptive_estimator(spec: Any, u: np.ndarray, y: np.ndarray):
     if not ids.adaptive:
         return None
     chain = _chain(spec)
+    if ids.method == "rls":  # the online NNLS through the path (msmctl.kinds.adaptive)
+        opts, _, mesh = _settings(spec)
+        path = make_path(spec.sim.fs, chain["dynamics"], chain["filter_hz"],
+                         chain["delay_s"], chain["g_tf"])
+        return identify_measured(u, y, spec.sim.fs, "rls", path=path, grid=mesh,
+                                 options=opts)["estimator"]
     if ids.method != "recursive" or chain["dynamics"] or chain["filter_hz"] is not None:
         raise SpecError("identifier.adaptive: the adaptive mode needs the plain recursive "
                         "identifier (method recursive, plant.dynamics null, "
@@ -997,6 +1006,16 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
         sig, done = run_closed_loop(plant, controller, r, noise, q)
         # mode feedback has no feedforward: the identified model is unchanged
         final = controller.ff.model if controller.ff is not None else model
+    elif isinstance(estimator, RecursiveNNLSIdentifier):
+        # the online NNLS through the path: hand-overs every identifier.adapt_every s
+        controller.ff.model = _relay_copy(model)
+        controller.reset()
+        every, gate = _adapt_settings(spec)
+        sig, done = run_adaptive_rls(plant, controller, r, noise, q, estimator, every, gate)
+        final = _ff_model(controller, model)
+        extra["diff_error"] = sig["diff_error"]
+        info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate),
+                "adapt_offers": estimator.offers_, "adapt_accepted": estimator.accepted_}
     else:
         controller.ff.model = _relay_copy(model)
         controller.reset()
@@ -1022,6 +1041,15 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
     signals.update({k: (v, units) for k, v in extra.items()})
     return {"signals": signals, "metrics": metrics, "model": final, "status": status,
             "message": message}
+
+
+def _adapt_settings(spec: Any) -> tuple[int, bool]:
+    """``(every, gate)`` of the adaptive rls identifier: samples between hand-overs
+    (``identifier.adapt_every`` s, default 1 s) and whether the gate is on."""
+    ids = spec.identifier
+    every = max(1, int(round((1.0 if ids.adapt_every is None else ids.adapt_every)
+                             * spec.sim.fs)))
+    return every, bool(ids.adapt_gate)
 
 
 def _relay_copy(model) -> Preisach:
@@ -1160,7 +1188,13 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
                             "model; control.controller.mode feedback has none",
                             key="identifier.adaptive")
         controller.ff.model = _relay_copy(model)
-        host = AdaptiveHost(controller, estimator)
+        if isinstance(estimator, RecursiveNNLSIdentifier):
+            every, gate = _adapt_settings(spec)
+            controller.reset()
+            host = RLSAdaptiveHost(controller, estimator, every, gate)
+            info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
+        else:
+            host = AdaptiveHost(controller, estimator)
     else:
         host = LoopController(controller)
     res = link.run(r, fs, host, (controller.u_lo, controller.u_hi))
@@ -1173,6 +1207,8 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
                "control_start_s": n_ident / fs, "error_signal": "y_meas",
                **{f"udp_{k}": v for k, v in res.metrics.items()}}
     final = model
+    if isinstance(estimator, RecursiveNNLSIdentifier):
+        metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_)
     if estimator is not None:
         final = _ff_model(controller, model)
     elif controller.ff is not None:

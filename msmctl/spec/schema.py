@@ -652,8 +652,18 @@ class IdentifierSpec(Block):
     cd_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
     ridge: NonNegFloat | None = None
     refine_after: PosFloat | None = None
+    # adaptive rls (msmctl.kinds.adaptive): the feedforward takes the learning weights at
+    # hand-over points every ``adapt_every`` s (default 1 s), with ``adapt_gate`` only
+    # where they predicted the rows since the last point better than the weights in use
+    adapt_every: PosFloat | None = None
+    adapt_gate: bool = True
+    # rls: "sensor" whitens the sensor noise in the rows (F's denominator, summed over each
+    # row's samples): a short path memory, so cheap rows (RecursiveNNLSIdentifier)
+    prefilter: Literal["sensor"] | None = None
+    support_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
 
-    _LATER_KEYS = ("cd_steps", "ridge", "refine_after")
+    _LATER_KEYS = ("cd_steps", "ridge", "refine_after", "adapt_every", "adapt_gate",
+                   "prefilter", "support_steps")
 
 
 class IdentPlantSpec(Block):

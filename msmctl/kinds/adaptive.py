@@ -1,0 +1,191 @@
+"""Adaptive compensation with the online recursive NNLS identifier (``identifier.method:
+rls`` with ``identifier.adaptive: true``): Table 5.1's procedure on a plant seen through
+its dynamics G, the 2 ms delay and the laser sensor (noise, the 10 Hz filter F).
+
+The identifier goes on learning from the control run's own data while the feedforward
+compensates with the weights it *hands over*; what it learns reaches the feedforward only at
+hand-over points, every ``every`` samples, and (with the gate) only when the learning
+weights predicted the last rows better than the weights in use
+(:meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`).
+
+Both backends run the same arithmetic:
+
+* simulation (:func:`run_adaptive_rls`): the closed-loop kernel runs ``every`` samples
+  at a time with the weights in use, the identifier takes those samples, then the
+  hand-over;
+* hardware (:class:`RLSAdaptiveHost`): the identifier takes one sample per period on the
+  host (the pair completed by the target's report of the current it applied), the
+  hand-over at the same samples.
+
+Pairing: sample ``k`` of the loop reads ``y_k``, which the plant formed from the currents
+up to ``k - 1`` (through the delay and G) -- the timing of :func:`~msmctl.kinds.
+identification.measure` -- so the identifier takes ``(u_k, y_k)``, ``u_k`` the current
+applied after reading ``y_k`` and ``y_k`` the controller's filtered reading (the
+identifier's path ends with the same F).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from msmctl.blocks.loop import run_closed_loop
+
+
+def ff_weights(controller) -> np.ndarray:
+    """The feedforward's relay weights inside the controller's kernel parameters (a view)."""
+    L = int(controller.mpi[0])
+    return controller.mpf[2 + 2 * L : 2 + 3 * L]
+
+
+def hand_over(controller, estimator) -> None:
+    """Put the estimator's weights in use (and their offset) into the feedforward."""
+    w, c = estimator.published()
+    ff_weights(controller)[:] = w
+    controller.mpf[1] = c
+
+
+def _check(controller, estimator, every: int) -> None:
+    if int(every) != every or every < 1:
+        raise ValueError(f"every: expected a whole number of samples >= 1, got {every!r}")
+    L = int(controller.mpi[0]) if controller.mpi.size else -1
+    if (
+        controller.ff is None
+        or L != estimator.n_relays
+        or not np.array_equal(controller.mpf[2 : 2 + L], estimator.alpha)
+    ):
+        raise ValueError(
+            "controller.ff.model: expected a relay-evaluated Preisach model "
+            "on the identifier's relays, scale 1"
+        )
+
+
+def run_adaptive_rls(
+    plant,
+    controller,
+    r: np.ndarray,
+    noise: np.ndarray,
+    quantisation: float,
+    estimator,
+    every: int,
+    gate: bool = True,
+    margin: float = 0.0,
+) -> tuple[dict[str, np.ndarray], int]:
+    """The closed loop with the feedforward's model adapting (simulation backend).
+
+    Parameters
+    ----------
+    plant, controller : msmctl.blocks.loop.Plant, Controller
+        Fresh (reset); the controller's feedforward model is a relay-evaluated Preisach on
+        the estimator's relays with scale 1 (its weights are overwritten in place).
+    r, noise : numpy.ndarray
+        Reference (m) and sensor noise (m), one per sample.
+    quantisation : float
+        Reading step (m).
+    estimator : RecursiveNNLSIdentifier
+        Fitted on the identification phase (refined, if it refines); it goes on learning.
+    every : int
+        Samples between hand-over points.
+    gate, margin
+        See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
+
+    Returns
+    -------
+    signals : dict
+        As :func:`~msmctl.blocks.loop.run_closed_loop`'s, plus ``diff_error`` (the
+        identifier's level error per sample, 0 after the last hand-over point) and
+        ``handed_over`` (1 at the samples from which new weights were in use).
+    done : int
+        Samples completed (``< len(r)``: diverged there).
+    """
+    _check(controller, estimator, every)
+    every = int(every)
+    estimator.start_adapting(gate)
+    hand_over(controller, estimator)
+    n = r.size
+    parts: list[dict[str, np.ndarray]] = []
+    e = np.zeros(n)
+    taken = np.zeros(n)
+    done = 0
+    for a in range(0, n, every):
+        b = min(a + every, n)
+        sig, d = run_closed_loop(plant, controller, r[a:b], noise[a:b], quantisation)
+        parts.append(sig)
+        done = a + d
+        if d < b - a or b == n:
+            break
+        n0 = estimator.diff_error_.size
+        estimator.partial_fit(sig["u"], sig["y"])
+        e[a:b] = estimator.diff_error_[n0:]
+        if estimator.offer(margin):
+            hand_over(controller, estimator)
+            taken[b] = 1.0
+    signals = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t"}
+    signals["t"] = np.arange(done, dtype=np.float64) / controller.fs
+    signals["diff_error"] = e[:done]
+    signals["handed_over"] = taken[:done]
+    return signals, done
+
+
+class RLSAdaptiveHost:
+    """The host's side of :func:`run_adaptive_rls` on hardware: one identifier sample per
+    period, the hand-over at the same samples as in simulation.
+
+    At sample ``k`` (before the controller's step) the identifier takes the pair of sample
+    ``k - 1``: the current the target reports it applied then (without a report, the
+    current this host sent) and the filtered reading of ``k - 1``; at ``k`` a multiple of
+    ``every`` comes the hand-over point.
+
+    Parameters
+    ----------
+    controller : msmctl.blocks.loop.Controller
+        With a relay-evaluated Preisach feedforward on the identifier's relays, scale 1.
+    estimator : RecursiveNNLSIdentifier
+        Fitted on the identification phase; it goes on learning here.
+    every : int
+        Samples between hand-over points.
+    gate, margin
+        See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
+    """
+
+    def __init__(
+        self, controller, estimator, every: int, gate: bool = True, margin: float = 0.0
+    ) -> None:
+        _check(controller, estimator, every)
+        self.controller, self.estimator = controller, estimator
+        self.every, self.gate, self.margin = int(every), bool(gate), float(margin)
+        self._started = False
+
+    def reset(self) -> None:
+        """Fresh controller state (compiled first), the weights in use in its feedforward."""
+        c = self.controller
+        c.reset()
+        c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
+        c.reset()
+        if not self._started:  # a second reset (a retried START) keeps the identifier
+            self.estimator.start_adapting(self.gate)
+            self._started = True
+        hand_over(c, self.estimator)
+        self._u_prev = self._y_prev = 0.0
+        self._applied: float | None = None
+
+    def applied(self, u: float) -> None:
+        """The current the target applied at this sample (A): the previous sample's."""
+        self._applied = u
+
+    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
+        """Identify on sample ``k - 1``, hand over at the points, then one controller
+        sample: ``(u, y)``."""
+        if k > 0:
+            u = (
+                self._u_prev
+                if self._applied is None or not np.isfinite(self._applied)
+                else self._applied
+            )
+            est = self.estimator
+            est.update(u, self._y_prev)
+            if k % self.every == 0 and est.offer(self.margin):
+                hand_over(self.controller, est)
+        u = self.controller.step(r, y_meas)
+        y = self.controller.out[0]
+        self._u_prev, self._y_prev, self._applied = u, y, None
+        return u, y
