@@ -537,13 +537,16 @@ def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path
 
 
 def thesis_figures(runs: Sequence[Run], fdir: Path) -> list[Path]:
-    """One figure per thesis figure of chapter 5 (:data:`THESIS_FIGURES`), named after it
-    (``fig5_7a.png``); an experiment with several resolved configs gets one per config
-    (``fig5_7a.png``, ``fig5_7a_2.png``, ...), never two configs in one figure."""
+    """One figure per thesis figure, named after it (``fig5_7a.png``): those drawn in their
+    own layouts (Figs. 2.11-2.12, 3.2, 3.10-3.12, 5.4:
+    :func:`msmctl.report.figures_thesis.own_layout_figures`), then the composites of
+    chapter 5 (:data:`THESIS_FIGURES`); an experiment with several resolved configs gets one
+    per config (``fig5_7a.png``, ``fig5_7a_2.png``, ...), never two configs in one figure."""
+    from msmctl.report.figures_thesis import own_layout_figures
     from msmctl.report.runs import config_variants, reference_text
 
     variants = config_variants(runs)
-    out = []
+    out = own_layout_figures(runs, fdir)
     for stem, exp, select, by, title in THESIS_FIGURES:
         groups: dict[str, list[Run]] = {}
         for r in runs:

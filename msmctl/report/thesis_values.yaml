@@ -134,6 +134,15 @@ tables:
         text: "on steps the PI's limit cycle costs energy the feedforward saves: both at least 10 % below feedback on 0.2 mm and 0.1 mm"
         check: {type: ratio_below, references: ["Step 0.2 mm", "Step 0.1 mm"], num: both, den: feedback, threshold: 0.9}
 figures:
+  fig5_4:
+    title: "Fig. 5.4: adaptive control, the PI's effect with K = 1e3"
+    experiment: fig5_4_adaptive_pi
+    metric: mse_m2
+    conclusions:
+      - id: pi_hurts_adaptive
+        text: "the PI regulator has a negative effect on the adaptive loop: feedback + feedforward worse than feedforward alone (by more than 5 % in MSE)"
+        check: {type: compare, reference: "Sinusoidal 0.22 mm", lower: feedforward, higher: both, margin: 1.05}
+        context: "a small effect in msmctl: the PI's current is about 0.04 A (std) beside the feedforward's 1.3 A, and a shorter identification (15 s, then 5 s of control) turns it around (-2 % in MSE)"
   fig5_8:
     title: "Fig. 5.8: slope reference"
     experiment: fig5_8_slope
