@@ -4,6 +4,11 @@
 was first taken before the package was split into layers); ``test_thesis_digests.py``
 recomputes it and compares bit for bit. Every grid point of every spec runs, with the
 durations below (the physics and the code paths are the thesis's, only shorter).
+
+A new thesis spec goes into :data:`SHORT`, and ``python tests/thesis_digests.py --add
+SPEC.yaml ...`` records its digests: it rewrites ``tests/data/thesis_digests.json`` with
+those specs added (no redirection: the file is read first) and refuses a spec already in
+it, so no recorded digest changes.
 """
 
 from __future__ import annotations
@@ -31,7 +36,14 @@ SHORT = {
     "table5_2_tuning.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
     "table5_3_tracking.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
     "table5_4_energy.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
+    "fig2_11_density.yaml": ["sim.duration=1.0"],
+    "fig3_2_pulses.yaml": ["sim.duration=1.0"],
+    "fig3_10_inversion.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
+    "fig5_4_adaptive_pi.yaml": ["sim.duration=1.5", "identifier.duration=1.0",
+                                "control.window=[1.2,1.4]", "validation.duration=1.0"],
 }
+#: the recorded table
+TABLE_FILE = Path(__file__).resolve().parent / "data" / "thesis_digests.json"
 
 
 def signal_digests(path: Path) -> dict[str, str]:
@@ -66,11 +78,29 @@ def digests(spec: str, out_dir: Path) -> dict[str, dict]:
     return table
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Print the whole table; with ``--add SPEC ...``, add those specs to the stored table
+    file (the others' digests are kept as they are)."""
+    argv = sys.argv[1:] if argv is None else argv
+    add = argv[:1] == ["--add"]
+    if add:
+        table = json.loads(TABLE_FILE.read_text())
+        for spec in argv[1:]:
+            if spec not in SHORT or spec in table:
+                sys.exit(f"{spec}: expected a spec of SHORT that the table does not hold yet")
+        specs = argv[1:]
+    else:
+        table, specs = {}, list(SHORT)
     with tempfile.TemporaryDirectory() as tmp:
-        table = {spec: digests(spec, Path(tmp) / spec) for spec in SHORT}
-    json.dump(table, sys.stdout, indent=1, sort_keys=True)
-    print()
+        table.update({spec: digests(spec, Path(tmp) / spec) for spec in specs})
+    text = json.dumps(table, indent=1, sort_keys=True) + "\n"
+    if add:
+        tmp_file = TABLE_FILE.with_suffix(".json.tmp")
+        tmp_file.write_text(text)
+        tmp_file.replace(TABLE_FILE)
+        print(f"{TABLE_FILE}: added {', '.join(specs)}")
+    else:
+        sys.stdout.write(text)
 
 
 if __name__ == "__main__":
