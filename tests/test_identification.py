@@ -319,3 +319,28 @@ def test_nnls_qr_reduction_solves_the_same_problem(small):
     assert fits[0].residual_rms_ == pytest.approx(fits[1].residual_rms_, rel=1e-9)
     with pytest.raises(ValueError, match="solver"):
         PreisachNNLS(model.alpha, model.beta, solver="lu")
+
+
+def test_refined_nnls_reports_its_four_stages_and_fits_the_same():
+    from msmctl.identification import RefinedPreisachNNLS
+    from msmctl.kinds import EXPERIMENTS
+    from msmctl.resources import resolve_spec_path
+    from msmctl.spec import load_runs
+
+    # the estimator: four stages in order, and the callback changes no weight
+    alpha, beta = grid_thresholds(8, 0.001, 4.99)
+    t = np.linspace(0.0, 40.0, 4000)
+    u = np.clip(2.5 + 2.4 * np.sin(t) * np.linspace(0.2, 1.0, t.size), 0.0, 5.0)
+    y = naive_relays(alpha, beta, u) @ np.random.default_rng(0).random(alpha.size)
+    heard: list[tuple[int, int]] = []
+    quiet = RefinedPreisachNNLS(alpha, beta, step=5).fit(u, y)
+    told = RefinedPreisachNNLS(alpha, beta, step=5).fit(u, y, lambda d, n: heard.append((d, n)))
+    assert heard == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert np.array_equal(quiet.weights_, told.weights_)
+    # the run: the Fig. 4.8 refined fit (shortened) reports them before validation
+    run = next(iter(load_runs(resolve_spec_path("experiments/thesis/fig4_8_actuator.yaml"), [
+        "sim.duration=4", "validation.duration=1", "identifier.mesh.n=6",
+        "grid={identifier: [{method: nnls, refine: 2, step: 20, mesh: {n: 6}}]}"])))
+    seen: list[tuple[int, int]] = []
+    EXPERIMENTS[run.spec.kind](run.spec, progress=lambda d, n: seen.append((d, n)))
+    assert seen == [(1, 5), (2, 5), (3, 5), (4, 5), (4, 5), (1, 1)]

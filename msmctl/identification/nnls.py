@@ -106,8 +106,9 @@ class PreisachNNLS(_PreisachEstimatorBase):
             phi = filtered_relay_regressors(self.alpha, self.beta, u, self.path, self.step)
         return phi, switched
 
-    def fit(self, u, y) -> PreisachNNLS:
-        """Fit on a record (``u`` in A, ``y`` measured, same length)."""
+    def fit(self, u, y, progress=None) -> PreisachNNLS:
+        """Fit on a record (``u`` in A, ``y`` measured, same length); ``progress(done,
+        total)``, if given, hears of the fit's two stages (regressors, least squares)."""
         u, y = _check_uy(u, y)
         if self.merge:
             rep, group, sw = relay_groups(self.alpha, self.beta, u)
@@ -137,9 +138,13 @@ class PreisachNNLS(_PreisachEstimatorBase):
         if r0:
             X = np.asfortranarray(X[r0:])
         rows = X.shape[0]
+        if progress is not None:
+            progress(1, 2)
         lb = np.concatenate([np.zeros(k), [-np.inf]])
         x, rss = _bvls(X, lb, np.full(k + 1, np.inf), self.solver)
         del X
+        if progress is not None:
+            progress(2, 2)
         w = np.zeros(self.n_relays)
         if self.merge:
             # share each group's weight equally (any split gives the same fit)
@@ -204,17 +209,26 @@ class RefinedPreisachNNLS(PreisachNNLS):
         self.subdivisions = int(subdivisions)
         self.fraction = float(fraction)
 
-    def fit(self, u, y) -> RefinedPreisachNNLS:
-        """Fit the coarse mesh, refine it around the weighted relays, fit again."""
+    def fit(self, u, y, progress=None) -> RefinedPreisachNNLS:
+        """Fit the coarse mesh, refine it around the weighted relays, fit again;
+        ``progress(done, total)``, if given, hears of four stages (each fit's regressors and
+        least squares): the fine fit takes most of the time."""
         kw = {"path": self.path, "step": self.step, "skip": self.skip, "merge": self.merge,
               "solver": self.solver}
-        self.coarse_ = PreisachNNLS(self.alpha, self.beta, **kw).fit(u, y)
+        coarse_progress = fine_progress = None
+        if progress is not None:
+            def coarse_progress(done: int, total: int) -> None:
+                progress(done, 2 * total)
+
+            def fine_progress(done: int, total: int) -> None:
+                progress(total + done, 2 * total)
+        self.coarse_ = PreisachNNLS(self.alpha, self.beta, **kw).fit(u, y, coarse_progress)
         thresholds = np.unique(np.concatenate([self.alpha, self.beta]))
         gaps = np.diff(thresholds)
         spacing = float(np.median(gaps[gaps > 1e-9])) if gaps.size else 1.0
         a, b = refine_relays(self.alpha, self.beta, self.coarse_.weights_, spacing,
                              self.subdivisions, self.fraction)
-        fine = PreisachNNLS(a, b, **kw).fit(u, y)
+        fine = PreisachNNLS(a, b, **kw).fit(u, y, fine_progress)
         self._init_grid(a, b, 0.0, None, None)
         self.weights_, self._offset = fine.weights_, fine._offset
         self.switched_, self.n_columns_ = fine.switched_, fine.n_columns_

@@ -113,7 +113,7 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
              filter_hz: float | None = None, grid: dict[str, Any] | None = None,
              seed: int = 0, options: dict[str, Any] | None = None,
              through_path: bool = True, delay_s: float = ACTUATOR_DELAY_S, g_tf=None,
-             quantisation: float = 0.0) -> dict[str, Any]:
+             quantisation: float = 0.0, progress=None) -> dict[str, Any]:
     """Identify a hysteresis model from a simulated measurement of ``true_model``.
 
     Parameters
@@ -140,6 +140,9 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
     through_path : bool
         Offline fits: regress through the known path (Hammerstein); False fits the
         unfiltered model to the filtered data.
+    progress : callable, optional
+        ``progress(done, total)`` of the offline NNLS fits' stages (the refined fit is the
+        longest run of the thesis specs).
 
     Returns
     -------
@@ -157,7 +160,8 @@ def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
     path = make_path(fs, dynamics, filter_hz, delay_s, g_tf)
     res = identify_measured(u, meas["y"], fs, method, path=path, grid=grid, options=options,
                             through_path=through_path,
-                            true_weights=_true_weights(true_model, method, grid))
+                            true_weights=_true_weights(true_model, method, grid),
+                            progress=progress)
     res["signals"] = {"u": u, "x_h": meas["x_h"], **res["signals"]}
     res["metrics"]["model_rmse_on_excitation"] = float(
         np.sqrt(np.mean((res["signals"]["y_model"] - meas["x_h"])**2)))
@@ -180,7 +184,8 @@ def _true_weights(true_model, method: str, grid: dict[str, Any] | None):
 def identify_measured(u: np.ndarray, y: np.ndarray, fs: float, method: str = "recursive", *,
                       path: LinearPath | None = None, grid: dict[str, Any] | None = None,
                       options: dict[str, Any] | None = None, through_path: bool = True,
-                      true_weights: np.ndarray | None = None) -> dict[str, Any]:
+                      true_weights: np.ndarray | None = None, progress=None
+                      ) -> dict[str, Any]:
     """Identify a hysteresis model from a measurement alone: current ``u`` (A) in,
     measurement ``y`` (m, or the model's units) out, through the known linear ``path``.
 
@@ -201,6 +206,8 @@ def identify_measured(u: np.ndarray, y: np.ndarray, fs: float, method: str = "re
         See :func:`identify`.
     true_weights : numpy.ndarray, optional
         Known true weights on the mesh (simulation only), for ``weight_error``.
+    progress : callable, optional
+        See :func:`identify`.
 
     Returns
     -------
@@ -235,10 +242,10 @@ def identify_measured(u: np.ndarray, y: np.ndarray, fs: float, method: str = "re
             est = RefinedPreisachNNLS(alpha, beta, subdivisions=int(refine),
                                       **({} if refine_fraction is None
                                          else {"fraction": refine_fraction}),
-                                      **nnls_kw).fit(u, y)
+                                      **nnls_kw).fit(u, y, progress)
             metrics["n_relays_coarse"] = float(alpha.size)
         else:
-            est = PreisachNNLS(alpha, beta, **nnls_kw).fit(u, y)
+            est = PreisachNNLS(alpha, beta, **nnls_kw).fit(u, y, progress)
         metrics["fit_residual_rms"] = est.residual_rms_
     else:
         est = KPFit(path=path if through_path else None, **{"step": 10, **opts}).fit(u, y)
@@ -604,13 +611,21 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
     chain = _chain(spec)
     method = ids.method
     opts, ignored, mesh = _settings(spec)
+    tail = 1 if spec.control is None else 2  # validation, and the control phase
+    fit_steps = [1]  # the fit's own stages, as it reports them (NNLS: 2, refined: 4)
+
+    def fit_progress(done: int, total: int) -> None:
+        fit_steps[0] = total
+        progress(done, total + tail)
+
     res = identify(true, u, fs, method, dynamics=chain["dynamics"],
                    noise_std=float(spec.sensor.noise_std), filter_hz=chain["filter_hz"],
                    grid=mesh, seed=spec.seed + 7919, options=opts,
                    through_path=ids.through_path, delay_s=chain["delay_s"],
-                   g_tf=chain["g_tf"], quantisation=float(spec.sensor.quantisation))
+                   g_tf=chain["g_tf"], quantisation=float(spec.sensor.quantisation),
+                   progress=fit_progress if progress is not None else None)
     if progress is not None:
-        progress(1, 2 if spec.control is None else 3)
+        progress(fit_steps[0], fit_steps[0] + tail)
     model = res["model"]
     metrics: dict[str, Any] = {"method": method, "output_units": units,
                                "excitation_s": u.size / fs, "mesh_n": ids.mesh.n,
