@@ -20,6 +20,8 @@ from naive import naive_kp, naive_piecewise, naive_preisach
 
 import msmctl
 from msmctl.report.figures_thesis import loop_area, model_text
+from msmctl.report.runs import Run
+from msmctl.report.thesis import transfer_periods
 
 SPECS = Path(__file__).resolve().parents[1] / "experiments" / "thesis"
 
@@ -212,3 +214,36 @@ def test_report_writes_the_thesis_named_figures(records, root):
     worse = ff["both"].metrics["mse_m2"] > 1.05 * ff["feedforward"].metrics["mse_m2"]
     mark = "reproduced" if worse else "NOT reproduced"
     assert f"**{mark}** -- thesis: the PI regulator has a negative effect" in text
+    # Fig. 3.2's transfer response: not reproduced, and listed with what the runs measured
+    assert "**NOT reproduced** -- thesis: the response crosses a transfer response" in text
+    differences = text.split("## Differences from the thesis")[1].split("## Experiments")[0]
+    assert "- fig3_2: thesis:" in differences
+    assert "model=piecewise: output 0 to 220 um; periodic after 0 input periods" in differences
+
+
+def _pulse_run(y: np.ndarray, period: float = 0.01, fs: float = 1000.0) -> Run:
+    config = {"sim": {"fs": fs}, "input": {"type": "pulse_train", "period": period}}
+    return Run(
+        path=Path("x.h5"),
+        name="p",
+        kind="hysteresis",
+        status="completed",
+        params={},
+        metrics={},
+        config=config,
+        signals={"y": (y, "m")},
+        model_class=None,
+        model_arrays=None,
+    )
+
+
+def test_transfer_periods_counts_the_periods_before_the_response_repeats():
+    one = np.r_[np.ones(5), np.zeros(5)]
+    assert transfer_periods(_pulse_run(np.tile(one, 6))) == 0
+    # two transfer periods (lower levels, as the thesis's actuator shows), then accommodated
+    y = np.concatenate([0.5 * one, 0.8 * one, np.tile(one, 4)])
+    assert transfer_periods(_pulse_run(y)) == 2
+    # never repeats: all but the last period
+    assert transfer_periods(_pulse_run(np.concatenate([k * one for k in range(1, 6)]))) == 4
+    assert transfer_periods(_pulse_run(np.tile(one, 2))) is None  # too short to tell
+    assert transfer_periods(_pulse_run(np.tile(one, 6), period=0.0105)) is None  # not whole

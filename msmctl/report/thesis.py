@@ -17,6 +17,7 @@ from typing import Any
 
 from msmctl.report.runs import Run, _get, config_variants, reference_text, run_k, run_mode
 from msmctl.report.tables import TECHNIQUES, Table
+from msmctl.spec import grid_label
 
 #: the data file: the thesis's Tables 5.1-5.4 as printed, with their unit readings
 VALUES_FILE = Path(__file__).with_name("thesis_values.yaml")
@@ -98,6 +99,11 @@ def evaluate(check: dict[str, Any], values: dict[Key, float]) -> tuple[bool | No
         ratios = {k: pts[k] / pts[best] for k in found}
         text = ", ".join(f"K = {k:.0e}: {r:.3g} x best" for k, r in sorted(ratios.items()))
         return all(r <= check["factor"] for r in ratios.values()), text
+    if kind == "all_above":  # every run of the group (key: its grid label) above threshold
+        if not ok:
+            return None, "no run measured"
+        text = ", ".join(f"{k[1]}: {v:g}" for k, v in sorted(ok.items(), key=str))
+        return all(v > check["threshold"] for v in ok.values()), text
     refs = check.get("reference", check.get("references"))
     refs = [refs] if isinstance(refs, str) else list(refs)
     if kind == "best_technique":
@@ -258,6 +264,59 @@ def _window(r: Run) -> str:
     return f"{w[0]:g}-{w[1]:g}" if isinstance(w, list | tuple) and len(w) == 2 else "-"
 
 
+def transfer_periods(run: Run) -> float | None:
+    """How many whole input periods a periodic run's output takes before it repeats: the
+    "transfer" response of thesis Fig. 3.2 before the "accommodated" one.
+
+    Parameters
+    ----------
+    run : Run
+        A hysteresis run whose input is periodic (``input.period``, or ``input.frequency``)
+        with signals ``y`` and the stored ``sim.fs``.
+
+    Returns
+    -------
+    float or None
+        The number k of leading periods such that every later period equals the one after
+        it (to 1e-9 of the output's range): 0 when the response is periodic from the start;
+        None without a periodic input or fewer than three whole periods.
+    """
+    import numpy as np
+
+    period = _get(run.config, "input.period")
+    freq = _get(run.config, "input.frequency")
+    fs = _get(run.config, "sim.fs")
+    if not isinstance(period, int | float):
+        period = 1.0 / freq if isinstance(freq, int | float) and freq > 0 else None
+    y = run.signals.get("y", (None,))[0]
+    if period is None or not isinstance(fs, int | float) or y is None:
+        return None
+    per = int(round(period * fs))
+    delay = int(round(float(_get(run.config, "input.delay") or 0.0) * fs))
+    count = (y.size - delay) // per if per > 0 else 0
+    if count < 3 or abs(per - period * fs) > 1e-6:
+        return None
+    p = np.asarray(y[delay: delay + count * per], dtype=float).reshape(count, per)
+    tol = 1e-9 * max(float(np.ptp(y)), 1e-300)
+    same = np.all(np.abs(np.diff(p, axis=0)) <= tol, axis=1)  # period k == period k + 1
+    k = count - 1
+    while k > 0 and same[k - 1]:
+        k -= 1
+    return float(k)
+
+
+#: figure metrics the report computes from a run's signals (not stored by the run)
+SIGNAL_METRICS = {"transfer_periods": transfer_periods}
+
+
+def run_metric(run: Run, name: str) -> Any:
+    """A run's stored metric ``name``, or the one :data:`SIGNAL_METRICS` computes."""
+    value = run.metrics.get(name)
+    if value is None and name in SIGNAL_METRICS:
+        value = SIGNAL_METRICS[name](run)
+    return value
+
+
 def figure_verdicts(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> list[Verdict]:
     """The conclusions the thesis draws from a figure, marked on that experiment's runs."""
     out = []
@@ -267,9 +326,11 @@ def figure_verdicts(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> lis
         if r.name != spec["experiment"]:
             continue
         label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
-        v = r.metrics.get(spec["metric"])
+        v = run_metric(r, spec["metric"])
+        key = ("run", grid_label(r.params)) if spec.get("key") == "run" else \
+            (run_mode(r) or "", reference_text(r))
         if isinstance(v, int | float):
-            groups.setdefault(label, {})[(run_mode(r) or "", reference_text(r))] = float(v)
+            groups.setdefault(label, {})[key] = float(v)
     for c in spec.get("conclusions", []):
         if not groups:
             out.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED, None,
@@ -339,6 +400,17 @@ def _run_facts(r: Run) -> str:
     the window at a current limit, and the PI's and feedforward's mean and spread."""
     import numpy as np
 
+    if r.kind == "hysteresis":  # open loop: the output's levels and when it repeats
+        y = _sig(r, "y")
+        if y is None or not y.size:
+            return "no output"
+        k, unit = (1e6, "um") if r.signals["y"][1] == "m" else (1.0, r.signals["y"][1])
+        lo, hi = (round(float(v) * k, 6) + 0.0 for v in (np.min(y), np.max(y)))
+        facts = [f"output {lo:.4g} to {hi:.4g} {unit}"]
+        periods = transfer_periods(r)
+        if periods is not None:
+            facts.append(f"periodic after {periods:g} input periods (0: from the start)")
+        return "; ".join(facts)
     t, u = _sig(r, "t", "ctrl_t"), _sig(r, "u", "ctrl_u")
     if "ctrl_t" in r.signals:
         t, u = _sig(r, "ctrl_t"), _sig(r, "ctrl_u")
@@ -391,6 +463,9 @@ def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, An
         if check.get("mode") and run_mode(r) != check["mode"]:
             continue
         k = run_k(r)
+        if spec.get("key") == "run":
+            lines.append(f"  - {grid_label(r.params)}: {_run_facts(r)}")
+            continue
         what = TECHNIQUES.get(run_mode(r) or "", "")
         what += f", K = {k / float(spec.get('k_factor', 1.0)):.0e}" if k and \
             spec.get("key") == "K" else ""

@@ -134,6 +134,16 @@ tables:
         text: "on steps the PI's limit cycle costs energy the feedforward saves: both at least 10 % below feedback on 0.2 mm and 0.1 mm"
         check: {type: ratio_below, references: ["Step 0.2 mm", "Step 0.1 mm"], num: both, den: feedback, threshold: 0.9}
 figures:
+  fig3_2:
+    title: "Fig. 3.2: initialisation with a pulse train"
+    experiment: fig3_2_pulses
+    metric: transfer_periods    # computed from the signals (msmctl.report.thesis.transfer_periods)
+    key: run                    # one value per run (model), keyed by its grid label
+    conclusions:
+      - id: transfer_response
+        text: "the response crosses a transfer response (two transitions) before it is accommodated: periodic only after more than one pulse period"
+        check: {type: all_above, threshold: 1}
+        context: "every rate-independent model msmctl has (Preisach, KP, the staircase) wipes its memory out at each saturation, so a 0/5 A pulse train gives the periodic response from the first pulse; the thesis's transfer response is the real actuator's (its spring and the MSM element's first cycles)"
   fig5_4:
     title: "Fig. 5.4: adaptive control, the PI's effect with K = 1e3"
     experiment: fig5_4_adaptive_pi
