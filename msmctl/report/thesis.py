@@ -357,7 +357,8 @@ def thesis_comparisons(runs: Sequence[Run], values: dict[str, Any] | None = None
     comparisons : list of Comparison
         Tables 5.1-5.4 in order, each with its verdicts.
     figure_marks : list of Verdict
-        The conclusions drawn from Figs. 5.8 and 5.9.
+        The conclusions drawn from the thesis's figures (the data file's ``figures``: Figs.
+        3.2, 5.4, 5.8 and 5.9).
     """
     values = load_values() if values is None else values
     comps = [compare_table(name, spec, runs) for name, spec in values["tables"].items()]
