@@ -18,10 +18,11 @@ from msmctl.thesis import RATED_CURRENT_A
 RATED_CURRENT: tuple[float, float] = RATED_CURRENT_A
 #: the target commands 0 A after this many sampling periods without a COMMAND
 WATCHDOG_PERIODS: int = 5
-#: the host's default patience, in sampling periods without a SAMPLE (100 ms at 2 kHz): a
-#: shared 2-core machine stalls either process for tens of ms (36 ms seen); the coil is safe
-#: meanwhile, the target's watchdog above is its own
-HOST_TIMEOUT_PERIODS: int = 200
+#: the host's default patience, in sampling periods without a SAMPLE (500 ms at 2 kHz): this
+#: 2-core VM freezes a process now and then, even idle (a bare Python 2 kHz loop: up to
+#: 204 ms late; the target silent for 113 and 137 ms in runs that 100 ms then failed); the
+#: coil is safe meanwhile, the target's watchdog above is its own
+HOST_TIMEOUT_PERIODS: int = 1000
 
 
 def check_current_limits(

@@ -80,7 +80,7 @@ def test_the_emulated_plant_reads_what_the_simulation_measures(tmp_path):
 
 def _hw(tp: TargetProcess) -> list[str]:
     """The hardware options of a run against ``tp``: its own key, the host's default
-    patience (msmctl.safety.HOST_TIMEOUT_PERIODS, 100 ms at 2 kHz)."""
+    patience (msmctl.safety.HOST_TIMEOUT_PERIODS, 500 ms at 2 kHz)."""
     return ["--backend", "udp", "--target", f"127.0.0.1:{tp.port}", "--key-file",
             str(tp.key_file)]
 
