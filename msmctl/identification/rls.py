@@ -668,7 +668,8 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self._theta_pub = self._pub if gate else np.zeros(0)
         m[R_SPUB] = float(self._s @ self._pub[:-1])
         m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
-        self.offers_ = self.accepted_ = 0
+        self.offers_ = self.accepted_ = self.reverted_ = 0
+        self._pub_before: np.ndarray | None = None
 
     def offer(self, margin: float = 0.0) -> bool:
         """A hand-over point: make the adapting weights the ones in use if they predicted
@@ -681,11 +682,24 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         if gated and not (m[R_NGATE] > 0 and m[R_ECAND2] < (1.0 - margin) * m[R_EPUB2]):
             m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
             return False
+        self._pub_before = self._pub.copy()
         self._pub[:] = self._theta
         m[R_SPUB] = float(self._s @ self._pub[:-1])
         m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
         self.accepted_ += 1
         return True
+
+    def revert(self) -> None:
+        """Put the weights in use before the last hand-over back in use (the learning goes
+        on; see :meth:`published`)."""
+        if self._pub_before is None:
+            return
+        self._pub[:] = self._pub_before
+        self._pub_before = None
+        m = self.mem_
+        m[R_SPUB] = float(self._s @ self._pub[:-1])
+        m[R_EPUB2] = m[R_ECAND2] = m[R_NGATE] = 0.0
+        self.reverted_ += 1
 
     def published(self) -> tuple[np.ndarray, float]:
         """The weights in use and their offset ``c`` (after :meth:`start_adapting`)."""

@@ -59,6 +59,62 @@ def _check(controller, estimator, every: int) -> None:
         )
 
 
+class HandOvers:
+    """What happens at each hand-over point, the same on both backends.
+
+    Where the reference did not move over the window since the last point (a held
+    reference: a step after its edge), nothing is handed over: the PI's integral action
+    removes the feedforward model's steady-state error there, so a new model can only
+    disturb the loop (measured on the Fig. 5.9 steps: one hand-over flips the PI's limit
+    cycle on the staircase into a larger one, for good). Elsewhere the learning weights
+    are offered (:meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`: the gate).
+
+    With ``verify`` (a margin, e.g. 0), a hand-over is checked by what it did: when the
+    tracking error's sum of squares (``r - y``, the filtered reading, over the samples
+    since the last point) is more than ``1 + verify`` times that of the window before it
+    -- run with the weights it replaced -- those weights come back
+    (:meth:`~msmctl.identification.RecursiveNNLSIdentifier.revert`) instead of an offer.
+    The check assumes windows comparable with each other: the reference repeats over one
+    (e.g. one period of a sine).
+
+    Parameters
+    ----------
+    estimator : RecursiveNNLSIdentifier
+    margin : float
+        The gate's margin (see ``offer``).
+    verify : float or None
+        The check's margin; None: no check.
+    """
+
+    def __init__(self, estimator, margin: float = 0.0, verify: float | None = None) -> None:
+        self.estimator, self.margin, self.verify = estimator, float(margin), verify
+        self._changed, self._prev = False, 0.0
+
+    def point(self, sq_error: float, r_moved: bool = True) -> int:
+        """The decision at a point, given the window's squared tracking error and whether
+        the reference moved in it: 1 new weights taken, -1 the weights before the last
+        hand-over back, 0 nothing changed (always, where the reference was held)."""
+        est = self.estimator
+        if not r_moved:
+            # a held reference: the PI's integral removes the model's steady-state error,
+            # a new feedforward model could only disturb the loop (measured on the Fig.
+            # 5.9 steps: one hand-over flips the PI's limit cycle into a larger one)
+            self._changed, self._prev = False, sq_error
+            return 0
+        if (
+            self.verify is not None
+            and self._changed
+            and sq_error > (1.0 + self.verify) * self._prev
+        ):
+            est.revert()
+            self._changed, out = False, -1
+        else:
+            self._changed = est.offer(self.margin)
+            out = 1 if self._changed else 0
+        self._prev = sq_error
+        return out
+
+
 def run_adaptive_rls(
     plant,
     controller,
@@ -69,6 +125,7 @@ def run_adaptive_rls(
     every: int,
     gate: bool = True,
     margin: float = 0.0,
+    verify: float | None = None,
 ) -> tuple[dict[str, np.ndarray], int]:
     """The closed loop with the feedforward's model adapting (simulation backend).
 
@@ -87,13 +144,16 @@ def run_adaptive_rls(
         Samples between hand-over points.
     gate, margin
         See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
+    verify : float or None
+        See :class:`HandOvers`.
 
     Returns
     -------
     signals : dict
         As :func:`~msmctl.blocks.loop.run_closed_loop`'s, plus ``diff_error`` (the
         identifier's level error per sample, 0 after the last hand-over point) and
-        ``handed_over`` (1 at the samples from which new weights were in use).
+        ``handed_over`` (1 at the samples from which new weights were in use, -1 where
+        the weights before came back).
     done : int
         Samples completed (``< len(r)``: diverged there).
     """
@@ -101,6 +161,7 @@ def run_adaptive_rls(
     every = int(every)
     estimator.start_adapting(gate)
     hand_over(controller, estimator)
+    points = HandOvers(estimator, margin, verify)
     n = r.size
     parts: list[dict[str, np.ndarray]] = []
     e = np.zeros(n)
@@ -116,9 +177,11 @@ def run_adaptive_rls(
         n0 = estimator.diff_error_.size
         estimator.partial_fit(sig["u"], sig["y"])
         e[a:b] = estimator.diff_error_[n0:]
-        if estimator.offer(margin):
+        rw = sig["r"]
+        decision = points.point(float(np.sum((rw - sig["y"]) ** 2)), bool(rw.max() > rw.min()))
+        if decision:
             hand_over(controller, estimator)
-            taken[b] = 1.0
+            taken[b] = decision
     signals = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t"}
     signals["t"] = np.arange(done, dtype=np.float64) / controller.fs
     signals["diff_error"] = e[:done]
@@ -145,14 +208,25 @@ class RLSAdaptiveHost:
         Samples between hand-over points.
     gate, margin
         See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
+    verify : float or None
+        See :class:`HandOvers`.
     """
 
     def __init__(
-        self, controller, estimator, every: int, gate: bool = True, margin: float = 0.0
+        self,
+        controller,
+        estimator,
+        every: int,
+        gate: bool = True,
+        margin: float = 0.0,
+        verify: float | None = None,
     ) -> None:
         _check(controller, estimator, every)
         self.controller, self.estimator = controller, estimator
-        self.every, self.gate, self.margin = int(every), bool(gate), float(margin)
+        self.every, self.gate = int(every), bool(gate)
+        self._points = HandOvers(estimator, margin, verify)
+        self._e2 = np.zeros(self.every)  # the window's squared tracking errors
+        self._r = np.zeros(self.every)  # and references
         self._started = False
 
     def reset(self) -> None:
@@ -183,9 +257,14 @@ class RLSAdaptiveHost:
             )
             est = self.estimator
             est.update(u, self._y_prev)
-            if k % self.every == 0 and est.offer(self.margin):
+            if k % self.every == 0 and self._points.point(
+                float(np.sum(self._e2)), bool(self._r.max() > self._r.min())
+            ):
                 hand_over(self.controller, est)
         u = self.controller.step(r, y_meas)
         y = self.controller.out[0]
+        e = r - y
+        self._e2[k % self.every] = e * e
+        self._r[k % self.every] = r
         self._u_prev, self._y_prev, self._applied = u, y, None
         return u, y

@@ -1025,12 +1025,15 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
         # the online NNLS through the path: hand-overs every identifier.adapt_every s
         controller.ff.model = _relay_copy(model)
         controller.reset()
-        every, gate = _adapt_settings(spec)
-        sig, done = run_adaptive_rls(plant, controller, r, noise, q, estimator, every, gate)
+        every, gate, verify = _adapt_settings(spec)
+        sig, done = run_adaptive_rls(plant, controller, r, noise, q, estimator, every, gate,
+                                     verify=verify)
         final = _ff_model(controller, model)
         extra["diff_error"] = sig["diff_error"]
+        extra["handed_over"] = sig["handed_over"]
         info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate),
-                "adapt_offers": estimator.offers_, "adapt_accepted": estimator.accepted_}
+                "adapt_offers": estimator.offers_, "adapt_accepted": estimator.accepted_,
+                "adapt_reverted": estimator.reverted_}
     else:
         controller.ff.model = _relay_copy(model)
         controller.reset()
@@ -1058,13 +1061,14 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
             "message": message}
 
 
-def _adapt_settings(spec: Any) -> tuple[int, bool]:
-    """``(every, gate)`` of the adaptive rls identifier: samples between hand-overs
-    (``identifier.adapt_every`` s, default 1 s) and whether the gate is on."""
+def _adapt_settings(spec: Any) -> tuple[int, bool, float | None]:
+    """``(every, gate, verify)`` of the adaptive rls identifier: samples between
+    hand-overs (``identifier.adapt_every`` s, default 1 s), whether the gate is on, and the
+    margin of the check of each hand-over by the tracking error (None: no check)."""
     ids = spec.identifier
     every = max(1, int(round((1.0 if ids.adapt_every is None else ids.adapt_every)
                              * spec.sim.fs)))
-    return every, bool(ids.adapt_gate)
+    return every, bool(ids.adapt_gate), ids.adapt_verify
 
 
 def _relay_copy(model) -> Preisach:
@@ -1204,9 +1208,9 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
                             key="identifier.adaptive")
         controller.ff.model = _relay_copy(model)
         if isinstance(estimator, RecursiveNNLSIdentifier):
-            every, gate = _adapt_settings(spec)
+            every, gate, verify = _adapt_settings(spec)
             controller.reset()
-            host = RLSAdaptiveHost(controller, estimator, every, gate)
+            host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify)
             info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
         else:
             host = AdaptiveHost(controller, estimator)
@@ -1223,7 +1227,8 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
                **{f"udp_{k}": v for k, v in res.metrics.items()}}
     final = model
     if isinstance(estimator, RecursiveNNLSIdentifier):
-        metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_)
+        metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_,
+                       adapt_reverted=estimator.reverted_)
     if estimator is not None:
         final = _ff_model(controller, model)
     elif controller.ff is not None:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from msmctl.report.figures import _figures
 from msmctl.report.runs import collect_runs
-from msmctl.report.tables import FORMATS, Table, experiment_tables
+from msmctl.report.tables import FORMATS, Table, adaptive_tables, experiment_tables
 from msmctl.report.thesis import (
     differences_section,
     load_values,
@@ -101,7 +101,8 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
         problems.append(f"thesis values: {exc}")
         values, comparisons, figure_marks = None, [], []
     thesis = [c.table for c in comparisons]
-    tables = thesis + experiment_tables(runs)
+    adaptive = adaptive_tables(runs)
+    tables = thesis + adaptive + experiment_tables(runs)
     tdir, fdir = root / "tables", root / "figures"
     tdir.mkdir(exist_ok=True)
     fdir.mkdir(exist_ok=True)
@@ -134,7 +135,17 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
                   *verdict_lines(figure_marks), ""]
     if values is not None:
         lines += differences_section(comparisons, figure_marks, runs, values)
-    lines += ["## Experiments", ""] + [t.to_md() for t in tables[len(thesis):]]
+    if adaptive:
+        lines += ["## Adaptive compensation of the actuator", "",
+                  "Tracking RMSE with the fixed offline model, the fixed online model and the "
+                  "online model adapting during control (experiments/thesis/"
+                  "adaptive_actuator.yaml); adaptive - online says by how much adapting "
+                  "changed it. Hand-overs taken counts the new weights the feedforward "
+                  "took of those offered; on a held reference (a step after its edge) "
+                  "nothing is offered, by design, so there adaptive is online.", "",
+                  *(t.to_md() for t in adaptive)]
+    lines += ["## Experiments", ""] + [t.to_md() for t in
+                                       tables[len(thesis) + len(adaptive):]]
     lines += ["## Figures", ""] + [f"![{p.stem}]({p.relative_to(root).as_posix()})"
                                    for p in figures]
     report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")

@@ -10,7 +10,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from msmctl.report.runs import Run, _safe, config_variants
+from msmctl.report.runs import Run, _get, _safe, config_variants
 from msmctl.spec import grid_label
 
 FORMATS = ("md", "csv", "tex")
@@ -139,3 +139,61 @@ def format_tables(tables: Iterable[Table], fmt: str) -> str:
         else:
             parts.append(t.to_md())
     return "\n".join(parts)
+
+
+#: the models of the adaptive actuator spec (experiments/thesis/adaptive_actuator.yaml),
+#: in column order
+ADAPTIVE_MODELS = ("offline", "online", "adaptive")
+
+
+def _adaptive_model(r: Run) -> str:
+    """Which of :data:`ADAPTIVE_MODELS` a run of the adaptive actuator spec tracked with."""
+    if _get(r.config, "identifier.adaptive"):
+        return "adaptive"
+    return "online" if _get(r.config, "identifier.method") in ("rls", "recursive") \
+        else "offline"
+
+
+def adaptive_tables(runs: Sequence[Run]) -> list[Table]:
+    """Adaptive compensation of the actuator (issue 14): tracking RMSE per reference and
+    per model (fixed offline fit, fixed online identification, the online identification
+    adapting during control), and adaptive - online in m and in %.
+
+    From the runs whose experiment ``name`` starts with ``adaptive_actuator``; one table
+    per backend and set of other settings (the runs' identical keys aside from the
+    identifier and the reference). The RMSE is ``rmse_m`` over ``control.window``: against
+    the true displacement in simulation, the laser reading on hardware.
+    """
+    groups: dict[tuple[str, str], dict[str, dict[str, Run]]] = {}
+    for r in runs:
+        if not r.name.startswith("adaptive_actuator") or "rmse_m" not in r.metrics:
+            continue
+        ref = _get(r.config, "control.reference.label") or "reference"
+        key = (r.backend, r.name)
+        groups.setdefault(key, {}).setdefault(str(ref), {})[_adaptive_model(r)] = r
+    tables = []
+    for (backend, name), by_ref in sorted(groups.items()):
+        rows = []
+        for ref, models in by_ref.items():
+            rmse = {m: float(models[m].metrics["rmse_m"]) if m in models else None
+                    for m in ADAPTIVE_MODELS}
+            diff = pct = verdict = None
+            if rmse["adaptive"] is not None and rmse["online"] is not None:
+                diff = rmse["adaptive"] - rmse["online"]
+                pct = 100.0 * diff / rmse["online"] if rmse["online"] > 0 else None
+                verdict = "no worse" if diff <= 0 else "worse"
+            ad = models.get("adaptive")
+            taken = None if ad is None or "adapt_offers" not in ad.metrics else \
+                f"{int(ad.metrics['adapt_accepted'])}/{int(ad.metrics['adapt_offers'])}"
+            rows.append([ref, *(rmse[m] for m in ADAPTIVE_MODELS), diff, pct, verdict,
+                         taken])
+        what = "true displacement" if backend == "sim" else "laser reading"
+        tables.append(Table(
+            f"adaptive_{_safe(name)}_{backend}",
+            f"Adaptive compensation of the actuator ({name}, {backend}): tracking RMSE "
+            f"against the {what}, per reference and model; adaptive - online < 0 means "
+            f"adapting helped",
+            ["reference", "offline rmse [m]", "online rmse [m]", "adaptive rmse [m]",
+             "adaptive - online [m]", "adaptive - online [%]", "adaptive vs online",
+             "hand-overs taken"], rows))
+    return tables

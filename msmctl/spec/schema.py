@@ -657,13 +657,16 @@ class IdentifierSpec(Block):
     # where they predicted the rows since the last point better than the weights in use
     adapt_every: PosFloat | None = None
     adapt_gate: bool = True
+    # ... and with ``adapt_verify`` (a margin) a hand-over after which the tracking error
+    # grew by more than that fraction is taken back at the next point
+    adapt_verify: NonNegFloat | None = None
     # rls: "sensor" whitens the sensor noise in the rows (F's denominator, summed over each
     # row's samples): a short path memory, so cheap rows (RecursiveNNLSIdentifier)
     prefilter: Literal["sensor"] | None = None
     support_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
 
     _LATER_KEYS = ("cd_steps", "ridge", "refine_after", "adapt_every", "adapt_gate",
-                   "prefilter", "support_steps")
+                   "adapt_verify", "prefilter", "support_steps")
 
 
 class IdentPlantSpec(Block):

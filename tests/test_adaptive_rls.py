@@ -1,0 +1,170 @@
+"""Adaptive compensation of the actuator with the online NNLS identifier (issue 14, item 2):
+the host's adaptive loop (one identifier sample per period, hand-overs at the same samples)
+is the simulation's, sample for sample; the gate hands over only weights that predicted
+better; and the chunked closed loop is the one-call closed loop."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from msmctl.blocks.loop import run_closed_loop
+from msmctl.blocks.sensor import measure
+from msmctl.build import build_model
+from msmctl.identification.rls import R_ECAND2, R_EPUB2, R_NCD, R_NCDS, R_NGATE
+from msmctl.kinds import identification as ident
+from msmctl.kinds.adaptive import RLSAdaptiveHost, ff_weights
+from msmctl.spec import load_runs
+
+SPEC = Path("experiments/thesis/adaptive_actuator.yaml")
+#: the spec at reduced size: 2.5 s of identification (refined after 1.5 s), 1.5 s of control
+REDUCED = {
+    "identifier": {"duration": 2.5, "refine_after": 1.5, "adapt_every": 0.05},
+    "sim": {"duration": 4.0},
+    "control": {"window": [3.5, 4.0]},
+    "validation": {"duration": 1.0},
+}
+
+
+def reduced_spec(tmp_path: Path, **identifier) -> Path:
+    """The spec reduced, its grid cut to the adaptive model on the 0.22 mm sine."""
+    data = yaml.safe_load(SPEC.read_text())
+    (ident_block,) = [g for g in data["grid"]["identifier"] if g.get("adaptive")]
+    ident_block.update({**REDUCED["identifier"], **identifier})
+    data["grid"] = {
+        "identifier": [ident_block],
+        "control.reference": data["grid"]["control.reference"][:1],
+    }
+    for key in ("sim", "control", "validation"):
+        data[key].update(REDUCED[key])
+    out = tmp_path / "adaptive_actuator.yaml"
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return out
+
+
+def _adaptive_run(tmp_path: Path, **identifier):
+    (run,) = load_runs(reduced_spec(tmp_path, **identifier))
+    return run.spec
+
+
+def _identified(spec):
+    """The identification phase of ``spec`` as run_simulated does it: (true, u, estimator)."""
+    true = build_model(spec.model, seed=spec.seed)
+    u = ident.excitation_input(spec)
+    chain = ident._chain(spec)
+    opts, _, mesh = ident._settings(spec)
+    res = ident.identify(
+        true,
+        u,
+        spec.sim.fs,
+        "rls",
+        dynamics=chain["dynamics"],
+        noise_std=float(spec.sensor.noise_std),
+        filter_hz=chain["filter_hz"],
+        grid=mesh,
+        seed=spec.seed + 7919,
+        options=opts,
+        delay_s=chain["delay_s"],
+        g_tf=chain["g_tf"],
+    )
+    return true, u, res["estimator"]
+
+
+@pytest.mark.parametrize("gate", [True, False])
+def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_path):
+    spec = _adaptive_run(tmp_path, adapt_gate=gate)
+    true, u, est = _identified(spec)
+    model = est.to_model()
+    sim_est = copy.deepcopy(est)
+    kernel = ident.control_phase(spec, true, model, sim_est, u.size)
+    assert kernel["status"] == "completed"
+
+    on_host = copy.deepcopy(est)
+    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
+    controller.ff.model = ident._relay_copy(model)
+    controller.reset()
+    every, gate_on, verify = ident._adapt_settings(spec)
+    host = RLSAdaptiveHost(controller, on_host, every, gate_on, verify=verify)
+    host.reset()
+    # the target's side: the plant stepped as the emulator steps it, the same noise
+    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
+    q = float(spec.sensor.quantisation)
+    sent = np.empty(r.size)
+    applied = 0.0
+    for k in range(r.size):
+        if k > 0:
+            plant.advance(applied)
+        y_meas = measure(plant.output(), noise[k], q)
+        host.applied(applied)
+        u_k, _ = host.step(k, r[k], y_meas)
+        applied = min(max(u_k, controller.u_lo), controller.u_hi)
+        sent[k] = applied
+    u_kernel = kernel["signals"]["u"][0]
+    assert np.ptp(u_kernel) > 1.0  # the loop tracked something
+    np.testing.assert_array_equal(sent, u_kernel)
+    np.testing.assert_array_equal(ff_weights(controller), kernel["model"].weights)
+    assert on_host.offers_ == sim_est.offers_ == r.size // every - (r.size % every == 0)
+    assert on_host.accepted_ == sim_est.accepted_
+    if gate_on:
+        assert sim_est.accepted_ < sim_est.offers_
+    else:
+        assert sim_est.accepted_ == sim_est.offers_
+        # every hand-over put the learning weights in use: they moved
+        assert not np.array_equal(kernel["model"].weights, model.weights)
+
+
+def test_the_gate_hands_over_only_better_predictions(tmp_path):
+    # offer() compares the rows' squared one-step-ahead errors of the learning weights with
+    # those of the weights in use, accumulated by the kernel since the last offer
+    spec = _adaptive_run(tmp_path)
+    _, u, est = _identified(spec)
+    est.start_adapting(gate=True, skip=0)
+    w0, c0 = est.published()
+    est.mem_[R_ECAND2], est.mem_[R_EPUB2], est.mem_[R_NGATE] = 2.0, 1.0, 5.0
+    assert not est.offer()
+    np.testing.assert_array_equal(est.published()[0], w0)
+    assert est.published()[1] == c0
+    est._theta[:-1] += 1e-7  # learning weights that differ
+    est.mem_[R_ECAND2], est.mem_[R_EPUB2], est.mem_[R_NGATE] = 1.0, 2.0, 5.0
+    assert not est.offer(margin=0.6)  # 1 < (1 - 0.6) * 2 fails
+    est.mem_[R_ECAND2], est.mem_[R_EPUB2], est.mem_[R_NGATE] = 1.0, 2.0, 5.0
+    assert est.offer(margin=0.4)
+    np.testing.assert_array_equal(est.published()[0], 0.5 * est._theta[:-1])
+    assert est.mem_[R_NGATE] == 0.0 and est.mem_[R_ECAND2] == 0.0
+
+
+def test_the_gate_accumulates_the_weights_in_use_errors_independently(tmp_path):
+    # with the learning weights equal to those in use (no coordinate steps), both
+    # accumulated errors are the same numbers
+    spec = _adaptive_run(tmp_path)
+    true, u, est = _identified(spec)
+    est.mem_[R_NCD] = est.mem_[R_NCDS] = 0.0  # no coordinate steps
+    est.start_adapting(gate=True, skip=0)
+
+    rng = np.random.default_rng(0)
+    uu = np.clip(2.5 + np.cumsum(rng.normal(0, 0.01, 4000)), 0, 5)
+    est.partial_fit(uu, rng.normal(0, 1e-5, uu.size) + 1e-4)
+    assert est.mem_[R_NGATE] > 100
+    assert est.mem_[R_ECAND2] == pytest.approx(est.mem_[R_EPUB2], rel=1e-9)
+
+
+def test_a_chunked_closed_loop_is_the_one_call_loop(tmp_path):
+    # run_adaptive_rls runs the closed-loop kernel a chunk at a time: every state carries
+    spec = _adaptive_run(tmp_path)
+    true, u, est = _identified(spec)
+    model = est.to_model()
+    outs = []
+    for chunks in (1, 7):
+        plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
+        noise = controller.sensor.noise(r.size, seed=1)
+        parts = []
+        for idx in np.array_split(np.arange(r.size), chunks):
+            sig, done = run_closed_loop(plant, controller, r[idx], noise[idx])
+            assert done == idx.size
+            parts.append(sig["u"])
+        outs.append(np.concatenate(parts))
+    np.testing.assert_array_equal(outs[0], outs[1])
