@@ -214,6 +214,8 @@ def test_report_writes_the_thesis_named_figures(records, root):
     worse = ff["both"].metrics["mse_m2"] > 1.05 * ff["feedforward"].metrics["mse_m2"]
     mark = "reproduced" if worse else "NOT reproduced"
     assert f"**{mark}** -- thesis: the PI regulator has a negative effect" in text
+    heading = "**Conclusions the thesis draws from its figures (Fig. 3.2, Fig. 5.4, Fig. 5.8, "
+    assert heading + "Fig. 5.9)**" in text
     # Fig. 3.2's transfer response: not reproduced, and listed with what the runs measured
     assert "**NOT reproduced** -- thesis: the response crosses a transfer response" in text
     differences = text.split("## Differences from the thesis")[1].split("## Experiments")[0]

@@ -131,7 +131,8 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
     for c in comparisons:
         lines += [c.table.to_md(), *verdict_lines(c.verdicts), ""]
     if figure_marks:
-        lines += ["**Conclusions the thesis draws from Figs. 5.8-5.9**", "",
+        names = ", ".join(sorted({f"Fig. {v.table[3:].replace('_', '.')}" for v in figure_marks}))
+        lines += [f"**Conclusions the thesis draws from its figures ({names})**", "",
                   *verdict_lines(figure_marks), ""]
     if values is not None:
         lines += differences_section(comparisons, figure_marks, runs, values)
