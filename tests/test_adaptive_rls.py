@@ -103,6 +103,7 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_
         u_k, _ = host.step(k, r[k], y_meas)
         applied = min(max(u_k, controller.u_lo), controller.u_hi)
         sent[k] = applied
+    host.close()
     u_kernel = kernel["signals"]["u"][0]
     assert np.ptp(u_kernel) > 1.0  # the loop tracked something
     np.testing.assert_array_equal(sent, u_kernel)

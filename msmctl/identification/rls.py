@@ -721,6 +721,15 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
                         self._lists, self._E, self._theta_pub, self.mem_, float(u),
                         float(y))
 
+    def update_many(self, u: np.ndarray, y: np.ndarray, e: np.ndarray) -> None:
+        """:meth:`update` for each sample of ``u``, ``y`` (float64, contiguous), the level
+        errors into ``e``: one kernel call (which runs without the GIL), so a thread can
+        identify beside a real-time loop."""
+        if (self.refine is not None and not self.refined_) or self.solve_every:
+            e[:] = self._run(u, y)[0]
+            return
+        self._kernel_chunk(u, y, e)
+
     # ------------------------------------------------------------------ running
     def _kernel(self, u: np.ndarray, y: np.ndarray, e: np.ndarray) -> None:
         # the per-sample kernel in chunks that end where a support solve is due

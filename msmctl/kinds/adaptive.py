@@ -26,6 +26,10 @@ identifier's path ends with the same F).
 
 from __future__ import annotations
 
+import math
+import threading
+import time
+
 import numpy as np
 
 from msmctl.blocks.loop import run_closed_loop
@@ -190,13 +194,18 @@ def run_adaptive_rls(
 
 
 class RLSAdaptiveHost:
-    """The host's side of :func:`run_adaptive_rls` on hardware: one identifier sample per
-    period, the hand-over at the same samples as in simulation.
+    """The host's side of :func:`run_adaptive_rls` on hardware: the identifier takes every
+    sample, the hand-overs come at the same samples as in simulation.
 
-    At sample ``k`` (before the controller's step) the identifier takes the pair of sample
-    ``k - 1``: the current the target reports it applied then (without a report, the
-    current this host sent) and the filtered reading of ``k - 1``; at ``k`` a multiple of
-    ``every`` comes the hand-over point.
+    At sample ``k`` the pair of sample ``k - 1`` is complete: the current the target reports
+    it applied then (without a report, the current this host sent) and the filtered reading
+    of ``k - 1``. The period's own work is to store it; a worker thread feeds the stored
+    pairs to the identifier (its kernel runs without the GIL, on the other core), so the
+    identifier's bursts -- a row after a sweep through many relays costs up to a
+    millisecond -- stay off the period's deadline. At a hand-over point (``k`` a multiple
+    of ``every``) the host waits until the worker has taken every pair up to ``k - 1``
+    (normally long done: the identifier runs at hundreds of times real time), then decides
+    (:class:`HandOvers`), so the arithmetic is the simulation's, sample for sample.
 
     Parameters
     ----------
@@ -210,7 +219,12 @@ class RLSAdaptiveHost:
         See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
     verify : float or None
         See :class:`HandOvers`.
+    threaded : bool
+        Identify in the worker thread (False: inside the period, before the controller).
     """
+
+    #: the worker's pause when it has caught up (s)
+    POLL_S = 0.0005
 
     def __init__(
         self,
@@ -220,17 +234,26 @@ class RLSAdaptiveHost:
         gate: bool = True,
         margin: float = 0.0,
         verify: float | None = None,
+        threaded: bool = True,
     ) -> None:
         _check(controller, estimator, every)
         self.controller, self.estimator = controller, estimator
-        self.every, self.gate = int(every), bool(gate)
+        self.every, self.gate, self.threaded = int(every), bool(gate), bool(threaded)
         self._points = HandOvers(estimator, margin, verify)
         self._e2 = np.zeros(self.every)  # the window's squared tracking errors
         self._r = np.zeros(self.every)  # and references
+        cap = 2 * self.every  # pairs stored, at most a window ahead of the worker
+        self._pu, self._py, self._pe = np.zeros(cap), np.zeros(cap), np.zeros(cap)
+        self._written = self._taken = 0  # pairs stored / fed to the identifier
         self._started = False
+        self._worker: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.waits_ = 0  # hand-over points at which the worker was not done yet
+        self._error: BaseException | None = None
 
     def reset(self) -> None:
-        """Fresh controller state (compiled first), the weights in use in its feedforward."""
+        """Fresh controller state (compiled first), the weights in use in its feedforward,
+        the worker started."""
         c = self.controller
         c.reset()
         c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
@@ -241,26 +264,70 @@ class RLSAdaptiveHost:
         hand_over(c, self.estimator)
         self._u_prev = self._y_prev = 0.0
         self._applied: float | None = None
+        if self.threaded and self._worker is None:
+            self._worker = threading.Thread(target=self._work, name="rls-identifier", daemon=True)
+            self._worker.start()
+
+    def close(self) -> None:
+        """Feed the pairs still stored, then end the worker."""
+        if self._worker is not None:
+            self._catch_up()
+            self._stop.set()
+            self._worker.join()
+            self._worker = None
+
+    def _feed(self, upto: int) -> None:
+        # the stored pairs [taken, upto) to the identifier, in at most two ring segments
+        cap = self._pu.size
+        while self._taken < upto:
+            a = self._taken % cap
+            b = min(cap, a + (upto - self._taken))
+            self.estimator.update_many(self._pu[a:b], self._py[a:b], self._pe[a:b])
+            self._taken += b - a
+
+    def _work(self) -> None:
+        try:
+            while not self._stop.is_set():
+                upto = self._written
+                if upto > self._taken:
+                    self._feed(upto)
+                else:
+                    time.sleep(self.POLL_S)
+        except BaseException as exc:  # handed to the host at the next point
+            self._error = exc
+
+    def _catch_up(self) -> None:
+        # every stored pair fed (by the worker, or here without one)
+        if self._worker is None:
+            self._feed(self._written)
+            return
+        if self._taken < self._written:
+            self.waits_ += 1
+            while self._taken < self._written and self._error is None:
+                time.sleep(0)
+        if self._error is not None:
+            raise RuntimeError("the identifier's worker thread failed") from self._error
 
     def applied(self, u: float) -> None:
         """The current the target applied at this sample (A): the previous sample's."""
         self._applied = u
 
     def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """Identify on sample ``k - 1``, hand over at the points, then one controller
+        """Store the pair of sample ``k - 1``, hand over at the points, then one controller
         sample: ``(u, y)``."""
         if k > 0:
-            u = (
-                self._u_prev
-                if self._applied is None or not np.isfinite(self._applied)
-                else self._applied
-            )
-            est = self.estimator
-            est.update(u, self._y_prev)
-            if k % self.every == 0 and self._points.point(
-                float(np.sum(self._e2)), bool(self._r.max() > self._r.min())
-            ):
-                hand_over(self.controller, est)
+            u = self._u_prev
+            if self._applied is not None and math.isfinite(self._applied):
+                u = self._applied
+            j = self._written % self._pu.size
+            self._pu[j], self._py[j] = u, self._y_prev
+            self._written += 1
+            if not self.threaded:
+                self._feed(self._written)
+            if k % self.every == 0:
+                self._catch_up()
+                if self._points.point(float(np.sum(self._e2)), bool(self._r.max() > self._r.min())):
+                    hand_over(self.controller, self.estimator)
         u = self.controller.step(r, y_meas)
         y = self.controller.out[0]
         e = r - y

@@ -1216,7 +1216,11 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
             host = AdaptiveHost(controller, estimator)
     else:
         host = LoopController(controller)
-    res = link.run(r, fs, host, (controller.u_lo, controller.u_hi))
+    try:
+        res = link.run(r, fs, host, (controller.u_lo, controller.u_hi))
+    finally:
+        if isinstance(host, RLSAdaptiveHost):
+            host.close()  # the identifier's worker thread
     sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
     t = n_ident / fs + sig["t"]
     ok = np.isfinite(sig["y_meas"])
@@ -1228,7 +1232,7 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
     final = model
     if isinstance(estimator, RecursiveNNLSIdentifier):
         metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_,
-                       adapt_reverted=estimator.reverted_)
+                       adapt_reverted=estimator.reverted_, adapt_waits=host.waits_)
     if estimator is not None:
         final = _ff_model(controller, model)
     elif controller.ff is not None:
