@@ -344,3 +344,25 @@ def test_refined_nnls_reports_its_four_stages_and_fits_the_same():
     seen: list[tuple[int, int]] = []
     EXPERIMENTS[run.spec.kind](run.spec, progress=lambda d, n: seen.append((d, n)))
     assert seen == [(1, 5), (2, 5), (3, 5), (4, 5), (4, 5), (1, 1)]
+
+
+def test_bvls_gives_the_same_weights_on_any_blas_thread_count():
+    # a reproduce run (pool workers, one BLAS thread) and a plain run (two) must store the
+    # same model; unguarded, this 8000 x 400 problem differs in the last bits between one
+    # and two OpenBLAS threads on a 2-core machine (measured), as the refined fit did
+    from threadpoolctl import threadpool_limits
+
+    from msmctl.identification.nnls import _bvls
+
+    rng = np.random.default_rng(0)
+    m, k = 8000, 400
+    A = rng.standard_normal((m, k))
+    x_true = np.abs(rng.standard_normal(k)) * (rng.random(k) < 0.3)
+    X = np.asfortranarray(np.column_stack([A, A @ x_true + 0.1 * rng.standard_normal(m)]))
+    lb, ub = np.zeros(k), np.full(k, np.inf)
+    xs = []
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            xs.append(_bvls(X.copy(order="F"), lb, ub, "direct")[0])
+    assert xs[0].tobytes() == xs[1].tobytes()
+    assert np.max(np.abs(xs[0] - x_true)) < 0.05  # and it solves the problem

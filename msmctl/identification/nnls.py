@@ -17,6 +17,17 @@ def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
           ) -> tuple[np.ndarray, float]:
     """``min ||A x - b||`` over ``lb <= x <= ub`` by BVLS, for ``X = [A, b]`` (Fortran
     order, overwritten by ``"qr"``). Returns ``(x, residual sum of squares)``."""
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: with two, OpenBLAS splits the QR's and BVLS's products differently
+    # and the weights change in the last bits, so a rerun on another thread count would not
+    # reproduce a stored run bit for bit (measured on the refined fit, both solvers)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _bvls_serial(X, lb, ub, solver)
+
+
+def _bvls_serial(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
+                 ) -> tuple[np.ndarray, float]:
     from scipy.optimize import lsq_linear
 
     m, k1 = X.shape[0], X.shape[1] - 1
