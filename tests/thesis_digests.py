@@ -9,6 +9,10 @@ A new thesis spec goes into :data:`SHORT`, and ``python tests/thesis_digests.py 
 SPEC.yaml ...`` records its digests: it rewrites ``tests/data/thesis_digests.json`` with
 those specs added (no redirection: the file is read first) and refuses a spec already in
 it, so no recorded digest changes.
+
+Bit for bit holds per platform: ``tests/data/thesis_digests_avx2.json`` is the same table
+taken on another machine (``python tests/thesis_digests.py > tests/data/thesis_digests_avx2.json``),
+and the test accepts a run that matches one table whole (see ``test_thesis_digests.py``).
 """
 
 from __future__ import annotations
