@@ -168,12 +168,15 @@ def rls_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, idx, sgn,
     sample move ``theta`` (``theta_j >= 0``, offset free) towards their solution.
 
     The rows' dense part ``dc^2 s s^T`` is accumulated lazily: a pair ``(i, j)`` is only
-    written when one of the two relays switches (``tau`` = row of the last switch), so a
-    sample costs the switched relays times L, plus (every ``step`` samples) L times the
-    relays switched within the path's memory M (``phi_j = dc s_j - delta_j`` with
-    ``delta_j`` non-zero only for them, from the event ring ``ev_*`` and the step
-    response ``C``), plus ``ncd`` coordinate steps of O(L). Nothing grows with the run.
-    Allocation-free.
+    written when one of the two relays switches (``tau`` = row of the last switch). With
+    ``phi_j = dc s_j - delta_j`` (``delta_j`` non-zero only for the relays switched within
+    the path's memory M, from the event ring ``ev_*`` and the step response ``C``), a row
+    also has the products ``-dc delta_j s_i`` with the on-states: they are held as
+    ``E_j = sum delta_j`` and written (times the on-states) once relay j's last event
+    leaves the memory, a relay i that switches meanwhile correcting its own entry (its
+    state before held for the rows before). So a sample costs O(on-relays) per switch, per
+    end of a transient and per changed weight, O(touched^2) per row, and O(weighted relays)
+    per coordinate step. Nothing grows with the run. Allocation-free.
     """
     La = s.shape[0]
     off = La
@@ -388,9 +391,10 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
     ``cd_steps`` cyclic projected coordinate-descent (Gauss-Seidel) steps on
     :math:`\tfrac12\theta^T R\theta - b^T\theta + \tfrac\rho2\|\theta\|^2`, with
     :math:`\theta_i \ge 0`. The dense part of :math:`R` (products of on-states) is
-    accumulated lazily pair by pair when a relay switches, so the cost per sample is
-    bounded (O(L) per switch, per touched relay of a row and per coordinate step) and does
-    not grow with the run.
+    accumulated lazily pair by pair when a relay switches, and a transient's products with
+    the on-states once it is over (:func:`rls_step`), so the cost per sample is bounded
+    (O(L) per switch, O(weighted relays) per coordinate step) and does not grow with the
+    run; ``support_steps`` adds steps over the weighted relays only.
 
     **Refinement** (``refine``): a uniform mesh cannot place thresholds within the
     actuator's 0.05-0.09 A ramps. With ``refine = m`` every relay of the m-times finer

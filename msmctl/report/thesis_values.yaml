@@ -45,12 +45,14 @@ tables:
       - id: best_k
         text: "the best gain is K = 1e3"
         check: {type: argmin, expect: 1.0e3}
+        context: "not the adaptive loop's start state: starting the control phase from the plant's state at the end of identification gives bit-identical MSE in all ten runs (the reference starts at 0 m, so the first current, 0 A, switches every relay off either way), and a bumpless hand-over of the feedforward's integrator changes the MSE by less than 4e-5 relative (K = 1e2 and 1e3, adaptive); best K stays 1e4 either way"
       - id: worst_k
         text: "the lowest gain, K = 1e2, is the worst (the output lags)"
         check: {type: argmax, expect: 1.0e2}
       - id: high_k_small
         text: "high gains (K = 1e5, 1e7) keep the error small: within 5 times the best MSE"
         check: {type: within_factor_of_best, keys: [1.0e5, 1.0e7], factor: 5.0}
+        context: "at K h s = 46 and 4600 the relay mesh's feedforward oscillates rail to rail, bounded only by the current limits; neither a warm-started plant nor a bumpless hand-over changes that"
   table5_2:
     title: "Table 5.2: Tuning. Mean Square Error of the simulation with both feedback and feedforward in the period [46-48] seconds"
     quantity: "Mean Square Error"
