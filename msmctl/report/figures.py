@@ -17,12 +17,13 @@ from typing import Any
 import numpy as np
 
 from msmctl.build import build_model
+from msmctl.report.canvas import _curves, _figure, _save
 from msmctl.report.runs import Run, _get, _k_outcomes, _safe, mean_slope, run_k, run_mode
 from msmctl.report.tables import TECHNIQUES
 from msmctl.runner.execute import RunOutcome
 from msmctl.runner.ksweep import K_KEY, _group_text
 from msmctl.spec import grid_label, validate_spec
-from msmctl.store import atomic_path, model_class
+from msmctl.store import model_class
 from msmctl.thesis import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM
 
 
@@ -166,22 +167,6 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
 
 #: figures per experiment at most (a large sweep would otherwise write hundreds)
 MAX_FIGURES_PER_EXPERIMENT = 12
-
-
-def _figure(figsize: tuple[float, float]):
-    """A new figure that pyplot does not know of (no backend switch, no global state)."""
-    from matplotlib.figure import Figure  # lazy: importing msmctl.report stays light
-
-    return Figure(figsize=figsize, layout="constrained")
-
-
-def _save(fig, path: str | os.PathLike, dpi: int = 100) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically; returns ``path`` as a Path."""
-    path = Path(path)
-    # the temporary is named *.tmp: the format must be given, not inferred from the name
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
-    return path
 
 
 def _scaled(values: np.ndarray, units: str) -> tuple[np.ndarray, str]:
@@ -482,17 +467,6 @@ THESIS_FIGURES: tuple[tuple[str, str, str | None, str, str], ...] = (
     ("fig5_9a", "fig5_9_steps", "Step 0.2 mm", "technique", "Fig. 5.9a: step reference, 0.2 mm"),
     ("fig5_9b", "fig5_9_steps", "Step 0.1 mm", "technique", "Fig. 5.9b: step reference, 0.1 mm"),
 )
-
-
-def _curves(r: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """``t, r, x, u`` of a tracking run or of an identification run's control phase."""
-    p = "ctrl_" if "ctrl_t" in r.signals else ""
-    names = [f"{p}t", f"{p}r", f"{p}x", f"{p}u"]
-    if not all(n in r.signals for n in names):
-        return None
-    t, ref, x, u = (r.signals[n][0] for n in names)
-    n = min(a.size for a in (t, ref, x, u))
-    return t[:n], ref[:n], x[:n], u[:n]
 
 
 def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path

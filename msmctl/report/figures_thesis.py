@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from msmctl.report.figures import _curves, _figure, _save
+from msmctl.report.canvas import _curves, _figure, _save
 from msmctl.report.runs import Run, _get, config_variants, run_mode
 from msmctl.report.tables import TECHNIQUES
 
