@@ -118,6 +118,33 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_
         assert not np.array_equal(kernel["model"].weights, model.weights)
 
 
+def test_a_lost_datagram_at_a_hand_over_point_does_not_skip_the_point(tmp_path):
+    # on UDP a SAMPLE can be lost: the host then never steps that k. A point that falls on
+    # it is taken at the next sample received (CI once counted 12 offers for 14 points)
+    spec = _adaptive_run(tmp_path)
+    true, u, est = _identified(spec)
+    model = est.to_model()
+    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
+    controller.ff.model = ident._relay_copy(model)
+    controller.reset()
+    every, gate_on, verify = ident._adapt_settings(spec)
+    host = RLSAdaptiveHost(controller, est, every, gate_on, verify=verify)
+    host.reset()
+    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
+    lost = {2 * every, 5 * every}
+    applied = 0.0
+    for k in range(r.size):
+        if k > 0:
+            plant.advance(applied)
+        if k in lost:
+            continue
+        host.applied(applied)
+        u_k, _ = host.step(k, r[k], measure(plant.output(), noise[k], 0.0))
+        applied = min(max(u_k, controller.u_lo), controller.u_hi)
+    host.close()
+    assert est.offers_ == r.size // every - (r.size % every == 0)
+
+
 def test_the_gate_hands_over_only_better_predictions(tmp_path):
     # offer() compares the rows' squared one-step-ahead errors of the learning weights with
     # those of the weights in use, accumulated by the kernel since the last offer

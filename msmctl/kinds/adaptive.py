@@ -264,6 +264,7 @@ class RLSAdaptiveHost:
         hand_over(c, self.estimator)
         self._u_prev = self._y_prev = 0.0
         self._applied: float | None = None
+        self._next_point = self.every  # the first hand-over point (sample index)
         if self.threaded and self._worker is None:
             self._worker = threading.Thread(target=self._work, name="rls-identifier", daemon=True)
             self._worker.start()
@@ -324,7 +325,8 @@ class RLSAdaptiveHost:
             self._written += 1
             if not self.threaded:
                 self._feed(self._written)
-            if k % self.every == 0:
+            if k >= self._next_point:  # not k % every == 0: a lost datagram must not skip one
+                self._next_point = (k // self.every + 1) * self.every
                 self._catch_up()
                 if self._points.point(float(np.sum(self._e2)), bool(self._r.max() > self._r.min())):
                     hand_over(self.controller, self.estimator)
