@@ -248,7 +248,9 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig):
 def test_sweep_k_best_k_per_mode_equals_the_run_files(tmp_path, cli):
     spec = write_yaml(tmp_path / "k.yaml", SMALL_TRACKING)
     out = tmp_path / "out"
-    result = cli("sweep-k", spec, "--k", "1e5:1e7:3", "--out", out, "--workers", "2",
+    # one worker: the pool is tested above; two fresh workers compiled the loop again
+    # (86 s of a cold suite)
+    result = cli("sweep-k", spec, "--k", "1e5:1e7:3", "--out", out, "--workers", "1",
                  "--json")
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
