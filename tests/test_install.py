@@ -25,6 +25,7 @@ from msmctl import resources
 
 CHECKOUT = Path(__file__).resolve().parents[1]
 TRACKING = "experiments/thesis/table5_3_tracking.yaml"
+HYSTERESIS = "experiments/thesis/fig2_9_hysteresis.yaml"
 #: what a wheel build reads from the checkout (setup.py copies configs/ and experiments/)
 BUILD_INPUTS = ("pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "msmctl", "configs",
                 "experiments")
@@ -204,11 +205,12 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     assert info["shown"].startswith("experiments/thesis/") and info["checkout"] == "None"
 
     # (b) a shipped spec by its repository path, from a directory where it does not exist
-    res = _run([msmctl, "run", TRACKING, "--set", "sim.duration=1.0", "--set",
-                "window=[0.5,0.9]", "--out", "OUT", "--json"], cwd=elsewhere, env=env)
+    # (open loop: each closed-loop variant costs this fresh cache a compile; (c) runs one)
+    res = _run([msmctl, "run", HYSTERESIS, "--set", "sim.duration=1.0", "--out", "OUT",
+                "--json"], cwd=elsewhere, env=env)
     runs = json.loads(res.stdout)["runs"]
-    assert len(runs) == 6 and {r["status"] for r in runs} == {"completed"}, runs
-    assert len(list((elsewhere / "OUT").glob("*.h5"))) == 6
+    assert len(runs) == 4 and {r["status"] for r in runs} == {"completed"}, runs  # its grid
+    assert len(list((elsewhere / "OUT").glob("*.h5"))) == 4
 
     # (c) a user's spec outside the checkout that includes the shipped blocks
     write_yaml(elsewhere / "mine.yaml", """\
@@ -223,11 +225,11 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
         reference: {include: references/sine_0_22mm.yaml}
         window: [0.5, 0.9]
         grid:
-          controller.mode: [feedback, both]
+          controller.mode: [both]
         """)
     res = _run([msmctl, "run", "mine.yaml", "--out", "MINE", "--json"], cwd=elsewhere, env=env)
     runs = json.loads(res.stdout)["runs"]
-    assert [r["status"] for r in runs] == ["completed", "completed"], runs
+    assert [r["status"] for r in runs] == ["completed"], runs
 
     # (d) the command behind make run
     res = _run([msmctl, "reproduce", "--help"], cwd=elsewhere, env=env)
