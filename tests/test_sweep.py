@@ -195,7 +195,13 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
-def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig):
+def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig, cli):
+    # compiled here first: the sweep's two fresh workers would otherwise both compile this
+    # variant (20 sub-steps) while the test waits; with the suite's numba cache (make test)
+    # they load it
+    warm = {**SLOW_TRACKING, "sim": {"fs": 2000.0, "duration": 0.01}, "grid": {"seed": [1]}}
+    assert cli("run", write_yaml(tmp_path / "warm.yaml", warm), "--out",
+               tmp_path / "warm").exit_code == 0
     spec = write_yaml(tmp_path / "slow.yaml", SLOW_TRACKING)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "msmctl", "sweep", str(spec), "--out",
