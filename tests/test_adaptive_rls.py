@@ -74,6 +74,33 @@ def _identified(spec):
     return true, u, res["estimator"]
 
 
+def _host_loop(spec, true, model, estimator, n: int, lost=frozenset()):
+    """The adaptive host stepped against the plant as the emulator steps it (the same
+    noise), skipping the samples in ``lost`` as a lost SAMPLE datagram would; returns
+    ``(controller, r, every, sent currents)``."""
+    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, n)
+    controller.ff.model = ident._relay_copy(model)
+    controller.reset()
+    every, gate_on, verify = ident._adapt_settings(spec)
+    host = RLSAdaptiveHost(controller, estimator, every, gate_on, verify=verify)
+    host.reset()
+    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
+    q = float(spec.sensor.quantisation)
+    sent = np.zeros(r.size)
+    applied = 0.0
+    for k in range(r.size):
+        if k > 0:
+            plant.advance(applied)
+        if k in lost:
+            continue
+        host.applied(applied)
+        u_k, _ = host.step(k, r[k], measure(plant.output(), noise[k], q))
+        applied = min(max(u_k, controller.u_lo), controller.u_hi)
+        sent[k] = applied
+    host.close()
+    return controller, r, every, sent
+
+
 @pytest.mark.parametrize("gate", [True, False])
 def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_path):
     spec = _adaptive_run(tmp_path, adapt_gate=gate)
@@ -84,26 +111,8 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_
     assert kernel["status"] == "completed"
 
     on_host = copy.deepcopy(est)
-    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
-    controller.ff.model = ident._relay_copy(model)
-    controller.reset()
-    every, gate_on, verify = ident._adapt_settings(spec)
-    host = RLSAdaptiveHost(controller, on_host, every, gate_on, verify=verify)
-    host.reset()
-    # the target's side: the plant stepped as the emulator steps it, the same noise
-    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
-    q = float(spec.sensor.quantisation)
-    sent = np.empty(r.size)
-    applied = 0.0
-    for k in range(r.size):
-        if k > 0:
-            plant.advance(applied)
-        y_meas = measure(plant.output(), noise[k], q)
-        host.applied(applied)
-        u_k, _ = host.step(k, r[k], y_meas)
-        applied = min(max(u_k, controller.u_lo), controller.u_hi)
-        sent[k] = applied
-    host.close()
+    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size)
+    gate_on = ident._adapt_settings(spec)[1]
     u_kernel = kernel["signals"]["u"][0]
     assert np.ptp(u_kernel) > 1.0  # the loop tracked something
     np.testing.assert_array_equal(sent, u_kernel)
@@ -123,25 +132,9 @@ def test_a_lost_datagram_at_a_hand_over_point_does_not_skip_the_point(tmp_path):
     # it is taken at the next sample received (CI once counted 12 offers for 14 points)
     spec = _adaptive_run(tmp_path)
     true, u, est = _identified(spec)
-    model = est.to_model()
-    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
-    controller.ff.model = ident._relay_copy(model)
-    controller.reset()
-    every, gate_on, verify = ident._adapt_settings(spec)
-    host = RLSAdaptiveHost(controller, est, every, gate_on, verify=verify)
-    host.reset()
-    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
-    lost = {2 * every, 5 * every}
-    applied = 0.0
-    for k in range(r.size):
-        if k > 0:
-            plant.advance(applied)
-        if k in lost:
-            continue
-        host.applied(applied)
-        u_k, _ = host.step(k, r[k], measure(plant.output(), noise[k], 0.0))
-        applied = min(max(u_k, controller.u_lo), controller.u_hi)
-    host.close()
+    every = ident._adapt_settings(spec)[0]
+    _, r, _, _ = _host_loop(spec, true, est.to_model(), est, u.size,
+                            lost={2 * every, 5 * every})
     assert est.offers_ == r.size // every - (r.size % every == 0)
 
 

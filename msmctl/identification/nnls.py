@@ -17,33 +17,27 @@ def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
           ) -> tuple[np.ndarray, float]:
     """``min ||A x - b||`` over ``lb <= x <= ub`` by BVLS, for ``X = [A, b]`` (Fortran
     order, overwritten by ``"qr"``). Returns ``(x, residual sum of squares)``."""
+    from scipy.optimize import lsq_linear
     from threadpoolctl import threadpool_limits
 
+    m, k1 = X.shape[0], X.shape[1] - 1
     # one BLAS thread: with two, OpenBLAS splits the QR's and BVLS's products differently
     # and the weights change in the last bits, so a rerun on another thread count would not
     # reproduce a stored run bit for bit (measured on the refined fit, both solvers)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _bvls_serial(X, lb, ub, solver)
+        if solver == "qr" and m > k1:
+            from scipy.linalg.lapack import dgeqrf
 
-
-def _bvls_serial(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
-                 ) -> tuple[np.ndarray, float]:
-    from scipy.optimize import lsq_linear
-
-    m, k1 = X.shape[0], X.shape[1] - 1
-    if solver == "qr" and m > k1:
-        from scipy.linalg.lapack import dgeqrf
-
-        qr, _, _, info = dgeqrf(X, overwrite_a=True)
-        if info != 0:
-            raise RuntimeError(f"QR factorisation failed (LAPACK info {info})")
-        R = np.triu(qr[: k1 + 1, :])
-        del qr
-        A, b, extra = R[:k1, :k1], R[:k1, k1], float(R[k1, k1]) ** 2
-    else:
-        A, b, extra = X[:, :k1], X[:, k1], 0.0
-    res = lsq_linear(A, b, bounds=(lb, ub), method="bvls", tol=1e-12, lsmr_tol="auto")
-    return res.x, float(np.sum((A @ res.x - b) ** 2)) + extra
+            qr, _, _, info = dgeqrf(X, overwrite_a=True)
+            if info != 0:
+                raise RuntimeError(f"QR factorisation failed (LAPACK info {info})")
+            R = np.triu(qr[: k1 + 1, :])
+            del qr
+            A, b, extra = R[:k1, :k1], R[:k1, k1], float(R[k1, k1]) ** 2
+        else:
+            A, b, extra = X[:, :k1], X[:, k1], 0.0
+        res = lsq_linear(A, b, bounds=(lb, ub), method="bvls", tol=1e-12, lsmr_tol="auto")
+        return res.x, float(np.sum((A @ res.x - b) ** 2)) + extra
 
 
 class PreisachNNLS(_PreisachEstimatorBase):
