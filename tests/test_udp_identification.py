@@ -8,6 +8,13 @@ in simulation (its ``val_meas_rmse_m``: the same comparison against a simulated
 measurement). Every method identifies from the hardware measurement (the stored run file).
 Lost readings are interpolated and counted, or refuse the run.
 
+The excitation reverses inside the loop as well as along it (a triangle, then smoothed
+random levels): a triangle alone traces only the major loop, which fixes the weights' sums
+along the branches but not how they spread over the Preisach plane, so NNLS picks one of
+many equally good fits and a few held samples move the validation RMSE from 2 to 32 um
+(measured on the stored hardware data; with this excitation 28 held samples move it by
+under 0.01 um).
+
 The emulator runs in real time: 5 s of excitation, 2.1 s of validation, 3 s of tracking.
 """
 
@@ -31,7 +38,7 @@ IDENT = """\
 name: udp-ident
 kind: identification
 seed: 4
-sim: {fs: 2000.0, duration: 5.0}
+sim: {fs: 2000.0, duration: 2.5}
 model: {include: hysteresis/actuator_piecewise.yaml}
 plant:
   dynamics: {num: [45.57], den: [1.0, 737.9, 5.439e5], delay: 0.002, normalise: true}
@@ -41,6 +48,7 @@ identifier: {method: nnls, mesh: {n: 12}}
 excitation:
   - {type: triangle, amplitude: 2.5, offset: 2.5, frequency: 0.5,
      phase: -1.5707963267948966, units: A}
+  - {type: smoothed_random, low: 0.0, high: 4.5, hold: 0.1, cutoff_hz: 5.0, units: A}
 validation: {duration: 2.0, seed: 11}
 """
 
@@ -183,7 +191,7 @@ def test_every_method_identifies_from_the_hardware_measurement(identified, metho
     assert read_run(run["file"]).model is not None
 
 
-SHORT = IDENT.replace("duration: 5.0", "duration: 1.0").replace(
+SHORT = IDENT.replace("duration: 2.5", "duration: 0.5").replace(
     "{duration: 2.0, seed: 11}", "{duration: 0.5, seed: 11}")
 
 
