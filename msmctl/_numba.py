@@ -29,6 +29,15 @@ a directory named by a hash of the package's kernel sources
 (``~/.cache/msmctl/numba/<hash>``): any change to a kernel gets a fresh cache, and
 processes of the same version share one (numba's cache writes are safe across processes).
 Without a writable location msmctl compiles in memory and says so once on stderr.
+
+Compile time: numba's inliner copies a callee's IR one block at a time, each block with
+its own deepcopy memo, so every block copies the function's whole variable scope again
+(numba/numba#8989): O(blocks x variables) per inlined call, and the closed loop inlines
+nested step functions. 80 % of a 70 s cold compile of one closed-loop variant went there.
+:func:`_share_scope_when_inlining` makes the copy one deepcopy of all blocks (one memo),
+so the copied blocks share one scope as the original's do; the same IR comes out (the
+digest tests hold bit for bit, the compiled loops' assembly is identical), 10x sooner.
+It patches only the numba source it was checked against and otherwise leaves numba as it is.
 """
 
 from __future__ import annotations
@@ -104,11 +113,53 @@ def enable_cache() -> str | None:
     return directory
 
 
+#: the lines of numba's ``InlineWorker.inline_ir`` that copy the callee block by block
+_COPY_PER_BLOCK = """\
+        kernel_copy.blocks = {}
+        for block_label, block in the_ir.blocks.items():
+            new_block = copy.deepcopy(the_ir.blocks[block_label])
+            kernel_copy.blocks[block_label] = new_block
+"""
+_COPY_ONCE = """\
+        kernel_copy.blocks = copy.deepcopy(the_ir.blocks)
+"""
+_INLINER = {"checked": False, "patched": False}
+
+
+def _share_scope_when_inlining() -> bool:
+    """Replace numba's ``InlineWorker.inline_ir`` by the same function with the callee's
+    blocks copied in one deepcopy (see the module docstring). Applied once; returns whether
+    it is in place (False: numba's source is not the one this was checked against, or
+    ``MSMCTL_NUMBA_INLINE_PATCH=0``)."""
+    if _INLINER["checked"]:
+        return _INLINER["patched"]
+    _INLINER["checked"] = True
+    if os.environ.get("MSMCTL_NUMBA_INLINE_PATCH", "1") == "0":
+        return False
+    import inspect
+    import textwrap
+
+    try:
+        from numba.core import inline_closurecall as icc
+
+        src = textwrap.dedent(inspect.getsource(icc.InlineWorker.inline_ir))
+    except (ImportError, AttributeError, OSError, TypeError):
+        return False
+    if src.count(_COPY_PER_BLOCK) != 1:
+        return False
+    namespace = dict(vars(icc))
+    exec(compile(src.replace(_COPY_PER_BLOCK, _COPY_ONCE), icc.__file__, "exec"), namespace)
+    icc.InlineWorker.inline_ir = namespace["inline_ir"]
+    _INLINER["patched"] = True
+    return True
+
+
 def njit(*args, **kwargs):
     """``numba.njit`` with the project's options (``@njit`` or ``@njit(...)``); cached on
     disk only once :func:`enable_cache` has run."""
     import numba
 
+    _share_scope_when_inlining()
     cache = bool(_CACHE["enabled"]) or os.environ.get(CACHE_ENV) == "1"
     opts = {**JIT_OPTIONS, "cache": cache, **kwargs}
     if args and callable(args[0]):
