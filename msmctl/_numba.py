@@ -22,10 +22,11 @@ The on-disk cache is switched on explicitly, by :func:`enable_cache` (the CLI, D
 workers and :func:`msmctl.run_spec` call it before any kernel module is imported; child
 processes inherit the choice through ``MSMCTL_NUMBA_CACHE``), never by importing a
 module: a library user who imports ``msmctl.blocks.loop`` gets kernels compiled in memory
-and numba's settings untouched. numba's cache is keyed by the source file of the *outer*
-function only, so a change in a kernel it calls from another module would leave a
-stale cached loop behind; unless ``NUMBA_CACHE_DIR`` is set by the user, the cache lives in
-a directory named by a hash of the package's kernel sources
+and numba's settings untouched (the one process-wide change is the inliner patch below,
+which changes how long numba compiles, not what). numba's cache is keyed by the source
+file of the *outer* function only, so a change in a kernel it calls from another module
+would leave a stale cached loop behind; unless ``NUMBA_CACHE_DIR`` is set by the user,
+the cache lives in a directory named by a hash of the package's kernel sources
 (``~/.cache/msmctl/numba/<hash>``): any change to a kernel gets a fresh cache, and
 processes of the same version share one (numba's cache writes are safe across processes).
 Without a writable location msmctl compiles in memory and says so once on stderr.
@@ -36,8 +37,11 @@ its own deepcopy memo, so every block copies the function's whole variable scope
 nested step functions. 80 % of a 70 s cold compile of one closed-loop variant went there.
 :func:`_share_scope_when_inlining` makes the copy one deepcopy of all blocks (one memo),
 so the copied blocks share one scope as the original's do; the same IR comes out (the
-digest tests hold bit for bit, the compiled loops' assembly is identical), 10x sooner.
-It patches only the numba source it was checked against and otherwise leaves numba as it is.
+digest tests hold bit for bit, the compiled loops' assembly is identical), 3-10x sooner.
+It is applied when the first msmctl kernel is decorated and then holds for the whole
+process, the user's own numba functions included; it patches only the numba source it was
+checked against (otherwise numba stays as it is), and ``MSMCTL_NUMBA_INLINE_PATCH=0`` in
+the environment leaves it off.
 """
 
 from __future__ import annotations
