@@ -203,3 +203,51 @@ def generate(spec: Any, fs: float, n: int, *, seed: int = 0, stream: int = 1) ->
     if not np.all(np.isfinite(u)):
         raise ValueError(f"input: the {spec.type} signal overflows to non-finite values")
     return u
+
+
+def inner_reversals(u: np.ndarray, margin: float = 0.05, dead_band: float = 0.02) -> int:
+    """How many times ``u`` turns back inside its range: the reversals that identify a
+    Preisach model beyond its major loop.
+
+    A turning point counts once the signal has moved back from it by ``dead_band`` of its
+    span (so noise and quantisation steps do not), and only where it lies more than
+    ``margin`` of the span inside both ends of the range. A triangle or sine between two
+    limits has none: it traces only the major loop.
+
+    Parameters
+    ----------
+    u : array_like
+        The input (NaN samples are skipped).
+    margin, dead_band : float
+        Fractions of the span ``max(u) - min(u)``.
+
+    Returns
+    -------
+    int
+    """
+    x = np.asarray(u, dtype=np.float64).ravel()
+    x = x[np.isfinite(x)]
+    if x.size < 3:
+        return 0
+    lo, hi = float(x.min()), float(x.max())
+    span = hi - lo
+    if not span > 0:
+        return 0
+    # candidates: where the direction of travel changes (flat stretches dropped); the dead
+    # band then runs over these few points only, not over every sample
+    x = x[np.concatenate(([True], np.diff(x) != 0))]
+    s = np.sign(np.diff(x))
+    turn = np.flatnonzero(s[1:] != s[:-1]) + 1
+    pts = np.concatenate(([x[0]], x[turn], [x[-1]]))
+    band, inner_lo, inner_hi = dead_band * span, lo + margin * span, hi - margin * span
+    count, ext, rising = 0, pts[0], None
+    for v in pts[1:]:
+        if rising is None:  # the first move larger than the band sets the direction
+            if abs(v - ext) >= band:
+                rising, ext = v > ext, v
+        elif (v > ext) == rising:
+            ext = v  # further the same way: the extreme moves on
+        elif abs(v - ext) >= band:  # back by the band: ext was a reversal
+            count += inner_lo < ext < inner_hi
+            rising, ext = not rising, v
+    return int(count)

@@ -103,3 +103,25 @@ def naive_filter(num_den_blocks, delay, v):
         zi = lfiltic(b, a, np.full(len(a), dc * x[0]), np.full(len(b), x[0]))
         x = lfilter(b, a, x, zi=zi)[0]
     return x
+
+
+def naive_inner_reversals(u, margin=0.05, dead_band=0.02):
+    """Reversals inside the range, sample by sample: a state machine that follows the
+    running extreme and counts it when the signal has come back by the dead band."""
+    x = [float(v) for v in u if np.isfinite(v)]
+    if len(x) < 3 or max(x) == min(x):
+        return 0
+    lo, hi = min(x), max(x)
+    span = hi - lo
+    count, ext, direction = 0, x[0], 0  # direction: +1 rising, -1 falling, 0 not yet
+    for v in x[1:]:
+        if direction == 0:
+            if abs(v - ext) >= dead_band * span:
+                direction, ext = (1 if v > ext else -1), v
+        elif (v - ext) * direction > 0:
+            ext = v
+        elif abs(v - ext) >= dead_band * span:
+            if lo + margin * span < ext < hi - margin * span:
+                count += 1
+            direction, ext = -direction, v
+    return count

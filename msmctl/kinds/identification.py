@@ -54,6 +54,7 @@ from msmctl.safety import check_current_limits
 from msmctl.signals import (
     generate,
     increasing_sine,
+    inner_reversals,
     random_sine,
     smoothed_random,
     time_vector,
@@ -801,10 +802,34 @@ def load_recorded(spec: Any, shown: str | None = None) -> tuple[Recorded, Record
 
 def check(spec: Any, shown: str) -> list[str]:
     """What can be known before an identification run: a recorded measurement (and
-    validation file) is read and checked. Returns warnings (none so far)."""
+    validation file) is read and checked. Returns warnings: an excitation (or recorded
+    current) that turns back only at the ends of its range (:func:`excitation_warning`)."""
     if getattr(spec, "measurement", None) is not None:
-        load_recorded(spec, shown)
-    return []
+        rec, val = load_recorded(spec, shown)
+        # the samples the fit sees (as identify_from_data holds out the validation tail)
+        n_fit = rec.u.size - (0 if val is not None else hold_out_samples(spec, rec.u.size))
+        u, key = rec.u[:n_fit], "measurement"
+    else:
+        lo, hi = _limits(spec)
+        u, key = np.clip(excitation_input(spec), lo, hi), "excitation"
+    note = excitation_warning(u)
+    return [] if note is None else [f"{shown}: {key}: {note}"]
+
+
+def excitation_warning(u: np.ndarray) -> str | None:
+    """Why the current ``u`` (A) cannot identify a Preisach model beyond its major loop, or
+    None: it never turns back inside its range (:func:`msmctl.signals.inner_reversals`),
+    so it fixes the weights' sums along the loop's two branches but not how they spread
+    over the Preisach plane, and the fit is one of many that match the record equally
+    well (measured: validation RMSE 2.1-32.5 um at one fit residual on records that
+    differed in a few held samples)."""
+    if u.size < 3 or inner_reversals(u) > 0:
+        return None
+    return (f"the current turns back only at the ends of its range ({float(np.min(u)):g}.."
+            f"{float(np.max(u)):g} A): it traces the major loop alone, which does not fix "
+            f"how the weights spread over the Preisach plane, so the fit is one of many "
+            f"equally good ones; add reversals inside the range (e.g. a smoothed_random "
+            f"segment)")
 
 
 def run_recorded(spec: Any, *, progress=None) -> RunResult:
