@@ -152,8 +152,13 @@ def _share_scope_when_inlining() -> bool:
     if src.count(_COPY_PER_BLOCK) != 1:
         return False
     namespace = dict(vars(icc))
-    exec(compile(src.replace(_COPY_PER_BLOCK, _COPY_ONCE), icc.__file__, "exec"), namespace)
-    icc.InlineWorker.inline_ir = namespace["inline_ir"]
+    try:
+        exec(compile(src.replace(_COPY_PER_BLOCK, _COPY_ONCE), icc.__file__, "exec"),
+             namespace)
+        patched = namespace["inline_ir"]
+    except Exception:  # whatever went wrong, numba's own inliner stays: slower, not wrong
+        return False
+    icc.InlineWorker.inline_ir = patched
     _INLINER["patched"] = True
     return True
 
