@@ -74,7 +74,7 @@ def _identified(spec):
     return true, u, res["estimator"]
 
 
-def _host_loop(spec, true, model, estimator, n: int, lost=frozenset()):
+def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=False):
     """The adaptive host stepped against the plant as the emulator steps it (the same
     noise), skipping the samples in ``lost`` as a lost SAMPLE datagram would; returns
     ``(controller, r, every, sent currents)``."""
@@ -82,7 +82,8 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset()):
     controller.ff.model = ident._relay_copy(model)
     controller.reset()
     every, gate_on, verify = ident._adapt_settings(spec)
-    host = RLSAdaptiveHost(controller, estimator, every, gate_on, verify=verify)
+    host = RLSAdaptiveHost(controller, estimator, every, gate_on, verify=verify,
+                           process=process)
     host.reset()
     noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
     q = float(spec.sensor.quantisation)
@@ -101,8 +102,10 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset()):
     return controller, r, every, sent
 
 
-@pytest.mark.parametrize("gate", [True, False])
-def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_path):
+@pytest.mark.parametrize("gate,process", [(True, False), (False, False), (True, True)])
+def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, process,
+                                                                       tmp_path):
+    # process: the identifier in a child process (shared-memory ring), not a thread
     spec = _adaptive_run(tmp_path, adapt_gate=gate)
     true, u, est = _identified(spec)
     model = est.to_model()
@@ -111,7 +114,8 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, tmp_
     assert kernel["status"] == "completed"
 
     on_host = copy.deepcopy(est)
-    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size)
+    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size,
+                                            process=process)
     gate_on = ident._adapt_settings(spec)[1]
     u_kernel = kernel["signals"]["u"][0]
     assert np.ptp(u_kernel) > 1.0  # the loop tracked something

@@ -221,6 +221,10 @@ class RLSAdaptiveHost:
         See :class:`HandOvers`.
     threaded : bool
         Identify in the worker thread (False: inside the period, before the controller).
+    process : bool
+        Identify in a child process instead of a thread
+        (:class:`~msmctl.kinds.adaptive_process.IdentifierProcess`): the same arithmetic,
+        without sharing the host's GIL.
     """
 
     #: the worker's pause when it has caught up (s)
@@ -235,10 +239,14 @@ class RLSAdaptiveHost:
         margin: float = 0.0,
         verify: float | None = None,
         threaded: bool = True,
+        process: bool = False,
     ) -> None:
         _check(controller, estimator, every)
         self.controller, self.estimator = controller, estimator
         self.every, self.gate, self.threaded = int(every), bool(gate), bool(threaded)
+        self.process = bool(process)
+        self._margin, self._verify = margin, verify
+        self._ip = None  # the identifier process (process=True)
         self._points = HandOvers(estimator, margin, verify)
         self._e2 = np.zeros(self.every)  # the window's squared tracking errors
         self._r = np.zeros(self.every)  # and references
@@ -265,12 +273,24 @@ class RLSAdaptiveHost:
         self._u_prev = self._y_prev = 0.0
         self._applied: float | None = None
         self._next_point = self.every  # the first hand-over point (sample index)
+        if self.process:
+            if self._ip is None:
+                from msmctl.kinds.adaptive_process import IdentifierProcess
+
+                self._ip = IdentifierProcess(self.estimator, 2 * self.every, self.every,
+                                             self._margin, self._verify)
+            return
         if self.threaded and self._worker is None:
             self._worker = threading.Thread(target=self._work, name="rls-identifier", daemon=True)
             self._worker.start()
 
     def close(self) -> None:
-        """Feed the pairs still stored, then end the worker."""
+        """Feed the pairs still stored, then end the worker (or the process: its
+        estimator's state comes back into :attr:`estimator`)."""
+        if self._ip is not None:
+            ip, self._ip = self._ip, None
+            ip.close()
+            return
         if self._worker is not None:
             self._catch_up()
             self._stop.set()
@@ -316,7 +336,20 @@ class RLSAdaptiveHost:
     def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
         """Store the pair of sample ``k - 1``, hand over at the points, then one controller
         sample: ``(u, y)``."""
-        if k > 0:
+        if k > 0 and self._ip is not None:
+            u = self._u_prev
+            if self._applied is not None and math.isfinite(self._applied):
+                u = self._applied
+            self._ip.put(u, self._y_prev)
+            if k >= self._next_point:
+                self._next_point = (k // self.every + 1) * self.every
+                d = self._ip.point(float(np.sum(self._e2)), bool(self._r.max() > self._r.min()))
+                self.waits_ += self._ip.waited
+                if d:
+                    w, c = self._ip.weights()
+                    ff_weights(self.controller)[:] = w
+                    self.controller.mpf[1] = c
+        elif k > 0:
             u = self._u_prev
             if self._applied is not None and math.isfinite(self._applied):
                 u = self._applied

@@ -1235,7 +1235,10 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
         if isinstance(estimator, RecursiveNNLSIdentifier):
             every, gate, verify = _adapt_settings(spec)
             controller.reset()
-            host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify)
+            # the identifier in its own process: a worker thread's GIL hand-offs cost the
+            # host 0.5-0.75 % of its deadlines on the emulator (msmctl.kinds.adaptive_process)
+            host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify,
+                                   process=True)
             info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
         else:
             host = AdaptiveHost(controller, estimator)
