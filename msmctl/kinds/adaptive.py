@@ -245,7 +245,6 @@ class RLSAdaptiveHost:
         self.controller, self.estimator = controller, estimator
         self.every, self.gate, self.threaded = int(every), bool(gate), bool(threaded)
         self.process = bool(process)
-        self._margin, self._verify = margin, verify
         self._ip = None  # the identifier process (process=True)
         self._points = HandOvers(estimator, margin, verify)
         self._e2 = np.zeros(self.every)  # the window's squared tracking errors
@@ -277,8 +276,7 @@ class RLSAdaptiveHost:
             if self._ip is None:
                 from msmctl.kinds.adaptive_process import IdentifierProcess
 
-                self._ip = IdentifierProcess(self.estimator, 2 * self.every, self.every,
-                                             self._margin, self._verify)
+                self._ip = IdentifierProcess(self._points, 2 * self.every, self.every)
             return
         if self.threaded and self._worker is None:
             self._worker = threading.Thread(target=self._work, name="rls-identifier", daemon=True)

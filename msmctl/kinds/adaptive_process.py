@@ -71,20 +71,18 @@ def _recv(stream) -> bytes:
 def _child_main() -> None:
     """Entry point of the child (``python -m msmctl.kinds.adaptive_process``): its
     settings and the estimator come pickled on stdin, answers go framed to stdout."""
-    name, cap, n_relays, every, est, margin, verify = pickle.loads(_recv(sys.stdin.buffer))
+    name, cap, n_relays, every, points = pickle.loads(_recv(sys.stdin.buffer))
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing else may write into the answer stream
-    _child(name, cap, n_relays, every, est, margin, verify, out)
+    _child(name, cap, n_relays, every, points, out)
 
 
-def _child(name: str, cap: int, n_relays: int, every: int, est, margin, verify, out
-           ) -> None:
-    """The child's loop: feed, decide at the points, publish; the estimator back at stop.
+def _child(name: str, cap: int, n_relays: int, every: int, points, out) -> None:
+    """The child's loop: feed ``points.estimator``, decide at the points (``points``: a
+    :class:`~msmctl.kinds.adaptive.HandOvers`), publish; the estimator back at stop.
 
     Within :data:`SPIN_PAIRS` pairs of the next point it does not sleep, so the host,
     which waits there, gets its decision within the period."""
-    from msmctl.kinds.adaptive import HandOvers
-
     shm = shared_memory.SharedMemory(name=name)
     # the host owns the block and unlinks it; Python < 3.13 registers an attached block
     # with this process's resource tracker too, which would unlink it when the child ends
@@ -95,13 +93,13 @@ def _child(name: str, cap: int, n_relays: int, every: int, est, margin, verify, 
     try:
         # load (or compile) every kernel the loop calls before the host starts, on a copy:
         # a first call inside the run would put the child a second behind at the first point
-        warm = copy.deepcopy(est)
+        warm = copy.deepcopy(points)
         z = np.zeros(2)
-        warm.update_many(z, z.copy(), z.copy())
-        HandOvers(warm, margin, verify).point(0.0, True)
-        warm.published()
+        warm.estimator.update_many(z, z.copy(), z.copy())
+        warm.point(0.0, True)
+        warm.estimator.published()
         del warm
-        points = HandOvers(est, margin, verify)
+        est = points.estimator
         taken, next_point = 0, every
         _send(out, b"ready")
         while True:
@@ -141,15 +139,14 @@ class IdentifierProcess:
 
     Parameters
     ----------
-    estimator : RecursiveNNLSIdentifier
-        In adapting mode; pickled to the child, and its final state copied back into this
-        object by :meth:`close`.
+    points : msmctl.kinds.adaptive.HandOvers
+        The hand-over rule and its estimator (a RecursiveNNLSIdentifier in adapting mode),
+        pickled to the child; the estimator's final state is copied back into
+        ``points.estimator`` by :meth:`close`.
     cap : int
         Ring length in pairs (at least the pairs between two hand-over points).
     every : int
         Samples between hand-over points (the child stays awake just before each).
-    margin, verify
-        See :class:`~msmctl.kinds.adaptive.HandOvers`.
     """
 
     #: seconds the child may take to start (imports, numba's cache) or to answer at stop
@@ -158,8 +155,8 @@ class IdentifierProcess:
     #: target's watchdog has long set 0 A by then)
     POINT_TIMEOUT_S = 0.5
 
-    def __init__(self, estimator, cap: int, every: int, margin: float,
-                 verify: float | None) -> None:
+    def __init__(self, points, cap: int, every: int) -> None:
+        estimator = points.estimator
         self.estimator, self.cap, self.n = estimator, int(cap), int(estimator.n_relays)
         self._shm = shared_memory.SharedMemory(create=True, size=_size(self.cap, self.n))
         self.u, self.y, self.e, self.w, self.p, self.c = _views(self._shm.buf, self.cap,
@@ -171,7 +168,7 @@ class IdentifierProcess:
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
         _send(self._proc.stdin, pickle.dumps((self._shm.name, self.cap, self.n, int(every),
-                                              estimator, margin, verify)))
+                                              points)))
         if self._answer(self.START_TIMEOUT_S, "start") != b"ready":
             self.kill()
             raise RuntimeError("the identifier process did not start")
