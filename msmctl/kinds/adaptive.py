@@ -33,6 +33,7 @@ import time
 import numpy as np
 
 from msmctl.blocks.loop import run_closed_loop
+from msmctl.kinds.adaptive_process import IdentifierProcess, feed_ring
 
 
 def ff_weights(controller) -> np.ndarray:
@@ -274,8 +275,6 @@ class RLSAdaptiveHost:
         self._next_point = self.every  # the first hand-over point (sample index)
         if self.process:
             if self._ip is None:
-                from msmctl.kinds.adaptive_process import IdentifierProcess
-
                 self._ip = IdentifierProcess(self._points, 2 * self.every, self.every)
             return
         if self.threaded and self._worker is None:
@@ -296,13 +295,9 @@ class RLSAdaptiveHost:
             self._worker = None
 
     def _feed(self, upto: int) -> None:
-        # the stored pairs [taken, upto) to the identifier, in at most two ring segments
-        cap = self._pu.size
-        while self._taken < upto:
-            a = self._taken % cap
-            b = min(cap, a + (upto - self._taken))
-            self.estimator.update_many(self._pu[a:b], self._py[a:b], self._pe[a:b])
-            self._taken += b - a
+        # the stored pairs [taken, upto) to the identifier
+        self._taken = feed_ring(self.estimator, self._pu, self._py, self._pe, self._taken,
+                                upto)
 
     def _work(self) -> None:
         try:
@@ -334,33 +329,30 @@ class RLSAdaptiveHost:
     def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
         """Store the pair of sample ``k - 1``, hand over at the points, then one controller
         sample: ``(u, y)``."""
-        if k > 0 and self._ip is not None:
+        if k > 0:
             u = self._u_prev
             if self._applied is not None and math.isfinite(self._applied):
                 u = self._applied
-            self._ip.put(u, self._y_prev)
-            if k >= self._next_point:
-                self._next_point = (k // self.every + 1) * self.every
-                d = self._ip.point(float(np.sum(self._e2)), bool(self._r.max() > self._r.min()))
-                self.waits_ += self._ip.waited
-                if d:
-                    w, c = self._ip.weights()
-                    ff_weights(self.controller)[:] = w
-                    self.controller.mpf[1] = c
-        elif k > 0:
-            u = self._u_prev
-            if self._applied is not None and math.isfinite(self._applied):
-                u = self._applied
-            j = self._written % self._pu.size
-            self._pu[j], self._py[j] = u, self._y_prev
-            self._written += 1
-            if not self.threaded:
-                self._feed(self._written)
+            if self._ip is not None:
+                self._ip.put(u, self._y_prev)
+            else:
+                j = self._written % self._pu.size
+                self._pu[j], self._py[j] = u, self._y_prev
+                self._written += 1
+                if not self.threaded:
+                    self._feed(self._written)
             if k >= self._next_point:  # not k % every == 0: a lost datagram must not skip one
                 self._next_point = (k // self.every + 1) * self.every
-                self._catch_up()
-                if self._points.point(float(np.sum(self._e2)), bool(self._r.max() > self._r.min())):
-                    hand_over(self.controller, self.estimator)
+                sq_error, r_moved = float(np.sum(self._e2)), bool(self._r.max() > self._r.min())
+                if self._ip is not None:  # the child decides; its weights, if any, go in
+                    decided = self._ip.point(sq_error, r_moved)
+                    self.waits_ += self._ip.waited
+                    if decided:
+                        hand_over(self.controller, self._ip)
+                else:
+                    self._catch_up()
+                    if self._points.point(sq_error, r_moved):
+                        hand_over(self.controller, self.estimator)
         u = self.controller.step(r, y_meas)
         y = self.controller.out[0]
         e = r - y

@@ -55,6 +55,19 @@ def _size(cap: int, n_relays: int) -> int:
     return 8 * (3 * cap + n_relays + 1 + 2) + 8 * N_COUNTERS
 
 
+def feed_ring(estimator, u: np.ndarray, y: np.ndarray, e: np.ndarray, taken: int,
+              upto: int) -> int:
+    """Feed the ring's pairs ``[taken, upto)`` (counted from the start of the run) to
+    ``estimator.update_many``, in at most two segments; returns ``upto``."""
+    cap = u.size
+    while taken < upto:
+        a = taken % cap
+        b = min(cap, a + (upto - taken))
+        estimator.update_many(u[a:b], y[a:b], e[a:b])
+        taken += b - a
+    return taken
+
+
 def _send(stream, data: bytes) -> None:
     stream.write(struct.pack("<Q", len(data)) + data)
     stream.flush()
@@ -108,11 +121,7 @@ def _child(name: str, cap: int, n_relays: int, every: int, points, out) -> None:
             at = int(c[POINT_AT]) if pending else -1
             upto = min(written, at) if pending else written
             if taken < upto:
-                while taken < upto:  # at most two ring segments
-                    a = taken % cap
-                    b = min(cap, a + (upto - taken))
-                    est.update_many(u[a:b], y[a:b], e[a:b])
-                    taken += b - a
+                taken = feed_ring(est, u, y, e, taken, upto)
                 c[TAKEN] = taken
             elif pending and taken == at:
                 decision = points.point(float(p[0]), bool(p[1]))
@@ -215,8 +224,9 @@ class IdentifierProcess:
         self.waited = waited
         return int(self.c[DECISION])
 
-    def weights(self) -> tuple[np.ndarray, float]:
-        """The weights in use after the last decision and their offset."""
+    def published(self) -> tuple[np.ndarray, float]:
+        """The weights in use after the last decision and their offset (as the estimator's
+        ``published``, so :func:`~msmctl.kinds.adaptive.hand_over` takes this object)."""
         return self.w[:-1], float(self.w[-1])
 
     def close(self) -> None:
