@@ -15,6 +15,7 @@ import yaml
 from msmctl.blocks.loop import run_closed_loop
 from msmctl.blocks.sensor import measure
 from msmctl.build import build_model
+from msmctl.errors import SpecError
 from msmctl.identification.rls import R_ECAND2, R_EPUB2, R_NCD, R_NCDS, R_NGATE
 from msmctl.kinds import identification as ident
 from msmctl.kinds.adaptive import RLSAdaptiveHost, ff_weights
@@ -81,9 +82,9 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=F
     plant, controller, _, r, _ = ident._control_blocks(spec, true, model, n)
     controller.ff.model = ident._relay_copy(model)
     controller.reset()
-    every, gate_on, verify = ident._adapt_settings(spec)
+    every, gate_on, verify, delay = ident._adapt_settings(spec)
     host = RLSAdaptiveHost(controller, estimator, every, gate_on, verify=verify,
-                           process=process)
+                           process=process, delay=delay)
     host.reset()
     noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
     q = float(spec.sensor.quantisation)
@@ -102,11 +103,14 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=F
     return controller, r, every, sent
 
 
-@pytest.mark.parametrize("gate,process", [(True, False), (False, False), (True, True)])
-def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, process,
+@pytest.mark.parametrize("gate,process,delay", [(True, False, None), (False, False, None),
+                                               (True, True, None), (False, False, 0.004),
+                                               (False, True, 0.004)])
+def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, process, delay,
                                                                        tmp_path):
-    # process: the identifier in a child process (shared-memory ring), not a thread
-    spec = _adaptive_run(tmp_path, adapt_gate=gate)
+    # process: the identifier in a child process (shared-memory ring), not a thread;
+    # delay: each decision in use adapt_delay s after its point (the host does not wait)
+    spec = _adaptive_run(tmp_path, adapt_gate=gate, adapt_delay=delay)
     true, u, est = _identified(spec)
     model = est.to_model()
     sim_est = copy.deepcopy(est)
@@ -129,6 +133,15 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, proc
         assert sim_est.accepted_ == sim_est.offers_
         # every hand-over put the learning weights in use: they moved
         assert not np.array_equal(kernel["model"].weights, model.weights)
+    # each hand-over in use from its point + delay (the last point's maybe past the end)
+    d = ident._adapt_settings(spec)[3]
+    taken = np.flatnonzero(kernel["signals"]["handed_over"][0])
+    assert np.all(taken % every == d)
+    applied = [b for b in range(every, r.size, every) if b + d < r.size]
+    if gate_on:
+        assert 0 < taken.size <= sim_est.accepted_
+    else:
+        assert taken.size == len(applied)
 
 
 def test_a_lost_datagram_at_a_hand_over_point_does_not_skip_the_point(tmp_path):
@@ -193,3 +206,34 @@ def test_a_chunked_closed_loop_is_the_one_call_loop(tmp_path):
             parts.append(sig["u"])
         outs.append(np.concatenate(parts))
     np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_a_delayed_hand_over_changes_the_loop_only_from_its_point_plus_the_delay(tmp_path):
+    # the same decisions (made on the same samples), each in use delay samples later: the
+    # current equals the undelayed run's up to the first hand-over point + delay, then not
+    runs = {}
+    for delay in (None, 0.01):
+        spec = _adaptive_run(tmp_path, adapt_gate=False, adapt_delay=delay)
+        true, u, est = _identified(spec)
+        out = ident.control_phase(spec, true, est.to_model(), est, u.size)
+        assert out["status"] == "completed"
+        runs[delay] = out["signals"]["u"][0], est.offers_
+    every, _, _, d = ident._adapt_settings(spec)
+    assert d == 20
+    (u0, offers0), (u1, offers1) = runs[None], runs[0.01]
+    np.testing.assert_array_equal(u0[: every], u1[: every])
+    assert not np.array_equal(u0[every : every + d], u1[every : every + d])
+    assert offers0 == offers1
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.2])
+def test_a_delay_of_a_whole_window_or_more_is_refused_by_the_spec(delay, tmp_path):
+    with pytest.raises(SpecError, match="adapt_delay: expected less than adapt_every"):
+        _adaptive_run(tmp_path, adapt_delay=delay)  # adapt_every 0.05 s
+
+
+def test_a_delay_that_rounds_to_a_whole_window_is_refused_before_the_run(tmp_path):
+    # 0.9 ms < 1 ms, but both are 2 samples at 2 kHz
+    spec = _adaptive_run(tmp_path, adapt_delay=0.0009, adapt_every=0.001)
+    with pytest.raises(SpecError, match="identifier.adapt_delay: expected fewer samples"):
+        ident.check(spec, "spec.yaml")

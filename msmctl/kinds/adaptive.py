@@ -131,6 +131,7 @@ def run_adaptive_rls(
     gate: bool = True,
     margin: float = 0.0,
     verify: float | None = None,
+    delay: int = 0,
 ) -> tuple[dict[str, np.ndarray], int]:
     """The closed loop with the feedforward's model adapting (simulation backend).
 
@@ -151,6 +152,10 @@ def run_adaptive_rls(
         See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
     verify : float or None
         See :class:`HandOvers`.
+    delay : int
+        Samples from a point's decision (taken on the samples before the point) to the
+        sample from which its weights are in use, ``0 <= delay < every``: on hardware the
+        identifier then decides while the loop runs on (:class:`RLSAdaptiveHost`).
 
     Returns
     -------
@@ -163,7 +168,7 @@ def run_adaptive_rls(
         Samples completed (``< len(r)``: diverged there).
     """
     _check(controller, estimator, every)
-    every = int(every)
+    every, delay = int(every), _check_delay(delay, every)
     estimator.start_adapting(gate)
     hand_over(controller, estimator)
     points = HandOvers(estimator, margin, verify)
@@ -172,26 +177,45 @@ def run_adaptive_rls(
     e = np.zeros(n)
     taken = np.zeros(n)
     done = 0
-    for a in range(0, n, every):
-        b = min(a + every, n)
+    window: list[dict[str, np.ndarray]] = []  # the segments since the last point
+    decision = 0  # the last point's, to be applied at its point + delay
+    # segment ends: the points (multiples of every) and, delay later, their applications
+    ends = sorted({*range(every, n, every), *range(every + delay, n, every), n})
+    a = 0
+    for b in ends:
+        if b == a:
+            continue
         sig, d = run_closed_loop(plant, controller, r[a:b], noise[a:b], quantisation)
         parts.append(sig)
         done = a + d
         if d < b - a or b == n:
             break
-        n0 = estimator.diff_error_.size
-        estimator.partial_fit(sig["u"], sig["y"])
-        e[a:b] = estimator.diff_error_[n0:]
-        rw = sig["r"]
-        decision = points.point(float(np.sum((rw - sig["y"]) ** 2)), bool(rw.max() > rw.min()))
-        if decision:
+        window.append(sig)
+        if b % every == 0:  # a point: learn from the window, decide
+            u_w, y_w, r_w = (np.concatenate([s[k] for s in window]) for k in ("u", "y", "r"))
+            window = []
+            n0 = estimator.diff_error_.size
+            estimator.partial_fit(u_w, y_w)
+            e[b - every : b] = estimator.diff_error_[n0:]
+            decision = points.point(float(np.sum((r_w - y_w) ** 2)),
+                                    bool(r_w.max() > r_w.min()))
+        if (b - delay) % every == 0 and decision:  # a point's application
             hand_over(controller, estimator)
             taken[b] = decision
+            decision = 0
+        a = b
     signals = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t"}
     signals["t"] = np.arange(done, dtype=np.float64) / controller.fs
     signals["diff_error"] = e[:done]
     signals["handed_over"] = taken[:done]
     return signals, done
+
+
+def _check_delay(delay: int, every: int) -> int:
+    if int(delay) != delay or not 0 <= delay < every:
+        raise ValueError(f"delay: expected a whole number of samples in [0, every = "
+                         f"{every}), got {delay!r}")
+    return int(delay)
 
 
 class RLSAdaptiveHost:
@@ -206,7 +230,9 @@ class RLSAdaptiveHost:
     millisecond -- stay off the period's deadline. At a hand-over point (``k`` a multiple
     of ``every``) the host waits until the worker has taken every pair up to ``k - 1``
     (normally long done: the identifier runs at hundreds of times real time), then decides
-    (:class:`HandOvers`), so the arithmetic is the simulation's, sample for sample.
+    (:class:`HandOvers`), and the decision goes in use at sample ``k + delay``, so the
+    arithmetic is the simulation's, sample for sample. With ``process`` the host does not
+    wait at the point: it waits, if at all, at ``k + delay``.
 
     Parameters
     ----------
@@ -226,6 +252,11 @@ class RLSAdaptiveHost:
         Identify in a child process instead of a thread
         (:class:`~msmctl.kinds.adaptive_process.IdentifierProcess`): the same arithmetic,
         without sharing the host's GIL.
+    delay : int
+        Samples from a point to the sample its decision goes in use (as in
+        :func:`run_adaptive_rls`). With the process, the host does not wait at the point:
+        the child decides while the loop runs on, and the host takes the decision
+        ``delay`` samples later (at once, normally).
     """
 
     #: the worker's pause when it has caught up (s)
@@ -241,8 +272,10 @@ class RLSAdaptiveHost:
         verify: float | None = None,
         threaded: bool = True,
         process: bool = False,
+        delay: int = 0,
     ) -> None:
         _check(controller, estimator, every)
+        self.delay = _check_delay(delay, every)
         self.controller, self.estimator = controller, estimator
         self.every, self.gate, self.threaded = int(every), bool(gate), bool(threaded)
         self.process = bool(process)
@@ -273,6 +306,8 @@ class RLSAdaptiveHost:
         self._u_prev = self._y_prev = 0.0
         self._applied: float | None = None
         self._next_point = self.every  # the first hand-over point (sample index)
+        self._apply_at: int | None = None  # the sample the pending decision goes in use
+        self._pending = 0  # that decision (thread and inline modes)
         if self.process:
             if self._ip is None:
                 self._ip = IdentifierProcess(self._points, 2 * self.every, self.every)
@@ -322,6 +357,19 @@ class RLSAdaptiveHost:
         if self._error is not None:
             raise RuntimeError("the identifier's worker thread failed") from self._error
 
+    def _apply_if_due(self, k: int, force: bool = False) -> None:
+        # a point's decision into use at its point + delay (the simulation's sample)
+        if self._apply_at is None or not (force or k >= self._apply_at):
+            return
+        self._apply_at = None
+        if self._ip is not None:  # the child's decision, and its weights if any
+            decided = self._ip.finish_point()
+            self.waits_ += self._ip.waited
+            if decided:
+                hand_over(self.controller, self._ip)
+        elif self._pending:
+            hand_over(self.controller, self.estimator)
+
     def applied(self, u: float) -> None:
         """The current the target applied at this sample (A): the previous sample's."""
         self._applied = u
@@ -341,18 +389,20 @@ class RLSAdaptiveHost:
                 self._written += 1
                 if not self.threaded:
                     self._feed(self._written)
+            self._apply_if_due(k)
             if k >= self._next_point:  # not k % every == 0: a lost datagram must not skip one
+                point = self._next_point
                 self._next_point = (k // self.every + 1) * self.every
+                self._apply_if_due(k, force=True)  # a lost datagram skipped its sample
                 sq_error, r_moved = float(np.sum(self._e2)), bool(self._r.max() > self._r.min())
-                if self._ip is not None:  # the child decides; its weights, if any, go in
-                    decided = self._ip.point(sq_error, r_moved)
-                    self.waits_ += self._ip.waited
-                    if decided:
-                        hand_over(self.controller, self._ip)
+                if self._ip is not None:  # the child decides while the loop runs on
+                    self._ip.start_point(sq_error, r_moved)
+                    self._pending = 0
                 else:
                     self._catch_up()
-                    if self._points.point(sq_error, r_moved):
-                        hand_over(self.controller, self.estimator)
+                    self._pending = self._points.point(sq_error, r_moved)
+                self._apply_at = point + self.delay
+                self._apply_if_due(k)
         u = self.controller.step(r, y_meas)
         y = self.controller.out[0]
         e = r - y

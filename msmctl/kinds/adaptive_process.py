@@ -1,13 +1,14 @@
 """The adaptive host's identifier in a process of its own.
 
-:class:`~msmctl.kinds.adaptive.RLSAdaptiveHost` with ``worker="process"``: the host's
+:class:`~msmctl.kinds.adaptive.RLSAdaptiveHost` with ``process=True``: the host's
 period stores each completed pair in a shared-memory ring and goes on; a child process
 feeds the pairs to the identifier and, at each hand-over point, decides
 (:class:`~msmctl.kinds.adaptive.HandOvers`) and publishes the weights to hand over. The
 host never shares its GIL with the identifier: measured on the emulator, a worker thread's
 GIL hand-offs cost the host 0.5-0.75 % of its deadlines, the same identifier load in
 another process 0.085 %. The arithmetic is the worker thread's, so the simulation's, bit
-for bit.
+for bit. The host takes each decision ``delay`` samples after its point
+(``identifier.adapt_delay``), so with a delay it does not wait for the child at all.
 
 Shared layout (one block): the ring ``u``, ``y``, ``e`` (``cap`` float64 each); the
 published weights and offset (``n + 1`` float64); the point's squared error and whether
@@ -94,8 +95,8 @@ def _child(name: str, cap: int, n_relays: int, every: int, points, out) -> None:
     """The child's loop: feed ``points.estimator``, decide at the points (``points``: a
     :class:`~msmctl.kinds.adaptive.HandOvers`), publish; the estimator back at stop.
 
-    Within :data:`SPIN_PAIRS` pairs of the next point it does not sleep, so the host,
-    which waits there, gets its decision within the period."""
+    Within :data:`SPIN_PAIRS` pairs of the next point it does not sleep, so the host
+    gets its decision within the period (it waits for it at the point plus the delay)."""
     shm = shared_memory.SharedMemory(name=name)
     # the host owns the block and unlinks it; Python < 3.13 registers an attached block
     # with this process's resource tracker too, which would unlink it when the child ends
@@ -203,13 +204,17 @@ class IdentifierProcess:
         self.written += 1
         self.c[WRITTEN] = self.written  # after the pair: the child reads the count first
 
-    def point(self, sq_error: float, r_moved: bool) -> int:
-        """The decision at a point, once the child has taken every pair stored (the host
-        waits for it, as for the worker thread): 1, -1 or 0 (see ``HandOvers.point``)."""
+    def start_point(self, sq_error: float, r_moved: bool) -> None:
+        """A hand-over point after the pairs stored so far: the child decides once it has
+        taken them (see ``HandOvers.point``); the host goes on storing pairs meanwhile."""
         self.p[0], self.p[1] = sq_error, float(r_moved)
         self.c[POINT_AT] = self.written
         self.seq += 1
         self.c[POINT_SEQ] = self.seq  # last: it makes the point visible
+
+    def finish_point(self) -> int:
+        """The child's decision at the last point, 1, -1 or 0, waiting for it if it is not
+        there yet (:attr:`waited`); its weights are then :meth:`published`."""
         waited = False
         t0 = time.monotonic()
         while int(self.c[DECIDED_SEQ]) != self.seq:
@@ -223,6 +228,11 @@ class IdentifierProcess:
             time.sleep(0)
         self.waited = waited
         return int(self.c[DECISION])
+
+    def point(self, sq_error: float, r_moved: bool) -> int:
+        """:meth:`start_point` then :meth:`finish_point`: the decision at once."""
+        self.start_point(sq_error, r_moved)
+        return self.finish_point()
 
     def published(self) -> tuple[np.ndarray, float]:
         """The weights in use after the last decision and their offset (as the estimator's

@@ -804,6 +804,8 @@ def check(spec: Any, shown: str) -> list[str]:
     """What can be known before an identification run: a recorded measurement (and
     validation file) is read and checked. Returns warnings: an excitation (or recorded
     current) that turns back only at the ends of its range (:func:`excitation_warning`)."""
+    if spec.identifier.adaptive and spec.identifier.method == "rls":
+        _adapt_settings(spec)  # a delay that rounds to a whole window: refused now
     if getattr(spec, "measurement", None) is not None:
         rec, val = load_recorded(spec, shown)
         # the samples the fit sees (as identify_from_data holds out the validation tail)
@@ -1050,12 +1052,14 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
         # the online NNLS through the path: hand-overs every identifier.adapt_every s
         controller.ff.model = _relay_copy(model)
         controller.reset()
-        every, gate, verify = _adapt_settings(spec)
+        every, gate, verify, delay = _adapt_settings(spec)
         sig, done = run_adaptive_rls(plant, controller, r, noise, q, estimator, every, gate,
-                                     verify=verify)
+                                     verify=verify, delay=delay)
         final = _ff_model(controller, model)
         extra["diff_error"] = sig["diff_error"]
         extra["handed_over"] = sig["handed_over"]
+        if delay:  # (only then: the metrics of specs without the key stay as they were)
+            info = {**info, "adapt_delay_s": delay / fs}
         info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate),
                 "adapt_offers": estimator.offers_, "adapt_accepted": estimator.accepted_,
                 "adapt_reverted": estimator.reverted_}
@@ -1086,14 +1090,19 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
             "message": message}
 
 
-def _adapt_settings(spec: Any) -> tuple[int, bool, float | None]:
-    """``(every, gate, verify)`` of the adaptive rls identifier: samples between
-    hand-overs (``identifier.adapt_every`` s, default 1 s), whether the gate is on, and the
-    margin of the check of each hand-over by the tracking error (None: no check)."""
+def _adapt_settings(spec: Any) -> tuple[int, bool, float | None, int]:
+    """``(every, gate, verify, delay)`` of the adaptive rls identifier: samples between
+    hand-overs (``identifier.adapt_every`` s, default 1 s), whether the gate is on, the
+    margin of the check of each hand-over by the tracking error (None: no check), and the
+    samples from a point to its decision's use (``identifier.adapt_delay`` s, default 0)."""
     ids = spec.identifier
-    every = max(1, int(round((1.0 if ids.adapt_every is None else ids.adapt_every)
-                             * spec.sim.fs)))
-    return every, bool(ids.adapt_gate), ids.adapt_verify
+    fs = spec.sim.fs
+    every = max(1, int(round((1.0 if ids.adapt_every is None else ids.adapt_every) * fs)))
+    delay = int(round((ids.adapt_delay or 0.0) * fs))
+    if delay >= every:
+        raise SpecError(f"identifier.adapt_delay: expected fewer samples than adapt_every "
+                        f"({every} at {fs:g} Hz), got {delay}", key="identifier.adapt_delay")
+    return every, bool(ids.adapt_gate), ids.adapt_verify, delay
 
 
 def _relay_copy(model) -> Preisach:
@@ -1233,13 +1242,15 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
                             key="identifier.adaptive")
         controller.ff.model = _relay_copy(model)
         if isinstance(estimator, RecursiveNNLSIdentifier):
-            every, gate, verify = _adapt_settings(spec)
+            every, gate, verify, delay = _adapt_settings(spec)
             controller.reset()
             # the identifier in its own process: a worker thread's GIL hand-offs cost the
             # host 0.5-0.75 % of its deadlines on the emulator (msmctl.kinds.adaptive_process)
             host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify,
-                                   process=True)
+                                   process=True, delay=delay)
             info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
+            if delay:
+                info = {**info, "adapt_delay_s": delay / fs}
         else:
             host = AdaptiveHost(controller, estimator)
     else:

@@ -660,13 +660,25 @@ class IdentifierSpec(Block):
     # ... and with ``adapt_verify`` (a margin) a hand-over after which the tracking error
     # grew by more than that fraction is taken back at the next point
     adapt_verify: NonNegFloat | None = None
+    # ... and a point's decision (taken on the samples before it) goes in use
+    # ``adapt_delay`` s after the point (default 0): on hardware the identifier then decides
+    # while the loop runs on, instead of the host waiting for it at the point
+    adapt_delay: NonNegFloat | None = None
     # rls: "sensor" whitens the sensor noise in the rows (F's denominator, summed over each
     # row's samples): a short path memory, so cheap rows (RecursiveNNLSIdentifier)
     prefilter: Literal["sensor"] | None = None
     support_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
 
     _LATER_KEYS = ("cd_steps", "ridge", "refine_after", "adapt_every", "adapt_gate",
-                   "adapt_verify", "prefilter", "support_steps")
+                   "adapt_verify", "prefilter", "support_steps", "adapt_delay")
+
+    @model_validator(mode="after")
+    def _delay_within_every(self) -> IdentifierSpec:
+        every = 1.0 if self.adapt_every is None else self.adapt_every
+        if self.adapt_delay is not None and not self.adapt_delay < every:
+            raise ValueError(f"adapt_delay: expected less than adapt_every ({every:g} s), "
+                             f"got {self.adapt_delay:g}")
+        return self
 
 
 class IdentPlantSpec(Block):
