@@ -32,6 +32,8 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+#: the child's command line program
+_CHILD = "from msmctl.kinds.adaptive_process import _child_main; _child_main()"
 # counters
 WRITTEN, TAKEN, POINT_AT, POINT_SEQ, DECIDED_SEQ, DECISION, STOP, FAILED = range(8)
 N_COUNTERS = 8
@@ -83,7 +85,7 @@ def _recv(stream) -> bytes:
 
 
 def _child_main() -> None:
-    """Entry point of the child (``python -m msmctl.kinds.adaptive_process``): its
+    """Entry point of the child (``python -c "...; _child_main()"``): its
     settings and the estimator come pickled on stdin, answers go framed to stdout."""
     name, cap, n_relays, every, points = pickle.loads(_recv(sys.stdin.buffer))
     out = sys.stdout.buffer
@@ -174,7 +176,9 @@ class IdentifierProcess:
         self.c[:] = 0
         # a fresh interpreter on this module (as the target emulator is started): nothing
         # of the caller's main script runs again in it, whatever that script is
-        self._proc = subprocess.Popen([sys.executable, "-m", "msmctl.kinds.adaptive_process"],
+        # (-c, not -m: msmctl.kinds imports this module, so -m would run a second copy of
+        # it as __main__, and runpy warns about that on the child's stderr)
+        self._proc = subprocess.Popen([sys.executable, "-c", _CHILD],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
         _send(self._proc.stdin, pickle.dumps((self._shm.name, self.cap, self.n, int(every),
@@ -278,7 +282,3 @@ class IdentifierProcess:
         except FileNotFoundError:  # already gone: nothing left to free
             pass
         self._shm = None
-
-
-if __name__ == "__main__":
-    _child_main()
