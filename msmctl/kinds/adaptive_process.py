@@ -244,7 +244,10 @@ class IdentifierProcess:
         return self.w[:-1], float(self.w[-1])
 
     def close(self) -> None:
-        """Let the child take every pair, stop it and copy its estimator back."""
+        """Let the child take every pair, stop it and copy its estimator back (nothing,
+        once :meth:`kill` ended it: the run has already failed with the reason)."""
+        if self._shm is None:
+            return
         while int(self.c[TAKEN]) < self.written:
             if self.c[FAILED] or self._proc.poll() is not None:
                 self._fail()

@@ -1,0 +1,100 @@
+"""The adaptive host's identifier process (msmctl.kinds.adaptive_process): the same
+estimator state as feeding the pairs here, and its failures reported as what they are,
+with the child gone and the shared block freed (no half-closed object left to trip over)."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+from multiprocessing import shared_memory
+
+import numpy as np
+import pytest
+
+from msmctl.build import make_path, mesh_thresholds
+from msmctl.identification import RecursiveNNLSIdentifier
+from msmctl.kinds.adaptive import HandOvers
+from msmctl.kinds.adaptive_process import IdentifierProcess
+
+EVERY = 200
+
+
+def _estimator():
+    fs = 2000.0
+    rng = np.random.default_rng(3)
+    a, b = mesh_thresholds({"n": 6})
+    u = np.clip(np.cumsum(rng.normal(0, 0.05, 2000)) + 2.5, 0, 5)
+    est = RecursiveNNLSIdentifier(a, b, make_path(fs, True, 10.0), step=5)
+    est.fit(u, rng.normal(0, 1e-5, u.size) + 1e-4)
+    est.start_adapting(gate=False)
+    return est
+
+
+def _pairs(n: int, seed: int = 4):
+    rng = np.random.default_rng(seed)
+    return (np.clip(np.cumsum(rng.normal(0, 0.05, n)) + 2.5, 0, 5),
+            rng.normal(0, 1e-5, n) + 1e-4)
+
+
+def _gone(name: str) -> bool:
+    try:
+        shared_memory.SharedMemory(name=name).close()
+    except FileNotFoundError:
+        return True
+    return False
+
+
+def test_the_process_decides_as_the_estimator_here():
+    est = _estimator()
+    here = copy.deepcopy(est)
+    u, y = _pairs(3 * EVERY)
+    ip = IdentifierProcess(HandOvers(est), 2 * EVERY, EVERY)
+    points_here = HandOvers(here)
+    decisions = []
+    for k in range(u.size):
+        ip.put(u[k], y[k])
+        if (k + 1) % EVERY == 0:
+            here.update_many(u[k + 1 - EVERY : k + 1], y[k + 1 - EVERY : k + 1],
+                             np.zeros(EVERY))
+            ip.start_point(1.0, True)
+            decisions.append((ip.finish_point(), points_here.point(1.0, True)))
+            np.testing.assert_array_equal(ip.published()[0], here.published()[0])
+    ip.close()
+    assert [d for d, _ in decisions] == [h for _, h in decisions] == [1, 1, 1]
+    np.testing.assert_array_equal(est.published()[0], here.published()[0])
+    assert est.offers_ == here.offers_ == 3
+
+
+def test_a_child_that_dies_is_reported_and_close_is_then_quiet():
+    ip = IdentifierProcess(HandOvers(_estimator()), 2 * EVERY, EVERY)
+    name = ip._shm.name
+    u, y = _pairs(EVERY)
+    for k in range(EVERY // 2):
+        ip.put(u[k], y[k])
+    ip._proc.kill()
+    ip._proc.wait(10.0)
+    ip.start_point(1.0, True)
+    with pytest.raises(RuntimeError, match="the identifier process failed"):
+        ip.finish_point()
+    ip.close()  # the run's finally: nothing left to close, no AttributeError
+    assert _gone(name)
+
+
+def test_a_child_that_falls_behind_at_a_point_ends_the_run():
+    ip = IdentifierProcess(HandOvers(_estimator()), 2 * EVERY, EVERY)
+    name = ip._shm.name
+    os.kill(ip._proc.pid, signal.SIGSTOP)  # as if the machine gave it no time at all
+    try:
+        u, y = _pairs(EVERY)
+        for k in range(EVERY):
+            ip.put(u[k], y[k])
+        ip.start_point(1.0, True)
+        with pytest.raises(RuntimeError, match="fell 0.5 s behind at a hand-over point"):
+            ip.finish_point()
+    finally:
+        if ip._proc.poll() is None:
+            os.kill(ip._proc.pid, signal.SIGKILL)
+    assert ip._proc.poll() is not None
+    ip.close()
+    assert _gone(name)
