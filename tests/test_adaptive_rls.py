@@ -31,15 +31,19 @@ REDUCED = {
 }
 
 
-def reduced_spec(tmp_path: Path, **identifier) -> Path:
-    """The spec reduced, its grid cut to the adaptive model on the 0.22 mm sine."""
+def reduced_spec(tmp_path: Path, reference: int = 0, step_at: float | None = None,
+                 **identifier) -> Path:
+    """The spec reduced, its grid cut to the adaptive model on one reference (the grid's
+    ``reference``-th: 0 the 0.22 mm sine, 2 the 0.2 mm step, its edge at ``step_at`` s)."""
     data = yaml.safe_load(SPEC.read_text())
     (ident_block,) = [g for g in data["grid"]["identifier"] if g.get("adaptive")]
     ident_block.update({**REDUCED["identifier"], **identifier})
     data["grid"] = {
         "identifier": [ident_block],
-        "control.reference": data["grid"]["control.reference"][:1],
+        "control.reference": data["grid"]["control.reference"][reference : reference + 1],
     }
+    if step_at is not None:
+        data["grid"]["control.reference"][0]["time"] = step_at
     for key in ("sim", "control", "validation"):
         data[key].update(REDUCED[key])
     out = tmp_path / "adaptive_actuator.yaml"
@@ -47,8 +51,9 @@ def reduced_spec(tmp_path: Path, **identifier) -> Path:
     return out
 
 
-def _adaptive_run(tmp_path: Path, **identifier):
-    (run,) = load_runs(reduced_spec(tmp_path, **identifier))
+def _adaptive_run(tmp_path: Path, reference: int = 0, step_at: float | None = None,
+                  **identifier):
+    (run,) = load_runs(reduced_spec(tmp_path, reference, step_at, **identifier))
     return run.spec
 
 
@@ -142,6 +147,31 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, proc
         assert 0 < taken.size <= sim_est.accepted_
     else:
         assert taken.size == len(applied)
+
+
+@pytest.mark.parametrize("process", [False, True])
+def test_the_host_holds_where_the_simulation_holds_on_a_step(process, tmp_path):
+    # the 0.2 mm step, its edge in the control run (2.5-4 s): no hand-over while the
+    # reference is held, an offer at the point after the edge; the host tells held from
+    # moved windows as the simulation does, bit for bit
+    spec = _adaptive_run(tmp_path, reference=2, step_at=3.02, adapt_gate=False,
+                         adapt_delay=0.004)
+    assert spec.control.reference.type == "step"
+    true, u, est = _identified(spec)
+    model = est.to_model()
+    sim_est = copy.deepcopy(est)
+    kernel = ident.control_phase(spec, true, model, sim_est, u.size)
+    assert kernel["status"] == "completed"
+    on_host = copy.deepcopy(est)
+    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size,
+                                            process=process)
+    np.testing.assert_array_equal(sent, kernel["signals"]["u"][0])
+    np.testing.assert_array_equal(ff_weights(controller), kernel["model"].weights)
+    # the windows in which the reference moved: one per edge inside the control run
+    windows = r[: (r.size - 1) // every * every].reshape(-1, every)  # each before a point
+    moved = int(np.sum(windows.max(axis=1) > windows.min(axis=1)))
+    assert moved == 1
+    assert on_host.offers_ == sim_est.offers_ == moved
 
 
 def test_a_lost_datagram_at_a_hand_over_point_does_not_skip_the_point(tmp_path):

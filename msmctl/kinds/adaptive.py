@@ -282,7 +282,8 @@ class RLSAdaptiveHost:
         self._ip = None  # the identifier process (process=True)
         self._points = HandOvers(estimator, margin, verify)
         self._e2 = np.zeros(self.every)  # the window's squared tracking errors
-        self._r = np.zeros(self.every)  # and references
+        self._r0: float | None = None  # the window's first reference
+        self._r_moved = False  # and whether one since differed from it
         cap = 2 * self.every  # pairs stored, at most a window ahead of the worker
         self._pu, self._py, self._pe = np.zeros(cap), np.zeros(cap), np.zeros(cap)
         self._written = self._taken = 0  # pairs stored / fed to the identifier
@@ -306,6 +307,7 @@ class RLSAdaptiveHost:
         self._u_prev = self._y_prev = 0.0
         self._applied: float | None = None
         self._next_point = self.every  # the first hand-over point (sample index)
+        self._r0, self._r_moved = None, False
         self._apply_at: int | None = None  # the sample the pending decision goes in use
         self._pending = 0  # that decision (thread and inline modes)
         if self.process:
@@ -394,7 +396,10 @@ class RLSAdaptiveHost:
                 point = self._next_point
                 self._next_point = (k // self.every + 1) * self.every
                 self._apply_if_due(k, force=True)  # a lost datagram skipped its sample
-                sq_error, r_moved = float(np.sum(self._e2)), bool(self._r.max() > self._r.min())
+                # no numpy reduction in the period unless the check needs it: a cold
+                # np.sum over the window took ~0.1 ms here, measured, at every point
+                sq_error = float(np.sum(self._e2)) if self._points.verify is not None else 0.0
+                r_moved, self._r0, self._r_moved = self._r_moved, None, False
                 if self._ip is not None:  # the child decides while the loop runs on
                     self._ip.start_point(sq_error, r_moved)
                     self._pending = 0
@@ -407,6 +412,9 @@ class RLSAdaptiveHost:
         y = self.controller.out[0]
         e = r - y
         self._e2[k % self.every] = e * e
-        self._r[k % self.every] = r
+        if self._r0 is None:
+            self._r0 = r
+        elif r != self._r0:
+            self._r_moved = True
         self._u_prev, self._y_prev, self._applied = u, y, None
         return u, y

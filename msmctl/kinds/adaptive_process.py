@@ -226,9 +226,11 @@ class IdentifierProcess:
             if self.c[FAILED] or self._proc.poll() is not None:
                 self._fail()
             if time.monotonic() - t0 > self.POINT_TIMEOUT_S:
+                taken, at = int(self.c[TAKEN]), int(self.c[POINT_AT])
                 self.kill()
                 raise RuntimeError(f"the identifier process fell {self.POINT_TIMEOUT_S:g} s "
-                                   f"behind at a hand-over point")
+                                   f"behind at a hand-over point (it had taken {taken} of "
+                                   f"the {at} pairs before it)")
             time.sleep(0)
         self.waited = waited
         return int(self.c[DECISION])
