@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from msmctl.blocks.loop import run_closed_loop
-from msmctl.kinds.adaptive_process import IdentifierProcess, feed_ring
+from msmctl.kinds.adaptive_process import WAIT_S, IdentifierProcess, feed_ring
 
 
 def ff_weights(controller) -> np.ndarray:
@@ -355,7 +355,9 @@ class RLSAdaptiveHost:
         if self._taken < self._written:
             self.waits_ += 1
             while self._taken < self._written and self._error is None:
-                time.sleep(0)
+                # a real sleep: under the host loop's SCHED_FIFO a yield (sleep(0)) keeps
+                # the CPU from the worker thread, an ordinary thread
+                time.sleep(WAIT_S)
         if self._error is not None:
             raise RuntimeError("the identifier's worker thread failed") from self._error
 

@@ -39,6 +39,8 @@ WRITTEN, TAKEN, POINT_AT, POINT_SEQ, DECIDED_SEQ, DECISION, STOP, FAILED = range
 N_COUNTERS = 8
 #: the child's pause when it has caught up (s)
 POLL_S = 0.0005
+#: the host's pause while it waits for the child's decision (s)
+WAIT_S = 0.00002
 #: pairs before a hand-over point from which the child polls without pausing
 SPIN_PAIRS = 8
 
@@ -231,7 +233,9 @@ class IdentifierProcess:
                 raise RuntimeError(f"the identifier process fell {self.POINT_TIMEOUT_S:g} s "
                                    f"behind at a hand-over point (it had taken {taken} of "
                                    f"the {at} pairs before it)")
-            time.sleep(0)
+            # a real sleep, not sleep(0): the host's loop runs under SCHED_FIFO, where a
+            # yield keeps the CPU from the child (an ordinary process) it waits for
+            time.sleep(WAIT_S)
         self.waited = waited
         return int(self.c[DECISION])
 
