@@ -98,3 +98,20 @@ def test_a_child_that_falls_behind_at_a_point_ends_the_run():
     assert ip._proc.poll() is not None
     ip.close()
     assert _gone(name)
+
+
+def test_a_child_a_whole_ring_behind_ends_the_run():
+    ip = IdentifierProcess(HandOvers(_estimator()), 2 * EVERY, EVERY)
+    name = ip._shm.name
+    os.kill(ip._proc.pid, signal.SIGSTOP)
+    try:
+        u, y = _pairs(2 * EVERY)
+        for k in range(2 * EVERY):  # the ring holds these; the next would overwrite one
+            ip.put(u[k], y[k])
+        with pytest.raises(RuntimeError, match=f"fell {2 * EVERY} pairs"):
+            ip.put(0.0, 0.0)
+    finally:
+        if ip._proc.poll() is None:
+            os.kill(ip._proc.pid, signal.SIGKILL)
+    ip.close()
+    assert _gone(name)

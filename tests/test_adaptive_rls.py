@@ -267,3 +267,48 @@ def test_a_delay_that_rounds_to_a_whole_window_is_refused_before_the_run(tmp_pat
     spec = _adaptive_run(tmp_path, adapt_delay=0.0009, adapt_every=0.001)
     with pytest.raises(SpecError, match="identifier.adapt_delay: expected fewer samples"):
         ident.check(spec, "spec.yaml")
+
+
+def test_a_late_decision_goes_in_use_when_it_is_there_and_the_loop_does_not_wait(tmp_path):
+    # wait=False (hardware): the child stopped across the first point + delay (as a vCPU
+    # taken away for a moment), the host steps on with the weights in use and takes the
+    # decision at the first sample after it arrived; the point counts as late
+    import os
+    import signal
+    import time
+
+    spec = _adaptive_run(tmp_path, adapt_gate=False, adapt_delay=0.004)
+    true, u, est = _identified(spec)
+    model = est.to_model()
+    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
+    controller.ff.model = ident._relay_copy(model)
+    controller.reset()
+    every, gate_on, verify, delay = ident._adapt_settings(spec)
+    host = RLSAdaptiveHost(controller, est, every, gate_on, process=True, delay=delay,
+                           wait=False)
+    host.reset()
+    pid = host._ip._proc.pid
+    resume = every + delay + 5
+    first_change = None
+    applied = 0.0
+    try:
+        for k in range(2 * every - 1):
+            if k == every - 1:
+                os.kill(pid, signal.SIGSTOP)
+            if k == resume:
+                os.kill(pid, signal.SIGCONT)
+                time.sleep(0.2)  # the child decides meanwhile
+            if k > 0:
+                plant.advance(applied)
+            before = ff_weights(controller).copy()
+            host.applied(applied)
+            u_k, _ = host.step(k, r[k], plant.output())
+            applied = min(max(u_k, controller.u_lo), controller.u_hi)
+            if first_change is None and not np.array_equal(before, ff_weights(controller)):
+                first_change = k
+    finally:
+        os.kill(pid, signal.SIGCONT)
+        host.close()
+    assert host.late_ == 1
+    assert first_change == resume  # not at every + delay, where the child was stopped
+    assert est.offers_ == 1 and est.accepted_ == 1

@@ -257,6 +257,13 @@ class RLSAdaptiveHost:
         :func:`run_adaptive_rls`). With the process, the host does not wait at the point:
         the child decides while the loop runs on, and the host takes the decision
         ``delay`` samples later (at once, normally).
+    wait : bool
+        With the process: wait at ``k + delay`` for a decision not there yet, as the
+        simulation's arithmetic needs (True), or go on with the weights in use and take
+        the decision at the first sample it is there (False: hardware, where a helper
+        that lost its CPU for a moment must not stop the loop; :attr:`late_` counts those
+        points, and only a run with none is the simulation's sample for sample). A
+        decision still missing at the next point is waited for either way.
     """
 
     #: the worker's pause when it has caught up (s)
@@ -273,9 +280,11 @@ class RLSAdaptiveHost:
         threaded: bool = True,
         process: bool = False,
         delay: int = 0,
+        wait: bool = True,
     ) -> None:
         _check(controller, estimator, every)
         self.delay = _check_delay(delay, every)
+        self.wait = bool(wait)
         self.controller, self.estimator = controller, estimator
         self.every, self.gate, self.threaded = int(every), bool(gate), bool(threaded)
         self.process = bool(process)
@@ -291,6 +300,7 @@ class RLSAdaptiveHost:
         self._worker: threading.Thread | None = None
         self._stop = threading.Event()
         self.waits_ = 0  # hand-over points at which the worker was not done yet
+        self.late_ = 0  # points whose decision went in use after point + delay (wait=False)
         self._error: BaseException | None = None
 
     def reset(self) -> None:
@@ -310,6 +320,7 @@ class RLSAdaptiveHost:
         self._r0, self._r_moved = None, False
         self._apply_at: int | None = None  # the sample the pending decision goes in use
         self._pending = 0  # that decision (thread and inline modes)
+        self._late = False  # that decision is past its sample (process, wait=False)
         if self.process:
             if self._ip is None:
                 self._ip = IdentifierProcess(self._points, 2 * self.every, self.every)
@@ -365,7 +376,14 @@ class RLSAdaptiveHost:
         # a point's decision into use at its point + delay (the simulation's sample)
         if self._apply_at is None or not (force or k >= self._apply_at):
             return
-        self._apply_at = None
+        if self._ip is not None and not force and not self.wait and not self._ip.decided():
+            # the child is late (its CPU taken): the loop goes on with the weights in use
+            # and takes the decision at the first sample it is there
+            if not self._late:
+                self._late = True
+                self.late_ += 1
+            return
+        self._apply_at, self._late = None, False
         if self._ip is not None:  # the child's decision, and its weights if any
             decided = self._ip.finish_point()
             self.waits_ += self._ip.waited

@@ -204,7 +204,12 @@ class IdentifierProcess:
             raise RuntimeError(f"the identifier process did not {what}") from None
 
     def put(self, u: float, y: float) -> None:
-        """Store one pair (the child takes it when it can)."""
+        """Store one pair (the child takes it when it can); RuntimeError (the child killed)
+        when the ring is full: the child is a whole ring behind."""
+        if self.written - int(self.c[TAKEN]) >= self.cap:
+            self.kill()
+            raise RuntimeError(f"the identifier process fell {self.cap} pairs (its whole "
+                               f"ring) behind")
         j = self.written % self.cap
         self.u[j], self.y[j] = u, y
         self.written += 1
@@ -217,6 +222,10 @@ class IdentifierProcess:
         self.c[POINT_AT] = self.written
         self.seq += 1
         self.c[POINT_SEQ] = self.seq  # last: it makes the point visible
+
+    def decided(self) -> bool:
+        """Whether the child has decided at the last point (never waits)."""
+        return int(self.c[DECIDED_SEQ]) == self.seq
 
     def finish_point(self) -> int:
         """The child's decision at the last point, 1, -1 or 0, waiting for it if it is not

@@ -1246,8 +1246,10 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
             controller.reset()
             # the identifier in its own process: a worker thread's GIL hand-offs cost the
             # host 0.5-0.75 % of its deadlines on the emulator (msmctl.kinds.adaptive_process)
+            # wait=False: a decision the child is late with goes in use when it is there
+            # (counted in adapt_late_points) instead of holding the period
             host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify,
-                                   process=True, delay=delay)
+                                   process=True, delay=delay, wait=False)
             info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
             if delay:
                 info = {**info, "adapt_delay_s": delay / fs}
@@ -1271,7 +1273,8 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
     final = model
     if isinstance(estimator, RecursiveNNLSIdentifier):
         metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_,
-                       adapt_reverted=estimator.reverted_, adapt_waits=host.waits_)
+                       adapt_reverted=estimator.reverted_, adapt_waits=host.waits_,
+                       adapt_late_points=host.late_)
     if estimator is not None:
         final = _ff_model(controller, model)
     elif controller.ff is not None:
