@@ -110,11 +110,12 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=F
 
 @pytest.mark.parametrize("gate,process,delay", [(True, False, None), (False, False, None),
                                                (True, True, None), (False, False, 0.004),
-                                               (False, True, 0.004)])
+                                               (False, True, 0.004), (True, True, 0.01)])
 def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, process, delay,
                                                                        tmp_path):
     # process: the identifier in a child process (shared-memory ring), not a thread;
-    # delay: each decision in use adapt_delay s after its point (the host does not wait)
+    # delay: each decision in use adapt_delay s after its point (the host does not wait;
+    # from 10 ms on the child polls relaxed, never spinning)
     spec = _adaptive_run(tmp_path, adapt_gate=gate, adapt_delay=delay)
     true, u, est = _identified(spec)
     model = est.to_model()

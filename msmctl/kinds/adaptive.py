@@ -323,7 +323,8 @@ class RLSAdaptiveHost:
         self._late = False  # that decision is past its sample (process, wait=False)
         if self.process:
             if self._ip is None:
-                self._ip = IdentifierProcess(self._points, 2 * self.every, self.every)
+                self._ip = IdentifierProcess(self._points, 2 * self.every, self.every,
+                                             self.delay)
             return
         if self.threaded and self._worker is None:
             self._worker = threading.Thread(target=self._work, name="rls-identifier", daemon=True)

@@ -41,8 +41,14 @@ N_COUNTERS = 8
 POLL_S = 0.0005
 #: the host's pause while it waits for the child's decision (s)
 WAIT_S = 0.00002
-#: pairs before a hand-over point from which the child polls without pausing
+#: pairs before a hand-over point from which the child polls without pausing (when the
+#: host waits at the point: no delay)
 SPIN_PAIRS = 8
+#: the child's pause when it has caught up and the host does not wait at the points (a
+#: delay of at least :data:`RELAXED_MIN_DELAY` samples): fewer wake-ups beside the loop
+RELAXED_POLL_S = 0.002
+#: the smallest delay (samples at 2 kHz: 10 ms) with which the child polls relaxed
+RELAXED_MIN_DELAY = 20
 
 
 def _views(buf, cap: int, n_relays: int):
@@ -89,18 +95,22 @@ def _recv(stream) -> bytes:
 def _child_main() -> None:
     """Entry point of the child (``python -c "...; _child_main()"``): its
     settings and the estimator come pickled on stdin, answers go framed to stdout."""
-    name, cap, n_relays, every, points = pickle.loads(_recv(sys.stdin.buffer))
+    name, cap, n_relays, every, points, relaxed = pickle.loads(_recv(sys.stdin.buffer))
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing else may write into the answer stream
-    _child(name, cap, n_relays, every, points, out)
+    _child(name, cap, n_relays, every, points, out, relaxed)
 
 
-def _child(name: str, cap: int, n_relays: int, every: int, points, out) -> None:
+def _child(name: str, cap: int, n_relays: int, every: int, points, out,
+           relaxed: bool = False) -> None:
     """The child's loop: feed ``points.estimator``, decide at the points (``points``: a
     :class:`~msmctl.kinds.adaptive.HandOvers`), publish; the estimator back at stop.
 
     Within :data:`SPIN_PAIRS` pairs of the next point it does not sleep, so the host
-    gets its decision within the period (it waits for it at the point plus the delay)."""
+    gets its decision within the period; ``relaxed`` (a delay long enough) it never spins
+    and pauses :data:`RELAXED_POLL_S` when caught up."""
+    poll_s = RELAXED_POLL_S if relaxed else POLL_S
+    spin = 0 if relaxed else SPIN_PAIRS
     shm = shared_memory.SharedMemory(name=name)
     # the host owns the block and unlinks it; Python < 3.13 registers an attached block
     # with this process's resource tracker too, which would unlink it when the child ends
@@ -137,8 +147,8 @@ def _child(name: str, cap: int, n_relays: int, every: int, points, out) -> None:
                 next_point = (at // every + 1) * every
             elif c[STOP]:
                 break
-            elif written < next_point - SPIN_PAIRS:
-                time.sleep(POLL_S)
+            elif written < next_point - spin:
+                time.sleep(poll_s)
         _send(out, pickle.dumps(est))
     except BaseException:
         c[FAILED] = 1
@@ -161,6 +171,9 @@ class IdentifierProcess:
         Ring length in pairs (at least the pairs between two hand-over points).
     every : int
         Samples between hand-over points (the child stays awake just before each).
+    delay : int
+        Samples from a point to its decision's use; from :data:`RELAXED_MIN_DELAY` on the
+        child wakes less often and never spins (it has that long to decide).
     """
 
     #: seconds the child may take to start (imports, numba's cache) or to answer at stop
@@ -169,7 +182,7 @@ class IdentifierProcess:
     #: target's watchdog has long set 0 A by then)
     POINT_TIMEOUT_S = 0.5
 
-    def __init__(self, points, cap: int, every: int) -> None:
+    def __init__(self, points, cap: int, every: int, delay: int = 0) -> None:
         estimator = points.estimator
         self.estimator, self.cap, self.n = estimator, int(cap), int(estimator.n_relays)
         self._shm = shared_memory.SharedMemory(create=True, size=_size(self.cap, self.n))
@@ -183,8 +196,9 @@ class IdentifierProcess:
         self._proc = subprocess.Popen([sys.executable, "-c", _CHILD],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+        relaxed = int(delay) >= RELAXED_MIN_DELAY
         _send(self._proc.stdin, pickle.dumps((self._shm.name, self.cap, self.n, int(every),
-                                              points)))
+                                              points, relaxed)))
         if self._answer(self.START_TIMEOUT_S, "start") != b"ready":
             self.kill()
             raise RuntimeError("the identifier process did not start")
