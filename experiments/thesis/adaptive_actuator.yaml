@@ -9,7 +9,9 @@
 #              (whitened rows, msmctl.kinds.adaptive) and hands its weights to the
 #              feedforward every second, only where they predicted the last second's
 #              measurement better than those in use, and never while the reference is held
-#              (a step after its edge: there the PI's integral removes the model's error)
+#              (a step after its edge: there the PI's integral removes the model's error);
+#              each hand-over goes in use 10 ms after its point (adapt_delay), so on
+#              hardware the host never waits for the identifier's decision
 # The report's "Adaptive compensation of the actuator" table gives the tracking RMSE per
 # reference and model and adaptive - online. Measured (RMSE against the true displacement,
 # [46, 48] s): see README, "Adaptive compensation of the actuator".
@@ -50,7 +52,7 @@ grid:
     - {method: nnls, label: offline, mesh: {n: 35, lo: 0.001, hi: 4.99}, refine: 8, step: 20,
        duration: 30.0}
     - *online
-    - {<<: *online, label: adaptive, adaptive: true, adapt_every: 1.0}
+    - {<<: *online, label: adaptive, adaptive: true, adapt_every: 1.0, adapt_delay: 0.01}
   control.reference:
     - include: references/sine_0_22mm.yaml
     - include: references/sine_0_1mm.yaml
