@@ -266,8 +266,10 @@ def test_a_delay_of_a_whole_window_or_more_is_refused_by_the_spec(delay, tmp_pat
 def test_a_delay_that_rounds_to_a_whole_window_is_refused_before_the_run(tmp_path):
     # 0.9 ms < 1 ms, but both are 2 samples at 2 kHz
     spec = _adaptive_run(tmp_path, adapt_delay=0.0009, adapt_every=0.001)
-    with pytest.raises(SpecError, match="identifier.adapt_delay: expected fewer samples"):
+    with pytest.raises(SpecError) as err:
         ident.check(spec, "spec.yaml")
+    assert str(err.value) == ("spec.yaml: identifier.adapt_delay: expected fewer samples "
+                              "than adapt_every (2 at 2000 Hz), got 2")
 
 
 def test_a_late_decision_goes_in_use_when_it_is_there_and_the_loop_does_not_wait(tmp_path):

@@ -805,7 +805,7 @@ def check(spec: Any, shown: str) -> list[str]:
     validation file) is read and checked. Returns warnings: an excitation (or recorded
     current) that turns back only at the ends of its range (:func:`excitation_warning`)."""
     if spec.identifier.adaptive and spec.identifier.method == "rls":
-        _adapt_settings(spec)  # a delay that rounds to a whole window: refused now
+        _adapt_settings(spec, shown)  # a delay that rounds to a whole window: refused now
     if getattr(spec, "measurement", None) is not None:
         rec, val = load_recorded(spec, shown)
         # the samples the fit sees (as identify_from_data holds out the validation tail)
@@ -1090,7 +1090,8 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
             "message": message}
 
 
-def _adapt_settings(spec: Any) -> tuple[int, bool, float | None, int]:
+def _adapt_settings(spec: Any, shown: str | None = None
+                    ) -> tuple[int, bool, float | None, int]:
     """``(every, gate, verify, delay)`` of the adaptive rls identifier: samples between
     hand-overs (``identifier.adapt_every`` s, default 1 s), whether the gate is on, the
     margin of the check of each hand-over by the tracking error (None: no check), and the
@@ -1100,8 +1101,8 @@ def _adapt_settings(spec: Any) -> tuple[int, bool, float | None, int]:
     every = max(1, int(round((1.0 if ids.adapt_every is None else ids.adapt_every) * fs)))
     delay = int(round((ids.adapt_delay or 0.0) * fs))
     if delay >= every:
-        raise SpecError(f"identifier.adapt_delay: expected fewer samples than adapt_every "
-                        f"({every} at {fs:g} Hz), got {delay}", key="identifier.adapt_delay")
+        raise SpecError(f"expected fewer samples than adapt_every ({every} at {fs:g} Hz), "
+                        f"got {delay}", file=shown, key="identifier.adapt_delay")
     return every, bool(ids.adapt_gate), ids.adapt_verify, delay
 
 
