@@ -172,6 +172,27 @@ def test_set_of_a_grid_axis_fixes_that_key(tmp_path):
     assert [r.params for r in runs] == [{"sim.fs": 1000}, {"sim.fs": 2000}]
 
 
+def test_set_inside_a_grid_axis_applies_to_every_point(tmp_path):
+    # --set input.amplitude=2 under the axis `input`: each point's mapping replaced the set
+    # value silently before; now the set applies on top of every point
+    from msmctl.spec import load_runs
+
+    spec = tmp_path / "i.yaml"
+    spec.write_text(
+        "name: i\nkind: hysteresis\nsim: {duration: 0.01}\nmodel: {type: piecewise}\n"
+        "input: {type: sine, amplitude: 1, frequency: 1}\n"
+        "grid:\n  input:\n    - {type: sine, label: a, amplitude: 1, frequency: 1}\n"
+        "    - {type: sine, label: b, amplitude: 3, frequency: 2}\n"
+    )
+    runs = load_runs(spec, ["input.amplitude=2"])
+    assert [(r.spec.input.amplitude, r.spec.input.frequency) for r in runs] == [(2, 1), (2, 2)]
+    assert [r.label for r in runs] == ["input=a", "input=b"]
+    plain = load_runs(spec)
+    assert [r.spec.input.amplitude for r in plain] == [1, 3]
+    with pytest.raises(SpecError, match="input.amplitude"):
+        load_runs(spec, ["input.amplitude=-x"])
+
+
 def test_list_valued_grid_points_get_readable_labels(tmp_path):
     from msmctl.spec import load_runs
 

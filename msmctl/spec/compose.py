@@ -270,10 +270,12 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
     data = json.loads(json.dumps(data, default=str))  # a private deep copy of plain data
     sets = tuple(sets)  # read twice: applied here, recorded in every RunConfig
     origin: dict[str, str] = {}
+    parsed = []
     for text in sets:
         key, value = parse_override(text, shown)
         set_path(data, key, value, shown, "--set")
         origin[key] = f"set by --set {key}"
+        parsed.append((key, value))
     grid = data.pop("grid", None)
     if grid is None:
         grid = {}
@@ -295,6 +297,10 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
     if size > MAX_GRID_POINTS:
         raise SpecError(f"the grid has {size:.4g} points; expected at most "
                         f"{MAX_GRID_POINTS}", file=shown, key="grid")
+    # a --set inside a grid axis (identifier.adapt_delay under the axis identifier) is
+    # set again on every point: the axis's value would replace it silently otherwise
+    inside = [(key, value) for key, value in parsed
+              if any(key.startswith(axis + ".") for axis in keys)]
     points = list(itertools.product(*(grid[k] for k in keys))) if keys else [()]
     runs = []
     for point in points:
@@ -304,6 +310,8 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
         for key, value in params.items():
             set_path(item, key, json.loads(json.dumps(value)), shown, f"grid key {key}")
             notes[key] = f"grid key {key}={_label_value(value)}"
+        for key, value in inside:
+            set_path(item, key, json.loads(json.dumps(value)), shown, "--set")
         spec = validate_spec(item, shown, origin=notes)
         runs.append(RunConfig(spec=spec, params=params, label=grid_label(params),
                               overrides=sets))
