@@ -80,6 +80,21 @@ def _identified(spec):
     return true, u, res["estimator"]
 
 
+def _sim_and_host(spec, process: bool):
+    """The spec's control phase in simulation and on the host, each from its own copy of
+    the identified estimator: ``(model, kernel, sim_est, on_host, controller, r, every,
+    sent)``."""
+    true, u, est = _identified(spec)
+    model = est.to_model()
+    sim_est = copy.deepcopy(est)
+    kernel = ident.control_phase(spec, true, model, sim_est, u.size)
+    assert kernel["status"] == "completed"
+    on_host = copy.deepcopy(est)
+    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size,
+                                            process=process)
+    return model, kernel, sim_est, on_host, controller, r, every, sent
+
+
 def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=False):
     """The adaptive host stepped against the plant as the emulator steps it (the same
     noise), skipping the samples in ``lost`` as a lost SAMPLE datagram would; returns
@@ -117,15 +132,7 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, proc
     # delay: each decision in use adapt_delay s after its point (the host does not wait;
     # from 10 ms on the child polls relaxed, never spinning)
     spec = _adaptive_run(tmp_path, adapt_gate=gate, adapt_delay=delay)
-    true, u, est = _identified(spec)
-    model = est.to_model()
-    sim_est = copy.deepcopy(est)
-    kernel = ident.control_phase(spec, true, model, sim_est, u.size)
-    assert kernel["status"] == "completed"
-
-    on_host = copy.deepcopy(est)
-    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size,
-                                            process=process)
+    model, kernel, sim_est, on_host, controller, r, every, sent = _sim_and_host(spec, process)
     gate_on = ident._adapt_settings(spec)[1]
     u_kernel = kernel["signals"]["u"][0]
     assert np.ptp(u_kernel) > 1.0  # the loop tracked something
@@ -158,14 +165,7 @@ def test_the_host_holds_where_the_simulation_holds_on_a_step(process, tmp_path):
     spec = _adaptive_run(tmp_path, reference=2, step_at=3.02, adapt_gate=False,
                          adapt_delay=0.004)
     assert spec.control.reference.type == "step"
-    true, u, est = _identified(spec)
-    model = est.to_model()
-    sim_est = copy.deepcopy(est)
-    kernel = ident.control_phase(spec, true, model, sim_est, u.size)
-    assert kernel["status"] == "completed"
-    on_host = copy.deepcopy(est)
-    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size,
-                                            process=process)
+    _, kernel, sim_est, on_host, controller, r, every, sent = _sim_and_host(spec, process)
     np.testing.assert_array_equal(sent, kernel["signals"]["u"][0])
     np.testing.assert_array_equal(ff_weights(controller), kernel["model"].weights)
     # the windows in which the reference moved: one per edge inside the control run

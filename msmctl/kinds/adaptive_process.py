@@ -262,11 +262,6 @@ class IdentifierProcess:
         self.waited = waited
         return int(self.c[DECISION])
 
-    def point(self, sq_error: float, r_moved: bool) -> int:
-        """:meth:`start_point` then :meth:`finish_point`: the decision at once."""
-        self.start_point(sq_error, r_moved)
-        return self.finish_point()
-
     def published(self) -> tuple[np.ndarray, float]:
         """The weights in use after the last decision and their offset (as the estimator's
         ``published``, so :func:`~msmctl.kinds.adaptive.hand_over` takes this object)."""

@@ -1058,9 +1058,7 @@ def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, 
         final = _ff_model(controller, model)
         extra["diff_error"] = sig["diff_error"]
         extra["handed_over"] = sig["handed_over"]
-        if delay:  # (only then: the metrics of specs without the key stay as they were)
-            info = {**info, "adapt_delay_s": delay / fs}
-        info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate),
+        info = {**info, **_adapt_info(every, gate, delay, fs),
                 "adapt_offers": estimator.offers_, "adapt_accepted": estimator.accepted_,
                 "adapt_reverted": estimator.reverted_}
     else:
@@ -1104,6 +1102,13 @@ def _adapt_settings(spec: Any, shown: str | None = None
         raise SpecError(f"expected fewer samples than adapt_every ({every} at {fs:g} Hz), "
                         f"got {delay}", file=shown, key="identifier.adapt_delay")
     return every, bool(ids.adapt_gate), ids.adapt_verify, delay
+
+
+def _adapt_info(every: int, gate: bool, delay: int, fs: float) -> dict[str, float]:
+    """The adaptive settings a run's metrics record; ``adapt_delay_s`` only with a delay,
+    so the metrics of specs without the key stay as they were."""
+    info = {"adapt_delay_s": delay / fs} if delay else {}
+    return {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
 
 
 def _relay_copy(model) -> Preisach:
@@ -1251,9 +1256,7 @@ def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
             # (counted in adapt_late_points) instead of holding the period
             host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify,
                                    process=True, delay=delay, wait=False)
-            info = {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
-            if delay:
-                info = {**info, "adapt_delay_s": delay / fs}
+            info = {**info, **_adapt_info(every, gate, delay, fs)}
         else:
             host = AdaptiveHost(controller, estimator)
     else:
