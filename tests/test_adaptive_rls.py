@@ -110,6 +110,9 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=F
     q = float(spec.sensor.quantisation)
     sent = np.zeros(r.size)
     applied = 0.0
+    # as run_udp calls it: the work ahead (with a delay) after each command, and once first
+    if host.prepare is not None:
+        host.prepare(0, r[0])
     for k in range(r.size):
         if k > 0:
             plant.advance(applied)
@@ -119,6 +122,8 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=F
         u_k, _ = host.step(k, r[k], measure(plant.output(), noise[k], q))
         applied = min(max(u_k, controller.u_lo), controller.u_hi)
         sent[k] = applied
+        if host.prepare is not None and k + 1 < r.size:
+            host.prepare(k + 1, r[k + 1])
     host.close()
     return controller, r, every, sent
 

@@ -202,6 +202,44 @@ def test_kernel_equals_the_host_and_target_step_functions_sample_by_sample():
     assert x.tobytes() == sig["x"].tobytes() and u.tobytes() == sig["u"].tobytes()
 
 
+@pytest.mark.parametrize("mode,evaluator", [("both", "fast"), ("both", "relay"),
+                                            ("feedback", "fast"), ("feedforward", "relay")])
+def test_the_hosts_split_step_is_the_kernels_sample_bit_for_bit(mode, evaluator):
+    # the UDP host computes the feedforward ahead (prepare, after the last command) and the
+    # rest once the reading is in (finish): the same arithmetic as the one-call step
+    from msmctl.blocks.sensor import measure
+
+    def blocks():
+        model = Preisach.grid(n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4,
+                              evaluator=evaluator)
+        plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), ACTUATOR_DELAY_S, FS)
+        ff = Feedforward(model, 1e6, FS)
+        ctrl = Controller(mode, Sensor(fs=FS), DiscretePI(11279.0, 306138.0, FS), ff, FS)
+        return plant, ctrl
+
+    n = 400
+    t = np.arange(n) / FS
+    r = 1.1e-4 + 1e-4 * np.sin(2 * np.pi * 2.0 * t)
+    noise = np.random.default_rng(1).normal(0.0, 8e-6, n)
+    plant, ctrl = blocks()
+    sig, done = run_closed_loop(plant, ctrl, r, noise)
+    plant, ctrl = blocks()
+    u, out = np.empty(n), np.empty((n, 4))
+    for k in range(n):
+        ctrl.prepare(r[k])
+        assert ctrl.prepared
+        u[k] = ctrl.finish(r[k], measure(plant.output(), noise[k], 0.0))
+        out[k] = ctrl.out
+        plant.advance(u[k])
+    assert done == n and not ctrl.prepared
+    assert np.ptp(u) > 0.1  # the loop moved
+    assert u.tobytes() == sig["u"].tobytes()
+    for j, name in enumerate(("y", "u_ff", "u_fb", "y_model")):
+        assert out[:, j].tobytes() == sig[name].tobytes(), name
+    with pytest.raises(RuntimeError, match="no sample prepared"):
+        ctrl.finish(r[0], 0.0)
+
+
 def test_variants_normalise_what_a_mode_leaves_out():
     from msmctl.blocks.loop import variant_key
 

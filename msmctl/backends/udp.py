@@ -15,7 +15,10 @@ the last one) and malformed datagrams, dropped.
 The controller is any object with ``reset()`` and ``step(k, r, y_meas) -> (u, y)``: ``u`` the
 current (A) before clamping, ``y`` the filtered measurement it fed back (m). One with an
 ``applied(u)`` method is told, before each step, the current the target applied at that
-sample (the one that produced ``y_meas``; protocol 2 reports it).
+sample (the one that produced ``y_meas``; protocol 2 reports it). One with a ``prepare(k,
+r_k)`` method (not None) is called after each command is out, and once before the first
+sample, for the sample expected next: the work that needs no reading (the feedforward, an
+identifier's bookkeeping) is done there, off the latency between a sample and its command.
 """
 
 from __future__ import annotations
@@ -105,14 +108,24 @@ class LoopController:
 
     def reset(self) -> None:
         """Fresh filter, integrator and feedforward state (after a warm-up step)."""
-        self.controller.reset()
-        self.controller.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
-        self.controller.reset()
+        c = self.controller
+        c.reset()
+        c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
+        c.prepare(0.0)
+        c.finish(0.0, 0.0)
+        c.reset()
+
+    def prepare(self, k: int, r: float) -> None:
+        """Sample ``k``'s feedforward share, before its reading arrives. Should sample ``k``
+        be lost, the next sample received uses it: the feedforward steps once per command
+        sent, as it does without losses."""
+        self.controller.prepare(r)
 
     def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """One controller sample: ``(u, y)``."""
-        u = self.controller.step(r, y_meas)
-        return u, self.controller.out[0]
+        """One controller sample: ``(u, y)`` (the prepared one, if :meth:`prepare` ran)."""
+        c = self.controller
+        u = c.finish(r, y_meas) if c.prepared else c.step(r, y_meas)
+        return u, c.out[0]
 
 
 @dataclass
@@ -295,6 +308,10 @@ def run_udp(
     controller.reset()
     # a controller that learns from the plant is told the current that produced each reading
     applied = getattr(controller, "applied", None)
+    # and one that can, does what needs no reading after the command, not before it
+    prepare = getattr(controller, "prepare", None)
+    if prepare is not None:
+        prepare(0, r[0])
 
     def seq() -> int:
         tx[0] += 1
@@ -404,6 +421,8 @@ def run_udp(
                 last, u_last, last_heard, first = k, u, t_recv, False
                 if k == n - 1:
                     break
+                if prepare is not None:
+                    prepare(k + 1, r[k + 1])
             if status == "ok":
                 send(codec.command(run_id, seq(), max(last, 0), 0.0, time.perf_counter_ns()))
                 send(codec.stop(run_id, seq(), proto.STOP_DONE))

@@ -102,15 +102,27 @@ def controller_core(
     y_model, fx0, fx1, integ)``. The one definition of the controller's sample:
     :func:`controller_step` (the UDP host) and the closed-loop kernel both call it.
     """
-    y = lti2_out(fc[6], fc[7], fc[8], fx0, fx1, y_meas)
-    fx0, fx1 = lti2_next(fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fx0, fx1, y_meas)
     u_ff = 0.0
     if use_ff:
         u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
+    u, y, u_fb, fx0, fx1, integ = measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1,
+                                                kp, ki, integ, Ts, u_lo, u_hi)
+    return u, y, u_ff, u_fb, ff_state[1], fx0, fx1, integ
+
+
+@njit(inline="always")
+def measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1, kp, ki, integ, Ts, u_lo, u_hi):
+    """The part of :func:`controller_core` that needs the reading: the filter, the PI (its
+    anti-windup sees the feedforward share ``u_ff``) and the limiter. The feedforward needs
+    only the reference, so the UDP host computes it ahead (:func:`feedforward_ahead`) and
+    runs only this between a sample's arrival and its command. Returns ``(u, y, u_fb, fx0,
+    fx1, integ)``."""
+    y = lti2_out(fc[6], fc[7], fc[8], fx0, fx1, y_meas)
+    fx0, fx1 = lti2_next(fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fx0, fx1, y_meas)
     u_fb = 0.0
     if use_fb:
         u_fb, integ = pi_core(kp, ki, Ts, u_lo, u_hi, integ, r - y, u_ff)
-    return saturate(u_ff + u_fb, u_lo, u_hi), y, u_ff, u_fb, ff_state[1], fx0, fx1, integ
+    return saturate(u_ff + u_fb, u_lo, u_hi), y, u_fb, fx0, fx1, integ
 
 
 @njit(inline="always")
@@ -132,6 +144,31 @@ def controller_step(
         kp, ki, pi_state[0], K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
         Ts, u_lo, u_hi,
     )  # fmt: skip
+    return u
+
+
+@njit
+def feedforward_ahead(use_ff, r, K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
+                      u_lo, u_hi, ahead):
+    """The feedforward's share of a sample, computed before its reading arrives: ``ahead``
+    receives ``[u_ff, y_model]`` for :func:`measured_step`. With :func:`measured_step` the
+    same arithmetic as :func:`controller_step`, split where the reading enters."""
+    u_ff = 0.0
+    if use_ff:
+        u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
+    ahead[0], ahead[1] = u_ff, ff_state[1]
+
+
+@njit
+def measured_step(use_fb, r, y_meas, fA, fB, fC, fD, fx, kp, ki, pi_state, Ts, u_lo, u_hi,
+                  ahead, out):
+    """The rest of the sample once the reading is in, with the share in ``ahead``; returns
+    ``u`` (A) and fills ``out`` as :func:`controller_step` does."""
+    u, out[0], out[2], fx[0], fx[1], pi_state[0] = measured_core(
+        use_fb, r, y_meas, ahead[0], lti2_coefs(fA, fB, fC, fD), fx[0], fx[1],
+        kp, ki, pi_state[0], Ts, u_lo, u_hi,
+    )  # fmt: skip
+    out[1], out[3] = ahead[0], ahead[1]
     return u
 
 
@@ -368,6 +405,8 @@ class Controller:
         """Fresh filter, integrator and feedforward state."""
         self.fx = self.sensor.new_state()
         self.pi_state = np.zeros(1)
+        self._ahead = np.zeros(2)  # [u_ff, y_model] of the sample prepared
+        self._prepared = False
         if self.ff is not None:
             self.ff_state, self.msf, self.msi = self.ff.new_state()
             self.mpf, self.mpi = self.ff.model.kernel_params()
@@ -396,6 +435,31 @@ class Controller:
         return controller_step(
             self.use_fb, self.use_ff, float(r), float(y_meas), *fil, *pi, *ff, *lim, self.out
         )
+
+    @property
+    def prepared(self) -> bool:
+        """Whether :meth:`prepare` has computed the next sample's feedforward share."""
+        return self._prepared
+
+    def prepare(self, r: float) -> None:
+        """The next sample's feedforward share, from its reference ``r`` alone (it needs no
+        reading): the hardware host computes it after sending a command, so that between
+        the next reading's arrival and its command only :meth:`finish` runs."""
+        _, _, ff, lim = self.kernel_args()
+        feedforward_ahead(self.use_ff, float(r), *ff, lim[1], lim[2], self._ahead)
+        self._prepared = True
+
+    def finish(self, r: float, y_meas: float) -> float:
+        """The sample :meth:`prepare` began, once its reading is in: returns ``u`` (A). The
+        two together are :meth:`step`, bit for bit."""
+        if not self._prepared:
+            raise RuntimeError("Controller.finish: no sample prepared (call prepare first)")
+        self._prepared = False
+        f = self.sensor.filter
+        kp, ki = (self.pi.kp, self.pi.ki) if self.pi is not None else (0.0, 0.0)
+        return measured_step(self.use_fb, float(r), float(y_meas), f.A, f.B, f.C, f.D,
+                             self.fx, kp, ki, self.pi_state, 1.0 / self.fs, self.u_lo,
+                             self.u_hi, self._ahead, self.out)
 
 
 SIGNAL_UNITS = {

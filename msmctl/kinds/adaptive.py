@@ -234,6 +234,14 @@ class RLSAdaptiveHost:
     arithmetic is the simulation's, sample for sample. With ``process`` the host does not
     wait at the point: it waits, if at all, at ``k + delay``.
 
+    With a delay, the work that needs no reading is done after each command is out
+    (:meth:`prepare`, which :func:`~msmctl.backends.udp.run_udp` calls): the pair, the
+    point, a decision due at the next sample and that sample's feedforward share. Between
+    a reading and its command only the filter, the PI and the limiter run (measured at 2
+    kHz pacing on 1,431 relays: the controller's share 6.7 µs median against 12.7 µs for
+    the whole step). Without a delay, a point's decision needs the pair that comes with
+    the point's own sample, so it is made before that sample's command, as it was.
+
     Parameters
     ----------
     controller : msmctl.blocks.loop.Controller
@@ -302,6 +310,10 @@ class RLSAdaptiveHost:
         self.waits_ = 0  # hand-over points at which the worker was not done yet
         self.late_ = 0  # points whose decision went in use after point + delay (wait=False)
         self._error: BaseException | None = None
+        self._last: tuple[int, float, float, float] | None = None  # the sample to settle
+        if self.delay == 0:
+            # no work ahead: the point's decision goes in use at the point's own sample
+            self.prepare = None  # type: ignore[assignment]
 
     def reset(self) -> None:
         """Fresh controller state (compiled first), the weights in use in its feedforward,
@@ -309,7 +321,10 @@ class RLSAdaptiveHost:
         c = self.controller
         c.reset()
         c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
+        c.prepare(0.0)
+        c.finish(0.0, 0.0)
         c.reset()
+        self._last = None
         if not self._started:  # a second reset (a retried START) keeps the identifier
             self.estimator.start_adapting(self.gate)
             self._started = True
@@ -398,39 +413,72 @@ class RLSAdaptiveHost:
         self._applied = u
 
     def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """Store the pair of sample ``k - 1``, hand over at the points, then one controller
-        sample: ``(u, y)``."""
-        if k > 0:
-            u = self._u_prev
-            if self._applied is not None and math.isfinite(self._applied):
-                u = self._applied
-            if self._ip is not None:
-                self._ip.put(u, self._y_prev)
-            else:
-                j = self._written % self._pu.size
-                self._pu[j], self._py[j] = u, self._y_prev
-                self._written += 1
-                if not self.threaded:
-                    self._feed(self._written)
+        """One controller sample: ``(u, y)``. With a delay, on the share :meth:`prepare`
+        computed (prepared here if the caller did not); without one, the pair of sample
+        ``k - 1`` is stored and a point's decision is made before the controller."""
+        c = self.controller
+        if self.prepare is None:
             self._apply_if_due(k)
-            if k >= self._next_point:  # not k % every == 0: a lost datagram must not skip one
-                point = self._next_point
-                self._next_point = (k // self.every + 1) * self.every
-                self._apply_if_due(k, force=True)  # a lost datagram skipped its sample
-                # no numpy reduction in the period unless the check needs it: a cold
-                # np.sum over the window took ~0.1 ms here, measured, at every point
-                sq_error = float(np.sum(self._e2)) if self._points.verify is not None else 0.0
-                r_moved, self._r0, self._r_moved = self._r_moved, None, False
-                if self._ip is not None:  # the child decides while the loop runs on
-                    self._ip.start_point(sq_error, r_moved)
-                    self._pending = 0
-                else:
-                    self._catch_up()
-                    self._pending = self._points.point(sq_error, r_moved)
-                self._apply_at = point + self.delay
-                self._apply_if_due(k)
-        u = self.controller.step(r, y_meas)
-        y = self.controller.out[0]
+            self._settle(k)
+            u = c.step(r, y_meas)
+            y = c.out[0]
+            self._after(k, r, u, y)
+            return u, y
+        if not c.prepared:
+            self.prepare(k, r)
+        u = c.finish(r, y_meas)
+        y = c.out[0]
+        self._last = (k, r, u, y)
+        return u, y
+
+    def prepare(self, k: int, r: float) -> None:
+        """After the last sample's command is out (with a delay only; None without one):
+        that sample's bookkeeping (its pair, a hand-over point), a decision due at ``k``
+        into use, and sample ``k``'s feedforward share. A point's decision needs the pair
+        that arrives with the point's own sample, so without a delay it cannot be made
+        ahead of that sample's command."""
+        if self._last is not None:
+            k_last, r_last, u_last, y_last = self._last
+            self._last = None
+            self._settle(k_last)
+            self._after(k_last, r_last, u_last, y_last)
+        self._apply_if_due(k)
+        self.controller.prepare(r)
+
+    def _settle(self, k: int) -> None:
+        # the pair of sample k - 1 stored, and the hand-over point at k if it is one
+        if k == 0:
+            return
+        u = self._u_prev
+        if self._applied is not None and math.isfinite(self._applied):
+            u = self._applied
+        if self._ip is not None:
+            self._ip.put(u, self._y_prev)
+        else:
+            j = self._written % self._pu.size
+            self._pu[j], self._py[j] = u, self._y_prev
+            self._written += 1
+            if not self.threaded:
+                self._feed(self._written)
+        if k >= self._next_point:  # not k % every == 0: a lost datagram must not skip one
+            point = self._next_point
+            self._next_point = (k // self.every + 1) * self.every
+            self._apply_if_due(k, force=True)  # a lost datagram skipped its sample
+            # no numpy reduction in the period unless the check needs it: a cold
+            # np.sum over the window took ~0.1 ms here, measured, at every point
+            sq_error = float(np.sum(self._e2)) if self._points.verify is not None else 0.0
+            r_moved, self._r0, self._r_moved = self._r_moved, None, False
+            if self._ip is not None:  # the child decides while the loop runs on
+                self._ip.start_point(sq_error, r_moved)
+                self._pending = 0
+            else:
+                self._catch_up()
+                self._pending = self._points.point(sq_error, r_moved)
+            self._apply_at = point + self.delay
+            self._apply_if_due(k)
+
+    def _after(self, k: int, r: float, u: float, y: float) -> None:
+        # sample k's tracking error and reference for the next point; its pair's halves
         e = r - y
         self._e2[k % self.every] = e * e
         if self._r0 is None:
@@ -438,4 +486,3 @@ class RLSAdaptiveHost:
         elif r != self._r0:
             self._r_moved = True
         self._u_prev, self._y_prev, self._applied = u, y, None
-        return u, y
