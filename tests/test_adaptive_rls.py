@@ -180,6 +180,17 @@ def test_the_host_holds_where_the_simulation_holds_on_a_step(process, tmp_path):
     assert on_host.offers_ == sim_est.offers_ == moved
 
 
+def test_a_point_on_the_last_sample_is_taken_as_in_simulation(tmp_path):
+    # with the work ahead (a delay), the last sample's pair and point are settled by
+    # close(): no prepare follows the last command
+    (run,) = load_runs(reduced_spec(tmp_path, adapt_gate=False, adapt_delay=0.004),
+                       ["sim.duration=4.0005"])
+    _, kernel, sim_est, on_host, _, r, every, sent = _sim_and_host(run.spec, False)
+    assert (r.size - 1) % every == 0  # a point on the last sample
+    np.testing.assert_array_equal(sent, kernel["signals"]["u"][0])
+    assert on_host.offers_ == sim_est.offers_ == r.size // every
+
+
 def test_a_lost_datagram_at_a_hand_over_point_does_not_skip_the_point(tmp_path):
     # on UDP a SAMPLE can be lost: the host then never steps that k. A point that falls on
     # it is taken at the next sample received (CI once counted 12 offers for 14 points)

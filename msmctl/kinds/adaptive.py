@@ -346,8 +346,16 @@ class RLSAdaptiveHost:
             self._worker.start()
 
     def close(self) -> None:
-        """Feed the pairs still stored, then end the worker (or the process: its
-        estimator's state comes back into :attr:`estimator`)."""
+        """Settle the last sample (no :meth:`prepare` follows it), feed the pairs still
+        stored, then end the worker (or the process: its estimator's state comes back into
+        :attr:`estimator`). After a failure (the worker's error, the child killed) only
+        the ending."""
+        if self._last is not None and self._error is None and (
+                self._ip is None or self._ip.running):
+            k, r, u, y = self._last
+            self._last = None
+            self._settle(k)
+            self._after(k, r, u, y)
         if self._ip is not None:
             ip, self._ip = self._ip, None
             ip.close()

@@ -217,6 +217,11 @@ class IdentifierProcess:
             self.kill()
             raise RuntimeError(f"the identifier process did not {what}") from None
 
+    @property
+    def running(self) -> bool:
+        """Whether the child is there to take pairs (neither closed nor killed)."""
+        return self._shm is not None
+
     def put(self, u: float, y: float) -> None:
         """Store one pair (the child takes it when it can); RuntimeError (the child killed)
         when the ring is full: the child is a whole ring behind."""
