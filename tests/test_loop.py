@@ -174,25 +174,29 @@ def test_substeps_stabilise_a_high_gain():
     assert e8 < 0.2 * e1
 
 
+def _host_blocks(mode: str = "both", evaluator: str = "auto"):
+    """Plant and controller as the UDP target and host run them (staircase plant, a
+    12-level random Preisach feedforward, the thesis's PI)."""
+    model = Preisach.grid(n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4,
+                          evaluator=evaluator)
+    plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), ACTUATOR_DELAY_S, FS)
+    ff = Feedforward(model, 1e6, FS)
+    ctrl = Controller(mode, Sensor(fs=FS), DiscretePI(11279.0, 306138.0, FS), ff, FS)
+    return plant, ctrl
+
+
 def test_kernel_equals_the_host_and_target_step_functions_sample_by_sample():
     # the compiled variant (mode both, fast Preisach feedforward, staircase plant) against
     # Controller.step / Plant.output / Plant.advance called from Python, as UDP runs them
     from msmctl.blocks.sensor import measure
 
-    def blocks():
-        model = Preisach.grid(n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4)
-        plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), ACTUATOR_DELAY_S, FS)
-        ff = Feedforward(model, 1e6, FS)
-        ctrl = Controller("both", Sensor(fs=FS), DiscretePI(11279.0, 306138.0, FS), ff, FS)
-        return plant, ctrl
-
     n = 400
     t = np.arange(n) / FS
     r = 1.1e-4 + 1e-4 * np.sin(2 * np.pi * 2.0 * t)
     noise = np.random.default_rng(0).normal(0.0, 8e-6, n)
-    plant, ctrl = blocks()
+    plant, ctrl = _host_blocks()
     sig, done = run_closed_loop(plant, ctrl, r, noise)
-    plant, ctrl = blocks()
+    plant, ctrl = _host_blocks()
     x, u = np.empty(n), np.empty(n)
     for k in range(n):
         x[k] = plant.output()
@@ -209,21 +213,13 @@ def test_the_hosts_split_step_is_the_kernels_sample_bit_for_bit(mode, evaluator)
     # rest once the reading is in (finish): the same arithmetic as the one-call step
     from msmctl.blocks.sensor import measure
 
-    def blocks():
-        model = Preisach.grid(n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4,
-                              evaluator=evaluator)
-        plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), ACTUATOR_DELAY_S, FS)
-        ff = Feedforward(model, 1e6, FS)
-        ctrl = Controller(mode, Sensor(fs=FS), DiscretePI(11279.0, 306138.0, FS), ff, FS)
-        return plant, ctrl
-
     n = 400
     t = np.arange(n) / FS
     r = 1.1e-4 + 1e-4 * np.sin(2 * np.pi * 2.0 * t)
     noise = np.random.default_rng(1).normal(0.0, 8e-6, n)
-    plant, ctrl = blocks()
+    plant, ctrl = _host_blocks(mode, evaluator)
     sig, done = run_closed_loop(plant, ctrl, r, noise)
-    plant, ctrl = blocks()
+    plant, ctrl = _host_blocks(mode, evaluator)
     u, out = np.empty(n), np.empty((n, 4))
     for k in range(n):
         ctrl.prepare(r[k])

@@ -108,12 +108,7 @@ class LoopController:
 
     def reset(self) -> None:
         """Fresh filter, integrator and feedforward state (after a warm-up step)."""
-        c = self.controller
-        c.reset()
-        c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
-        c.prepare(0.0)
-        c.finish(0.0, 0.0)
-        c.reset()
+        self.controller.warm_up()
 
     def prepare(self, k: int, r: float) -> None:
         """Sample ``k``'s feedforward share, before its reading arrives. Should sample ``k``

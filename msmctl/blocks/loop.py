@@ -436,6 +436,15 @@ class Controller:
             self.use_fb, self.use_ff, float(r), float(y_meas), *fil, *pi, *ff, *lim, self.out
         )
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the step functions the hardware loop calls,
+        then :meth:`reset`: no compile inside the paced loop."""
+        self.reset()
+        self.step(0.0, 0.0)
+        self.prepare(0.0)
+        self.finish(0.0, 0.0)
+        self.reset()
+
     @property
     def prepared(self) -> bool:
         """Whether :meth:`prepare` has computed the next sample's feedforward share."""

@@ -319,11 +319,7 @@ class RLSAdaptiveHost:
         """Fresh controller state (compiled first), the weights in use in its feedforward,
         the worker started."""
         c = self.controller
-        c.reset()
-        c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
-        c.prepare(0.0)
-        c.finish(0.0, 0.0)
-        c.reset()
+        c.warm_up()
         self._last = None
         if not self._started:  # a second reset (a retried START) keeps the identifier
             self.estimator.start_adapting(self.gate)
