@@ -115,3 +115,50 @@ def test_a_child_a_whole_ring_behind_ends_the_run():
             os.kill(ip._proc.pid, signal.SIGKILL)
     ip.close()
     assert _gone(name)
+
+
+_HOST = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from test_adaptive_process import EVERY, _estimator
+from msmctl.kinds.adaptive import HandOvers
+from msmctl.kinds.adaptive_process import IdentifierProcess
+ip = IdentifierProcess(HandOvers(_estimator()), 2 * EVERY, EVERY, delay={delay})
+print(ip._proc.pid, ip._shm.name, flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("delay", [0, 40])  # spinning before the points / relaxed
+def test_a_host_killed_with_sigkill_leaves_no_child_and_no_shared_block(delay):
+    # kill -9 of the host mid-run: nobody stops the child or frees the block, so the child
+    # must notice its host is gone, free the block and end
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    script = _HOST.format(tests=str(Path(__file__).parent), delay=delay)
+    host = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        child_pid, name = host.stdout.readline().split()
+        child_pid = int(child_pid)
+        assert not _gone(name)
+        host.kill()
+        host.wait(10.0)
+        t_end = time.monotonic() + 10.0
+        while time.monotonic() < t_end:
+            try:
+                os.kill(child_pid, 0)  # still there?
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(child_pid, signal.SIGKILL)
+            pytest.fail("the identifier process outlived its killed host by 10 s")
+        assert _gone(name)
+    finally:
+        if host.poll() is None:
+            host.kill()
+

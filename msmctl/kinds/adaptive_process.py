@@ -129,6 +129,7 @@ def _child(name: str, cap: int, n_relays: int, every: int, points, out,
         del warm
         est = points.estimator
         taken, next_point = 0, every
+        host = os.getppid()
         _send(out, b"ready")
         while True:
             written = int(c[WRITTEN])
@@ -147,6 +148,12 @@ def _child(name: str, cap: int, n_relays: int, every: int, points, out,
                 next_point = (at // every + 1) * every
             elif c[STOP]:
                 break
+            elif os.getppid() != host:
+                # the host is gone without a stop (kill -9): nobody is left to stop this
+                # loop or to free the block, so free it and end
+                resource_tracker.register(shm._name, "shared_memory")  # unlink unregisters
+                shm.unlink()
+                return
             elif written < next_point - spin:
                 time.sleep(poll_s)
         _send(out, pickle.dumps(est))
