@@ -162,3 +162,21 @@ def test_a_host_killed_with_sigkill_leaves_no_child_and_no_shared_block(delay):
         if host.poll() is None:
             host.kill()
 
+
+def test_ctrl_c_is_the_hosts_to_handle_and_does_not_kill_the_child():
+    # Ctrl-C in a terminal signals the whole process group; the host stops the run (coil to
+    # 0 A, status interrupted) and then closes the child, which must still be there
+    est = _estimator()
+    ip = IdentifierProcess(HandOvers(est), 2 * EVERY, EVERY)
+    try:
+        os.kill(ip._proc.pid, signal.SIGINT)
+        u, y = _pairs(EVERY)
+        for k in range(EVERY):
+            ip.put(u[k], y[k])
+        ip.start_point(1.0, True)
+        assert ip.finish_point() == 1
+        assert ip._proc.poll() is None
+    finally:
+        ip.close()
+    assert est.offers_ == 1
+

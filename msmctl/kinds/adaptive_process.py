@@ -23,6 +23,7 @@ import copy
 import os
 import pickle
 import select
+import signal
 import struct
 import subprocess
 import sys
@@ -95,6 +96,9 @@ def _recv(stream) -> bytes:
 def _child_main() -> None:
     """Entry point of the child (``python -c "...; _child_main()"``): its
     settings and the estimator come pickled on stdin, answers go framed to stdout."""
+    # Ctrl-C in a terminal reaches the whole process group: the host handles it (coil to
+    # 0 A, the run interrupted) and then stops this child, which must not die of it first
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     name, cap, n_relays, every, points, relaxed = pickle.loads(_recv(sys.stdin.buffer))
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing else may write into the answer stream
