@@ -129,6 +129,22 @@ time.sleep(60)
 """
 
 
+def _running(pid: int) -> bool:
+    """Whether ``pid`` runs: an exited child not yet reaped by its new parent (a zombie)
+    counts as gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+
 @pytest.mark.parametrize("delay", [0, 40])  # spinning before the points / relaxed
 def test_a_host_killed_with_sigkill_leaves_no_child_and_no_shared_block(delay):
     # kill -9 of the host mid-run: nobody stops the child or frees the block, so the child
@@ -148,13 +164,9 @@ def test_a_host_killed_with_sigkill_leaves_no_child_and_no_shared_block(delay):
         host.kill()
         host.wait(10.0)
         t_end = time.monotonic() + 10.0
-        while time.monotonic() < t_end:
-            try:
-                os.kill(child_pid, 0)  # still there?
-            except ProcessLookupError:
-                break
+        while time.monotonic() < t_end and _running(child_pid):
             time.sleep(0.05)
-        else:
+        if _running(child_pid):
             os.kill(child_pid, signal.SIGKILL)
             pytest.fail("the identifier process outlived its killed host by 10 s")
         assert _gone(name)
