@@ -14,7 +14,9 @@ Layout of a run file (``results/<name>/<label>-<hash8>.h5``)::
                            (completed | diverged | failed | interrupted), message, kind,
                            name, config_hash (sha256 of the resolved spec), params (JSON of
                            the grid point), python_version, numpy_version, numba_version,
-                           scipy_version, control_version, h5py_version
+                           scipy_version, control_version, h5py_version, cpu (its
+                           name and the CPU numba compiles for), blas (the BLAS library,
+                           its version and the kernels it chose for the CPU)
     /config                scalar UTF-8 string dataset: the fully resolved spec as YAML
     /signals/<name>        1-D float64 datasets, attribute ``units`` (at least t, u, y);
                            ``t`` (s) is an HDF5 dimension scale attached to dimension 0 of
@@ -206,11 +208,45 @@ def command_line() -> str:
     return shlex.join(getattr(sys, "argv", None) or [])
 
 
+@lru_cache(maxsize=1)
+def _platform() -> dict[str, str]:
+    """What a run's last bits depend on beside the versions: the CPU (its name, and the one
+    numba compiles for) and the BLAS build with the kernels it chose for that CPU."""
+    name = platform.processor() or platform.machine() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        import llvmlite.binding as llvm
+
+        name = f"{name} (compiled for {llvm.get_host_cpu_name()})"
+    except Exception:  # pragma: no cover - llvmlite comes with numba
+        pass
+    blas = "unknown"
+    try:
+        from threadpoolctl import threadpool_info
+
+        libs = [i for i in threadpool_info() if i.get("user_api") == "blas"]
+        if libs:
+            blas = ", ".join(" ".join(str(i.get(k)) for k in ("internal_api", "version",
+                                                              "architecture") if i.get(k))
+                             for i in libs)
+    except Exception:  # pragma: no cover - threadpoolctl is a dependency
+        pass
+    return {"cpu": name, "blas": blas}
+
+
 def _versions() -> dict[str, str]:
     import importlib.metadata as md
 
 
-    out = {"msmctl_version": __version__, "python_version": platform.python_version()}
+    out = {"msmctl_version": __version__, "python_version": platform.python_version(),
+           **_platform()}
     for dist, key in (("numpy", "numpy"), ("numba", "numba"), ("scipy", "scipy"),
                       ("control", "control"), ("h5py", "h5py")):
         try:

@@ -39,8 +39,10 @@ def test_layout_attributes_and_round_trip(tmp_path):
         a = f.attrs
         for key in ("msmctl_version", "schema_version", "created", "git_commit", "git_dirty",
                     "seed", "status", "config_hash", "numpy_version", "numba_version",
-                    "scipy_version", "control_version"):
+                    "scipy_version", "control_version", "cpu", "blas"):
             assert key in a, key
+        # the platform a rerun must match to be bit for bit (README: /config)
+        assert a["cpu"] and a["cpu"] != "unknown"
         assert a["msmctl_version"] == __version__
         assert a["status"] == "completed" and a["seed"] == 5
         dt.datetime.fromisoformat(a["created"])  # ISO 8601
