@@ -346,12 +346,8 @@ class RLSAdaptiveHost:
         stored, then end the worker (or the process: its estimator's state comes back into
         :attr:`estimator`). After a failure (the worker's error, the child killed) only
         the ending."""
-        if self._last is not None and self._error is None and (
-                self._ip is None or self._ip.running):
-            k, r, u, y = self._last
-            self._last = None
-            self._settle(k)
-            self._after(k, r, u, y)
+        if self._error is None and (self._ip is None or self._ip.running):
+            self._settle_last()
         if self._ip is not None:
             ip, self._ip = self._ip, None
             ip.close()
@@ -441,13 +437,17 @@ class RLSAdaptiveHost:
         into use, and sample ``k``'s feedforward share. A point's decision needs the pair
         that arrives with the point's own sample, so without a delay it cannot be made
         ahead of that sample's command."""
-        if self._last is not None:
-            k_last, r_last, u_last, y_last = self._last
-            self._last = None
-            self._settle(k_last)
-            self._after(k_last, r_last, u_last, y_last)
+        self._settle_last()
         self._apply_if_due(k)
         self.controller.prepare(r)
+
+    def _settle_last(self) -> None:
+        # the bookkeeping of the last sample stepped, once
+        if self._last is not None:
+            k, r, u, y = self._last
+            self._last = None
+            self._settle(k)
+            self._after(k, r, u, y)
 
     def _settle(self, k: int) -> None:
         # the pair of sample k - 1 stored, and the hand-over point at k if it is one
