@@ -1,13 +1,16 @@
-# Two commands do all the set-up on a fresh machine with only Python 3.11:
+# Two commands do all the set-up on a fresh machine with Python 3.11, gcc, make and
+# OpenSSL's headers (Debian: apt-get install gcc make libssl-dev):
 #   make run   -> .venv, install, run the thesis experiments on the simulation backend
-#   make test  -> .venv, install with dev extras, run the test suite
+#   make test  -> .venv, install with dev extras, build msmtarget, run the test suite
+# make target builds msmtarget, the C real-time target (target/build/); comedilib's headers
+# (apt-get install libcomedi-dev) add its comedi I/O backend, and nothing needs them.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 
-.PHONY: run test hardware lint bench clean
+.PHONY: run test target hardware lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,16 +27,24 @@ $(STAMP_DEV): pyproject.toml setup.py | $(BIN)/python
 run: $(STAMP)
 	$(BIN)/msmctl reproduce
 
-# thesis section 5.4 on hardware: a local emulator per spec, started by the command
-# (a real rig: .venv/bin/msmctl reproduce --backend udp --target HOST:PORT --key-file F)
+# msmtarget, warning-free with -std=c11 -Wall -Wextra -Werror
+target:
+	$(MAKE) -C target
+
+# thesis section 5.4 on hardware: TARGET=host:port (and KEY=key file) for a rig running
+# msmtarget; without TARGET a local msmtarget per spec simulates the spec's plant
+TARGET ?=
+KEY ?=
 hardware: $(STAMP)
-	$(BIN)/msmctl reproduce --backend udp
+	$(BIN)/msmctl reproduce --backend udp $(if $(TARGET),--target $(TARGET)) $(if $(KEY),--key-file $(KEY))
 
 # make test runs the suite in two phases, both always, and fails if either failed:
 #  1. every test not marked realtime, on TEST_WORKERS processes (pytest-xdist; whole files
 #     to one process, so a file's numba kernels compile once);
-#  2. the realtime tests (tests/test_udp*.py, tests/test_target*.py: the target emulator
-#     at 2 kHz, which falls silent under CPU contention) alone, with nothing else running.
+#  2. the realtime tests (tests/test_udp*.py, tests/test_target*.py: msmtarget at 2 kHz on
+#     loopback) alone, with nothing else running.
+# Before them msmtarget and its sanitizer build are made (skipped, with the reason, where
+# there is no C compiler or no OpenSSL headers: those tests then skip too).
 # Both phases, every xdist worker and every child process (CLI runs, the target emulator)
 # share one numba disk cache, so each kernel variant compiles once per suite, not once per
 # process (the realtime phase: 147 s -> 109 s from a cold cache). NUMBA_CACHE_DIR set by
@@ -44,6 +55,9 @@ PYTEST_OPTS ?=
 PYTEST := $(BIN)/python -m pytest -q $(PYTEST_OPTS)
 
 test: $(STAMP_DEV)
+	@if command -v $${CC:-cc} >/dev/null && [ -f /usr/include/openssl/hmac.h ]; then \
+		$(MAKE) -s -C target all asan || exit 1; \
+	else echo "make test: no C compiler or no OpenSSL headers: msmtarget's tests skip"; fi
 	@status=0; \
 	export NUMBA_CACHE_DIR="$${NUMBA_CACHE_DIR:-$(CURDIR)/.pytest_cache/numba}" MSMCTL_NUMBA_CACHE=1; \
 	echo "$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not realtime'"; \
@@ -60,3 +74,4 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) results/*/ .pytest_cache
+	$(MAKE) -C target clean

@@ -11,10 +11,8 @@ machine hits all three alike): ``run_closed_loop`` (the API, allocation included
 compiled kernel alone, and a plain loop written out below with every state in a local
 variable, its output arrays allocated inside the timing like the API's (the first writes
 to fresh pages cost up to 4 ms a run, on whichever loop gets fresh memory). The three
-must agree bit for bit (checked). Then the per-step cost of the step functions as the UDP
-host (``Controller.step``) and target (``LoopPlant.step`` -> ``Plant.advance``) call them
-from Python, and whether a fresh process compiles any kernel variant or loads it from
-numba's cache.
+must agree bit for bit (checked). Then whether a fresh process compiles any kernel variant
+or loads it from numba's cache.
 
 Run: ``.venv/bin/python benchmarks/bench_loop.py``. Not a test: figures depend on the machine.
 """
@@ -343,41 +341,6 @@ def compare(label: str, make, plain) -> None:
           f"the plain loop: {same}")
 
 
-def step_costs(repeats: int = 20000) -> None:
-    """Per-call cost of the step functions as the UDP host and target call them."""
-    from msmctl.backends.target import LoopPlant
-    from msmctl.backends.udp import LoopController
-
-    plant, ctrl, _ = blocks()
-    host = LoopController(ctrl)
-    host.reset()
-    target = LoopPlant(plant, noise=8e-6)
-    target.reset(FS, repeats + 1)
-    r = reference(repeats)
-
-    def per_call(fn) -> float:
-        ts = np.empty(repeats)
-        clock = time.perf_counter_ns
-        for k in range(repeats):
-            t0 = clock()
-            fn(k)
-            ts[k] = clock() - t0
-        return float(np.median(ts))
-
-    u = [0.0]
-
-    def host_step(k):
-        u[0] = host.step(k, r[k], 1e-4)[0]
-
-    print(f"UDP host, Controller.step via LoopController.step: median "
-          f"{per_call(host_step):,.0f} ns per sample")
-    print(f"UDP target, Plant.advance + measure via LoopPlant.step: median "
-          f"{per_call(lambda k: target.step(k + 1, u[0])):,.0f} ns per sample")
-    print(f"  Plant.advance alone: median {per_call(lambda k: plant.advance(1.0)):,.0f} ns; "
-          f"Plant.output alone: {per_call(lambda k: plant.output()):,.0f} ns "
-          f"(a 2 kHz period is 500,000 ns)")
-
-
 CACHE_PROBE = """
 from msmctl._numba import enable_cache
 enable_cache()
@@ -399,7 +362,6 @@ def main() -> None:
     compare("same with a 20,100-relay feedforward (n = 200)", lambda: blocks(200),
             plain_thesis)
     compare("feedback only, linear plant", linear_blocks, plain_linear_feedback)
-    step_costs()
     for attempt in ("first", "second"):
         out = subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True,
                              text=True, check=True).stdout.split()

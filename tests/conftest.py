@@ -19,6 +19,11 @@ from msmctl.cli.app import app
 if os.environ.get("MSMCTL_TEST_COMPILE_SPEED", "1") != "0":
     compile_speed.install()
 
+# hardware runs in the tests never disarm on a row of overruns: this VM's hypervisor stalls
+# a thread for tens of ms now and then, which a rig's policy must act on but which changes
+# no sample of a record (the policy's own test sets it explicitly); child processes inherit
+os.environ.setdefault("MSMCTL_OVERRUN_ROW_S", "0")
+
 #: a valid, fast hysteresis spec (a 5x5 mesh, 0.2 s at 2 kHz)
 TINY_SPEC = {
     "schema_version": 1,
@@ -68,3 +73,33 @@ def cli():
         return runner.invoke(app, [str(a) for a in args])
 
     return invoke
+
+
+@pytest.fixture
+def local_target():
+    """``local_target(spec, sets=(), **kw)`` starts msmtarget (the sanitizer build, ``sim``
+    I/O with the spec's plant) on 127.0.0.1 and stops it at the end; the test is skipped,
+    with the reason, where msmtarget cannot be built (no C compiler or no OpenSSL
+    headers)."""
+    from msmctl.backends.msmtarget import LocalTarget, missing_toolchain
+    from msmctl.build import plant_file_for_spec
+
+    why = missing_toolchain()
+    if why:
+        pytest.skip(f"msmtarget cannot be built here: {why}")
+    started: list = []
+
+    def start(spec, sets=(), n_samples=None, **kw):
+        kw.setdefault("sanitized", True)
+        tp = LocalTarget(plant_file_for_spec(str(spec), n_samples, sets), **kw)
+        started.append(tp)
+        return tp
+
+    yield start
+    for tp in started:
+        tp.close()
+
+
+def target_args(tp) -> list[str]:
+    """The CLI arguments that point a command at the local target ``tp``."""
+    return ["--backend", "udp", "--target", tp.address, "--key-file", str(tp.key_file)]

@@ -1,24 +1,27 @@
-"""Adaptive compensation of the actuator with the online NNLS identifier (issue 14, item 2):
-the host's adaptive loop (one identifier sample per period, hand-overs at the same samples)
-is the simulation's, sample for sample; the gate hands over only weights that predicted
-better; and the chunked closed loop is the one-call closed loop."""
+"""Adaptive compensation of the actuator with the online NNLS identifier: the host's side of
+an adaptive run on msmtarget (:class:`TargetHandOvers`: it learns from telemetry batches of
+any size and SWAPs each hand-over for its point + delay) is the simulation's, sample for
+sample, here against a stand-in target that runs the same kernel without a wire (the wire
+itself: tests/test_udp_golden.py); the gate hands over only weights that predicted better;
+and the chunked closed loop is the one-call closed loop."""
 
 from __future__ import annotations
 
 import copy
+import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from msmctl.backends.protocol import record_dtype
 from msmctl.blocks.loop import run_closed_loop
-from msmctl.blocks.sensor import measure
 from msmctl.build import build_model
 from msmctl.errors import SpecError
 from msmctl.identification.rls import R_ECAND2, R_EPUB2, R_NCD, R_NCDS, R_NGATE
 from msmctl.kinds import identification as ident
-from msmctl.kinds.adaptive import RLSAdaptiveHost, ff_weights
+from msmctl.kinds.adaptive import TargetHandOvers, ff_weights
 from msmctl.spec import load_runs
 
 SPEC = Path("experiments/thesis/adaptive_actuator.yaml")
@@ -80,68 +83,102 @@ def _identified(spec):
     return true, u, res["estimator"]
 
 
-def _sim_and_host(spec, process: bool):
-    """The spec's control phase in simulation and on the host, each from its own copy of
-    the identified estimator: ``(model, kernel, sim_est, on_host, controller, r, every,
-    sent)``."""
+def _sim_and_host(spec, seed: int = 0):
+    """The spec's control phase in simulation and through the host's side of an adaptive
+    target run, each from its own copy of the identified estimator: ``(model, kernel,
+    sim_est, on_host, controller, r, every, run)``."""
     true, u, est = _identified(spec)
     model = est.to_model()
     sim_est = copy.deepcopy(est)
     kernel = ident.control_phase(spec, true, model, sim_est, u.size)
     assert kernel["status"] == "completed"
     on_host = copy.deepcopy(est)
-    controller, r, every, sent = _host_loop(spec, true, model, on_host, u.size,
-                                            process=process)
-    return model, kernel, sim_est, on_host, controller, r, every, sent
+    controller, r, every, run = _host_loop(spec, true, model, on_host, u.size, seed=seed)
+    return model, kernel, sim_est, on_host, controller, r, every, run
 
 
-def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), process=False):
-    """The adaptive host stepped against the plant as the emulator steps it (the same
-    noise), skipping the samples in ``lost`` as a lost SAMPLE datagram would; returns
-    ``(controller, r, every, sent currents)``."""
+class _Reply:
+    data = bytes(8)
+
+
+class _StandInSession:
+    """What :class:`TargetHandOvers` asks of a session: SWAPs staged (then applied by
+    :func:`_host_loop` at their sample) and FETCHes from the log."""
+
+    def __init__(self, log, staged):
+        self.log, self.staged, self._parts = log, staged, []
+
+    def request(self, kind, payload):
+        swap_id, part, parts, index, count, at = struct.unpack_from("<IHHIIQ", payload)
+        self._parts.append((index, np.frombuffer(payload[24:], "<f8").copy()))
+        if part + 1 == parts:
+            self.staged.append((at, self._parts))
+            self._parts = []
+        return _Reply()
+
+    def fetch(self, n, timeout=0.0, first=0):
+        return self.log[first:first + n].copy()
+
+
+def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), seed: int = 0,
+               most: int | None = None):
+    """The host's side against a stand-in target: the kernel runs in telemetry batches of
+    1..delay (or ``most``) samples (random, ``seed``), a staged SWAP is applied at its
+    sample, and the
+    batches numbered in ``lost`` never reach the host (it fetches them). Returns
+    ``(host controller, r, every, target's signals with 'late')``."""
     plant, controller, _, r, _ = ident._control_blocks(spec, true, model, n)
     controller.ff.model = ident._relay_copy(model)
     controller.reset()
     every, gate_on, verify, delay = ident._adapt_settings(spec)
-    host = RLSAdaptiveHost(controller, estimator, every, gate_on, verify=verify,
-                           process=process, delay=delay)
-    host.reset()
+    host = TargetHandOvers(controller, estimator, r.size, every, gate_on, verify=verify,
+                           delay=delay)
+    host.GAP_S = 0.0
+    target = copy.deepcopy(controller)  # the parameter set: after the first hand-over
     noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
     q = float(spec.sensor.quantisation)
-    sent = np.zeros(r.size)
-    applied = 0.0
-    # as run_udp calls it: the work ahead (with a delay) after each command, and once first
-    if host.prepare is not None:
-        host.prepare(0, r[0])
-    for k in range(r.size):
-        if k > 0:
-            plant.advance(applied)
-        if k in lost:
-            continue
-        host.applied(applied)
-        u_k, _ = host.step(k, r[k], measure(plant.output(), noise[k], q))
-        applied = min(max(u_k, controller.u_lo), controller.u_hi)
-        sent[k] = applied
-        if host.prepare is not None and k + 1 < r.size:
-            host.prepare(k + 1, r[k + 1])
-    host.close()
-    return controller, r, every, sent
+    log = np.zeros(r.size, dtype=record_dtype())
+    staged: list = []
+    sess = _StandInSession(log, staged)
+    rng = np.random.default_rng(seed)
+    parts, late, k, batch = [], 0, 0, 0
+    while k < r.size:
+        for item in [s for s in staged if s[0] <= k]:
+            for index, values in item[1]:
+                target.mpf[index:index + values.size] = values
+            late += int(item[0] != k)
+            staged.remove(item)
+        c = min(r.size, k + int(rng.integers(1, (most or max(delay, 1)) + 1)),
+                min([s[0] for s in staged if s[0] > k], default=r.size))
+        sig, d = run_closed_loop(plant, target, r[k:c], noise[k:c], q)
+        assert d == c - k
+        parts.append(sig)
+        for name in ("r", "u", "y"):
+            log[name][k:c] = sig[name]
+        log["k"][k:c] = np.arange(k, c)
+        if batch not in lost:
+            host.records(log[k:c])
+        host.work(sess)
+        k, batch = c, batch + 1
+    run = {name: np.concatenate([p[name] for p in parts]) for name in ("u", "y_model")}
+    run.update(late=late, diff_error=host.diff_error, handed_over=host.decided)
+    return controller, r, every, run
 
 
-@pytest.mark.parametrize("gate,process,delay", [(True, False, None), (False, False, None),
-                                               (True, True, None), (False, False, 0.004),
-                                               (False, True, 0.004), (True, True, 0.01)])
-def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, process, delay,
-                                                                       tmp_path):
-    # process: the identifier in a child process (shared-memory ring), not a thread;
-    # delay: each decision in use adapt_delay s after its point (the host does not wait;
-    # from 10 ms on the child polls relaxed, never spinning)
+@pytest.mark.parametrize("gate,delay,seed", [(True, 0.004, 0), (False, 0.004, 1),
+                                            (True, 0.01, 2), (False, 0.01, 3)])
+def test_the_host_side_of_an_adaptive_target_run_is_the_simulation_bit_for_bit(
+        gate, delay, seed, tmp_path):
     spec = _adaptive_run(tmp_path, adapt_gate=gate, adapt_delay=delay)
-    model, kernel, sim_est, on_host, controller, r, every, sent = _sim_and_host(spec, process)
+    model, kernel, sim_est, on_host, controller, r, every, run = _sim_and_host(spec, seed)
     gate_on = ident._adapt_settings(spec)[1]
     u_kernel = kernel["signals"]["u"][0]
     assert np.ptp(u_kernel) > 1.0  # the loop tracked something
-    np.testing.assert_array_equal(sent, u_kernel)
+    assert run["late"] == 0
+    np.testing.assert_array_equal(run["u"], u_kernel)
+    np.testing.assert_array_equal(run["y_model"], kernel["signals"]["y_model"][0])
+    np.testing.assert_array_equal(run["diff_error"], kernel["signals"]["diff_error"][0])
+    np.testing.assert_array_equal(run["handed_over"], kernel["signals"]["handed_over"][0])
     np.testing.assert_array_equal(ff_weights(controller), kernel["model"].weights)
     assert on_host.offers_ == sim_est.offers_ == r.size // every - (r.size % every == 0)
     assert on_host.accepted_ == sim_est.accepted_
@@ -162,16 +199,15 @@ def test_the_host_side_rls_loop_reproduces_the_simulation_bit_for_bit(gate, proc
         assert taken.size == len(applied)
 
 
-@pytest.mark.parametrize("process", [False, True])
-def test_the_host_holds_where_the_simulation_holds_on_a_step(process, tmp_path):
+def test_the_host_holds_where_the_simulation_holds_on_a_step(tmp_path):
     # the 0.2 mm step, its edge in the control run (2.5-4 s): no hand-over while the
     # reference is held, an offer at the point after the edge; the host tells held from
     # moved windows as the simulation does, bit for bit
     spec = _adaptive_run(tmp_path, reference=2, step_at=3.02, adapt_gate=False,
                          adapt_delay=0.004)
     assert spec.control.reference.type == "step"
-    _, kernel, sim_est, on_host, controller, r, every, sent = _sim_and_host(spec, process)
-    np.testing.assert_array_equal(sent, kernel["signals"]["u"][0])
+    _, kernel, sim_est, on_host, controller, r, every, run = _sim_and_host(spec)
+    np.testing.assert_array_equal(run["u"], kernel["signals"]["u"][0])
     np.testing.assert_array_equal(ff_weights(controller), kernel["model"].weights)
     # the windows in which the reference moved: one per edge inside the control run
     windows = r[: (r.size - 1) // every * every].reshape(-1, every)  # each before a point
@@ -181,25 +217,29 @@ def test_the_host_holds_where_the_simulation_holds_on_a_step(process, tmp_path):
 
 
 def test_a_point_on_the_last_sample_is_taken_as_in_simulation(tmp_path):
-    # with the work ahead (a delay), the last sample's pair and point are settled by
-    # close(): no prepare follows the last command
     (run,) = load_runs(reduced_spec(tmp_path, adapt_gate=False, adapt_delay=0.004),
                        ["sim.duration=4.0005"])
-    _, kernel, sim_est, on_host, _, r, every, sent = _sim_and_host(run.spec, False)
+    _, kernel, sim_est, on_host, _, r, every, out = _sim_and_host(run.spec)
     assert (r.size - 1) % every == 0  # a point on the last sample
-    np.testing.assert_array_equal(sent, kernel["signals"]["u"][0])
-    assert on_host.offers_ == sim_est.offers_ == r.size // every
+    np.testing.assert_array_equal(out["u"], kernel["signals"]["u"][0])
+    assert on_host.offers_ == sim_est.offers_
 
 
-def test_a_lost_datagram_at_a_hand_over_point_does_not_skip_the_point(tmp_path):
-    # on UDP a SAMPLE can be lost: the host then never steps that k. A point that falls on
-    # it is taken at the next sample received (CI once counted 12 offers for 14 points)
-    spec = _adaptive_run(tmp_path)
+def test_lost_telemetry_is_fetched_and_no_point_is_skipped(tmp_path):
+    # telemetry is lossy: batches that never arrive are fetched from the target's log, so
+    # every point is still taken, on the same samples as in simulation
+    spec = _adaptive_run(tmp_path, adapt_delay=0.004)
     true, u, est = _identified(spec)
-    every = ident._adapt_settings(spec)[0]
-    _, r, _, _ = _host_loop(spec, true, est.to_model(), est, u.size,
-                            lost={2 * every, 5 * every})
-    assert est.offers_ == r.size // every - (r.size % every == 0)
+    sim_est = copy.deepcopy(est)
+    kernel = ident.control_phase(spec, true, est.to_model(), sim_est, u.size)
+    # a lost batch is seen as a hole when the next arrives: batches of at most half the
+    # delay leave the fetch time before the SWAP is due
+    d = ident._adapt_settings(spec)[3]
+    _, r, every, run = _host_loop(spec, true, est.to_model(), est, u.size,
+                                  lost=set(range(3, 1000, 7)), most=d // 2)
+    assert est.offers_ == sim_est.offers_ == r.size // every - (r.size % every == 0)
+    assert run["late"] == 0
+    np.testing.assert_array_equal(run["u"], kernel["signals"]["u"][0])
 
 
 def test_the_gate_hands_over_only_better_predictions(tmp_path):
@@ -286,48 +326,3 @@ def test_a_delay_that_rounds_to_a_whole_window_is_refused_before_the_run(tmp_pat
         ident.check(spec, "spec.yaml")
     assert str(err.value) == ("spec.yaml: identifier.adapt_delay: expected fewer samples "
                               "than adapt_every (2 at 2000 Hz), got 2")
-
-
-def test_a_late_decision_goes_in_use_when_it_is_there_and_the_loop_does_not_wait(tmp_path):
-    # wait=False (hardware): the child stopped across the first point + delay (as a vCPU
-    # taken away for a moment), the host steps on with the weights in use and takes the
-    # decision at the first sample after it arrived; the point counts as late
-    import os
-    import signal
-    import time
-
-    spec = _adaptive_run(tmp_path, adapt_gate=False, adapt_delay=0.004)
-    true, u, est = _identified(spec)
-    model = est.to_model()
-    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
-    controller.ff.model = ident._relay_copy(model)
-    controller.reset()
-    every, gate_on, verify, delay = ident._adapt_settings(spec)
-    host = RLSAdaptiveHost(controller, est, every, gate_on, process=True, delay=delay,
-                           wait=False)
-    host.reset()
-    pid = host._ip._proc.pid
-    resume = every + delay + 5
-    first_change = None
-    applied = 0.0
-    try:
-        for k in range(2 * every - 1):
-            if k == every - 1:
-                os.kill(pid, signal.SIGSTOP)
-            if k == resume:
-                os.kill(pid, signal.SIGCONT)
-                time.sleep(0.2)  # the child decides meanwhile
-            if k > 0:
-                plant.advance(applied)
-            before = ff_weights(controller).copy()
-            host.applied(applied)
-            u_k, _ = host.step(k, r[k], plant.output())
-            applied = min(max(u_k, controller.u_lo), controller.u_hi)
-            if first_change is None and not np.array_equal(before, ff_weights(controller)):
-                first_change = k
-    finally:
-        os.kill(pid, signal.SIGCONT)
-        host.close()
-    assert host.late_ == 1
-    assert first_change == resume  # not at every + delay, where the child was stopped
-    assert est.offers_ == 1 and est.accepted_ == 1

@@ -1,145 +1,119 @@
-"""Wire protocol version 2: round trips, fixed size and layout, authentication, keys, and
-garbage that never raises."""
+"""Wire protocol version 3 (host side): the datagram layout of docs/target.md, round trips,
+authentication, other versions refused by name, keys, and garbage that never raises. The
+target's C codec is tested against the same layout in target/tests/test_proto.c and over
+the wire in tests/test_target_daemon.py."""
 
 import hashlib
 import hmac
-import math
 import os
 import stat
 import struct
 
+import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from msmctl.backends import protocol as p
 
 KEY = bytes(range(32))
 HN, TN = 0x1122334455667788, 0x99AABBCCDDEEFF00
-RUN = p.Codec(KEY, HN, TN)
+SESSION = p.Codec(KEY, HN, TN)
 HS = p.Codec(KEY)
 
-finite = st.floats(allow_nan=False, allow_infinity=False)
 u32 = st.integers(0, 2**32 - 1)
-u64 = st.integers(0, 2**64 - 1)
 
 
-@given(run_id=u32, seq=u32, k=u64, t_ns=u64, y=finite, u=finite)
-def test_sample_round_trip(run_id, seq, k, t_ns, y, u):
-    m = RUN.decode(RUN.sample(run_id, seq, k, t_ns, y, u))
-    assert m == p.Message(p.SAMPLE, run_id, seq, k, t_ns, y, u)
+@given(kind=st.sampled_from(sorted(p.KIND_NAMES)), session=u32, seq=u32,
+       payload=st.binary(max_size=300))
+def test_round_trip_of_every_kind(kind, session, seq, payload):
+    plain = kind == p.TELEMETRY_PLAIN
+    msg = SESSION.decode(SESSION.encode(kind, session, seq, payload, mac=not plain),
+                         plain_ok=plain)
+    assert msg == p.Message(kind, session, seq, payload)
 
 
-@given(run_id=u32, seq=u32, k=u64, i=finite, host_ns=u64)
-def test_command_round_trip(run_id, seq, k, i, host_ns):
-    m = RUN.decode(RUN.command(run_id, seq, k, i, host_ns))
-    assert m == p.Message(p.COMMAND, run_id, seq, k, i, host_ns)
-
-
-def test_start_ack_stop_heartbeat_round_trip():
-    assert HS.decode(HS.start(7, 0, 2000.0, 1.5, (0.0, 2.0), HN)) == p.Message(
-        p.START, 7, 0, 2000.0, 1.5, (0.0, 2.0), HN)
-    assert HS.decode(HS.ack(7, 0, p.START, p.ACK_REFUSED, 2000.0, HN, TN, p.REFUSE_FS)) == \
-        p.Message(p.ACK, 7, 0, (p.START, p.ACK_REFUSED), 2000.0, (HN, TN), p.REFUSE_FS)
-    assert RUN.decode(RUN.stop(7, 9, p.STOP_TIMEOUT)) == p.Message(
-        p.STOP, 7, 9, p.STOP_TIMEOUT, 0.0)
-    assert RUN.decode(RUN.heartbeat(7, 3, 123)) == p.Message(p.HEARTBEAT, 7, 3, 123, 0.0)
-
-
-def test_every_message_has_the_fixed_size_and_documented_layout():
-    msgs = [
-        HS.start(1, 0, 2000.0, 1.0, (0, 5), HN),
-        HS.ack(1, 0, p.START),
-        RUN.sample(1, 2, 3, 4, 5.0, 6.0),
-        RUN.command(1, 2, 3, 4.0, 5),
-        RUN.stop(1, 2),
-        RUN.heartbeat(1, 2, 3),
-    ]
-    assert {len(m) for m in msgs} == {p.SIZE} == {72}
-    raw = RUN.sample(0x01020304, 0x0A0B0C0D, 5, 6, 1.25e-4, 2.5)
-    # field by field from the module docstring's table, little-endian
-    assert raw[0:4] == b"MSMC"
-    assert raw[4] == 2 and raw[5] == p.SAMPLE
-    assert raw[8:12] == bytes([4, 3, 2, 1])
-    assert raw[12:16] == bytes([0x0D, 0x0C, 0x0B, 0x0A])
-    assert struct.unpack("<QQdd", raw[16:48]) == (5, 6, 1.25e-4, 2.5)
-    assert raw[48:56] == bytes(8)
-    # the MAC, computed independently: HMAC-SHA256 over the nonces then bytes 0..55
+def test_the_datagram_has_the_documented_layout_and_mac():
+    raw = SESSION.encode(p.STATUS, 0x01020304, 0x0A0B0C0D, b"xyz")
+    assert raw[:4] == b"MSMC" and raw[4] == 3 and raw[5] == p.STATUS
+    assert struct.unpack_from("<HII", raw, 6) == (3, 0x01020304, 0x0A0B0C0D)
+    assert raw[16:19] == b"xyz" and len(raw) == 16 + 3 + 16
     context = struct.pack("<QQ", HN, TN)
-    assert raw[56:72] == hmac.new(KEY, context + raw[:56], hashlib.sha256).digest()[:16]
-    start = HS.start(1, 0, 2000.0, 1.0, (0, 5), HN)
-    assert start[56:] == hmac.new(KEY, bytes(16) + start[:56], hashlib.sha256).digest()[:16]
-
-
-def _remac(codec: p.Codec, body: bytes) -> bytes:
-    return body[:56] + codec._mac(body[:56])
+    mac = hmac.new(KEY, context + raw[:19], hashlib.sha256).digest()[:16]
+    assert raw[19:] == mac
+    hello = HS.encode(p.HELLO, 0, 1, p.hello(HN))
+    assert hello[-16:] == hmac.new(KEY, bytes(16) + hello[:-16], hashlib.sha256).digest()[:16]
 
 
 def test_each_kind_of_bad_datagram_is_classified():
-    good = RUN.command(1, 2, 3, 3.0)
-    assert RUN.decode(good[:-1]) is p.DecodeError.SIZE
-    assert RUN.decode(good + b"\0") is p.DecodeError.SIZE
-    assert RUN.decode(b"XSMC" + good[4:]) is p.DecodeError.MAGIC
-    flipped = bytearray(good)
-    flipped[20] ^= 0x40
-    assert RUN.decode(bytes(flipped)) is p.DecodeError.MAC
-    assert RUN.decode(_remac(RUN, good[:4] + bytes([3]) + good[5:])) is p.DecodeError.VERSION
-    assert RUN.decode(_remac(RUN, good[:5] + bytes([99]) + good[6:])) is p.DecodeError.KIND
-    assert RUN.decode(RUN.command(1, 2, 3, math.nan)) is p.DecodeError.VALUE
-    assert RUN.decode(RUN.sample(1, 2, 0, 0, math.inf, 0.0)) is p.DecodeError.VALUE
-    # a START's values go to the target as they are: it refuses them with a reason
-    assert HS.decode(HS.start(1, 0, -2000.0, 1.0, (0, math.nan), HN)).a == -2000.0
+    good = SESSION.encode(p.STATUS, 1, 2, b"")
+    assert SESSION.decode(good[:10]) == p.DecodeError.SIZE
+    assert SESSION.decode(good[:-1]) == p.DecodeError.SIZE
+    assert SESSION.decode(b"XXXX" + good[4:]) == p.DecodeError.MAGIC
+    assert SESSION.decode(bytes([*good[:4], 2, *good[5:]])) == p.DecodeError.VERSION
+    assert SESSION.decode(good[:-1] + bytes([good[-1] ^ 1])) == p.DecodeError.MAC
+    assert HS.decode(good) == p.DecodeError.MAC  # another context
+    assert p.Codec(bytes(32), HN, TN).decode(good) == p.DecodeError.MAC  # another key
+    unknown = SESSION.encode(99, 1, 2, b"")
+    assert SESSION.decode(unknown) == p.DecodeError.KIND
+    plain = SESSION.encode(p.TELEMETRY_PLAIN, 1, 2, b"ab", mac=False)
+    assert SESSION.decode(plain) == p.DecodeError.MAC  # only with the dedicated-link profile
+    assert SESSION.decode(plain, plain_ok=True).payload == b"ab"
 
 
-def test_version_1_datagrams_are_told_apart():
-    v1 = b"MSMC" + bytes([1, p.START]) + bytes(30)  # a version-1 START is 36 bytes
-    assert p.peek_version(v1) == 1
-    assert RUN.decode(v1) is p.DecodeError.VERSION
-    assert p.peek_version(b"junk") is None
+@pytest.mark.parametrize("version", [1, 2])
+def test_older_versions_are_told_apart(version):
+    old = b"MSMC" + bytes([version, 1]) + bytes(66)  # a v1/v2-sized START
+    assert p.peek_version(old) == version
+    assert SESSION.decode(old) == p.DecodeError.VERSION
+    assert SESSION.decode(old[:6]) == p.DecodeError.VERSION
 
 
-def test_another_key_or_another_run_fails_the_mac():
-    cmd = RUN.command(1, 2, 3, 4.0)
-    assert RUN.decode(cmd).kind == p.COMMAND
-    assert p.Codec(bytes(32), HN, TN).decode(cmd) is p.DecodeError.MAC  # another key
-    assert p.Codec(KEY, HN, TN + 1).decode(cmd) is p.DecodeError.MAC  # another run
-    assert HS.decode(cmd) is p.DecodeError.MAC  # a run datagram is no handshake one
-    assert RUN.decode(HS.start(1, 0, 2000.0, 1.0, (0, 5), HN)) is p.DecodeError.MAC
-
-
-@settings(max_examples=300)
-@given(data=st.binary(max_size=100))
+@given(st.binary(max_size=200))
 def test_random_bytes_never_raise(data):
-    out = RUN.decode(data)
-    assert isinstance(out, p.DecodeError)  # nothing random passes a 128-bit MAC
+    assert isinstance(SESSION.decode(data), p.DecodeError)
 
 
-@settings(max_examples=300)
-@given(
-    pos=st.integers(0, p.SIZE - 1),
-    val=st.integers(0, 255),
-    kind=st.sampled_from([p.SAMPLE, p.COMMAND, p.START]),
-)
-def test_single_byte_corruption_is_never_accepted_silently(pos, val, kind):
-    codec = HS if kind == p.START else RUN
-    good = {
-        p.SAMPLE: RUN.sample(3, 4, 5, 6, 1e-4, 1.0),
-        p.COMMAND: RUN.command(3, 4, 5, 2.5),
-        p.START: HS.start(3, 0, 2000.0, 1.0, (0, 5), HN),
-    }[kind]
+@given(pos=st.integers(0, 16 + 8 + 16 - 1), val=st.integers(0, 255))
+def test_single_byte_corruption_is_never_accepted_silently(pos, val):
+    good = SESSION.encode(p.FETCH, 5, 6, p.fetch(10, 20))
     bad = bytearray(good)
     bad[pos] = val
-    out = codec.decode(bytes(bad))
+    out = SESSION.decode(bytes(bad))
     if bytes(bad) == good:
-        assert out == codec.decode(good)
+        assert out == SESSION.decode(good)
     else:
         assert isinstance(out, p.DecodeError)
 
 
 @pytest.mark.parametrize("view", [bytes, bytearray, memoryview])
 def test_decode_accepts_any_bytes_like(view):
-    raw = RUN.sample(1, 2, 3, 4, 5.0, 6.0)
-    assert RUN.decode(view(raw)) == p.Message(p.SAMPLE, 1, 2, 3, 4, 5.0, 6.0)
+    raw = SESSION.encode(p.STATUS, 1, 2, b"q")
+    assert SESSION.decode(view(raw)) == p.Message(p.STATUS, 1, 2, b"q")
+
+
+def test_payloads_decode_as_documented():
+    welcome = struct.pack("<BBHIQQ", p.OK, 0, 0, 7, HN, TN) + struct.pack(
+        "<ddddQQddII32sQII", 0.0, 5.0, 1.0, 2e4, 100, 1 << 20, 0.05, 10.0, 0, 1, b"h" * 32,
+        42, 3, 0)
+    w = p.decode_welcome(welcome)
+    assert (w.session, w.host_nonce, w.target_nonce) == (7, HN, TN)
+    assert w.target["rated_hi"] == 5.0 and w.target["pending"]
+    assert w.target["pending_records"] == 42 and w.target["io"] == "sim"
+    assert p.decode_welcome(welcome[:10]) is None
+    rec = np.zeros(2, dtype=p.record_dtype())
+    rec["k"] = [5, 6]
+    rec["u"] = [1.5, 2.5]
+    assert p.record_dtype().itemsize == p.RECORD_SIZE
+    data = struct.pack("<QII", 5, 2, 0) + rec.tobytes()
+    first, got = p.decode_fetch(data)
+    assert first == 5 and list(got["u"]) == [1.5, 2.5]
+    assert p.decode_fetch(data[:-1]) is None
+    sw = p.swap(3, 0, 1, 7, 123, [1.0, 2.0])
+    assert struct.unpack_from("<IHHIIQ", sw) == (3, 0, 1, 7, 2, 123) and len(sw) == 24 + 16
+    assert "field fs" in p.reason_text(6, 0) or p.reason_text(6, 0).startswith("sampling")
+    assert p.reason_text(8, 101).endswith("(array mpf)")
+    assert p.reason_text(7, 4).endswith("(field u_hi)")
 
 
 def test_a_created_key_is_owner_only_and_loads_back(tmp_path):

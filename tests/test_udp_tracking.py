@@ -1,81 +1,65 @@
-"""`msmctl run --backend udp`: the same tracking spec against the target emulator on loopback."""
+"""`msmctl run --backend udp`: the same tracking spec on msmtarget, from the command line;
+bad hardware arguments refused in one line before any run."""
+
+from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
+from conftest import target_args, write_yaml
 from typer.testing import CliRunner
 
-from msmctl.backends.target import TargetProcess
-from msmctl.build import emulator_plant
+from msmctl.backends.protocol import create_key
 from msmctl.cli.app import app
 from msmctl.store import read_run
 
 SPEC = """\
-name: udp-tracking
+name: udp-track
 kind: tracking
-sim: {fs: 2000, duration: 2}
+sim: {fs: 2000, duration: 1.0}
 plant: {include: plant/thesis_actuator.yaml}
-sensor: {include: sensor/ideal.yaml}
+sensor: {include: sensor/laser.yaml}
 controller: {include: controller/thesis_pi.yaml}
-reference: {type: sine, units: m, amplitude: 5.0e-5, offset: 1.0e-4, frequency: 0.5}
-window: [1.0, 2.0]
+reference: {type: sine, units: m, amplitude: 5.0e-5, offset: 1.0e-4, frequency: 2}
+window: [0.5, 1.0]
 """
 
 
 @pytest.fixture
 def spec(tmp_path):
-    path = tmp_path / "udp.yaml"
-    path.write_text(SPEC)
-    return path
+    return write_yaml(tmp_path / "track.yaml", SPEC)
 
 
-def _hw(tp: TargetProcess) -> list[str]:
-    """The hardware options of a run against ``tp`` (its own key, a patient host)."""
-    return ["--backend", "udp", "--target", f"127.0.0.1:{tp.port}", "--key-file",
-            str(tp.key_file), "--timeout-periods", "400"]
-
-
-def _run(*args):
-    res = CliRunner().invoke(app, ["run", *map(str, args), "--json"])
+def test_a_tracking_spec_runs_unchanged_on_the_target(spec, tmp_path, local_target):
+    tp = local_target(spec)
+    res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--out",
+                                   str(tmp_path / "o"), "--json"])
     assert res.exit_code == 0, res.output
     (run,) = json.loads(res.stdout)["runs"]
-    return run
-
-
-def test_tracking_spec_runs_unchanged_against_the_emulator(spec, tmp_path):
-    sim = _run(spec, "--out", tmp_path / "sim")
-    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=120.0) as tp:
-        hw = _run(spec, "--out", tmp_path / "udp", *_hw(tp))
-        (tr,) = tp.join(20.0)
-    assert hw["status"] == "completed", hw["message"]
-    m = hw["metrics"]
-    assert m["error_signal"] == "y_meas" and m["udp_lost"] == 0
-    stats = tr.stats
-    if m["rmse_m"] >= 1.5 * sim["metrics"]["rmse_m"] and (stats.watchdog_trips or
-                                                          stats.overruns > 40):
-        pytest.skip(f"machine too loaded to keep real time: {stats.overruns} overruns")
-    assert m["rmse_m"] < 1.5 * sim["metrics"]["rmse_m"]
-    # the run file holds the hardware run's signals with units, and the metrics recompute
-    rec = read_run(hw["file"])
-    t, r, y = (rec.signals[k] for k in ("t", "r", "y_meas"))
-    assert rec.units["u"] == "A" and rec.units["y_meas"] == "m"
-    sel = (t >= 1.0) & (t <= 2.0) & np.isfinite(y)
-    assert np.sqrt(np.mean((r[sel] - y[sel]) ** 2)) == pytest.approx(m["rmse_m"], rel=1e-12)
-    assert np.all((rec.signals["u"] >= 0.0) & (rec.signals["u"] <= 5.0))
+    assert run["status"] == "completed" and "-udp-" in run["file"]
+    rec = read_run(run["file"])
+    assert rec.units["u"] == "A" and rec.units["y_meas"] == "m" and rec.units["x"] == "m"
+    assert rec.units["tick_wake_latency"] == "s"
+    t, r, x, u = (rec.signals[k] for k in ("t", "r", "x", "u"))
+    assert t.size == 2000 and np.all((u >= 0.0) & (u <= 5.0))
+    sel = (t >= 0.5 - 1e-12) & (t <= 1.0 + 1e-12)
+    assert np.sqrt(np.mean((r[sel] - x[sel]) ** 2)) == pytest.approx(
+        rec.metrics["rmse_m"], rel=1e-12)
+    assert rec.metrics["error_signal"] == "x" and rec.metrics["target_io"] == "sim"
+    assert rec.metrics["target_log_lossless"] == 1
+    assert 0 < rec.metrics["target_wake_p50_s"] <= rec.metrics["target_wake_max_s"]
 
 
 def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
-    from msmctl.backends.protocol import create_key
-
     create_key(tmp_path / "k")
-    # nothing listens on this loopback port: START is never answered
+    # nothing listens on this loopback port: HELLO is never answered
     res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
                                    "127.0.0.1:9", "--start-timeout", "0.5", "--out",
                                    str(tmp_path), "--json", "--key-file", str(tmp_path / "k")])
     assert res.exit_code == 1
     (run,) = json.loads(res.stdout)["runs"]
-    assert run["status"] == "failed"
+    assert run["status"] == "failed" and "no answer to HELLO" in run["message"]
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -83,49 +67,26 @@ def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
     (["--backend", "udp", "--target", "nowhere"], "HOST:PORT"),
     (["--backend", "udp", "--target", "127.0.0.1:9", "--key-file", "/nonexistent/k"],
      "no key file"),
+    (["--backend", "udp", "--target", "127.0.0.1:9", "--link", "radio"], "--link"),
     (["--backend", "tcp"], "backend"),
     (["--set", "plant.current_limits=[0, 6]"], "rated range"),
 ])
 def test_bad_hardware_arguments_and_unsafe_limits_are_refused(spec, tmp_path, args, needle):
     res = CliRunner().invoke(app, ["run", str(spec), "--out", str(tmp_path), *args])
-    assert res.exit_code == 2
+    assert res.exit_code == 2, res.output
     assert needle in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not list(tmp_path.glob("*.h5"))
 
 
-HYSTERESIS_SPEC = """\
-name: h
-kind: hysteresis
-sim: {fs: 2000, duration: 0.5}
-model: {type: piecewise}
-input: {type: triangle, amplitude: 2.5, offset: 2.5, frequency: 2, phase: -1.5707963267948966}
-"""
-
-
-def test_hysteresis_spec_measures_the_loop_on_the_emulator(tmp_path):
-    from msmctl.blocks.hysteresis import PiecewiseActuator
-
-    spec = tmp_path / "h.yaml"
-    spec.write_text(HYSTERESIS_SPEC)
-    with TargetProcess(plant=emulator_plant(str(spec)), max_runs=1, idle_timeout=120.0) as tp:
-        run = _run(spec, "--out", tmp_path / "udp", *_hw(tp))
-        (tr,) = tp.join(20.0)
-    assert run["status"] == "completed", run["message"]
-    rec = read_run(run["file"])
-    u, y = rec.signals["u"], rec.signals["y"]
-    assert rec.units["u"] == "A" and rec.units["y"] == "m"
-    # the emulated plant reads H(u) one sample later: the measured loop is the model's
-    expected = PiecewiseActuator().apply(u)
-    if tr.stats.late_commands == 0 and run["metrics"]["udp_lost"] == 0:
-        np.testing.assert_allclose(y[1:], expected[:-1], rtol=0, atol=1e-12)
-    assert run["metrics"]["y_max"] == pytest.approx(220e-6, rel=1e-6)
-
-
-def test_default_emulator_plant_is_the_thesis_actuator():
-    from msmctl.backends.target import make_plant
-    from msmctl.blocks.hysteresis import PiecewiseActuator
-
-    plant = make_plant(None)
-    assert isinstance(plant.plant.hysteresis, PiecewiseActuator)
-    assert plant.noise == pytest.approx(8e-6) and plant.plant.fs == 2000.0
-    assert plant.plant.delay.n == 4 and plant.plant.G.dc_gain() == pytest.approx(1.0)
+def test_the_dedicated_link_profile_runs_the_same_record(spec, tmp_path, local_target):
+    tp = local_target(spec)
+    files = []
+    for profile in ("authenticated", "dedicated-link"):
+        res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--link", profile,
+                                       "--out", str(tmp_path / profile), "--json"])
+        assert res.exit_code == 0, res.output
+        files.append(json.loads(res.stdout)["runs"][0]["file"])
+    a, b = (read_run(f).signals for f in files)
+    for name in ("u", "x", "y_meas", "y", "u_ff", "u_fb"):
+        assert np.array_equal(a[name], b[name]), name
+    assert "dedicated-link" in tp.stderr()

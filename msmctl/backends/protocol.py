@@ -1,67 +1,30 @@
-"""Wire protocol, version 2, between the host (controller) and the real-time target (plant).
+"""Wire protocol, version 3, between msmctl (the host) and msmtarget (the real-time target).
 
-One UDP datagram per message, every message the same size (:data:`SIZE` = 72 bytes),
-little-endian, authenticated. The host sends START, the target answers ACK and then one
-SAMPLE per sampling period; the host answers each SAMPLE with one COMMAND for the same
-sample index. Either side may send STOP; HEARTBEAT is a liveness ping that the other side
-answers with an ACK.
+The loop runs on the target; the host uploads a parameter set, arms and starts the run,
+watches the lossy telemetry and fetches the lossless log. ``docs/target.md`` holds the
+message table; this module is its Python side.
 
-Datagram layout::
+A datagram::
 
-    offset  size  type     field      meaning
-    ------  ----  -------  ---------  --------------------------------------------------
-         0     4  bytes    magic      b"MSMC"
-         4     1  uint8    version    protocol version, 2 (version 1 is refused)
-         5     1  uint8    kind       1 START, 2 ACK, 3 SAMPLE, 4 COMMAND, 5 STOP,
-                                      6 HEARTBEAT
-         6     2  uint16   flags      reserved, 0
-         8     4  uint32   run_id     chosen by the host in START; other runs are ignored
-        12     4  uint32   seq        the sender's datagram counter in this run: every
-                                      datagram's is above the last one accepted from
-                                      that sender, so a replayed datagram is dropped
-        16    40  5 words  payload    w0..w4, 8 bytes each, see below
-        56    16  bytes    mac        HMAC-SHA256(key, context + bytes 0..55), first 16
-                                      bytes
+    offset size  field
+         0    4  magic    b"MSMC"
+         4    1  version  3 (1 and 2 are refused by name)
+         5    1  kind
+         6    2  u16 payload length N
+         8    4  u32 session id (0 in HELLO and WELCOME)
+        12    4  u32 seq, strictly increasing per sender and session
+        16    N  payload
+      16+N   16  HMAC-SHA256(key, context || bytes 0..16+N), first 16 bytes
 
-    kind       w0                  w1              w2               w3          w4
-    ---------  ------------------  --------------  ---------------  ----------  ----------
-    START      f64 fs (Hz)         f64 duration    f64 lowest       f64 highest u64 host
-                                   (s)             current (A)      current (A) nonce
-    ACK        u32 acked kind,     f64 value       u64 host nonce   u64 target  u32 reason,
-               u32 status                          (echoed)         nonce       u32 0
-    SAMPLE     u64 sample k        u64 target      f64 y_meas (m)   f64 current 0
-                                   time (ns)                        applied (A)
-    COMMAND    u64 sample k        f64 current     u64 host time    0           0
-               answered            (A)             at send (ns)
-    STOP       u32 reason, u32 0   0               0                0           0
-    HEARTBEAT  u64 sender time     0               0                0           0
-               (ns)
-
-**Authentication.** Both sides hold the same secret key (:func:`load_key`; the target
-creates one, owner-only, with :func:`create_key`). START and its ACK are authenticated
-under the key alone (context: 16 zero bytes); every other datagram of a run under the key
-and the run's two nonces (context: host nonce then target nonce, 8 bytes each, little
-endian), drawn afresh by the host for START and by the target for its ACK. A datagram of
-another run, another target session, or forged without the key fails its MAC; a datagram
-of this run sent again fails the ``seq`` check; the target refuses a START whose host
-nonce it has seen before. A datagram that fails is dropped and counted, never answered.
-
-**START** carries the spec's current limits: the target applies the tighter of those and
-its own rated range, whatever the COMMANDs say. The ACK's status is :data:`ACK_OK` (value:
-the number of samples of the run), :data:`ACK_BUSY` (another host's run is on) or
-:data:`ACK_REFUSED` with a reason code (:data:`REFUSE_TEXT`) and, as value, the target's
-own figure the START contradicted (its plant's ``fs``, its longest run in s, ...).
-
-:meth:`Codec.decode` never raises: garbage, truncated, foreign (bad magic), old-version,
-unauthenticated, unknown-kind and non-finite-value datagrams come back as a
-:class:`DecodeError` member. A START's values are passed on as they are, for the target to
-refuse with a reason. Ordering (``seq``) is checked by the caller.
+``context`` is 16 zero bytes for HELLO and WELCOME, else ``host_nonce || target_nonce``.
+:meth:`Codec.decode` never raises: anything that is not an authentic v3 datagram comes
+back as a :class:`DecodeError`. Keys are files of hex digits, owner-only
+(:func:`load_key`, :func:`create_key`).
 """
 
 from __future__ import annotations
 
 import hmac
-import math
 import os
 import stat
 import struct
@@ -71,82 +34,123 @@ from pathlib import Path
 from typing import NamedTuple
 
 MAGIC = b"MSMC"
-VERSION = 2
-SIZE = 72
+VERSION = 3
+HEADER_SIZE = 16
 MAC_SIZE = 16
+MAX_PAYLOAD = 8192
 KEY_SIZE = 32  #: bytes of a key made by :func:`create_key`
-_BODY_SIZE = SIZE - MAC_SIZE
 
-START, ACK, SAMPLE, COMMAND, STOP, HEARTBEAT = 1, 2, 3, 4, 5, 6
+# message kinds (docs/target.md, section 4)
+HELLO, WELCOME, UPLOAD, ARM, START, STOP, STATUS, SWAP = 1, 2, 3, 4, 5, 6, 7, 8
+FETCH, LOGINFO, DISCARD, HEARTBEAT, BYE = 9, 10, 11, 12, 13
+REPLY, TELEMETRY, TELEMETRY_PLAIN = 20, 21, 22
 KIND_NAMES = {
-    START: "START",
-    ACK: "ACK",
-    SAMPLE: "SAMPLE",
-    COMMAND: "COMMAND",
-    STOP: "STOP",
-    HEARTBEAT: "HEARTBEAT",
+    HELLO: "HELLO", WELCOME: "WELCOME", UPLOAD: "UPLOAD", ARM: "ARM", START: "START",
+    STOP: "STOP", STATUS: "STATUS", SWAP: "SWAP", FETCH: "FETCH", LOGINFO: "LOGINFO",
+    DISCARD: "DISCARD", HEARTBEAT: "HEARTBEAT", BYE: "BYE", REPLY: "REPLY",
+    TELEMETRY: "TELEMETRY", TELEMETRY_PLAIN: "TELEMETRY_PLAIN",
+}  # fmt: skip
+
+PROFILE_AUTHENTICATED, PROFILE_DEDICATED = 0, 1
+PROFILES = {"authenticated": PROFILE_AUTHENTICATED, "dedicated-link": PROFILE_DEDICATED}
+
+OK, REFUSED, BUSY = 0, 1, 2
+
+#: why a request was refused (REPLY / WELCOME reason)
+REASON_TEXT = {
+    0: "refused",
+    1: "protocol version not spoken by the target",
+    2: "not a parameter set of a format the target reads",
+    3: "the uploaded bytes do not match the set's hash",
+    4: "the upload is incomplete (truncated)",
+    5: "beyond the target's memory (max_set_bytes or max_samples)",
+    6: "sampling rate outside the target's range",
+    7: "current limits outside the target's rated range",
+    8: "a NaN or infinite value",
+    9: "the hysteresis model's arrays are inconsistent",
+    10: "a field outside its range",
+    11: "not allowed in the target's present state",
+    12: "HELLO replayed: its nonce was used before",
+    13: "the target holds a log not yet fetched",
+    14: "SWAP refused (index range, a non-finite value, or a swap still pending)",
+    15: "the simulated plant cannot run this set (its rate or noise length)",
 }
 
-ACK_OK, ACK_REFUSED, ACK_BUSY = 0, 1, 2
+#: parameter-set fields, by the index a refusal's ``detail`` names
+SET_FIELDS = (
+    "fs", "n_samples", "mode", "u_lo", "u_hi", "f_a00", "f_a01", "f_a10", "f_a11",
+    "f_b0", "f_b1", "f_c0", "f_c1", "f_d", "fx0", "fx1", "kp", "ki", "integ0", "K",
+    "substeps", "mkind", "n_mpf", "n_mpi", "n_msf", "n_msi", "z0", "y0",
+    "overrun_ignore", "overrun_max_total", "overrun_max_row", "heartbeat_timeout",
+    "ramp_rate", "telemetry_every", "run_id",
+)  # fmt: skip
+SET_ARRAYS = ("ref", "mpf", "mpi", "msf", "msi")
 
-# why a START was refused (ACK w4)
-REFUSE_NONE, REFUSE_FS, REFUSE_DURATION, REFUSE_LIMITS, REFUSE_REPLAY, REFUSE_VALUE = range(6)
-REFUSE_TEXT = {
-    REFUSE_NONE: "refused",
-    REFUSE_FS: "sampling rate differs from the target plant's (value: its fs, Hz)",
-    REFUSE_DURATION: "duration beyond what the target can hold (value: its longest run, s)",
-    REFUSE_LIMITS: "current limits leave no range within the rated one (value: 0)",
-    REFUSE_REPLAY: "START replayed: its nonce was used before",
-    REFUSE_VALUE: "a NaN, infinite or non-positive rate or duration (value: 0)",
-}
+STATES = ("idle", "staged", "armed", "running", "ended")
+ENDS = ("none", "completed", "stopped", "host_lost", "overrun", "diverged", "io_fault")
+END_COMPLETED, END_STOPPED, END_HOST_LOST = 1, 2, 3
+STOP_USER = 1
 
-# STOP reasons
-STOP_DONE, STOP_USER, STOP_FAULT, STOP_TIMEOUT = 0, 1, 2, 3
+#: one log record (docs/target.md, section 3)
+RECORD_FIELDS = ("k", "r", "u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model",
+                 "flags", "wake_ns", "exec_ns", "reserved")
+RECORD_SIZE = 96
+FLAG_CLAMPED, FLAG_SWAP, FLAG_OVERRUN, FLAG_RAMP = 1, 2, 4, 8
+#: records per FETCH reply at most
+FETCH_MAX = 80
 
 _HEAD = struct.Struct("<4sBBHII")
-_WORDS = struct.Struct("<8s8s8s8s8s")
-_F64 = struct.Struct("<d")
-_U64 = struct.Struct("<Q")
-_U32X2 = struct.Struct("<II")
-_ZERO8 = bytes(8)
-_HANDSHAKE = bytes(16)
 _M64 = 0xFFFFFFFFFFFFFFFF
+_ZERO_CONTEXT = bytes(16)
+
+
+def record_dtype():
+    """The numpy dtype of one log record."""
+    import numpy as np
+
+    return np.dtype({"names": list(RECORD_FIELDS),
+                     "formats": ["<u8"] + ["<f8"] * 9 + ["<u4"] * 4})
+
+
+def reason_text(code: int, detail: int = 0) -> str:
+    """A refusal as words: the reason, and the parameter-set field it concerns."""
+    text = REASON_TEXT.get(int(code), f"refused (reason {code})")
+    if detail and code in (2, 5, 6, 7, 8, 9, 10):
+        if detail >= 100 and detail - 100 < len(SET_ARRAYS):
+            text += f" (array {SET_ARRAYS[detail - 100]})"
+        elif 0 <= detail < len(SET_FIELDS):
+            text += f" (field {SET_FIELDS[detail]})"
+    return text
 
 
 class DecodeError(IntEnum):
     """Why a datagram was dropped."""
 
-    SIZE = 1  #: not exactly :data:`SIZE` bytes
+    SIZE = 1  #: shorter than a header and a MAC, or its length field disagrees
     MAGIC = 2  #: not an msmctl datagram
-    MAC = 3  #: fails authentication: forged, corrupted, or of another run or key
+    MAC = 3  #: fails authentication: forged, corrupted, or of another session or key
     VERSION = 4  #: another protocol version (see :func:`peek_version`)
     KIND = 5  #: unknown message kind
-    VALUE = 6  #: NaN or infinite number, or an impossible field value
 
 
 class Message(NamedTuple):
-    """A decoded datagram; the payload fields ``a``..``d`` are typed per kind.
-
-    ======== =================== ============ ======================= ===============
-    kind     a                   b            c                       d
-    ======== =================== ============ ======================= ===============
-    START    fs (Hz)             duration (s) (lo, hi) current (A)    host nonce
-    ACK      (acked kind,        value        (host nonce,            reason
-             status)                          target nonce)
-    SAMPLE   sample k            t_ns         y_meas (m)              applied u (A)
-    COMMAND  sample k            current (A)  host_ns                 0
-    STOP     reason              0            0                       0
-    HEARTBEAT t_ns               0            0                       0
-    ======== =================== ============ ======================= ===============
-    """
+    """A decoded datagram: its kind, session, seq and raw payload."""
 
     kind: int
-    run_id: int
+    session: int
     seq: int
-    a: object
-    b: object
-    c: object = 0
-    d: object = 0
+    payload: bytes
+
+
+class Reply(NamedTuple):
+    """A decoded REPLY payload."""
+
+    request: int
+    status: int
+    reason: int
+    request_seq: int
+    detail: int
+    data: bytes
 
 
 def nonce() -> int:
@@ -162,22 +166,21 @@ def peek_version(data: bytes | bytearray | memoryview) -> int | None:
 
 
 class Codec:
-    """Encodes and decodes the datagrams of one context: the handshake, or one run.
+    """Encodes and decodes the datagrams of one context: the handshake, or one session.
 
     Parameters
     ----------
     key : bytes
         The shared secret key (at least 16 bytes).
     host_nonce, target_nonce : int
-        The run's nonces; both 0 for the handshake (START and its ACK).
+        The session's nonces; both 0 for the handshake (HELLO and WELCOME).
     """
 
-    def __init__(self, key: bytes, host_nonce: int = 0, target_nonce: int = 0):
+    def __init__(self, key: bytes, host_nonce: int = 0, target_nonce: int = 0) -> None:
         if not isinstance(key, bytes | bytearray) or len(key) < 16:
             raise ValueError("key: expected at least 16 bytes")
-        context = _HANDSHAKE if host_nonce == 0 and target_nonce == 0 else (
-            _U64.pack(host_nonce & _M64) + _U64.pack(target_nonce & _M64))
-        # the key and the context are absorbed once; each datagram copies that state
+        context = _ZERO_CONTEXT if host_nonce == 0 and target_nonce == 0 else (
+            struct.pack("<QQ", host_nonce & _M64, target_nonce & _M64))
         self._base = hmac.new(bytes(key), context, sha256)
 
     def _mac(self, body: bytes | memoryview) -> bytes:
@@ -185,98 +188,178 @@ class Codec:
         h.update(body)
         return h.digest()[:MAC_SIZE]
 
-    def _pack(self, kind: int, run_id: int, seq: int, w0: bytes, w1: bytes = _ZERO8,
-              w2: bytes = _ZERO8, w3: bytes = _ZERO8, w4: bytes = _ZERO8) -> bytes:
-        body = _HEAD.pack(MAGIC, VERSION, kind, 0, run_id & 0xFFFFFFFF, seq & 0xFFFFFFFF) + \
-            w0 + w1 + w2 + w3 + w4
-        return body + self._mac(body)
+    def encode(self, kind: int, session: int, seq: int, payload: bytes = b"",
+               mac: bool = True) -> bytes:
+        """One datagram; ``mac=False`` only for TELEMETRY_PLAIN."""
+        if len(payload) > MAX_PAYLOAD:
+            raise ValueError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+        body = _HEAD.pack(MAGIC, VERSION, kind, len(payload), session & 0xFFFFFFFF,
+                          seq & 0xFFFFFFFF) + payload
+        return body + self._mac(body) if mac else body
 
-    def start(self, run_id: int, seq: int, fs: float, duration: float,
-              limits: tuple[float, float], host_nonce: int) -> bytes:
-        """START run ``run_id`` at ``fs`` Hz for ``duration`` s within ``limits`` (A)."""
-        return self._pack(START, run_id, seq, _F64.pack(fs), _F64.pack(duration),
-                          _F64.pack(limits[0]), _F64.pack(limits[1]),
-                          _U64.pack(host_nonce & _M64))
-
-    def ack(self, run_id: int, seq: int, acked_kind: int, status: int = ACK_OK,
-            value: float = 0.0, host_nonce: int = 0, target_nonce: int = 0,
-            reason: int = REFUSE_NONE) -> bytes:
-        """ACK of a START or HEARTBEAT, with ``status``, ``value`` and a refusal ``reason``."""
-        return self._pack(ACK, run_id, seq, _U32X2.pack(acked_kind, status), _F64.pack(value),
-                          _U64.pack(host_nonce & _M64), _U64.pack(target_nonce & _M64),
-                          _U32X2.pack(reason, 0))
-
-    def sample(self, run_id: int, seq: int, k: int, t_ns: int, y_meas: float,
-               u_applied: float) -> bytes:
-        """SAMPLE ``k``: target time (ns since START), reading (m), current applied (A)."""
-        return self._pack(SAMPLE, run_id, seq, _U64.pack(k & _M64), _U64.pack(t_ns & _M64),
-                          _F64.pack(y_meas), _F64.pack(u_applied))
-
-    def command(self, run_id: int, seq: int, k: int, current: float, host_ns: int = 0) -> bytes:
-        """COMMAND: the coil current (A) answering SAMPLE ``k``."""
-        return self._pack(COMMAND, run_id, seq, _U64.pack(k & _M64), _F64.pack(current),
-                          _U64.pack(host_ns & _M64))
-
-    def stop(self, run_id: int, seq: int, reason: int = STOP_DONE) -> bytes:
-        """STOP run ``run_id`` with a ``STOP_*`` reason code."""
-        return self._pack(STOP, run_id, seq, _U32X2.pack(reason, 0))
-
-    def heartbeat(self, run_id: int, seq: int, t_ns: int) -> bytes:
-        """HEARTBEAT carrying the sender's clock (ns)."""
-        return self._pack(HEARTBEAT, run_id, seq, _U64.pack(t_ns & _M64))
-
-    def decode(self, data: bytes | bytearray | memoryview) -> Message | DecodeError:
+    def decode(self, data: bytes | bytearray | memoryview, plain_ok: bool = False
+               ) -> Message | DecodeError:
         """Authenticate and decode one datagram; never raises.
 
-        Returns
-        -------
-        Message or DecodeError
-            The message, or the reason it must be dropped.
+        ``plain_ok`` accepts TELEMETRY_PLAIN, which carries no MAC (the dedicated-link
+        profile: the caller checks its session id and ``seq``).
         """
-        if len(data) != SIZE:
+        if len(data) < HEADER_SIZE:
             return DecodeError.VERSION if peek_version(data) not in (None, VERSION) \
                 else DecodeError.SIZE
         view = memoryview(data)
-        try:
-            magic, version, kind, _flags, run_id, seq = _HEAD.unpack_from(view)
-            w = _WORDS.unpack_from(view, _HEAD.size)
-        except (struct.error, TypeError):  # pragma: no cover - length already checked
-            return DecodeError.SIZE
+        magic, version, kind, n, session, seq = _HEAD.unpack_from(view)
         if magic != MAGIC:
             return DecodeError.MAGIC
         if version != VERSION:
             return DecodeError.VERSION
-        if not hmac.compare_digest(self._mac(view[:_BODY_SIZE]), bytes(view[_BODY_SIZE:])):
+        if kind == TELEMETRY_PLAIN:
+            if not plain_ok or len(data) != HEADER_SIZE + n:
+                return DecodeError.MAC if len(data) == HEADER_SIZE + n else DecodeError.SIZE
+            return Message(kind, session, seq, bytes(view[HEADER_SIZE:]))
+        if len(data) != HEADER_SIZE + n + MAC_SIZE:
+            return DecodeError.SIZE
+        end = HEADER_SIZE + n
+        if not hmac.compare_digest(self._mac(view[:end]), bytes(view[end:])):
             return DecodeError.MAC
-        return _fields(kind, run_id, seq, w)
+        if kind not in KIND_NAMES:
+            return DecodeError.KIND
+        return Message(kind, session, seq, bytes(view[HEADER_SIZE:end]))
 
 
-def _fields(kind: int, run_id: int, seq: int, w: tuple[bytes, ...]) -> Message | DecodeError:
-    f64, u64 = (lambda b: _F64.unpack(b)[0]), (lambda b: _U64.unpack(b)[0])
-    if kind == SAMPLE:
-        y, u = f64(w[2]), f64(w[3])
-        if not (math.isfinite(y) and math.isfinite(u)):
-            return DecodeError.VALUE
-        return Message(SAMPLE, run_id, seq, u64(w[0]), u64(w[1]), y, u)
-    if kind == COMMAND:
-        i = f64(w[1])
-        if not math.isfinite(i):
-            return DecodeError.VALUE
-        return Message(COMMAND, run_id, seq, u64(w[0]), i, u64(w[2]))
-    if kind == START:  # its values are the target's to check: it answers with the reason
-        return Message(START, run_id, seq, f64(w[0]), f64(w[1]), (f64(w[2]), f64(w[3])),
-                       u64(w[4]))
-    if kind == ACK:
-        value = f64(w[1])
-        if not math.isfinite(value):
-            return DecodeError.VALUE
-        return Message(ACK, run_id, seq, _U32X2.unpack(w[0]), value,
-                       (u64(w[2]), u64(w[3])), _U32X2.unpack(w[4])[0])
-    if kind == STOP:
-        return Message(STOP, run_id, seq, _U32X2.unpack(w[0])[0], 0.0)
-    if kind == HEARTBEAT:
-        return Message(HEARTBEAT, run_id, seq, u64(w[0]), 0.0)
-    return DecodeError.KIND
+# -- payloads ---------------------------------------------------------------------------
+def hello(host_nonce: int, profile: int = PROFILE_AUTHENTICATED) -> bytes:
+    """HELLO's payload."""
+    return struct.pack("<QB7x", host_nonce & _M64, profile)
+
+
+_WELCOME = struct.Struct("<BBHIQQ")
+_TARGET_BLOCK = struct.Struct("<ddddQQddII32sQII")
+
+
+class Welcome(NamedTuple):
+    """A decoded WELCOME: status, reason, session and nonces, and (OK only) the target."""
+
+    status: int
+    reason: int
+    session: int
+    host_nonce: int
+    target_nonce: int
+    target: dict | None
+
+
+def decode_welcome(payload: bytes) -> Welcome | None:
+    """WELCOME's payload, or None if malformed."""
+    if len(payload) < _WELCOME.size:
+        return None
+    status, _, reason, session, hn, tn = _WELCOME.unpack_from(payload)
+    target = None
+    if status == OK:
+        if len(payload) < _WELCOME.size + _TARGET_BLOCK.size:
+            return None
+        v = _TARGET_BLOCK.unpack_from(payload, _WELCOME.size)
+        target = dict(rated_lo=v[0], rated_hi=v[1], fs_min=v[2], fs_max=v[3],
+                      max_samples=v[4], max_set_bytes=v[5], heartbeat_min=v[6],
+                      heartbeat_max=v[7], io=("sim", "comedi")[v[8]] if v[8] < 2 else str(v[8]),
+                      pending=bool(v[9]), pending_hash=v[10], pending_records=v[11],
+                      pending_end=v[12])
+    return Welcome(status, reason, session, hn, tn, target)
+
+
+def upload(set_hash: bytes, total: int, offset: int, data: bytes) -> bytes:
+    """UPLOAD's payload: one chunk of a parameter set."""
+    return set_hash + struct.pack("<QQ", total, offset) + data
+
+
+def swap(swap_id: int, part: int, parts: int, index: int, at_sample: int,
+         values) -> bytes:
+    """SWAP's payload: ``values`` for ``mpf[index:]``, in effect from ``at_sample``."""
+    import numpy as np
+
+    v = np.ascontiguousarray(values, dtype="<f8")
+    return struct.pack("<IHHIIQ", swap_id, part, parts, index, v.size, at_sample) + v.tobytes()
+
+
+def fetch(first: int, count: int = FETCH_MAX) -> bytes:
+    """FETCH's payload."""
+    return struct.pack("<QII", first, count, 0)
+
+
+def stop(reason: int = STOP_USER) -> bytes:
+    """STOP's payload."""
+    return struct.pack("<II", reason, 0)
+
+
+def heartbeat(t_ns: int) -> bytes:
+    """HEARTBEAT's payload."""
+    return struct.pack("<Q", t_ns & _M64)
+
+
+_REPLY = struct.Struct("<BBHIII")
+
+
+def decode_reply(payload: bytes) -> Reply | None:
+    """REPLY's payload, or None if malformed."""
+    if len(payload) < _REPLY.size:
+        return None
+    req, status, reason, rseq, detail, _ = _REPLY.unpack_from(payload)
+    return Reply(req, status, reason, rseq, detail, payload[_REPLY.size:])
+
+
+_STATUS = struct.Struct("<IIQQQQQQQIIIIII")
+STATUS_FIELDS = ("state", "end", "ticks", "records", "overruns", "overruns_max_row",
+                 "clamps", "swaps", "swaps_late", "wake_p50_ns", "wake_p99_ns",
+                 "wake_max_ns", "exec_p50_ns", "exec_p99_ns", "exec_max_ns")
+
+
+def decode_status(data: bytes) -> dict | None:
+    """STATUS's REPLY data as a dict of :data:`STATUS_FIELDS`, or None if malformed."""
+    if len(data) < _STATUS.size:
+        return None
+    return dict(zip(STATUS_FIELDS, _STATUS.unpack_from(data), strict=True))
+
+
+_LOGINFO = struct.Struct("<32sQII32sQ")
+
+
+def decode_loginfo(data: bytes) -> dict | None:
+    """LOGINFO's REPLY data, or None if malformed."""
+    if len(data) < _LOGINFO.size:
+        return None
+    h, n, end, _, digest, run_id = _LOGINFO.unpack_from(data)
+    return dict(set_hash=h, records=n, end=end, digest=digest, run_id=run_id)
+
+
+_TELEMETRY = struct.Struct("<IIQQ")
+
+
+def decode_telemetry(payload: bytes):
+    """TELEMETRY's payload: ``(state, ticks, records logged, records array)`` or None."""
+    import numpy as np
+
+    if len(payload) < _TELEMETRY.size:
+        return None
+    state, count, ticks, logged = _TELEMETRY.unpack_from(payload)
+    body = payload[_TELEMETRY.size:]
+    if len(body) != count * RECORD_SIZE:
+        return None
+    return state, ticks, logged, np.frombuffer(body, dtype=record_dtype())
+
+
+_FETCH_REPLY = struct.Struct("<QII")
+
+
+def decode_fetch(data: bytes):
+    """FETCH's REPLY data: ``(first, records array)`` or None."""
+    import numpy as np
+
+    if len(data) < _FETCH_REPLY.size:
+        return None
+    first, count, _ = _FETCH_REPLY.unpack_from(data)
+    body = data[_FETCH_REPLY.size:]
+    if len(body) != count * RECORD_SIZE:
+        return None
+    return first, np.frombuffer(body, dtype=record_dtype())
 
 
 # -- keys ------------------------------------------------------------------------------------

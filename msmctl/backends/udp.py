@@ -1,508 +1,561 @@
-"""Host backend over UDP: the controller runs here, paced by the target's samples.
+"""The host side of protocol v3: one session with msmtarget, and one run on it.
 
-:func:`run_udp` sends START, then for each SAMPLE ``k`` it calls the controller step once and
-answers with COMMAND ``k``, clamped to the spec's current limits (themselves checked against
-the rated range). It ends when the target sends STOP or the last sample arrived, on silence
-from the target (0 A, STOP, status ``failed``) and on Ctrl-C (0 A, STOP, status
-``interrupted``); in every case it returns the signals recorded so far and the metrics.
-
-Metrics: loop latency (SAMPLE received -> COMMAND sent, host clock) p50/p99/max; deadline
-misses (latency above ``deadline``, default half a period so the two transits fit in the
-other half); lost samples (gaps in ``seq``); late samples (one-way delay more than one period
-above the smallest seen, the clocks' offset being unknown); out-of-order (``seq`` not above
-the last one) and malformed datagrams, dropped.
-
-The controller is any object with ``reset()`` and ``step(k, r, y_meas) -> (u, y)``: ``u`` the
-current (A) before clamping, ``y`` the filtered measurement it fed back (m). One with an
-``applied(u)`` method is told, before each step, the current the target applied at that
-sample (the one that produced ``y_meas``; protocol 2 reports it). One with a ``prepare(k,
-r_k)`` method (not None) is called after each command is out, and once before the first
-sample, for the sample expected next: the work that needs no reading (the feedforward, an
-identifier's bookkeeping) is done there, off the latency between a sample and its command.
+The host is never in the per-sample path. :func:`run_set` says HELLO, uploads the run's
+parameter set (chunked, resumable), ARMs and STARTs it, then only listens: telemetry
+(lossy) gives progress and, for adaptive runs, the samples the identifier needs; a
+HEARTBEAT goes out every :data:`HEARTBEAT_S`. When the target reports the run ended it
+FETCHes the whole log (lossless: retransmitted until complete, checked against the
+target's SHA-256) and hands it back. The log stays on the target until the caller has
+stored it and calls :meth:`TargetRun.discard`: a host that dies, is interrupted or cannot
+write its file loses nothing that was measured.
 """
 
 from __future__ import annotations
 
-import gc
-import math
+import hashlib
 import os
+import select
 import socket
 import time
-from contextlib import ExitStack
-from dataclasses import dataclass
-from typing import Protocol
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from msmctl.backends import protocol as proto
-from msmctl.backends.realtime import realtime_priority
-from msmctl.safety import HOST_TIMEOUT_PERIODS, check_current_limits
+
+#: the host's heartbeat period (s); the set's heartbeat_timeout is several of these
+HEARTBEAT_S = 0.1
+#: a run's target is taken as gone when it leaves a STATUS unanswered this long (s)
+TARGET_SILENT_S = 2.0
+#: seconds to wait for one REPLY before sending the request again
+REPLY_TIMEOUT_S = 0.1
+#: FETCH requests in flight at once
+FETCH_WINDOW = 16
 
 
-class Controller(Protocol):
-    """What :func:`run_udp` needs of a controller."""
-
-    def reset(self) -> None:
-        """Return to the initial state."""
-
-    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """Return ``(u, y)``: the current (A) for sample ``k`` and the filtered output (m)."""
+class TargetError(ValueError):
+    """The target refused a request, or cannot be reached: a one-line reason."""
 
 
-class OpenLoop:
-    """No controller: the command is the run's input current itself (an open-loop response,
-    as the thesis measured the actuator's hysteresis loop, section 4.3); ``r`` is in A."""
-
-    def reset(self) -> None:
-        """Nothing to reset."""
-
-    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """Command ``r`` (A); the output is the reading itself."""
-        return r, y_meas
+class TargetBusy(TargetError):
+    """Another host holds the target's session."""
 
 
-class PIStandIn:
-    """A minimal PI for protocol and fault tests, independent of :mod:`msmctl.blocks.loop`.
-
-    Discrete PI on the raw measurement (no filter, no feedforward):
-    ``u = u0 + kp e + ki Ts sum(e)``.
-
-    Parameters
-    ----------
-    kp : float
-        Proportional gain (A/m).
-    ki : float
-        Integral gain (A/(m s)).
-    fs : float
-        Sampling rate (Hz).
-    u0 : float
-        Offset current (A).
-    """
-
-    def __init__(self, kp: float = 5e3, ki: float = 3e6, fs: float = 2000.0, u0: float = 0.0):
-        if not fs > 0:
-            raise ValueError(f"fs: must be > 0 Hz, got {fs}")
-        self.kp, self.ki, self.ts, self.u0 = float(kp), float(ki), 1.0 / float(fs), float(u0)
-        self.reset()
-
-    def reset(self) -> None:
-        """Zero the integrator."""
-        self._integral = 0.0
-
-    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """One PI step on the error ``r - y_meas``."""
-        e = r - y_meas
-        self._integral += self.ki * self.ts * e
-        return self.u0 + self.kp * e + self._integral, y_meas
+class TargetLost(TargetError):
+    """The target stopped answering."""
 
 
-class LoopController:
-    """The real controller: :class:`msmctl.blocks.loop.Controller` (F, PI, feedforward, limiter).
-
-    Its :meth:`step` calls ``msmctl.blocks.loop.controller_step`` -- the same numba step function
-    as the simulation kernel -- and returns the filtered measurement beside the current.
-    """
-
-    def __init__(self, controller) -> None:
-        self.controller = controller
-
-    def reset(self) -> None:
-        """Fresh filter, integrator and feedforward state (after a warm-up step)."""
-        self.controller.warm_up()
-
-    def prepare(self, k: int, r: float) -> None:
-        """Sample ``k``'s feedforward share, before its reading arrives. Should sample ``k``
-        be lost, the next sample received uses it: the feedforward steps once per command
-        sent, as it does without losses."""
-        self.controller.prepare(r)
-
-    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """One controller sample: ``(u, y)`` (the prepared one, if :meth:`prepare` ran)."""
-        c = self.controller
-        u = c.finish(r, y_meas) if c.prepared else c.step(r, y_meas)
-        return u, c.out[0]
-
-
-@dataclass
-class UdpRun:
-    """The outcome of :func:`run_udp`.
-
-    Attributes
-    ----------
-    status : str
-        ``"ok"``, ``"failed"`` or ``"interrupted"``.
-    reason : str
-        Why the run ended (empty when ``ok``).
-    signals : dict of str to ndarray
-        One entry per sample up to the last one received: ``t`` (s), ``r``, ``y_meas``,
-        ``y`` (m; NaN where the sample was lost), ``u`` (A, held over lost samples),
-        ``u_applied`` (A, the current the target applied at that sample, NaN where lost),
-        ``received`` (bool), ``latency`` (s, NaN where lost), ``t_target`` (s).
-    units : dict of str to str
-        Units of each signal.
-    metrics : dict of str to float
-        Latency percentiles (s), counters, the run's sizes, and ``silent_for`` (s): how
-        long the target had been silent when the host gave up (0 unless it did).
-    """
-
-    status: str
-    reason: str
-    signals: dict[str, np.ndarray]
-    units: dict[str, str]
-    metrics: dict[str, float]
-
-
-UNITS = {
-    "t": "s",
-    "r": "m",
-    "y_meas": "m",
-    "y": "m",
-    "u": "A",
-    "u_applied": "A",
-    "received": "1",
-    "latency": "s",
-    "t_target": "s",
-}
-
-
-@dataclass(frozen=True)
-class Link:
-    """How the host reaches a real-time target: what ``--backend udp`` gives every kind.
-
-    Attributes
-    ----------
-    target : str
-        ``HOST:PORT`` of the target.
-    key_file : str, optional
-        The shared key's file (default: :func:`msmctl.backends.protocol.default_key_file`).
-    timeout_periods : float
-        The host's patience: silence from the target for longer than this many sampling
-        periods fails the run (the target's own watchdog is separate, and fixed).
-    start_timeout : float
-        Seconds to wait for the target's answer to START.
-    """
-
-    target: str
-    key_file: str | None = None
-    timeout_periods: float = HOST_TIMEOUT_PERIODS
-    start_timeout: float = 10.0
-
-    def key(self) -> bytes:
-        """The shared key (``ValueError`` with a one-line reason if it cannot be read)."""
-        return proto.load_key(self.key_file or proto.default_key_file())
-
-    def run(self, r: np.ndarray, fs: float, controller: Controller,
-            limits: tuple[float, float]) -> UdpRun:
-        """:func:`run_udp` on this link, with the given current ``limits`` (A)."""
-        return run_udp(self.target, r, fs, controller, key=self.key(), limits=limits,
-                       timeout_periods=self.timeout_periods, start_timeout=self.start_timeout)
-
-
-def parse_target(text: str) -> tuple[str, int]:
-    """Parse ``HOST:PORT`` into ``(host, port)``; raises ``ValueError`` naming ``--target``."""
+def parse_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` into ``(host, port)``; raises ``ValueError`` naming ``--target``."""
     host, sep, port = str(text).rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"--target: expected HOST:PORT, got {text!r}")
     return host, int(port)
 
 
-def run_udp(
-    target: str | tuple[str, int],
-    r: np.ndarray,
-    fs: float,
-    controller: Controller,
-    *,
-    key: bytes,
-    limits: tuple[float, float] = (0.0, 5.0),
-    timeout_periods: float = HOST_TIMEOUT_PERIODS,
-    start_timeout: float = 10.0,
-    deadline: float | None = None,
-    run_id: int | None = None,
-) -> UdpRun:
-    """Run one closed-loop experiment against a target over UDP (protocol version 2).
+class Session:
+    """One authenticated session with a target: HELLO, requests with retransmission, BYE.
 
     Parameters
     ----------
-    target : str or (str, int)
-        The target's address, ``"HOST:PORT"`` or a tuple.
-    r : ndarray
-        Reference (m, or A for :class:`OpenLoop`), one sample per period; the run lasts
-        ``len(r) / fs``.
-    fs : float
-        Sampling rate (Hz).
-    controller : Controller
-        Called once per received sample.
+    address : (str, int)
+        The target's UDP address.
     key : bytes
-        The key shared with the target (:func:`msmctl.backends.protocol.load_key`).
-    limits : (float, float)
-        Current limits (A); must lie within the rated range. Every command is clamped to
-        them here, and they go to the target in START, which enforces them too.
-    timeout_periods : float
-        The host's patience: silence from the target longer than this many periods fails
-        the run (the coil is safe meanwhile: the target's watchdog is its own).
-    start_timeout : float
-        Time (s) to wait for the target's ACK of START and first sample.
-    deadline : float, optional
-        Latency budget (s) per sample; default ``0.5 / fs``.
-    run_id : int, optional
-        Identifier sent in START (default: random).
-
-    Returns
-    -------
-    UdpRun
-        Status, reason, signals and metrics.
+        The shared key.
+    profile : str
+        ``"authenticated"`` (every datagram carries a MAC) or ``"dedicated-link"``
+        (telemetry without MAC; the control plane stays authenticated).
+    on_telemetry : callable, optional
+        ``on_telemetry(state, ticks, logged, records)`` for every telemetry datagram.
     """
-    addr = parse_target(target) if isinstance(target, str) else (str(target[0]), int(target[1]))
-    lo, hi = check_current_limits(*limits, key="limits")
-    r = np.ascontiguousarray(r, dtype=np.float64)
-    if r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)):
-        raise ValueError("r: expected a non-empty 1-D array of finite values")
-    if not (math.isfinite(fs) and fs > 0):
-        raise ValueError(f"fs: must be a positive number of Hz, got {fs}")
-    if not timeout_periods > 0:
-        raise ValueError(f"timeout_periods: must be > 0, got {timeout_periods}")
-    hs = proto.Codec(key)  # raises ValueError for a bad key
-    n = r.size
-    ts = 1.0 / fs
-    deadline_ns = int((0.5 * ts if deadline is None else deadline) * 1e9)
-    silence_ns = int(timeout_periods * ts * 1e9)
-    if run_id is None:
-        run_id = int.from_bytes(os.urandom(4), "little")
 
-    sig_u = np.zeros(n)
-    sig_ua = np.full(n, np.nan)
-    sig_y = np.full(n, np.nan)
-    sig_ym = np.full(n, np.nan)
-    sig_lat = np.full(n, np.nan)
-    sig_tt = np.full(n, np.nan)
-    got = np.zeros(n, dtype=bool)
-    c = dict(
-        lost=0,
-        late=0,
-        out_of_order=0,
-        malformed=0,
-        mac_failures=0,
-        foreign=0,
-        deadline_misses=0,
-        clamped=0,
-        unreachable=0,
-    )
-
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.connect(addr)  # the kernel drops datagrams from anyone else
-    buf = bytearray(2048)
-    view = memoryview(buf)
-    status, reason = "ok", ""
-    last = -1  # newest sample handled
-    last_seq = 0  # the target's newest datagram counter accepted
-    tx = [0]  # this side's datagram counter
-    u_last = 0.0
-    min_offset = None
-    silent_for = 0.0  # s from the last sample to the decision to fail
-    codec: proto.Codec | None = None
-    controller.reset()
-    # a controller that learns from the plant is told the current that produced each reading
-    applied = getattr(controller, "applied", None)
-    # and one that can, does what needs no reading after the command, not before it
-    prepare = getattr(controller, "prepare", None)
-    if prepare is not None:
-        prepare(0, r[0])
-
-    def seq() -> int:
-        tx[0] += 1
-        return tx[0]
-
-    def send(data: bytes) -> None:
+    def __init__(self, address: tuple[str, int], key: bytes, *,
+                 profile: str = "authenticated",
+                 on_telemetry: Callable | None = None) -> None:
+        if profile not in proto.PROFILES:
+            raise ValueError(f"--link: expected one of {sorted(proto.PROFILES)}, got {profile!r}")
+        self.address, self.key, self.profile = address, key, profile
+        self.on_telemetry = on_telemetry
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.send(data)
-        except OSError:
-            c["unreachable"] += 1
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            self.sock.connect(address)  # datagrams from any other address are not ours
+        except OSError as exc:
+            self.sock.close()
+            raise TargetError(f"--target {address[0]}:{address[1]}: {exc.strerror or exc}"
+                              ) from None
+        self.sock.setblocking(False)
+        self.session = 0
+        self.codec: proto.Codec | None = None
+        self.target: dict = {}
+        self._seq = 0
+        self._peer_seq = -1
+        self.last_heard = time.monotonic()
+        self.dropped = 0
+        self._replies: dict[int, proto.Reply] = {}
 
-    def safe_stop(code: int) -> None:
-        # coil off first, then end the run on the target
-        if codec is None:
+    # -- plumbing ---------------------------------------------------------------------
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.send(data)
+        except (BlockingIOError, ConnectionRefusedError):
+            pass  # a full buffer or an ICMP refusal: the retransmission covers it
+
+    def _recv_all(self, timeout: float) -> None:
+        """Take every datagram waiting (waiting up to ``timeout`` s for the first)."""
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
+        except InterruptedError:  # pragma: no cover - PEP 475 retries
             return
-        send(codec.command(run_id, seq(), max(last, 0), 0.0, time.perf_counter_ns()))
-        send(codec.stop(run_id, seq(), code))
-
-    gc_was = gc.isenabled()
-    gc.disable()  # no collector pauses inside the real-time loop
-    rt = ExitStack()  # closed in the finally below, with the socket
-    rt.enter_context(realtime_priority())  # the paced loop at real-time priority if allowed
-    try:
-        host_nonce = proto.nonce()
-        status, reason, target_nonce = _start(sock, buf, hs, run_id, fs, n * ts, (lo, hi),
-                                              host_nonce, start_timeout, send)
-        if status == "ok":
-            codec = proto.Codec(key, host_nonce, target_nonce)
-            last_heard = time.perf_counter_ns()
-            first = True
-            while True:
-                wait = (start_timeout * 1e9 if first else silence_ns) - (
-                    time.perf_counter_ns() - last_heard
-                )
-                # past the patience: one last look at what is already queued, so a stall
-                # of this process (seen here: the whole VM frozen for 106 ms) is not taken
-                # for the target's silence while its samples wait in the socket
-                sock.settimeout(max(wait, 0) * 1e-9)
-                try:
-                    nb = sock.recv_into(buf)
-                except (TimeoutError, BlockingIOError, ConnectionError) as exc:
-                    if isinstance(exc, ConnectionError):  # ICMP: nobody at the port (yet)
-                        c["unreachable"] += 1
-                    if wait > 0:
-                        if isinstance(exc, ConnectionError):
-                            time.sleep(min(wait * 1e-9, ts))
-                        continue
-                    if last >= n - 1 - timeout_periods:
-                        c["lost"] += n - 1 - last  # trailing samples lost, STOP lost too
-                        break
-                    waited = (time.perf_counter_ns() - last_heard) * 1e-6
-                    silent_for = waited * 1e-3
-                    status = "failed"
-                    reason = (
-                        f"no sample from the target for {waited:.1f} ms (timeout "
-                        f"{silence_ns * 1e-6:.1f} ms) after sample {last} of {n}"
-                    )
-                    safe_stop(proto.STOP_TIMEOUT)
-                    break
-                t_recv = time.perf_counter_ns()
-                msg = codec.decode(view[:nb])
-                if isinstance(msg, proto.DecodeError):
-                    c["mac_failures" if msg is proto.DecodeError.MAC else "malformed"] += 1
-                    continue
-                if msg.run_id != run_id:
-                    c["foreign"] += 1
-                    continue
-                if msg.seq <= last_seq:  # replayed, or overtaken on the wire
-                    c["out_of_order"] += 1
-                    continue
-                last_seq = msg.seq
-                if msg.kind == proto.STOP:
-                    if last < n - 1:
-                        c["lost"] += n - 1 - last
-                        if last < n - 1 - timeout_periods:
-                            status, reason = "failed", f"target stopped the run at sample {last}"
-                    break
-                if msg.kind != proto.SAMPLE:
-                    continue
-                k = msg.a
-                if k <= last or k >= n:
-                    c["out_of_order"] += 1
-                    continue
-                # the controller and the command: the time-critical part
-                if applied is not None:
-                    applied(msg.d)
-                uc, y = controller.step(k, r[k], msg.c)
-                u = lo if not uc >= lo else hi if uc > hi else uc  # NaN -> lo
-                send(codec.command(run_id, seq(), k, u, t_recv))
-                t_sent = time.perf_counter_ns()
-                # bookkeeping, after the command is out
-                if u != uc:
-                    c["clamped"] += 1
-                if k > last + 1:
-                    c["lost"] += k - last - 1
-                    sig_u[last + 1 : k] = u_last
-                lat = t_sent - t_recv
-                if lat > deadline_ns:
-                    c["deadline_misses"] += 1
-                offset = t_recv - msg.b
-                if min_offset is None or offset < min_offset:
-                    min_offset = offset
-                elif offset - min_offset > ts * 1e9:
-                    c["late"] += 1
-                sig_u[k], sig_y[k], sig_ym[k], sig_ua[k] = u, y, msg.c, msg.d
-                sig_lat[k], sig_tt[k], got[k] = lat * 1e-9, msg.b * 1e-9, True
-                last, u_last, last_heard, first = k, u, t_recv, False
-                if k == n - 1:
-                    break
-                if prepare is not None:
-                    prepare(k + 1, r[k + 1])
-            if status == "ok":
-                send(codec.command(run_id, seq(), max(last, 0), 0.0, time.perf_counter_ns()))
-                send(codec.stop(run_id, seq(), proto.STOP_DONE))
-    except KeyboardInterrupt:
-        status, reason = "interrupted", f"interrupted by the user after sample {last}"
-        safe_stop(proto.STOP_USER)
-    except BaseException:
-        safe_stop(proto.STOP_FAULT)
-        raise
-    finally:
-        rt.close()
-        if gc_was:
-            gc.enable()
-        sock.close()
-
-    m = last + 1
-    lat = sig_lat[:m][got[:m]]
-    metrics = {
-        "n_samples": float(n),
-        "n_received": float(got[:m].sum()),
-        "latency_p50": float(np.percentile(lat, 50)) if lat.size else math.nan,
-        "latency_p99": float(np.percentile(lat, 99)) if lat.size else math.nan,
-        "latency_max": float(lat.max()) if lat.size else math.nan,
-        "deadline": deadline_ns * 1e-9,
-        "silent_for": silent_for,
-        "timeout": silence_ns * 1e-9,
-        "deadline_miss_ratio": c["deadline_misses"] / lat.size if lat.size else math.nan,
-        **{k: float(v) for k, v in c.items()},
-    }
-    signals = {
-        "t": np.arange(m) * ts,
-        "r": r[:m].copy(),
-        "y_meas": sig_ym[:m],
-        "y": sig_y[:m],
-        "u": sig_u[:m],
-        "u_applied": sig_ua[:m],
-        "received": got[:m],
-        "latency": sig_lat[:m],
-        "t_target": sig_tt[:m],
-    }
-    return UdpRun(status, reason, signals, dict(UNITS), metrics)
-
-
-def _start(sock, buf, hs: proto.Codec, run_id: int, fs: float, duration: float,
-           limits: tuple[float, float], host_nonce: int, start_timeout: float, send
-           ) -> tuple[str, str, int]:
-    """Send START until the target ACKs it (resent every 0.1 s, up to ``start_timeout``);
-    ``(status, reason, target nonce)``."""
-    t_end = time.monotonic() + start_timeout
-    start = hs.start(run_id, 0, fs, duration, limits, host_nonce)
-    old_version = None
-    while True:
-        left = t_end - time.monotonic()
-        if left <= 0:
-            if old_version is not None:
-                return "failed", (f"the target speaks protocol version {old_version}, this "
-                                  f"host version {proto.VERSION}: run the same msmctl "
-                                  "version on both"), 0
-            return "failed", (f"no answer to START from the target within {start_timeout} s "
-                              "(not running, or another key: check --key-file on both "
-                              "sides)"), 0
-        send(start)
-        t_resend = time.monotonic() + min(0.1, left)
-        while (wait := t_resend - time.monotonic()) > 0:
-            sock.settimeout(wait)
+        if not ready:
+            return
+        while True:
             try:
-                nb = sock.recv_into(buf)
-            except TimeoutError:
-                break
-            except ConnectionError:
-                time.sleep(min(wait, 0.01))
-                break
-            msg = hs.decode(memoryview(buf)[:nb])
-            if msg is proto.DecodeError.VERSION:
-                old_version = proto.peek_version(memoryview(buf)[:nb])
-            if not (isinstance(msg, proto.Message) and msg.kind == proto.ACK
-                    and msg.run_id == run_id and msg.a[0] == proto.START
-                    and msg.c[0] == host_nonce):
-                continue
-            status = msg.a[1]
-            if status == proto.ACK_OK:
-                return "ok", "", msg.c[1]
-            if status == proto.ACK_BUSY:
-                return "failed", "target busy with another host's run", 0
-            why = proto.REFUSE_TEXT.get(msg.d, "refused")
-            return "failed", (f"target refused START(fs={fs:g} Hz, duration={duration:g} s, "
-                              f"limits [{limits[0]:g}, {limits[1]:g}] A): {why}: "
-                              f"{msg.b:g}"), 0
+                data = self.sock.recv(proto.HEADER_SIZE + proto.MAX_PAYLOAD + proto.MAC_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:  # the target's port is closed: it is gone
+                return
+            self._take(data)
+
+    def _take(self, data: bytes) -> None:
+        if self.codec is None:
+            return
+        plain = self.profile == "dedicated-link"
+        msg = self.codec.decode(data, plain_ok=plain)
+        if isinstance(msg, proto.DecodeError) or msg.session != self.session \
+                or msg.seq <= self._peer_seq:
+            self.dropped += 1
+            return
+        self._peer_seq = msg.seq
+        self.last_heard = time.monotonic()
+        if msg.kind == proto.REPLY:
+            rep = proto.decode_reply(msg.payload)
+            if rep is not None:
+                self._replies[rep.request_seq] = rep
+        elif msg.kind in (proto.TELEMETRY, proto.TELEMETRY_PLAIN):
+            tel = proto.decode_telemetry(msg.payload)
+            if tel is not None and self.on_telemetry is not None:
+                self.on_telemetry(*tel)
+
+    # -- the session ------------------------------------------------------------------
+    def hello(self, timeout: float = 5.0) -> dict:
+        """Open the session; returns the target's block (rated range, pending log, ...).
+
+        A BUSY answer is retried until ``timeout`` (a host that was killed holds the
+        session until the target's heartbeat timeout). Raises :class:`TargetBusy`,
+        :class:`TargetError` (refused) or :class:`TargetLost`.
+        """
+        hs = proto.Codec(self.key)
+        where = f"{self.address[0]}:{self.address[1]}"
+        deadline = time.monotonic() + timeout
+        busy = False
+        while time.monotonic() < deadline:
+            hn = proto.nonce()  # fresh each try: the target refuses a nonce it has seen
+            self._send(hs.encode(proto.HELLO, 0, self._next_seq(),
+                                 proto.hello(hn, proto.PROFILES[self.profile])))
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end:
+                try:
+                    ready, _, _ = select.select([self.sock], [], [], 0.05)
+                    data = self.sock.recv(65536) if ready else None
+                except (BlockingIOError, ConnectionRefusedError):
+                    data = None
+                if data is None:
+                    continue
+                msg = hs.decode(data)
+                if isinstance(msg, proto.DecodeError) or msg.kind != proto.WELCOME:
+                    continue
+                w = proto.decode_welcome(msg.payload)
+                if w is None or w.host_nonce != hn:
+                    continue
+                if w.status == proto.BUSY:  # a host that just died still holds it: wait
+                    busy = True
+                    time.sleep(0.1)
+                    break
+                if w.status != proto.OK:
+                    raise TargetError(f"--target {where}: HELLO refused: "
+                                      f"{proto.reason_text(w.reason)}")
+                self.session, self.target = w.session, w.target or {}
+                self.codec = proto.Codec(self.key, hn, w.target_nonce)
+                self.last_heard = time.monotonic()
+                return self.target
+        if busy:
+            raise TargetBusy(f"--target {where}: busy: another host holds its session")
+        raise TargetLost(f"--target {where}: no answer to HELLO within {timeout:g} s "
+                         "(is msmtarget running there, with this key?)")
+
+    def request(self, kind: int, payload: bytes = b"", *, timeout: float = 5.0,
+                check: bool = True) -> proto.Reply:
+        """Send a request until its REPLY comes; raises :class:`TargetError` if refused
+        (``check``) and :class:`TargetLost` after ``timeout`` s without one."""
+        assert self.codec is not None, "hello() first"
+        sent: list[int] = []
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self._next_seq()
+            sent.append(s)
+            self._send(self.codec.encode(kind, self.session, s, payload))
+            end = min(deadline, time.monotonic() + REPLY_TIMEOUT_S)
+            while time.monotonic() < end:
+                self._recv_all(end - time.monotonic())
+                for q in sent:
+                    rep = self._replies.pop(q, None)
+                    if rep is not None:
+                        self._replies.clear()
+                        if check and rep.status != proto.OK:
+                            what = proto.KIND_NAMES.get(kind, str(kind))
+                            cls = TargetBusy if rep.status == proto.BUSY else TargetError
+                            raise cls(f"target refused {what}: "
+                                      f"{proto.reason_text(rep.reason, rep.detail)}")
+                        return rep
+            if time.monotonic() >= deadline:
+                raise TargetLost(f"target at {self.address[0]}:{self.address[1]} did not "
+                                 f"answer {proto.KIND_NAMES.get(kind, kind)} within "
+                                 f"{timeout:g} s")
+
+    def heartbeat(self) -> None:
+        """One HEARTBEAT (not answered)."""
+        if self.codec is not None:
+            self._send(self.codec.encode(proto.HEARTBEAT, self.session, self._next_seq(),
+                                         proto.heartbeat(time.monotonic_ns())))
+
+    def poll(self, timeout: float) -> None:
+        """Receive (telemetry, late replies) for up to ``timeout`` s."""
+        self._recv_all(timeout)
+
+    def upload(self, blob: bytes, set_hash: bytes) -> None:
+        """Upload a parameter set, resuming from what the target already holds."""
+        total = len(blob)
+        rep = self.request(proto.UPLOAD, proto.upload(set_hash, total, 0, b""))
+        have = int(np.frombuffer(rep.data[:8], "<u8")[0]) if len(rep.data) >= 8 else 0
+        chunk = proto.MAX_PAYLOAD - 48
+        offset = min(have, total)
+        while offset < total:
+            part = blob[offset: offset + chunk]
+            rep = self.request(proto.UPLOAD, proto.upload(set_hash, total, offset, part))
+            got = int(np.frombuffer(rep.data[:8], "<u8")[0]) if len(rep.data) >= 8 else 0
+            offset = got if got > offset else offset + len(part)
+
+    def status(self, timeout: float = 5.0) -> dict:
+        """STATUS as a dict (see :data:`msmctl.backends.protocol.STATUS_FIELDS`)."""
+        rep = self.request(proto.STATUS, timeout=timeout)
+        st = proto.decode_status(rep.data)
+        if st is None:
+            raise TargetError("target sent a malformed STATUS reply")
+        return st
+
+    def loginfo(self) -> dict:
+        """LOGINFO: the kept log's set hash, record count, end and SHA-256."""
+        rep = self.request(proto.LOGINFO)
+        info = proto.decode_loginfo(rep.data)
+        if info is None:
+            raise TargetError("target sent a malformed LOGINFO reply")
+        return info
+
+    def fetch(self, n: int, timeout: float = 30.0, first: int = 0) -> np.ndarray:
+        """Records ``first .. first + n - 1`` of the log (all of a kept log by default),
+        by offset, several requests in flight; a record the target has not logged yet is
+        asked for again until ``timeout``."""
+        assert self.codec is not None
+        out = np.zeros(n, dtype=proto.record_dtype())
+        base = int(first)
+        missing = set(range(0, n, proto.FETCH_MAX))
+        inflight: dict[int, tuple[int, float]] = {}  # seq -> (first, sent at)
+        deadline = time.monotonic() + timeout
+        while missing:
+            now = time.monotonic()
+            if now > deadline:
+                raise TargetLost(f"FETCH: {len(missing)} blocks of the log still missing "
+                                 f"after {timeout:g} s")
+            for s, (_first, at) in list(inflight.items()):
+                if now - at > REPLY_TIMEOUT_S * 3:
+                    del inflight[s]
+            busy = {first for first, _ in inflight.values()}
+            for first in sorted(missing - busy):
+                if len(inflight) >= FETCH_WINDOW:
+                    break
+                s = self._next_seq()
+                inflight[s] = (first, now)
+                self._send(self.codec.encode(
+                    proto.FETCH, self.session, s,
+                    proto.fetch(base + first, min(proto.FETCH_MAX, n - first))))
+            self._recv_all(0.02)
+            for s in list(inflight):
+                rep = self._replies.pop(s, None)
+                if rep is None:
+                    continue
+                first, _ = inflight.pop(s)
+                got = proto.decode_fetch(rep.data) if rep.status == proto.OK else None
+                if got is not None and got[0] == base + first and got[1].size:
+                    recs = got[1][: n - first]
+                    out[first: first + recs.size] = recs
+                    if recs.size == min(proto.FETCH_MAX, n - first):
+                        missing.discard(first)
+        return out
+
+    def close(self, bye: bool = True) -> None:
+        """BYE (best effort) and close the socket."""
+        try:
+            if bye and self.codec is not None:
+                self.request(proto.BYE, timeout=0.5, check=False)
+        except TargetError:
+            pass
+        finally:
+            self.sock.close()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class TargetRun:
+    """What one run on the target gave.
+
+    Attributes
+    ----------
+    status : str
+        ``completed``, ``interrupted`` (Ctrl-C: STOP sent), ``failed`` (the target was
+        lost, or ended the run on a fault) or ``diverged``.
+    message : str
+        Why, with the sample count, when not completed.
+    records : numpy.ndarray
+        The log (structured, :func:`msmctl.backends.protocol.record_dtype`): the whole
+        log when it was fetched, else what telemetry brought (``lossless`` False).
+    lossless : bool
+        Whether ``records`` is the target's log, checked against its SHA-256.
+    stats : dict
+        The target's STATUS at the end: overruns, clamps, swaps, wake-up and execution
+        time percentiles (ns).
+    discard : callable
+        Tell the target to forget the log: call it only once the run is stored.
+    """
+
+    status: str
+    message: str
+    records: np.ndarray
+    lossless: bool
+    stats: dict = field(default_factory=dict)
+    discard: Callable[[], None] = lambda: None
+    set_hash: bytes = b""
+
+
+#: a run's status from how the target ended it: stopped by the host (Ctrl-C) or ended
+#: because the host fell silent (killed) is interrupted; a fault of the target is failed
+_END_STATUS = {1: "completed", 2: "interrupted", 3: "interrupted", 4: "failed",
+               5: "diverged", 6: "failed"}
+_END_TEXT = {2: "stopped by the host", 3: "the target lost the host's heartbeat",
+             4: "the target's overrun policy disarmed the run",
+             5: "the loop diverged (non-finite or runaway state)",
+             6: "the target's I/O failed"}
+
+
+def fetch_kept(sess: Session, expect_hash: bytes | None = None) -> TargetRun | None:
+    """The log the target keeps (a run ended earlier), fetched whole; None if none (or,
+    with ``expect_hash``, if it belongs to another set)."""
+    info = sess.loginfo()
+    if not info["records"] and info["set_hash"] == bytes(32):
+        return None
+    if expect_hash is not None and info["set_hash"] != expect_hash:
+        return None
+    return _fetch_log(sess, info)
+
+
+def _fetch_log(sess: Session, info: dict) -> TargetRun:
+    n = int(info["records"])
+    recs = sess.fetch(n) if n else np.zeros(0, dtype=proto.record_dtype())
+    digest = hashlib.sha256(recs.tobytes()).digest()
+    if info["digest"] != bytes(32) and digest != info["digest"]:
+        raise TargetError("the fetched log does not match the target's SHA-256 of it")
+    end = int(info["end"])
+    status = _END_STATUS.get(end, "failed")
+    message = "" if end == 1 else f"{_END_TEXT.get(end, f'ended (code {end})')} after {n} samples"
+    set_hash = info["set_hash"]
+
+    def discard() -> None:
+        sess.request(proto.DISCARD, set_hash)
+
+    return TargetRun(status, message, recs, True, discard=discard, set_hash=set_hash)
+
+
+def run_set(sess: Session, blob: bytes, *, progress: Callable[[int, int], None] | None = None,
+            on_records: Callable[[np.ndarray], None] | None = None,
+            work: Callable[[Session], None] | None = None) -> TargetRun:
+    """Run one parameter set on an open session and fetch its log.
+
+    ``on_records(records)`` sees every telemetry batch as it arrives; ``work(session)`` is
+    called between receptions while the run is on (an adaptive run's identifier learns
+    there and sends its SWAPs: :func:`send_swap`). Ctrl-C sends STOP
+    and still fetches the log (status ``interrupted``); a target that falls silent gives
+    status ``failed`` with the samples telemetry brought. The log stays on the target
+    until :meth:`TargetRun.discard`.
+    """
+    set_hash = hashlib.sha256(blob).digest()
+    n_total = int(np.frombuffer(blob[32:40], "<u8")[0])
+    live: list[np.ndarray] = []
+    seen = [0]
+
+    def telemetry(state, ticks, logged, recs) -> None:
+        if recs.size:
+            live.append(recs.copy())
+            if on_records is not None:
+                on_records(recs)
+        seen[0] = max(seen[0], int(ticks))
+
+    sess.on_telemetry = telemetry
+    sess.upload(blob, set_hash)
+    sess.request(proto.ARM, set_hash)
+    sess.request(proto.START, set_hash)
+    interrupted = False
+    last_beat = last_status = time.monotonic()
+    try:
+        while True:
+            try:
+                now = time.monotonic()
+                if now - last_beat >= HEARTBEAT_S:
+                    sess.heartbeat()
+                    last_beat = now
+                sess.poll(0.001 if work is not None else 0.02)
+                if work is not None:
+                    work(sess)
+                if progress is not None:
+                    progress(min(seen[0], n_total), n_total)
+                if time.monotonic() - last_status >= 0.25:
+                    last_status = time.monotonic()
+                    if sess.status(timeout=TARGET_SILENT_S)["state"] == 4:  # ENDED
+                        break
+            except KeyboardInterrupt:
+                interrupted = True
+                sess.request(proto.STOP, proto.stop(), timeout=2.0, check=False)
+    except TargetLost as exc:
+        recs = _telemetry_records(live)
+        return TargetRun("failed", f"{exc}; stored the {recs.size} samples the telemetry "
+                         "brought", recs, False, set_hash=set_hash)
+    stats = sess.status()
+    try:
+        run = _fetch_log(sess, sess.loginfo())
+    except KeyboardInterrupt:
+        interrupted = True
+        run = _fetch_log(sess, sess.loginfo())
+    run.stats = stats
+    if interrupted and run.status == "completed":
+        run.status = "interrupted"
+    if interrupted:
+        run.message = f"interrupted (Ctrl-C) after {run.records.size} samples"
+    return run
+
+
+def _telemetry_records(parts: list[np.ndarray]) -> np.ndarray:
+    """The samples telemetry brought, one record per sample up to the last one heard; a
+    sample lost on the wire is a record of NaNs (``k`` kept), not a shift."""
+    if not parts:
+        return np.zeros(0, dtype=proto.record_dtype())
+    recs = np.concatenate(parts)
+    n = int(recs["k"].max()) + 1
+    out = np.zeros(n, dtype=proto.record_dtype())
+    for name in proto.RECORD_FIELDS[1:10]:
+        out[name] = np.nan
+    out["k"] = np.arange(n)
+    out[recs["k"].astype(np.int64)] = recs
+    return out
+
+
+def send_swap(sess: Session, swap_id: int, at_sample: int,
+              ranges: list[tuple[int, np.ndarray]]) -> int:
+    """Stage new feedforward parameters, ``mpf[index:index+len(values)]`` for each
+    ``(index, values)`` of ``ranges``, all in effect from sample ``at_sample`` (one swap,
+    in as many parts as the datagrams need); returns the sample at which the target
+    applied them once all parts were in (0 if not yet known)."""
+    per = (proto.MAX_PAYLOAD - 24) // 8
+    parts: list[tuple[int, np.ndarray]] = []
+    for index, values in ranges:
+        v = np.ascontiguousarray(values, dtype="<f8")
+        parts.extend((index + a, v[a: a + per]) for a in range(0, max(v.size, 1), per))
+    taken = 0
+    for p, (index, chunk) in enumerate(parts):
+        rep = sess.request(proto.SWAP, proto.swap(swap_id, p, len(parts), index, at_sample,
+                                                  chunk))
+        if len(rep.data) >= 8:
+            taken = int(np.frombuffer(rep.data[:8], "<u8")[0])
+    return taken
+
+
+@dataclass(frozen=True)
+class Link:
+    """How the host reaches a target: what ``--backend udp`` gives every kind.
+
+    Attributes
+    ----------
+    target : str
+        ``HOST:PORT`` of msmtarget.
+    key_file : str, optional
+        The shared key's file (default: :func:`msmctl.backends.protocol.default_key_file`).
+    profile : str
+        ``authenticated`` or ``dedicated-link`` (see :class:`Session`).
+    heartbeat_timeout : float
+        The set's heartbeat timeout (s): the target ramps to 0 A after this long without
+        a datagram from the host (it heartbeats every :data:`HEARTBEAT_S`).
+    overrun_ignore_s, overrun_max_total, overrun_max_row_s : float, int, float
+        The set's overrun policy: overruns in the first ``overrun_ignore_s`` are counted
+        only; the run is disarmed after ``overrun_max_total`` missed deadlines in all (0:
+        never) or ``overrun_max_row_s`` worth of them in a row (0: never; default 0.05 s,
+        or ``$MSMCTL_OVERRUN_ROW_S``).
+    ramp_rate : float
+        A/s of the ramp to 0 A after a STOP or a lost host.
+    hello_timeout : float
+        Seconds to wait for the target's WELCOME (a BUSY one included).
+    run_tag : int
+        The ``run_id`` every parameter set of one run carries (the runner sets it from the
+        run's config hash), so a log the target kept is known as this run's.
+    on_recovered : callable, optional
+        ``on_recovered(result)`` stores a run the target had kept from an earlier,
+        unfinished attempt (the runner sets it); without it such a log makes the run fail.
+    on_phase : callable, optional
+        ``on_phase(result, phase)`` stores one phase of a run of several target runs (an
+        identification's excitation, validation or control phase) before the target
+        forgets its log; the runner removes it once the whole run is stored.
+    """
+
+    target: str
+    key_file: str | None = None
+    profile: str = "authenticated"
+    heartbeat_timeout: float = 0.5
+    overrun_ignore_s: float = 0.1
+    overrun_max_total: int = 0
+    overrun_max_row_s: float = field(
+        default_factory=lambda: float(os.environ.get("MSMCTL_OVERRUN_ROW_S", "0.05")))
+    ramp_rate: float = 50.0
+    hello_timeout: float = 10.0
+    run_tag: int = field(default=0, compare=False)
+    on_recovered: Callable | None = field(default=None, compare=False)
+    on_phase: Callable | None = field(default=None, compare=False)
+
+    def key(self) -> bytes:
+        """The shared key (``ValueError`` with a one-line reason if it cannot be read)."""
+        return proto.load_key(self.key_file or proto.default_key_file())
+
+    def open(self, timeout: float | None = None) -> Session:
+        """A session with the target, HELLO done within ``timeout`` s (default
+        :attr:`hello_timeout`); raises :class:`TargetError`."""
+        sess = Session(parse_address(self.target), self.key(), profile=self.profile)
+        try:
+            sess.hello(self.hello_timeout if timeout is None else timeout)
+        except BaseException:
+            sess.close(bye=False)
+            raise
+        return sess
+
+    def policy(self, fs: float) -> dict:
+        """The set's run-time policy fields at ``fs`` (for :mod:`msmctl.backends.paramset`)."""
+        return {"overrun": (round(self.overrun_ignore_s * fs), int(self.overrun_max_total),
+                            round(self.overrun_max_row_s * fs)),
+                "heartbeat_timeout": float(self.heartbeat_timeout),
+                "ramp_rate": float(self.ramp_rate), "run_id": int(self.run_tag)}

@@ -1,7 +1,8 @@
-"""``msmctl target``: run the real-time target emulator in the foreground."""
+"""``msmctl target``: run msmtarget, the C real-time target, with a simulated plant."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import typer
@@ -17,62 +18,78 @@ def parse_bind(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-
 def target(
     bind: str = typer.Option("127.0.0.1:0", help="Address to bind, HOST:PORT (0: ephemeral)."),
     plant: str = typer.Option(
-        None, help="Plant to simulate: 'thesis' (default: the staircase actuator + normalised "
-        "G + 8 um laser, 2 kHz), a tracking, hysteresis or identification spec file, or "
-        "'first-order[:...]'."
-    ),
-    fault: str = typer.Option(
-        None,
-        help="Fault injection for tests, e.g. 'drop=0.05,delay=0.001,reorder=0.01,"
-        "corrupt=0.01,garbage=0.01,silent_after=1.0,drop_in=0,seed=1'.",
-    ),
+        "thesis", help="Plant the sim I/O simulates: 'thesis' (the staircase actuator, its "
+        "dynamics and the 8 um laser at 2 kHz) or a tracking, hysteresis or identification "
+        "spec file (its plant, bit for bit as --backend sim simulates it)."),
     runs: int = typer.Option(None, min=1, help="Exit after this many runs (default: until "
                              "Ctrl-C)."),
     key_file: str = typer.Option(
         None, "--key-file", help="The key shared with the host; created (owner-only) when "
         "missing. Default: $MSMCTL_KEY_FILE or ~/.config/msmctl/target.key."),
+    log_dir: str = typer.Option(
+        None, "--log-dir", help="Where the target keeps run logs until the host has stored "
+        "them (default: ~/.local/state/msmctl/target-logs)."),
     max_duration: float = typer.Option(
-        3600.0, "--max-duration", min=0.001, max=3600.0,
-        help="Longest run accepted (s): the target holds its records in memory."),
+        600.0, "--max-duration", min=0.001, max=3600.0,
+        help="Longest run the simulated plant holds noise for (s)."),
+    realtime: bool = typer.Option(True, "--rt/--no-rt", help="Ask for SCHED_FIFO and "
+                                  "mlockall for the loop thread (where permitted)."),
 ) -> None:
-    """Run the target emulator until Ctrl-C (or --runs runs); prints the bound port.
+    """Build msmtarget if needed and run it with the ``sim`` I/O until Ctrl-C.
 
-    One line per event goes to stderr: each START with its sender and the current range
-    applied, refusals, BUSY answers, the first MAC failure per sender, watchdog trips,
-    and each run's end with its counters.
+    One line per event goes to stderr (HELLO with its sender, refusals with their reason,
+    BUSY, the first MAC failure per sender, each run's start and end with its counters).
+    A lab's rig runs msmtarget itself with ``--io comedi`` and a config file (see the docs,
+    "Running msmctl on a rig").
     """
-    try:
-        host, port = parse_bind(bind)
-        from msmctl.backends import protocol as proto
-        from msmctl.backends.target import Faults, TargetEmulator
-        from msmctl.build import emulator_plant
-        from msmctl.resources import resolve_spec_path
+    from msmctl.backends import protocol as proto
+    from msmctl.backends.msmtarget import binary
+    from msmctl.build import plant_file_for_spec
+    from msmctl.resources import resolve_spec_path
 
+    try:
+        parse_bind(bind)
         path = Path(key_file) if key_file else proto.default_key_file()
         try:
-            key, created = proto.load_or_create_key(path)
+            _, created = proto.load_or_create_key(path)
         except OSError as exc:  # the machine's, not the user's input: exit 1
             fail(f"--key-file {path}: cannot create the key file ({os_error_line(exc)})", 1)
-        if plant is not None and plant.endswith((".yaml", ".yml")):
-            plant = str(resolve_spec_path(plant))
-        built = emulator_plant(plant)
-        fs = getattr(built, "fs", None) or 2000.0
-        emu = TargetEmulator((host, port), plant=built, faults=Faults.parse(fault), key=key,
-                             max_samples=max(1, round(max_duration * fs)),
-                             log=lambda line: typer.echo(f"msmctl target: {line}", err=True))
+        spec = str(resolve_spec_path(_thesis_plant_spec() if plant == "thesis" else plant))
+        n = None if plant != "thesis" else round(max_duration * 2000.0) + 1
+        data = plant_file_for_spec(spec, n)
     except (ValueError, OSError) as exc:
         fail(str(exc))
+    try:
+        exe = binary("msmtarget")
+    except (RuntimeError, OSError) as exc:  # no compiler, no headers: the machine's
+        fail(str(exc), 1)
+    logs = Path(log_dir) if log_dir else Path(
+        os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "msmctl" / \
+        "target-logs"
+    work = logs.parent / f"{logs.name}-sim"  # the plant and config this command wrote
+    try:
+        logs.mkdir(parents=True, exist_ok=True)
+        work.mkdir(exist_ok=True)
+        (work / "plant.bin").write_bytes(data)
+        (work / "target.conf").write_text(
+            f"io = sim\nbind = {bind}\nkey_file = {path}\nlog_dir = {logs}\n"
+            f"plant = {work / 'plant.bin'}\n")
+    except OSError as exc:
+        fail(f"cannot write the target's files ({os_error_line(exc)})", 1)
     typer.echo(f"msmctl target: {'created' if created else 'using'} key file {path} "
                "(copy it to the host, owner-only)", err=True)
-    typer.echo(f"msmctl target: listening on {host}:{emu.port}", err=True)
-    try:
-        emu.serve(max_runs=runs)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        emu.stop()
-    typer.echo(f"msmctl target: served {len(emu.runs)} runs", err=True)
+    args = [str(exe), "--config", str(work / "target.conf")]
+    if runs:
+        args += ["--runs", str(runs)]
+    if not realtime:
+        args.append("--no-rt")
+    os.execv(exe, args)  # msmtarget itself takes Ctrl-C: 0 A, the log kept
+
+
+def _thesis_plant_spec() -> str:
+    """The spec whose plant is 'thesis': Table 5.4's on hardware (the actuator, its
+    dynamics and the laser)."""
+    return "experiments/thesis/hardware/table5_4_energy.yaml"

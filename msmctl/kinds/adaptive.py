@@ -13,9 +13,9 @@ Both backends run the same arithmetic:
 * simulation (:func:`run_adaptive_rls`): the closed-loop kernel runs ``every`` samples
   at a time with the weights in use, the identifier takes those samples, then the
   hand-over;
-* hardware (:class:`RLSAdaptiveHost`): the identifier takes one sample per period on the
-  host (the pair completed by the target's report of the current it applied), the
-  hand-over at the same samples.
+* hardware (:class:`TargetHandOvers`): the loop runs on msmtarget; the identifier takes
+  the same samples on the host from the target's telemetry, and each hand-over reaches the
+  target as a SWAP in effect at the same sample as in simulation.
 
 Pairing: sample ``k`` of the loop reads ``y_k``, which the plant formed from the currents
 up to ``k - 1`` (through the delay and G) -- the timing of :func:`~msmctl.kinds.
@@ -26,14 +26,12 @@ identifier's path ends with the same F).
 
 from __future__ import annotations
 
-import math
-import threading
+import copy
 import time
 
 import numpy as np
 
 from msmctl.blocks.loop import run_closed_loop
-from msmctl.kinds.adaptive_process import WAIT_S, IdentifierProcess, feed_ring
 
 
 def ff_weights(controller) -> np.ndarray:
@@ -155,7 +153,7 @@ def run_adaptive_rls(
     delay : int
         Samples from a point's decision (taken on the samples before the point) to the
         sample from which its weights are in use, ``0 <= delay < every``: on hardware the
-        identifier then decides while the loop runs on (:class:`RLSAdaptiveHost`).
+        SWAP must reach the target within it (:class:`TargetHandOvers`).
 
     Returns
     -------
@@ -218,275 +216,116 @@ def _check_delay(delay: int, every: int) -> int:
     return int(delay)
 
 
-class RLSAdaptiveHost:
-    """The host's side of :func:`run_adaptive_rls` on hardware: the identifier takes every
-    sample, the hand-overs come at the same samples as in simulation.
+class TargetHandOvers:
+    """The host's side of :func:`run_adaptive_rls` on msmtarget: the loop runs on the
+    target with the weights in use; the identifier learns here from the telemetry, and a
+    hand-over reaches the target as a SWAP in effect ``delay`` samples after its point.
 
-    At sample ``k`` the pair of sample ``k - 1`` is complete: the current the target reports
-    it applied then (without a report, the current this host sent) and the filtered reading
-    of ``k - 1``. The period's own work is to store it; a worker thread feeds the stored
-    pairs to the identifier (its kernel runs without the GIL, on the other core), so the
-    identifier's bursts -- a row after a sweep through many relays costs up to a
-    millisecond -- stay off the period's deadline. At a hand-over point (``k`` a multiple
-    of ``every``) the host waits until the worker has taken every pair up to ``k - 1``
-    (normally long done: the identifier runs at hundreds of times real time), then decides
-    (:class:`HandOvers`), and the decision goes in use at sample ``k + delay``, so the
-    arithmetic is the simulation's, sample for sample. With ``process`` the host does not
-    wait at the point: it waits, if at all, at ``k + delay``.
-
-    With a delay, the work that needs no reading is done after each command is out
-    (:meth:`prepare`, which :func:`~msmctl.backends.udp.run_udp` calls): the pair, the
-    point, a decision due at the next sample and that sample's feedforward share. Between
-    a reading and its command only the filter, the PI and the limiter run (measured at 2
-    kHz pacing on 1,431 relays: the controller's share 6.7 µs median against 12.7 µs for
-    the whole step). Without a delay, a point's decision needs the pair that comes with
-    the point's own sample, so it is made before that sample's command, as it was.
+    At point ``b`` (a multiple of ``every``) the identifier takes the window's pairs
+    ``(u_k, y_k)`` -- the current the target applied and its filtered reading, from the
+    log's telemetry -- and decides (:class:`HandOvers`); new weights go to the target
+    staged for sample ``b + delay``, which applies them at that sample boundary: the
+    simulation's arithmetic sample for sample, provided the decision arrives in time. A
+    decision that arrives later is applied by the target at its next tick (the run's
+    ``adapt_late_points``; it is then no longer the simulation's bit for bit). The
+    identifier takes the samples as they arrive, so at a point only the last milliseconds
+    of its window remain; telemetry the wire lost is fetched from the target's log.
 
     Parameters
     ----------
     controller : msmctl.blocks.loop.Controller
-        With a relay-evaluated Preisach feedforward on the identifier's relays, scale 1.
+        The run's controller (its parameter set is built after this object: the first
+        hand-over is already in its feedforward); kept in step with every SWAP, so its
+        feedforward holds the final weights at the end.
     estimator : RecursiveNNLSIdentifier
-        Fitted on the identification phase; it goes on learning here.
-    every : int
-        Samples between hand-over points.
-    gate, margin
-        See :meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`.
-    verify : float or None
-        See :class:`HandOvers`.
-    threaded : bool
-        Identify in the worker thread (False: inside the period, before the controller).
-    process : bool
-        Identify in a child process instead of a thread
-        (:class:`~msmctl.kinds.adaptive_process.IdentifierProcess`): the same arithmetic,
-        without sharing the host's GIL.
-    delay : int
-        Samples from a point to the sample its decision goes in use (as in
-        :func:`run_adaptive_rls`). With the process, the host does not wait at the point:
-        the child decides while the loop runs on, and the host takes the decision
-        ``delay`` samples later (at once, normally).
-    wait : bool
-        With the process: wait at ``k + delay`` for a decision not there yet, as the
-        simulation's arithmetic needs (True), or go on with the weights in use and take
-        the decision at the first sample it is there (False: hardware, where a helper
-        that lost its CPU for a moment must not stop the loop; :attr:`late_` counts those
-        points, and only a run with none is the simulation's sample for sample). A
-        decision still missing at the next point is waited for either way.
+        Fitted on the identification phase; it goes on learning.
+    n : int
+        Samples of the run.
+    every, gate, margin, verify, delay
+        As :func:`run_adaptive_rls`.
     """
 
-    #: the worker's pause when it has caught up (s)
-    POLL_S = 0.0005
+    #: a gap in the telemetry older than this (s) is fetched from the log
+    GAP_S = 0.003
 
-    def __init__(
-        self,
-        controller,
-        estimator,
-        every: int,
-        gate: bool = True,
-        margin: float = 0.0,
-        verify: float | None = None,
-        threaded: bool = True,
-        process: bool = False,
-        delay: int = 0,
-        wait: bool = True,
-    ) -> None:
+    def __init__(self, controller, estimator, n: int, every: int, gate: bool = True,
+                 margin: float = 0.0, verify: float | None = None, delay: int = 0) -> None:
         _check(controller, estimator, every)
-        self.delay = _check_delay(delay, every)
-        self.wait = bool(wait)
-        self.controller, self.estimator = controller, estimator
-        self.every, self.gate, self.threaded = int(every), bool(gate), bool(threaded)
-        self.process = bool(process)
-        self._ip = None  # the identifier process (process=True)
+        self.every, self.delay = int(every), _check_delay(delay, every)
+        self.controller, self.estimator, self.n = controller, estimator, int(n)
+        estimator.start_adapting(gate)
+        hand_over(controller, estimator)
         self._points = HandOvers(estimator, margin, verify)
-        self._e2 = np.zeros(self.every)  # the window's squared tracking errors
-        self._r0: float | None = None  # the window's first reference
-        self._r_moved = False  # and whether one since differed from it
-        cap = 2 * self.every  # pairs stored, at most a window ahead of the worker
-        self._pu, self._py, self._pe = np.zeros(cap), np.zeros(cap), np.zeros(cap)
-        self._written = self._taken = 0  # pairs stored / fed to the identifier
-        self._started = False
-        self._worker: threading.Thread | None = None
-        self._stop = threading.Event()
-        self.waits_ = 0  # hand-over points at which the worker was not done yet
-        self.late_ = 0  # points whose decision went in use after point + delay (wait=False)
-        self._error: BaseException | None = None
-        self._last: tuple[int, float, float, float] | None = None  # the sample to settle
-        if self.delay == 0:
-            # no work ahead: the point's decision goes in use at the point's own sample
-            self.prepare = None  # type: ignore[assignment]
+        self._u, self._y, self._r = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._have = np.zeros(n, dtype=bool)
+        self._prefix = 0  # samples 0 .. prefix-1 are all in
+        self._fed = 0  # samples 0 .. fed-1 are in the identifier
+        self._stalled_at: float | None = None
+        self._next_point = self.every
+        self.diff_error = np.zeros(n)
+        self.decided = np.zeros(n)  # the decision of each application sample
+        self.swaps_ = 0
+        self._swap_id = 0
+        self._L = int(controller.mpi[0])
+        self._warm_up()
 
-    def reset(self) -> None:
-        """Fresh controller state (compiled first), the weights in use in its feedforward,
-        the worker started."""
-        c = self.controller
-        c.warm_up()
-        self._last = None
-        if not self._started:  # a second reset (a retried START) keeps the identifier
-            self.estimator.start_adapting(self.gate)
-            self._started = True
-        hand_over(c, self.estimator)
-        self._u_prev = self._y_prev = 0.0
-        self._applied: float | None = None
-        self._next_point = self.every  # the first hand-over point (sample index)
-        self._r0, self._r_moved = None, False
-        self._apply_at: int | None = None  # the sample the pending decision goes in use
-        self._pending = 0  # that decision (thread and inline modes)
-        self._late = False  # that decision is past its sample (process, wait=False)
-        if self.process:
-            if self._ip is None:
-                self._ip = IdentifierProcess(self._points, 2 * self.every, self.every,
-                                             self.delay)
-            return
-        if self.threaded and self._worker is None:
-            self._worker = threading.Thread(target=self._work, name="rls-identifier", daemon=True)
-            self._worker.start()
+    def _warm_up(self) -> None:
+        """Compile (or load) the identifier's kernels on a copy, so the first point does
+        not spend the delay compiling."""
+        twin = copy.deepcopy(self.estimator)
+        z = np.zeros(min(self.every, 64))
+        twin.partial_fit(z, z)
+        HandOvers(twin).point(0.0, True)
 
-    def close(self) -> None:
-        """Settle the last sample (no :meth:`prepare` follows it), feed the pairs still
-        stored, then end the worker (or the process: its estimator's state comes back into
-        :attr:`estimator`). After a failure (the worker's error, the child killed) only
-        the ending."""
-        if self._error is None and (self._ip is None or self._ip.running):
-            self._settle_last()
-        if self._ip is not None:
-            ip, self._ip = self._ip, None
-            ip.close()
-            return
-        if self._worker is not None:
-            self._catch_up()
-            self._stop.set()
-            self._worker.join()
-            self._worker = None
+    def records(self, recs: np.ndarray) -> None:
+        """Take a telemetry batch (the target's log records)."""
+        k = recs["k"].astype(np.int64)
+        ok = k < self.n
+        k = k[ok]
+        self._u[k], self._y[k], self._r[k] = recs["u"][ok], recs["y"][ok], recs["r"][ok]
+        self._have[k] = True
 
-    def _feed(self, upto: int) -> None:
-        # the stored pairs [taken, upto) to the identifier
-        self._taken = feed_ring(self.estimator, self._pu, self._py, self._pe, self._taken,
-                                upto)
+    def work(self, sess) -> None:
+        """Learn from what came in; at each point decide, and SWAP what was decided."""
+        from msmctl.backends.udp import send_swap
 
-    def _work(self) -> None:
-        try:
-            while not self._stop.is_set():
-                upto = self._written
-                if upto > self._taken:
-                    self._feed(upto)
-                else:
-                    time.sleep(self.POLL_S)
-        except BaseException as exc:  # handed to the host at the next point
-            self._error = exc
-
-    def _catch_up(self) -> None:
-        # every stored pair fed (by the worker, or here without one)
-        if self._worker is None:
-            self._feed(self._written)
-            return
-        if self._taken < self._written:
-            self.waits_ += 1
-            while self._taken < self._written and self._error is None:
-                # a real sleep: under the host loop's SCHED_FIFO a yield (sleep(0)) keeps
-                # the CPU from the worker thread, an ordinary thread
-                time.sleep(WAIT_S)
-        if self._error is not None:
-            raise RuntimeError("the identifier's worker thread failed") from self._error
-
-    def _apply_if_due(self, k: int, force: bool = False) -> None:
-        # a point's decision into use at its point + delay (the simulation's sample)
-        if self._apply_at is None or not (force or k >= self._apply_at):
-            return
-        if self._ip is not None and not force and not self.wait and not self._ip.decided():
-            # the child is late (its CPU taken): the loop goes on with the weights in use
-            # and takes the decision at the first sample it is there
-            if not self._late:
-                self._late = True
-                self.late_ += 1
-            return
-        self._apply_at, self._late = None, False
-        if self._ip is not None:  # the child's decision, and its weights if any
-            decided = self._ip.finish_point()
-            self.waits_ += self._ip.waited
-            if decided:
-                hand_over(self.controller, self._ip)
-        elif self._pending:
-            hand_over(self.controller, self.estimator)
-
-    def applied(self, u: float) -> None:
-        """The current the target applied at this sample (A): the previous sample's."""
-        self._applied = u
-
-    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """One controller sample: ``(u, y)``. With a delay, on the share :meth:`prepare`
-        computed (prepared here if the caller did not); without one, the pair of sample
-        ``k - 1`` is stored and a point's decision is made before the controller."""
-        c = self.controller
-        if self.prepare is None:
-            self._apply_if_due(k)
-            self._settle(k)
-            u = c.step(r, y_meas)
-            y = c.out[0]
-            self._after(k, r, u, y)
-            return u, y
-        if not c.prepared:
-            self.prepare(k, r)
-        u = c.finish(r, y_meas)
-        y = c.out[0]
-        self._last = (k, r, u, y)
-        return u, y
-
-    def prepare(self, k: int, r: float) -> None:
-        """After the last sample's command is out (with a delay only; None without one):
-        that sample's bookkeeping (its pair, a hand-over point), a decision due at ``k``
-        into use, and sample ``k``'s feedforward share. A point's decision needs the pair
-        that arrives with the point's own sample, so without a delay it cannot be made
-        ahead of that sample's command."""
-        self._settle_last()
-        self._apply_if_due(k)
-        self.controller.prepare(r)
-
-    def _settle_last(self) -> None:
-        # the bookkeeping of the last sample stepped, once
-        if self._last is not None:
-            k, r, u, y = self._last
-            self._last = None
-            self._settle(k)
-            self._after(k, r, u, y)
-
-    def _settle(self, k: int) -> None:
-        # the pair of sample k - 1 stored, and the hand-over point at k if it is one
-        if k == 0:
-            return
-        u = self._u_prev
-        if self._applied is not None and math.isfinite(self._applied):
-            u = self._applied
-        if self._ip is not None:
-            self._ip.put(u, self._y_prev)
-        else:
-            j = self._written % self._pu.size
-            self._pu[j], self._py[j] = u, self._y_prev
-            self._written += 1
-            if not self.threaded:
-                self._feed(self._written)
-        if k >= self._next_point:  # not k % every == 0: a lost datagram must not skip one
-            point = self._next_point
-            self._next_point = (k // self.every + 1) * self.every
-            self._apply_if_due(k, force=True)  # a lost datagram skipped its sample
-            # no numpy reduction in the period unless the check needs it: a cold
-            # np.sum over the window took ~0.1 ms here, measured, at every point
-            sq_error = float(np.sum(self._e2)) if self._points.verify is not None else 0.0
-            r_moved, self._r0, self._r_moved = self._r_moved, None, False
-            if self._ip is not None:  # the child decides while the loop runs on
-                self._ip.start_point(sq_error, r_moved)
-                self._pending = 0
-            else:
-                self._catch_up()
-                self._pending = self._points.point(sq_error, r_moved)
-            self._apply_at = point + self.delay
-            self._apply_if_due(k)
-
-    def _after(self, k: int, r: float, u: float, y: float) -> None:
-        # sample k's tracking error and reference for the next point; its pair's halves
-        e = r - y
-        self._e2[k % self.every] = e * e
-        if self._r0 is None:
-            self._r0 = r
-        elif r != self._r0:
-            self._r_moved = True
-        self._u_prev, self._y_prev, self._applied = u, y, None
+        while self._prefix < self.n and self._have[self._prefix]:
+            self._prefix += 1
+        if self._prefix < self.n and self._prefix < self._next_point:
+            later = np.flatnonzero(self._have[self._prefix:])
+            if later.size:  # a hole: samples after it arrived, it did not
+                now = time.monotonic()
+                if self._stalled_at is None:
+                    self._stalled_at = now
+                if now - self._stalled_at < self.GAP_S:
+                    return
+                self.records(sess.fetch(int(later[0]), first=self._prefix, timeout=2.0))
+                while self._prefix < self.n and self._have[self._prefix]:
+                    self._prefix += 1
+        self._stalled_at = None
+        est = self.estimator
+        # learn as the samples come, so that at a point only its last moments remain
+        # (the identifier takes a window in pieces with the same bits as in one call)
+        if self._next_point >= self.n:
+            return  # after the last point nothing is learnt (as in simulation)
+        upto = min(self._prefix, self._next_point)
+        if upto > self._fed:
+            n0 = est.diff_error_.size
+            est.partial_fit(self._u[self._fed:upto], self._y[self._fed:upto])
+            self.diff_error[self._fed:upto] = est.diff_error_[n0:]
+            self._fed = upto
+        if self._fed == self._next_point:
+            b = self._next_point
+            r_w, y_w = self._r[b - self.every: b], self._y[b - self.every: b]
+            decision = self._points.point(float(np.sum((r_w - y_w) ** 2)),
+                                          bool(r_w.max() > r_w.min()))
+            at = b + self.delay
+            if decision and at < self.n:
+                hand_over(self.controller, est)
+                L, mpf = self._L, self.controller.mpf
+                self._swap_id += 1
+                send_swap(sess, self._swap_id, at,
+                          [(1, mpf[1:2]), (2 + 2 * L, mpf[2 + 2 * L: 2 + 3 * L])])
+                self.swaps_ += 1
+                self.decided[at] = decision
+            self._next_point += self.every
