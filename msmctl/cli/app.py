@@ -15,7 +15,7 @@ from typing import Any
 import typer
 from typer.core import TyperGroup
 
-from msmctl.cli import design_pi, report, reproduce, run, sweep, target, validate
+from msmctl.cli import design_pi, export, report, reproduce, run, sweep, target, validate
 from msmctl.cli._common import guard
 
 # typer vendors click; its exception classes are reached through the ones it exports
@@ -80,6 +80,7 @@ app.command("sweep")(guard(sweep.sweep))
 app.command("sweep-k")(guard(sweep.sweep_k))
 app.command("report")(guard(report.report))
 app.command("reproduce")(guard(reproduce.reproduce))
+app.command("export")(guard(export.export))
 
 
 def main() -> None:

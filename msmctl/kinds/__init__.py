@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from msmctl.kinds import identification, tracking
+from msmctl.kinds import hysteresis, identification, tracking
 from msmctl.kinds.hysteresis import run_hysteresis
 from msmctl.kinds.identification import run_identification_spec
 from msmctl.kinds.tracking import run_tracking
@@ -24,7 +24,8 @@ EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
 #: experiment ``kind`` -> check(spec, shown) -> warnings: what can be known before the run
 #: (raises SpecError for what must not run)
 CHECKS: dict[str, Callable[..., list[str]]] = {"tracking": tracking.check,
-                                               "identification": identification.check}
+                                               "identification": identification.check,
+                                               "hysteresis": hysteresis.check}
 #: kinds that can run on the hardware (udp) backend
 HARDWARE_KINDS = ("hysteresis", "tracking", "identification")
 BACKENDS = ("sim", "udp")

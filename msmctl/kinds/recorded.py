@@ -6,7 +6,9 @@
   ``identification`` run, on either backend: the columns name its signals;
 * any other HDF5 file: the columns name datasets (paths such as ``log/t`` work);
 * a CSV text file: a header row names the columns (``,``, ``;``, tab or blanks between
-  fields; lines starting with ``#`` and blank lines are skipped).
+  fields; lines starting with ``#`` and blank lines are skipped);
+* a MATLAB MAT-file, v5/v7 or v7.3: plain vectors, Simulink's "Structure with time" and
+  "Array" layouts and dSPACE ControlDesk recordings (:mod:`msmctl.kinds.matfile`).
 
 and checks what the identification relies on: the three columns exist, are numeric and
 finite and equally long, time is strictly increasing and uniform (every step within
@@ -31,6 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from msmctl.errors import SpecError
+from msmctl.kinds.matfile import MAT_HEADER_BYTES, mat_version, read_mat_signals
+from msmctl.kinds.matfile import LogError as _Bad
 from msmctl.store import read_run
 
 #: the first bytes of every HDF5 file
@@ -47,7 +51,18 @@ MAX_LOST_FRACTION = 0.01
 #: run kinds whose signals are an open-loop measurement of the actuator
 RUN_KINDS = ("hysteresis", "identification")
 #: units each column must have where the file states them
-UNITS = {"t": "s", "u": "A", "y": "m"}
+UNITS = {"t": "s", "u": "A", "y": "m", "r": "m", "u_ff": "A", "u_fb": "A"}
+#: bytes a log may hold per sample of the run it records (room for 256 float64 signals),
+#: and at least :data:`MIN_LOG_BYTES`: a larger file (or one whose header claims more) is
+#: refused before it is read
+LOG_BYTES_PER_SAMPLE = 256 * 8
+MIN_LOG_BYTES = 256 * 2**20
+
+
+def log_budget(n_samples: int | None) -> int:
+    """Bytes a log of a run of ``n_samples`` samples may hold (see
+    :data:`LOG_BYTES_PER_SAMPLE`)."""
+    return max(MIN_LOG_BYTES, LOG_BYTES_PER_SAMPLE * int(n_samples or 0))
 
 
 @dataclass
@@ -78,12 +93,78 @@ class Recorded:
     rate_hz: float = float("nan")
 
 
-class _Bad(ValueError):
-    """A problem with the data, before it is given its spec key."""
+@dataclass
+class Log:
+    """A recorded run's signals, read and checked by :func:`read_log`.
 
-    def __init__(self, message: str, column: str | None = None):
-        super().__init__(message)
-        self.message, self.column = message, column
+    Attributes
+    ----------
+    signals : dict
+        Column (``t``, ``u``, ``y``, ``r``, ...) -> float64 array, all of one length.
+    source : str
+        What the file was: ``csv``, ``hdf5``, ``mat``, ``mat-v7.3`` or ``run:<kind>``.
+    lost : int
+        Position readings lost and filled by interpolation.
+    rate_hz : float
+        The file's sampling rate.
+    """
+
+    signals: dict[str, np.ndarray]
+    source: str
+    lost: int = 0
+    rate_hz: float = float("nan")
+
+
+def read_log(path: str, columns: dict[str, str], fs: float, *, key: str,
+             shown: str | None = None, max_samples: int | None = None,
+             run_kinds: tuple[str, ...] = RUN_KINDS) -> Log:
+    """Read and check a recorded run's signals: :func:`read_recorded` for any columns.
+
+    Parameters
+    ----------
+    path : str
+        The data file.
+    columns : dict
+        Column -> the file's name for it; must hold ``t`` (s) and ``y`` (m, where lost
+        readings are filled); units as :data:`UNITS` where the file states them.
+    fs : float
+        The spec's ``sim.fs`` (Hz).
+    key : str
+        The spec block naming the file, for messages.
+    shown : str, optional
+        How messages name the spec file.
+    max_samples : int, optional
+        Keep only the first ``max_samples`` samples; also sets the file's byte budget
+        (:func:`log_budget`).
+    run_kinds : tuple of str
+        The msmctl run kinds whose run files are accepted.
+
+    Returns
+    -------
+    Log
+
+    Raises
+    ------
+    SpecError
+        One line naming the data file, the spec key (``key.column``) and what is wrong.
+    """
+    name = Path(path).name
+    try:
+        sig, source, lost_ok = _read_columns(Path(path), columns, run_kinds,
+                                             log_budget(max_samples))
+        lost = 0
+        if lost_ok:
+            sig["y"], lost, gap = fill_lost(sig["y"])
+            _check_lost(sig["y"].size, lost, gap, fs)
+        _check_finite(sig, columns)
+        rate = _check_time(sig["t"], fs)
+    except _Bad as bad:
+        where = f"{key}.{bad.column}" if bad.column else f"{key}.from"
+        raise SpecError(f"{name}: {bad.message}", file=shown or str(path),
+                        key=where) from None
+    if max_samples is not None and sig["t"].size > max_samples:
+        sig = {c: v[:max_samples] for c, v in sig.items()}
+    return Log(signals=sig, source=source, lost=lost, rate_hz=rate)
 
 
 def read_recorded(path: str, columns: dict[str, str], fs: float, *, key: str,
@@ -115,38 +196,36 @@ def read_recorded(path: str, columns: dict[str, str], fs: float, *, key: str,
     SpecError
         One line naming the data file, the spec key and what is wrong.
     """
-    name = Path(path).name
-    try:
-        t, u, y, source, lost_ok = _read_columns(Path(path), columns)
-        lost = 0
-        if lost_ok:
-            y, lost, gap = fill_lost(y)
-            _check_lost(y.size, lost, gap, fs)
-        _check_finite({"t": t, "u": u, "y": y}, columns)
-        rate = _check_time(t, fs)
-    except _Bad as bad:
-        where = f"{key}.{bad.column}" if bad.column else f"{key}.from"
-        message = f"{name}: {bad.message}"
-        raise SpecError(message, file=shown or str(path), key=where) from None
-    if max_samples is not None and t.size > max_samples:
-        t, u, y = t[:max_samples], u[:max_samples], y[:max_samples]
-    return Recorded(t=t, u=u, y=y, source=source, lost=lost, rate_hz=rate)
+    cols = {"t": columns["t"], "u": columns["u"], "y": columns["y"]}
+    log = read_log(path, cols, fs, key=key, shown=shown, max_samples=max_samples)
+    s = log.signals
+    return Recorded(t=s["t"], u=s["u"], y=s["y"], source=log.source, lost=log.lost,
+                    rate_hz=log.rate_hz)
 
 
-def _read_columns(path: Path, columns: dict[str, str]):
-    """``(t, u, y, source, lost_ok)`` of a file of any of the three kinds."""
+def _read_columns(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...] = RUN_KINDS,
+                  budget: int = MIN_LOG_BYTES):
+    """``(signals, source, lost_ok)`` of a file of any of the four kinds."""
     try:
+        size = path.stat().st_size
         with path.open("rb") as fh:
-            head = fh.read(len(HDF5_MAGIC))
+            head = fh.read(MAT_HEADER_BYTES)
     except OSError as exc:
         raise _Bad(f"cannot read the file ({exc.strerror or exc})") from None
-    if head == HDF5_MAGIC:
-        return _read_hdf5(path, columns)
-    t, u, y = _read_csv(path, columns)
-    return t, u, y, "csv", False
+    if size > budget:  # checked before anything is read
+        raise _Bad(f"the file is {size} bytes, beyond what a log of this run can need "
+                   f"({budget} bytes); cut it to the run, or lengthen sim.duration")
+    version = mat_version(head)
+    if version is not None:
+        sig, source = read_mat_signals(path, columns, budget, UNITS)
+        return _same_length(sig, columns), source, False
+    if head[:len(HDF5_MAGIC)] == HDF5_MAGIC:
+        return _read_hdf5(path, columns, run_kinds, budget)
+    return _read_csv(path, columns), "csv", False
 
 
-def _read_hdf5(path: Path, columns: dict[str, str]):
+def _read_hdf5(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...] = RUN_KINDS,
+               budget: int = MIN_LOG_BYTES):
     """An msmctl run file (its signals) or any HDF5 file (its datasets)."""
     import h5py
 
@@ -156,12 +235,12 @@ def _read_hdf5(path: Path, columns: dict[str, str]):
     except OSError as exc:
         raise _Bad(f"cannot read the HDF5 file ({exc})") from None
     if is_run:
-        return _read_run_file(path, columns)
-    out = []
+        return _read_run_file(path, columns, run_kinds)
+    out = {}
     try:
         with h5py.File(path, "r") as f:
             names = _dataset_names(f)
-            for col in ("t", "u", "y"):
+            for col in columns:
                 ds = f.get(columns[col])
                 if not isinstance(ds, h5py.Dataset):
                     raise _Bad(f"no dataset {columns[col]!r} for {_WHAT[col]} (the file has: "
@@ -172,28 +251,33 @@ def _read_hdf5(path: Path, columns: dict[str, str]):
                 if stated is not None and str(stated) != UNITS[col]:
                     raise _Bad(f"dataset {columns[col]!r} is in {stated!r}, expected "
                                f"{UNITS[col]!r}", col)
-                out.append(_vector(ds[()], columns[col], col))
+                claimed = int(ds.size) * ds.dtype.itemsize
+                if claimed > budget:  # the shape is in the header: nothing read yet
+                    raise _Bad(f"dataset {columns[col]!r} claims shape {ds.shape} "
+                               f"({claimed} bytes), beyond what a log of this run can need",
+                               col)
+                out[col] = _vector(ds[()], columns[col], col)
     except OSError as exc:
         raise _Bad(f"cannot read the HDF5 file ({exc})") from None
-    t, u, y = _same_length(out, columns)
-    return t, u, y, "hdf5", False
+    return _same_length(out, columns), "hdf5", False
 
 
-def _read_run_file(path: Path, columns: dict[str, str]):
+def _read_run_file(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...] = RUN_KINDS):
     """The signals of an msmctl hysteresis or identification run (either backend)."""
     try:
         rec = read_run(path, load_model=False)
     except ValueError as exc:
         raise _Bad(str(exc).removeprefix(f"{path}: ")) from None
     kind = str(rec.attrs.get("kind", ""))
-    if kind not in RUN_KINDS:
-        raise _Bad(f"an msmctl {kind or 'unknown'!s} run; expected a hysteresis or "
-                   f"identification run (an open-loop measurement)")
+    if kind not in run_kinds:
+        expected = ("a hysteresis or identification run (an open-loop measurement)"
+                    if tuple(run_kinds) == RUN_KINDS else f"a {' or '.join(run_kinds)} run")
+        raise _Bad(f"an msmctl {kind or 'unknown'!s} run; expected {expected}")
     status = str(rec.attrs.get("status", ""))
     if status != "completed":
         raise _Bad(f"the run's status is {status!r}; expected a completed run")
-    out = []
-    for col in ("t", "u", "y"):
+    out = {}
+    for col in columns:
         name = columns[col]
         if name not in rec.signals:
             raise _Bad(f"no signal {name!r} for {_WHAT[col]} (the run has: "
@@ -201,11 +285,10 @@ def _read_run_file(path: Path, columns: dict[str, str]):
         units = rec.units.get(name, "")
         if units != UNITS[col]:
             raise _Bad(f"signal {name!r} is in {units!r}, expected {UNITS[col]!r}", col)
-        out.append(_vector(rec.signals[name], name, col))
-    t, u, y = _same_length(out, columns)
+        out[col] = _vector(rec.signals[name], name, col)
     # on the udp backend NaN marks a reading lost on the wire
     hardware = any(str(k).startswith("udp_") for k in rec.metrics)
-    return t, u, y, f"run:{kind}", hardware
+    return _same_length(out, columns), f"run:{kind}", hardware
 
 
 def _read_csv(path: Path, columns: dict[str, str]):
@@ -213,7 +296,8 @@ def _read_csv(path: Path, columns: dict[str, str]):
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
-        raise _Bad("neither an HDF5 file nor a UTF-8 CSV text file") from None
+        raise _Bad("neither an HDF5 file nor a UTF-8 CSV text file (nor a MAT-file of "
+                   "version 5, 7 or 7.3)") from None
     except OSError as exc:
         raise _Bad(f"cannot read the file ({exc.strerror or exc})") from None
     lines = [(i + 1, line) for i, line in enumerate(text.splitlines())
@@ -227,25 +311,25 @@ def _read_csv(path: Path, columns: dict[str, str]):
     if len(set(names)) != len(names):
         raise _Bad(f"line {header_no}: the header names a column twice ({header.strip()!r})")
     index = {}
-    for col in ("t", "u", "y"):
+    for col in columns:
         if columns[col] not in names:
             raise _Bad(f"no column {columns[col]!r} for {_WHAT[col]} (the header has: "
                        f"{_listing(names)})", col)
         index[col] = names.index(columns[col])
     if len(lines) < 2:
         raise _Bad("no data rows after the header")
-    data = np.empty((len(lines) - 1, 3))
+    data = np.empty((len(lines) - 1, len(columns)))
     for row, (no, line) in enumerate(lines[1:]):
         fields = _split(line, delim)
         if len(fields) != len(names):
             raise _Bad(f"line {no}: {len(fields)} fields, the header has {len(names)}")
-        for j, col in enumerate(("t", "u", "y")):
+        for j, col in enumerate(columns):
             try:
                 data[row, j] = float(fields[index[col]])
             except ValueError:
                 raise _Bad(f"line {no}: {fields[index[col]]!r} is not a number",
                            col) from None
-    return data[:, 0].copy(), data[:, 1].copy(), data[:, 2].copy()
+    return {col: data[:, j].copy() for j, col in enumerate(columns)}
 
 
 def _split(line: str, delim: str | None) -> list[str]:
@@ -254,7 +338,9 @@ def _split(line: str, delim: str | None) -> list[str]:
     return [f.strip() for f in next(csv.reader(io.StringIO(line), delimiter=delim))]
 
 
-_WHAT = {"t": "time (s)", "u": "the current (A)", "y": "the position (m)"}
+_WHAT = {"t": "time (s)", "u": "the current (A)", "y": "the position (m)",
+         "r": "the reference (m)", "u_ff": "the feedforward current (A)",
+         "u_fb": "the feedback current (A)"}
 
 
 def _listing(names: list[str], limit: int = 12) -> str:
@@ -279,11 +365,11 @@ def _vector(values, name: str, col: str) -> np.ndarray:
     return arr.astype(np.float64)
 
 
-def _same_length(arrays: list[np.ndarray], columns: dict[str, str]):
-    sizes = [a.size for a in arrays]
+def _same_length(arrays: dict[str, np.ndarray], columns: dict[str, str]):
+    sizes = [a.size for a in arrays.values()]
     if len(set(sizes)) != 1:
         raise _Bad("columns of different lengths: " + ", ".join(
-            f"{columns[c]} {s}" for c, s in zip(("t", "u", "y"), sizes, strict=True)))
+            f"{columns.get(c, c)} {a.size}" for c, a in arrays.items()))
     if sizes[0] == 0:
         raise _Bad("the columns are empty; expected data")
     return arrays

@@ -13,6 +13,14 @@ Every ``*.h5`` run file under DIR (recursively; hidden temporaries are skipped) 
   error), MSE against K, Preisach density maps, and Bode plots of G, F, L = RGF, the closed
   loop Z = RG/(1 + L) and the feedforward sensitivity B(jw) = jw/(jw + K A) (eq. 3.8).
 
+Tables are computed from the run files' stored metrics; a signal is read only where a
+figure draws it or a not-reproduced conclusion's reasons measure it. Figures are drawn in
+worker processes, one task per figure, and only where the PNG is missing or its inputs'
+hash (the runs it reads, the figure code's version) changed (:mod:`msmctl.report.render`);
+long signals are thinned for drawing (:func:`msmctl.report.canvas.thin`). Where a thesis
+table's runs come from several sources (``sim``, ``udp``, ``recorded``) it has a column
+per source and its conclusions are marked per source (:mod:`msmctl.report.thesis`).
+
 MSE is stored and tabulated in m^2, energy in A^2 s; figures show mm or um where that reads
 better and say so on the axis. A damaged file, or a directory without run files, is named
 in the report's "Problems" section (and returned); the rest of the report is still written.
@@ -62,7 +70,8 @@ class Report:
 
 
 def write_report(root: str | os.PathLike, fmt: str = "md",
-                 progress: Callable[[str], None] | None = None) -> Report:
+                 progress: Callable[[str], None] | None = None,
+                 workers: int | None = None) -> Report:
     """Write ``report.md``, ``tables/*.csv`` (and ``*.tex`` with ``fmt="tex"``) and
     ``figures/*.png`` for the run files under ``root``.
 
@@ -75,6 +84,10 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
         ``tables/*.tex``.
     progress : callable, optional
         Called with a short text at each stage (runs read, tables, figures).
+    workers : int, optional
+        Processes the figures are drawn in (default: one per core; 1: in this one). A
+        figure whose PNG holds its inputs' hash is not drawn again
+        (:mod:`msmctl.report.render`).
 
     Returns
     -------
@@ -114,8 +127,9 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
         if fmt == "tex":
             table_files.append(write_text_atomic(tdir / f"{t.name}.tex", t.to_tex()))
     say(f"{len(tables)} tables written; figures")
-    figures = _figures(runs, fdir, problems)
-    say(f"{len(figures)} figures written")
+    rendered = _figures(runs, fdir, problems, workers)
+    figures = rendered.figures
+    say(f"{len(figures)} figures written ({rendered.drawn} drawn, {rendered.kept} unchanged)")
     lines = [f"# msmctl report: {root}", "", f"{len(runs)} run files read.", "",
              "MSE in m^2 and energy in A^2 s (SI, as stored); figures show mm or um where "
              "marked.", ""]
@@ -127,9 +141,14 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
               "`msmctl/report/thesis_values.yaml`), msmctl's value and their ratio; below "
               "it, each conclusion the thesis draws, marked from the numbers. Runs of one "
               "experiment whose resolved configs differ (a 10 s and a 50 s run) are separate "
-              "groups, named by the keys that differ.", ""]
+              "groups, named by the keys that differ. Where a table's runs come from "
+              "several sources (sim: msmctl's simulation; udp: a rig msmctl drives; "
+              "recorded: a log read from a file, named with its sha256), it has a value, "
+              "ratio and run file column per source, and each conclusion is marked per "
+              "source.", ""]
     for c in comparisons:
-        lines += [c.table.to_md(), *verdict_lines(c.verdicts), ""]
+        lines += [c.table.to_md(), *(f"- note: {n}" for n in c.notes),
+                  *verdict_lines(c.verdicts), ""]
     if figure_marks:
         names = ", ".join(sorted({f"Fig. {v.table[3:].replace('_', '.')}" for v in figure_marks}))
         lines += [f"**Conclusions the thesis draws from its figures ({names})**", "",

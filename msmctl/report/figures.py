@@ -12,12 +12,12 @@ import math
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from msmctl.build import build_model
-from msmctl.report.canvas import _curves, _figure, _save
+from msmctl.report.canvas import _curves, _figure, _save, thin
 from msmctl.report.runs import Run, _get, _k_outcomes, _safe, mean_slope, run_k, run_mode
 from msmctl.report.tables import TECHNIQUES
 from msmctl.runner.execute import RunOutcome
@@ -25,6 +25,9 @@ from msmctl.runner.ksweep import K_KEY, _group_text
 from msmctl.spec import grid_label, validate_spec
 from msmctl.store import model_class
 from msmctl.thesis import ACTUATOR_DELAY_S, ACTUATOR_DEN, ACTUATOR_NUM
+
+if TYPE_CHECKING:
+    from msmctl.report.render import FigureTask, Rendered
 
 
 def plot_density(true_model, identified, path: str) -> None:
@@ -71,7 +74,7 @@ def plot_diff_error(diff_error: np.ndarray, fs: float, path: str, title: str = "
     t = np.arange(diff_error.size) / fs
     fig = _figure((7, 3.5))
     ax = fig.add_subplot()
-    ax.semilogy(t, np.maximum(np.abs(diff_error), 1e-10), lw=0.5)
+    ax.semilogy(*thin(fig, t, np.maximum(np.abs(diff_error), 1e-10)), lw=0.5)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("|differential error| (output units)")
     ax.set_title(title or "Differential error e(k) of the online identifier", fontsize="small")
@@ -216,15 +219,15 @@ def tracking_figure(r: Run, path: Path) -> Path | None:
     err = (ref[:n] - y[:n])
     fig = _figure((7.0, 5.0))
     a1, a2 = fig.subplots(2, 1, sharex=True)
-    a1.plot(t[:n], ref[:n] * scale, label="reference r", lw=0.9)
-    a1.plot(t[:n], y[:n] * scale, label=f"displacement {out}", lw=0.9)
+    a1.plot(*thin(fig, t[:n], ref[:n] * scale), label="reference r", lw=0.9)
+    a1.plot(*thin(fig, t[:n], y[:n] * scale), label=f"displacement {out}", lw=0.9)
     a1.set_ylabel(f"position [{units}]")
     a1.legend(fontsize="small")
     a1.grid(True, alpha=0.3)
     # long grid labels: a smaller title, wrapped inside the figure rather than cut off
     a1.set_title(f"{r.name}: {_label(r)} ({TECHNIQUES.get(run_mode(r) or '', '')})",
                  fontsize="medium", wrap=True)
-    a2.plot(t[:n], err * 1e6, lw=0.8, color="C3")
+    a2.plot(*thin(fig, t[:n], err * 1e6), lw=0.8, color="C3")
     a2.set_ylabel("error r - x [um]")
     a2.set_xlabel("time [s]")
     a2.grid(True, alpha=0.3)
@@ -257,10 +260,19 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
 
     The loop is taken from the tracking runs' stored configs (first run of each distinct
     plant, filter and PI); without tracking runs, the thesis's loop (Table 3.x values).
+    Drawn here, in order (:func:`bode_tasks` gives the same figures as tasks).
     """
+    from msmctl.report.render import render
+
+    return render(bode_tasks(runs, fig_dir), workers=1).figures
+
+
+def bode_tasks(runs: Sequence[Run], fig_dir: Path) -> list[FigureTask]:
+    """The figures of :func:`bode_figures`, one task each (from configs and metrics)."""
+    from msmctl.report.render import FigureTask
 
     loops: dict[str, dict[str, Any]] = {}
-    slopes: list[float] = []
+    sloped: list[Run] = []
     ks: set[float] = set()
     for r in runs:
         if r.kind != "tracking":
@@ -274,9 +286,8 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
                                    "den": dyn.get("den", ACTUATOR_DEN),
                                    "delay": dyn.get("delay", ACTUATOR_DELAY_S), "filter_hz": fhz,
                                    "kp": kp, "ki": ki, "name": r.name})
-        a = mean_slope(r)
-        if a is not None:
-            slopes.append(a)
+        if r.model_class is not None and r.model_arrays is not None:
+            sloped.append(r)
         k = run_k(r)
         if k is not None:
             ks.add(k)
@@ -284,10 +295,23 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
         loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": ACTUATOR_DELAY_S,
                            "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
                            "name": "thesis loop (eq. 3.3)"}
-    paths = [_bode_loop_figure(loop, fig_dir / f"bode_loop_{i + 1}.png")
-             for i, loop in enumerate(list(loops.values())[:4])]
-    # eq. 3.8: B(jw) = jw / (jw + K A), a high-pass with its corner at K A rad/s
-    k_list = sorted(ks)[:4] or [1e5, 1e6, 1e7]
+    tasks = []
+    for i, loop in enumerate(list(loops.values())[:4]):
+        path = fig_dir / f"bode_loop_{i + 1}.png"
+        # python-control's import and 3000 frequencies: the dearest figure
+        tasks.append(FigureTask(path, _bode_loop_figure, (loop, path), cost=8.0))
+    path = fig_dir / "bode_feedforward_sensitivity.png"
+    tasks.append(FigureTask(path, feedforward_sensitivity_figure,
+                            (sloped, sorted(ks)[:4] or [1e5, 1e6, 1e7], path)))
+    return tasks
+
+
+def feedforward_sensitivity_figure(runs: Sequence[Run], k_list: Sequence[float],
+                                   path: Path) -> Path:
+    """|B(jw)| = |jw / (jw + K A)| (eq. 3.8), a high-pass with its corner at K A rad/s, per
+    K, for A = 1 and for the median of the runs' models' mean slopes (:func:`mean_slope`).
+    """
+    slopes = [a for r in runs if (a := mean_slope(r)) is not None]
     a_model = float(np.median(slopes)) if slopes else None
     wb = np.logspace(-2, 8, 600)
     fig = _figure((7.0, 4.2))
@@ -305,8 +329,7 @@ def bode_figures(runs: Sequence[Run], fig_dir: Path) -> list[Path]:
                  "A in m/A)", fontsize="small")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="x-small")
-    paths.append(_save(fig, fig_dir / "bode_feedforward_sensitivity.png"))
-    return paths
+    return _save(fig, path)
 
 
 def _bode_loop_figure(loop: dict[str, Any], path: Path) -> Path:
@@ -370,83 +393,122 @@ def _bode_loop_figure(loop: dict[str, Any], path: Path) -> Path:
 def identification_figures(r: Run, fdir: Path, stem: str) -> list[Path]:
     """For an identification run: model vs data loops, the differential error over time
     (log scale) and, where the true model is a Preisach model (rebuilt from the stored
-    config, seed included), true against identified density on the Preisach plane."""
+    config, seed included), true against identified density on the Preisach plane.
+    Drawn here, in order (:func:`identification_tasks` gives them as tasks)."""
+    from msmctl.report.render import render
 
-    out: list[Path] = []
-    sig = {k: v[0] for k, v in r.signals.items()}
-    units = r.signals.get("x_h", (None, "m"))[1]
+    return render(identification_tasks(r, fdir, stem), workers=1).figures
+
+
+def identification_tasks(r: Run, fdir: Path, stem: str) -> list[FigureTask]:
+    """The figures of :func:`identification_figures`, one task each."""
+    from msmctl.report.render import FigureTask
+
+    tasks = []
+    for prefix, func in (("ident_loops", ident_loops_figure),
+                         ("ident_diff_error", ident_diff_error_figure),
+                         ("ident_density", ident_density_figure)):
+        path = fdir / f"{prefix}_{stem}.png"
+        tasks.append(FigureTask(path, func, (r, path)))
+    return tasks
+
+
+def ident_loops_figure(r: Run, path: Path) -> Path | None:
+    """An identification run's model against its data, output against input: against
+    the true H(u) in simulation, through G, delay and F against a measurement."""
+    sig = r.signals
     if {"u", "x_h", "y_model"} <= sig.keys():
-        path = fdir / f"ident_loops_{stem}.png"
-        plot_loops(sig["u"], sig["x_h"], sig["y_model"], str(path), units=units,
-                   data_label="true H(u)",
+        plot_loops(sig["u"][0], sig["x_h"][0], sig["y_model"][0], str(path),
+                   units=sig["x_h"][1], data_label="true H(u)",
                    title=f"{r.name}: identified model against the true H(u)")
-        out.append(path)
-    elif {"u", "y", "y_path"} <= sig.keys():  # measured data: the model through the path
-        path = fdir / f"ident_loops_{stem}.png"
-        plot_loops(sig["u"], sig["y"], sig["y_path"], str(path), units="m",
+        return path
+    if {"u", "y", "y_path"} <= sig.keys():  # measured data: the model through the path
+        plot_loops(sig["u"][0], sig["y"][0], sig["y_path"][0], str(path), units="m",
                    data_label="measurement",
                    title=f"{r.name}: identified model through G, delay and F against the "
                    "measurement")
-        out.append(path)
-    if "diff_error" in sig and "t" in sig and sig["t"].size > 1:
-        path = fdir / f"ident_diff_error_{stem}.png"
-        plot_diff_error(sig["diff_error"], 1.0 / (sig["t"][1] - sig["t"][0]), str(path),
-                        title=f"{r.name}: differential error e(k) of the online identifier")
-        out.append(path)
-    if r.model_class == "Preisach" and (r.config.get("model") or {}).get("type") == "preisach":
-
-        spec = validate_spec(r.config, str(r.path))
-        true = build_model(spec.model, seed=spec.seed)
-        identified = model_class("Preisach").from_arrays(*r.model_arrays)
-        path = fdir / f"ident_density_{stem}.png"
-        plot_density(true, identified, str(path))
-        out.append(path)
-    return out
+        return path
+    return None
 
 
-def _figures(runs: Sequence[Run], fdir: Path, problems: list[str]) -> list[Path]:
+def ident_diff_error_figure(r: Run, path: Path) -> Path | None:
+    """An identification run's differential error over time (log scale)."""
+    if "diff_error" not in r.signals or "t" not in r.signals:
+        return None
+    t = r.signals["t"][0]
+    if t.size < 2:
+        return None
+    plot_diff_error(r.signals["diff_error"][0], 1.0 / (t[1] - t[0]), str(path),
+                    title=f"{r.name}: differential error e(k) of the online identifier")
+    return path
+
+
+def ident_density_figure(r: Run, path: Path) -> Path | None:
+    """True against identified density on the Preisach plane, where the true model is a
+    Preisach model (rebuilt from the stored config, seed included)."""
+    if r.model_class != "Preisach" or (r.config.get("model") or {}).get("type") != "preisach":
+        return None
+    spec = validate_spec(r.config, str(r.path))
+    true = build_model(spec.model, seed=spec.seed)
+    identified = model_class("Preisach").from_arrays(*r.model_arrays)
+    plot_density(true, identified, str(path))
+    return path
+
+
+def figure_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
+    """Every figure of the report, one task each, in the report's order: the thesis's
+    figures, then per experiment its loops, per-run figures (in ``fdir/runs``), MSE
+    against K and densities, then the Bode plots. Planned from the runs' configs,
+    metrics and signal names: no signal is read."""
+    from msmctl.report.render import FigureTask
 
     by_name: dict[str, list[Run]] = {}
     for r in runs:
         by_name.setdefault(r.name or "unnamed", []).append(r)
-    figures: list[Path] = []
-
-    def add(path: Path | None) -> None:
-        if path is not None:
-            figures.append(path)
-
     rdir = fdir / "runs"
-    rdir.mkdir(exist_ok=True)
+    tasks = thesis_tasks(runs, fdir)
+    for name, group in by_name.items():
+        safe = _safe(name)
+        if any(r.kind == "hysteresis" for r in group):
+            path = fdir / f"loops_{safe}.png"
+            tasks.append(FigureTask(path, hysteresis_figure,
+                                    (name, [r for r in group if r.kind == "hysteresis"], path)))
+        # one figure per run: in a subfolder, the thesis-named figures come first
+        tracking = [r for r in group if "r" in r.signals]
+        for r in tracking[:MAX_FIGURES_PER_EXPERIMENT]:
+            path = rdir / f"tracking_{safe}_{_safe(r.path.stem)}.png"
+            tasks.append(FigureTask(path, tracking_figure, (r, path)))
+        ident = [r for r in group if r.kind == "identification"]
+        for r in ident[:MAX_FIGURES_PER_EXPERIMENT]:
+            tasks += identification_tasks(r, rdir, f"{safe}_{_safe(r.path.stem)}")
+        outcomes = _k_outcomes(group)
+        if len({o.params.get("controller.feedforward.K") for o in outcomes}) > 1:
+            path = fdir / f"mse_vs_k_{safe}.png"
+            tasks.append(FigureTask(path, plot_mse_vs_k, (outcomes, path, "mse_m2", name)))
+        seen: set[bytes] = set()
+        for r in group:
+            if r.model_class == "Preisach" and r.model_arrays is not None and len(seen) < 4:
+                key = b"".join(np.asarray(v).tobytes() for v in r.model_arrays[0].values())
+                if key not in seen:
+                    seen.add(key)
+                    path = fdir / f"density_{safe}_{len(seen)}.png"
+                    tasks.append(FigureTask(path, density_figure, (r, path)))
+    return tasks + bode_tasks(runs, fdir)
+
+
+def _figures(runs: Sequence[Run], fdir: Path, problems: list[str],
+             workers: int | None = None) -> Rendered:
+    """Draw the report's figures (:func:`figure_tasks`) in ``workers`` processes, each
+    only where its inputs changed (:func:`msmctl.report.render.render`)."""
+    from msmctl.report.render import Rendered, render
+
+    (fdir / "runs").mkdir(exist_ok=True)
     try:
-        figures += thesis_figures(runs, fdir)
-        for name, group in by_name.items():
-            safe = _safe(name)
-            if any(r.kind == "hysteresis" for r in group):
-                add(hysteresis_figure(name, [r for r in group if r.kind == "hysteresis"],
-                                      fdir / f"loops_{safe}.png"))
-            # one figure per run: in a subfolder, the thesis-named figures come first
-            tracking = [r for r in group if "r" in r.signals]
-            for r in tracking[:MAX_FIGURES_PER_EXPERIMENT]:
-                add(tracking_figure(r, rdir / f"tracking_{safe}_{_safe(r.path.stem)}.png"))
-            ident = [r for r in group if r.kind == "identification"]
-            for r in ident[:MAX_FIGURES_PER_EXPERIMENT]:
-                for path in identification_figures(r, rdir, f"{safe}_{_safe(r.path.stem)}"):
-                    add(path)
-            outcomes = _k_outcomes(group)
-            if len({o.params.get("controller.feedforward.K") for o in outcomes}) > 1:
-                add(plot_mse_vs_k(outcomes, fdir / f"mse_vs_k_{safe}.png", title=name))
-            seen: set[bytes] = set()
-            for r in group:
-                if r.model_class == "Preisach" and r.model_arrays is not None and \
-                        len(seen) < 4:
-                    key = b"".join(np.asarray(v).tobytes() for v in r.model_arrays[0].values())
-                    if key not in seen:
-                        seen.add(key)
-                        add(density_figure(r, fdir / f"density_{safe}_{len(seen)}.png"))
-        figures += bode_figures(runs, fdir)
+        tasks = figure_tasks(runs, fdir)
     except Exception as exc:  # a figure must not cost the tables
         problems.append(f"figures: {type(exc).__name__}: {exc}")
-    return figures
+        return Rendered([], 0, 0)
+    return render(tasks, workers, problems)
 
 
 # --------------------------------------------------------------------------- thesis figures
@@ -481,13 +543,15 @@ def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path
     fig = _figure((7.5, 5.5))
     a1, a2 = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
     t0, ref0 = data[0][2][0], data[0][2][1]
-    a1.plot(t0, ref0 * scale, color="k", lw=1.1, ls="--", label="reference", zorder=20)
+    a1.plot(*thin(fig, t0, ref0 * scale), color="k", lw=1.1, ls="--", label="reference",
+            zorder=20)
     # the last curve (the highest K, often a rail-to-rail oscillation) drawn first, at the
     # back, so it does not hide the others
     for i in reversed(range(len(data))):
         label, _r, (t, _ref, x, u) = data[i]
-        a1.plot(t, x * scale, lw=0.9, color=f"C{i}", label=label, zorder=2 + len(data) - i)
-        a2.plot(t, u, lw=0.7, color=f"C{i}", zorder=2 + len(data) - i)
+        a1.plot(*thin(fig, t, x * scale), lw=0.9, color=f"C{i}", label=label,
+                zorder=2 + len(data) - i)
+        a2.plot(*thin(fig, t, u), lw=0.7, color=f"C{i}", zorder=2 + len(data) - i)
     w = _get(data[0][1].config, "window", "control.window")
     if isinstance(w, list | tuple) and len(w) == 2:
         for a in (a1, a2):
@@ -515,12 +579,21 @@ def thesis_figures(runs: Sequence[Run], fdir: Path) -> list[Path]:
     own layouts (Figs. 2.11-2.12, 3.2, 3.10-3.12, 5.4:
     :func:`msmctl.report.figures_thesis.own_layout_figures`), then the composites of
     chapter 5 (:data:`THESIS_FIGURES`); an experiment with several resolved configs gets one
-    per config (``fig5_7a.png``, ``fig5_7a_2.png``, ...), never two configs in one figure."""
-    from msmctl.report.figures_thesis import own_layout_figures
+    per config (``fig5_7a.png``, ``fig5_7a_2.png``, ...), never two configs in one figure.
+    Drawn here, in order (:func:`thesis_tasks` gives them as tasks)."""
+    from msmctl.report.render import render
+
+    return render(thesis_tasks(runs, fdir), workers=1).figures
+
+
+def thesis_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
+    """The figures of :func:`thesis_figures`, one task each."""
+    from msmctl.report.figures_thesis import own_layout_tasks
+    from msmctl.report.render import FigureTask
     from msmctl.report.runs import config_variants, reference_text
 
     variants = config_variants(runs)
-    out = own_layout_figures(runs, fdir)
+    out = own_layout_tasks(runs, fdir)
     for stem, exp, select, by, title in THESIS_FIGURES:
         groups: dict[str, list[Run]] = {}
         for r in runs:
@@ -547,7 +620,5 @@ def thesis_figures(runs: Sequence[Run], fdir: Path) -> list[Path]:
                 curves = [(TECHNIQUES.get(run_mode(r) or "", "?"), r) for r in group]
             name = f"{stem}.png" if i == 0 else f"{stem}_{i + 1}.png"
             full = title + (f"\n[{variant}]" if variant else "")
-            path = composite_figure(full, curves, fdir / name)
-            if path is not None:
-                out.append(path)
+            out.append(FigureTask(fdir / name, composite_figure, (full, curves, fdir / name)))
     return out

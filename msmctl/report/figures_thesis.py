@@ -14,13 +14,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from msmctl.report.canvas import _curves, _figure, _save
+from msmctl.report.canvas import _curves, _figure, _save, thin
 from msmctl.report.runs import Run, _get, config_variants, run_mode
 from msmctl.report.tables import TECHNIQUES
+
+if TYPE_CHECKING:
+    from msmctl.report.render import FigureTask
 
 #: experiment names of the specs these figures read
 DENSITY_EXPERIMENT = "fig2_11_density"
@@ -225,7 +228,7 @@ def fig2_12_figure(title: str, runs: Sequence[Run], path: Path) -> Path | None:
         if one is not None:
             area_unit = "A" if unit == "1" else f"{unit} A"  # the integral of y du
             label += f" (loop area {loop_area(u[one], y[one]) * k:.3g} {area_unit})"
-        a1.plot(t[:n], y[:n] * k, lw=0.9, color=f"C{i}", label=label)
+        a1.plot(*thin(fig, t[:n], y[:n] * k), lw=0.9, color=f"C{i}", label=label)
         a2.plot(u[:n], y[:n] * k, lw=0.9, color=f"C{i}")
     a1.set_xlabel("time [s]")
     a1.set_ylabel(f"output y [{unit}]")
@@ -274,13 +277,12 @@ def fig3_2_figure(title: str, runs: Sequence[Run], path: Path) -> Path | None:
     k, unit = _scale(peak) if yunits == "m" else (1.0, yunits)
     t0, u0 = _sig(usable[0], "t"), _sig(usable[0], "u")
     n0 = min(t0.size, u0.size)
-    a1.plot(t0[:n0], u0[:n0], color="k", lw=0.9, label="pulse train")
+    a1.plot(*thin(fig, t0[:n0], u0[:n0]), color="k", lw=0.9, label="pulse train")
     for i, r in enumerate(usable):
         t, y = _sig(r, "t"), _sig(r, "y")
         n = min(t.size, y.size)
         a2.plot(
-            t[:n],
-            y[:n] * k,
+            *thin(fig, t[:n], y[:n] * k),
             lw=1.0 if i == 0 else 1.4,
             color=f"C{i}",
             label=_model_label(r, "model"),
@@ -430,7 +432,7 @@ def fig3_11_figure(title: str, runs: Sequence[Run], path: Path) -> Path | None:
     for i, r in enumerate(usable):
         style = _draw_order(i, len(usable))
         label = _model_label(r, "plant.hysteresis")
-        a1.plot(_sig(r, "t"), _sig(r, "u_ff"), label=label, **style)
+        a1.plot(*thin(fig, _sig(r, "t"), _sig(r, "u_ff")), label=label, **style)
         a2.plot(_sig(r, "r") * k, _sig(r, "x") * k, **style)
     ref = _sig(usable[0], "r") * k
     line = np.array([float(np.min(ref)), float(np.max(ref))])
@@ -489,16 +491,17 @@ def tracking_error_figure(
     fig = _figure((7.5, 7.2))
     a1, a2, a3 = fig.subplots(3, 1, sharex=True, height_ratios=[2, 1.4, 1])
     t0, ref0 = data[0][2][0], data[0][2][1]
-    a1.plot(t0, ref0 * k, color="k", lw=1.1, ls="--", label="reference", zorder=20)
+    a1.plot(*thin(fig, t0, ref0 * k), color="k", lw=1.1, ls="--", label="reference",
+            zorder=20)
     for i, (label, r, (t, ref, x, u)) in enumerate(data):
         style = _draw_order(len(data) - 1 - i if last_on_top else i, len(data))
         style["color"] = f"C{i}"
-        a1.plot(t, x * k, label=label, **style)
-        a2.plot(t, (ref - x) * 1e6, **style)
+        a1.plot(*thin(fig, t, x * k), label=label, **style)
+        a2.plot(*thin(fig, t, (ref - x) * 1e6), **style)
         if pi_current:
             u_ff = _sig(r, "ctrl_u_ff" if "ctrl_t" in r.signals else "u_ff")
             u = u - u_ff[: u.size] if u_ff is not None else np.full(u.size, np.nan)
-        a3.plot(t, u, **style)
+        a3.plot(*thin(fig, t, u), **style)
     w = _get(data[0][1].config, "window", "control.window")
     if isinstance(w, list | tuple) and len(w) == 2:
         for a in (a1, a2, a3):
@@ -642,13 +645,35 @@ def own_layout_figures(runs: Sequence[Run], fdir: Path) -> list[Path]:
         The figures written: ``<stem>.png`` per thesis figure, ``<stem>_2.png``, ... for
         an experiment's further resolved configs.
     """
-    out: list[Path] = []
+    from msmctl.report.render import render
+
+    return render(own_layout_tasks(runs, fdir), workers=1).figures
+
+
+def own_layout_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
+    """The figures of :func:`own_layout_figures`, one task each.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        The report's runs; each figure picks its experiment's by name.
+    fdir : pathlib.Path
+        The figures directory.
+
+    Returns
+    -------
+    list of msmctl.report.render.FigureTask
+        One per figure and resolved config, in :data:`OWN_LAYOUT_FIGURES` order.
+    """
+    from msmctl.report.render import FigureTask
+
+    out: list[FigureTask] = []
     for stem, experiment, draw, title in OWN_LAYOUT_FIGURES:
         for i, (variant, group) in enumerate(_groups(runs, experiment)):
             text = title.format(K=_k_text(group)) if "{K}" in title else title
             text += f"\n[{variant}]" if variant else ""
             name = f"{stem}.png" if i == 0 else f"{stem}_{i + 1}.png"
-            path = draw(text, group, fdir / name)
-            if path is not None:
-                out.append(path)
+            # Fig. 3.10 runs the feedforward models (their kernels' first load)
+            out.append(FigureTask(fdir / name, draw, (text, group, fdir / name),
+                                  cost=4.0 if draw is fig3_10_figure else 1.0))
     return out

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,46 @@ import numpy as np
 
 from msmctl.runner.execute import RunOutcome
 from msmctl.runner.ksweep import K_KEY
-from msmctl.store import model_class, read_run
+from msmctl.store import deferred_sigint, model_class, read_run_header
+
+
+class LazySignals(Mapping):
+    """A run file's signals, ``name -> (array, units)``, each read from the file when first
+    asked for: the report's tables and most of its text need the names and the stored
+    metrics alone, and a figure reads only the signals it draws.
+
+    Pickled (to a figure worker) without the arrays read so far; the worker reads its own.
+    """
+
+    def __init__(self, path: Path, units: dict[str, str]) -> None:
+        self.path = Path(path)
+        self.units = dict(units)
+        self._data: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> tuple[np.ndarray, str]:
+        if name not in self.units:
+            raise KeyError(name)
+        if name not in self._data:
+            import h5py
+
+            with deferred_sigint(), h5py.File(self.path, "r") as f:
+                self._data[name] = f["signals"][name][()]
+        return self._data[name], self.units[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.units)
+
+    def __len__(self) -> int:
+        return len(self.units)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.units
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"path": self.path, "units": self.units}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["path"], state["units"])
 
 
 @dataclass
@@ -28,14 +68,15 @@ class Run:
     params: dict[str, Any]
     metrics: dict[str, Any]
     config: dict[str, Any]
-    signals: dict[str, tuple[np.ndarray, str]]
+    signals: Mapping[str, tuple[np.ndarray, str]]  #: read when first asked (LazySignals)
     model_class: str | None
     model_arrays: tuple[dict[str, np.ndarray], dict[str, Any]] | None
-    backend: str = "sim"  #: where it ran (sim | udp)
+    backend: str = "sim"  #: where its numbers come from (sim | udp | recorded)
 
 
 def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
-    """Read every run file under ``root`` (recursively).
+    """Read every run file under ``root`` (recursively): attributes, config, metrics and
+    model; the signals' values are read when first asked for (:class:`LazySignals`).
 
     Returns
     -------
@@ -45,9 +86,7 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
         One message per unreadable or damaged file (naming it), and one if there is no
         run file at all.
     """
-    import h5py
     import yaml
-
 
     root = Path(root)
     problems: list[str] = []
@@ -58,22 +97,24 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
     runs: list[Run] = []
     for path in paths:
         try:
-            rec = read_run(path, load_model=False)
-            config = rec.config
-            with h5py.File(path, "r") as f:
-                cls = str(f["model"].attrs.get("class", "")) if "model" in f else None
+            attrs, config_text, units, metrics, model = read_run_header(path)
+            config = yaml.safe_load(config_text)
         except (ValueError, OSError, KeyError, yaml.YAMLError) as exc:
             problems.append(f"{path}: damaged or not a run file ({exc})")
             continue
-        if isinstance(cls, bytes):
-            cls = cls.decode()
-        runs.append(Run(path=path, name=str(rec.attrs.get("name") or config.get("name", "")),
-                        kind=str(rec.attrs.get("kind") or config.get("kind", "")),
-                        status=rec.status, params=rec.params, metrics=rec.metrics,
-                        config=config if isinstance(config, dict) else {},
-                        signals={k: (v, rec.units[k]) for k, v in rec.signals.items()},
-                        model_class=cls, model_arrays=rec.model_arrays,
-                        backend=str(rec.attrs.get("backend", "sim"))))
+        config = config if isinstance(config, dict) else {}
+        try:
+            params = json.loads(attrs.get("params", "{}"))
+        except (TypeError, ValueError) as exc:
+            problems.append(f"{path}: damaged or not a run file (params: {exc})")
+            continue
+        cls, arrays = (model[0], (model[1], model[2])) if model is not None else (None, None)
+        runs.append(Run(path=path, name=str(attrs.get("name") or config.get("name", "")),
+                        kind=str(attrs.get("kind") or config.get("kind", "")),
+                        status=str(attrs.get("status")), params=params, metrics=metrics,
+                        config=config, signals=LazySignals(path, units),
+                        model_class=cls, model_arrays=arrays,
+                        backend=str(attrs.get("backend", "sim"))))
     if not paths:
         problems.append(f"{root}: no run files (*.h5) found")
     elif not runs:

@@ -4,7 +4,12 @@ the numbers (:data:`VALUES_FILE` holds every thesis number and unit reading).
 
 A conclusion is a small check (``argmin``, ``best_technique``, ``compare``, ...) evaluated
 on a series of values: once on the thesis's own numbers (it must hold there, or the check
-misreads the thesis) and once per group of msmctl runs (one experiment, one resolved config).
+misreads the thesis) and once per group of msmctl runs (one experiment, one resolved config)
+and source. The source is a run file's ``backend`` attribute (:data:`SOURCES`): msmctl's
+simulation, a rig msmctl drives, or a log recorded elsewhere. Runs whose configs differ only
+in their source (and a hardware spec's ``*_hw`` name) are one group; where a table has runs
+of several sources it shows a value, ratio and run file column per source beside the
+thesis's, and a recorded run's cell names its log and the log's sha256.
 """
 
 from __future__ import annotations
@@ -15,7 +20,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from msmctl.report.runs import Run, _get, config_variants, reference_text, run_k, run_mode
+from msmctl.report.runs import (
+    Run,
+    _flatten,
+    _get,
+    _short,
+    reference_text,
+    run_k,
+    run_mode,
+)
 from msmctl.report.tables import TECHNIQUES, Table
 from msmctl.spec import grid_label
 
@@ -23,6 +36,18 @@ from msmctl.spec import grid_label
 VALUES_FILE = Path(__file__).with_name("thesis_values.yaml")
 
 REPRODUCED, NOT_REPRODUCED, NOT_MEASURED = "reproduced", "NOT reproduced", "not measured"
+
+#: where a run's numbers come from (its file's ``backend`` attribute), in column order:
+#: msmctl's simulation, a rig msmctl drives (msmtarget over UDP), a log recorded elsewhere
+SOURCES = ("sim", "udp", "recorded")
+
+#: config keys that say where a run's numbers come from, or what it is called, not what
+#: ran: runs differing only in these are the same experiment from different sources
+SOURCE_KEYS = ("backend", "measurement", "name", "description")
+
+#: a hardware spec's experiment name is its simulated twin's plus this suffix
+#: (``experiments/thesis/hardware/table5_4_energy.yaml``: ``table5_4_energy_hw``)
+HARDWARE_SUFFIX = "_hw"
 
 #: series key: (technique, reference text) or (technique, K as the thesis writes it)
 Key = tuple[str, Any]
@@ -49,6 +74,8 @@ class Verdict:
     mark: str
     thesis_holds: bool | None
     detail: str
+    source: str = ""  #: the runs' source (:data:`SOURCES`); "" when the runs have one
+    paths: tuple[Path, ...] = ()  #: the run files the mark was computed from
 
 
 @dataclass
@@ -57,6 +84,7 @@ class Comparison:
 
     table: Table
     verdicts: list[Verdict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  #: e.g. each recorded run's log in full
 
 
 def thesis_key(entry: dict[str, Any]) -> Key:
@@ -160,15 +188,58 @@ def _series_key(run: Run, spec: dict[str, Any]) -> Key | None:
     return (mode, reference_text(run))
 
 
+def experiment_name(name: str) -> str:
+    """The experiment a run name belongs to: a hardware spec's name without
+    :data:`HARDWARE_SUFFIX`, so its runs sit beside the simulated ones."""
+    return name[: -len(HARDWARE_SUFFIX)] if name.endswith(HARDWARE_SUFFIX) else name
+
+
+def _under(key: str, prefixes) -> bool:
+    return any(key == p or key.startswith(p + ".") for p in prefixes)
+
+
+def experiment_labels(runs: Sequence[Run]) -> dict[Path, str]:
+    """Per run, its group's label: the experiment names in the group, and the resolved
+    config keys (outside the grid and :data:`SOURCE_KEYS`) that differ between the groups
+    of its experiment, e.g. ``table5_3_tracking [sim.duration=1.0]``.
+
+    Runs whose configs differ only in their source (a simulated run, the log of the same
+    set recorded on a rig, the hardware spec's run) share a label, so a thesis table sets
+    them side by side; two resolved configs never share one.
+    """
+    by_exp: dict[str, list[Run]] = {}
+    for r in runs:
+        by_exp.setdefault(experiment_name(r.name), []).append(r)
+    out: dict[Path, str] = {}
+    for group in by_exp.values():
+        # a key that is a grid axis of any run keys the table's rows, whichever file
+        # gives it as a plain value (a recorded spec is one set of a grid, written out)
+        grid = {k for r in group for k in r.params}
+        flat = {r.path: {k: v for k, v in _flatten(r.config).items()
+                         if not _under(k, SOURCE_KEYS) and not _under(k, grid)}
+                for r in group}
+        keys = sorted({k for f in flat.values() for k in f})
+        differ = [k for k in keys if len({f.get(k) for f in flat.values()}) > 1]
+        text = {r.path: ", ".join(f"{k}={_short(flat[r.path].get(k))}" for k in differ)
+                for r in group}
+        names: dict[str, set[str]] = {}
+        for r in group:
+            names.setdefault(text[r.path], set()).add(r.name)
+        for r in group:
+            label = " + ".join(sorted(names[text[r.path]]))
+            out[r.path] = f"{label} [{text[r.path]}]" if text[r.path] else label
+    return out
+
+
 def _groups(runs: Sequence[Run], table: str) -> dict[str, list[Run]]:
     """msmctl's runs for one table, grouped by resolved config (never two configs in a
-    group): experiment name and the config keys that differ between runs of that name."""
-    variants = config_variants(runs)
+    group, :func:`experiment_labels`): a group may hold runs of several sources."""
+    labels = experiment_labels(runs)
     out: dict[str, list[Run]] = {}
     for r in runs:
         if not r.name.startswith(table) and r.name != table:
             continue
-        label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
+        label = labels[r.path]
         if table == "table5_1":  # the identifier's two settings are two series
             adaptive = bool(_get(r.config, "identifier.adaptive"))
             label += ", identifier adaptive during control" if adaptive else \
@@ -177,12 +248,55 @@ def _groups(runs: Sequence[Run], table: str) -> dict[str, list[Run]]:
     return out
 
 
+def run_sources(runs: Sequence[Run]) -> list[str]:
+    """The runs' sources (``backend`` attributes) in :data:`SOURCES` order, others after."""
+    found = {r.backend for r in runs}
+    return [s for s in SOURCES if s in found] + sorted(found - set(SOURCES))
+
+
 def _fmt(v: Any) -> Any:
     return v if v is not None else "-"
 
 
+def _file_cell(r: Run) -> str:
+    """The run file's name; a recorded run's also names its log and the log's sha256 (12
+    hex digits here, the whole in the table's notes)."""
+    log = r.metrics.get("measurement_file")
+    if r.backend != "recorded" or not log:
+        return r.path.name
+    sha = str(r.metrics.get("measurement_sha256") or "")
+    return f"{r.path.name} (log {Path(str(log)).name}, sha256 {sha[:12] or '?'})"
+
+
+def _recorded_notes(runs: Sequence[Run]) -> list[str]:
+    """One line per recorded run: its run file, its log's path and the log's full sha256."""
+    return [f"recorded run `{r.path.name}`: log `{r.metrics.get('measurement_file')}`, "
+            f"sha256 `{r.metrics.get('measurement_sha256') or '?'}`"
+            for r in sorted(runs, key=lambda r: r.path.name)
+            if r.backend == "recorded" and r.metrics.get("measurement_file")]
+
+
+def _thesis_verdicts(name: str, spec: dict[str, Any], label: str, source: str,
+                     group: Sequence[Run], values: dict[Key, float],
+                     thesis_si: dict[Key, float]) -> list[Verdict]:
+    out = []
+    for c in spec.get("conclusions", []):
+        holds, detail = evaluate(c["check"], values)
+        t_holds, _ = evaluate(c["check"], thesis_si)
+        shown = f"{label} ({source} runs)" if source else label
+        out.append(Verdict(name, c["id"], c["text"], shown, _mark(holds), t_holds, detail,
+                           source, tuple(r.path for r in group)))
+    return out
+
+
 def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Comparison:
-    """One thesis table beside msmctl's runs (see the module docstring)."""
+    """One thesis table beside msmctl's runs (see the module docstring).
+
+    Runs of one source: a row per run, its value beside the thesis's. Runs of several
+    sources (:data:`SOURCES`: simulated, hardware, recorded): a row per thesis row and
+    group, with a value, ratio and run file column per source, and each conclusion
+    marked once per source.
+    """
     factor = float(spec["si_factor"])
     si, stated = spec["si_units"], spec["stated_units"]
     metric = spec["metric"]
@@ -190,18 +304,26 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
                    float(e["value"]) for e in spec["rows"]}
     thesis_si = {k: v * factor for k, v in thesis_rows.items()}
     by_k = spec.get("key") == "K"
+    groups = _groups(runs, name)
+    sources = run_sources([r for g in groups.values() for r in g])
+    multi = len(sources) > 1
     header = (["Technique", "K (thesis) [as printed]", "K (msmctl) [A/(m s)]"] if by_k
               else ["Technique", "Reference signal"])
     header += ["msmctl runs (experiment [config that differs])", "duration [s]",
-               "window [s]", f"thesis [{stated}, as printed]", f"thesis read as [{si}]",
-               f"msmctl [{si}]", "msmctl / thesis [1]", "run file"]
+               "window [s]", f"thesis [{stated}, as printed]", f"thesis read as [{si}]"]
+    if multi:
+        for src in sources:
+            header += [f"msmctl {src} [{si}]", f"msmctl {src} / thesis [1]",
+                       f"{src} run file"]
+    else:
+        header += [f"msmctl [{si}]", "msmctl / thesis [1]", "run file"]
     rows: list[list[Any]] = []
     verdicts: list[Verdict] = []
-    groups = _groups(runs, name)
     keys_seen: set[Key] = set()
     order: list[tuple[str, tuple[int, Any, int]]] = []
     for label, group in groups.items():
-        values: dict[Key, float] = {}
+        values: dict[str, dict[Key, float]] = {src: {} for src in sources}
+        cells: dict[Key, dict[str, Run]] = {}
         for r in group:
             key = _series_key(r, spec)
             v = r.metrics.get(metric)
@@ -211,8 +333,11 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
                 _same_k(k[1], key[1]) if by_k else k[1] == key[1])), None)
             key = match or key
             if isinstance(v, int | float):
-                values[key] = float(v)
+                values[r.backend][key] = float(v)
             keys_seen.add(key)
+            if multi:
+                cells.setdefault(key, {}).setdefault(r.backend, r)
+                continue
             t_si = thesis_si.get(key)
             ratio = float(v) / t_si if isinstance(v, int | float) and t_si else None
             row = [TECHNIQUES.get(key[0], key[0])]
@@ -220,28 +345,44 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
             order.append((label, _order(key, thesis_rows)))
             row += [label, _get(r.config, "sim.duration"),
                     _window(r), _fmt(thesis_rows.get(key)), _fmt(t_si), _fmt(v), _fmt(ratio),
-                    r.path.name]
+                    _file_cell(r)]
             rows.append(row)
-        for c in spec.get("conclusions", []):
-            holds, detail = evaluate(c["check"], values)
-            t_holds, _ = evaluate(c["check"], thesis_si)
-            verdicts.append(Verdict(name, c["id"], c["text"], label, _mark(holds), t_holds,
-                                    detail))
+        for key, by_src in cells.items():  # several sources: one row, a column each
+            first = next(by_src[s] for s in sources if s in by_src)
+            t_si = thesis_si.get(key)
+            row = [TECHNIQUES.get(key[0], key[0])]
+            row += [_k_text(key[1]), run_k(first)] if by_k else [key[1]]
+            row += [label, _get(first.config, "sim.duration"), _window(first),
+                    _fmt(thesis_rows.get(key)), _fmt(t_si)]
+            for src in sources:
+                r = by_src.get(src)
+                v = r.metrics.get(metric) if r is not None else None
+                ratio = float(v) / t_si if isinstance(v, int | float) and t_si else None
+                row += [_fmt(v), _fmt(ratio), _file_cell(r) if r is not None else ""]
+            order.append((label, _order(key, thesis_rows)))
+            rows.append(row)
+        for src in sources:
+            mine = [r for r in group if r.backend == src]
+            if mine:
+                verdicts += _thesis_verdicts(name, spec, label, src if multi else "", mine,
+                                             values[src], thesis_si)
     # thesis rows no run stands for: shown, so the thesis column is whole
     for key, value in thesis_rows.items():
         if key not in keys_seen:
             row = [TECHNIQUES.get(key[0], key[0])]
             row += [_k_text(key[1]), None] if by_k else [key[1]]
             order.append(("~", _order(key, thesis_rows)))
-            rows.append(row + ["(no run)", None, None, value, thesis_si[key], "-", "-", ""])
+            rows.append(row + ["(no run)", None, None, value, thesis_si[key]]
+                        + ["-", "-", ""] * (len(sources) if multi else 1))
     rows = [row for _, row in sorted(zip(order, rows, strict=True), key=lambda p: p[0])]
     if not groups:
         for c in spec.get("conclusions", []):
             t_holds, _ = evaluate(c["check"], thesis_si)
             verdicts.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED,
                                     t_holds, f"no runs named {name}*"))
+    notes = _recorded_notes([r for g in groups.values() for r in g])
     return Comparison(Table(name, spec["title"] + f" (thesis {stated} read as {si}: "
-                            f"{spec['reading']})", header, rows), verdicts)
+                            f"{spec['reading']})", header, rows), verdicts, notes)
 
 
 def _k_text(k: Any) -> Any:
@@ -318,26 +459,31 @@ def run_metric(run: Run, name: str) -> Any:
 
 
 def figure_verdicts(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> list[Verdict]:
-    """The conclusions the thesis draws from a figure, marked on that experiment's runs."""
+    """The conclusions the thesis draws from a figure, marked on that experiment's runs
+    (once per group and, where its runs come from several sources, per source)."""
     out = []
-    variants = config_variants(runs)
-    groups: dict[str, dict[Key, float]] = {}
-    for r in runs:
-        if r.name != spec["experiment"]:
-            continue
-        label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
+    labels = experiment_labels(runs)
+    mine = [r for r in runs if experiment_name(r.name) == spec["experiment"]]
+    multi = len(run_sources(mine)) > 1
+    groups: dict[tuple[str, str], dict[Key, float]] = {}
+    paths: dict[tuple[str, str], list[Path]] = {}
+    for r in mine:
+        label = (labels[r.path], r.backend if multi else "")
         v = run_metric(r, spec["metric"])
         key = ("run", grid_label(r.params)) if spec.get("key") == "run" else \
             (run_mode(r) or "", reference_text(r))
+        paths.setdefault(label, []).append(r.path)
         if isinstance(v, int | float):
             groups.setdefault(label, {})[key] = float(v)
     for c in spec.get("conclusions", []):
         if not groups:
             out.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED, None,
                                f"no runs named {spec['experiment']}"))
-        for label, values in groups.items():
+        for (label, source), values in groups.items():
             holds, detail = evaluate(c["check"], values)
-            out.append(Verdict(name, c["id"], c["text"], label, _mark(holds), None, detail))
+            shown = f"{label} ({source} runs)" if source else label
+            out.append(Verdict(name, c["id"], c["text"], shown, _mark(holds), None, detail,
+                               source, tuple(paths[(label, source)])))
     return out
 
 
@@ -448,13 +594,15 @@ def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, An
     refs = check.get("reference", check.get("references"))
     refs = [refs] if isinstance(refs, str) else (list(refs) if refs else None)
     exp = spec.get("experiment", verdict.table)
-    variants = config_variants(runs)
+    labels = experiment_labels(runs)
     lines = []
     for r in runs:
         if not r.name.startswith(exp):
             continue
-        label = r.name if not variants.get(r.path) else f"{r.name} [{variants[r.path]}]"
-        if not verdict.group.startswith(label):
+        if verdict.paths:  # the runs the mark was computed from (of its source)
+            if r.path not in verdict.paths:
+                continue
+        elif not verdict.group.startswith(labels[r.path]):
             continue
         if verdict.table == "table5_1" and (("adaptive during" in verdict.group) !=
                                             bool(_get(r.config, "identifier.adaptive"))):
