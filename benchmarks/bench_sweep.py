@@ -56,7 +56,7 @@ def main() -> None:
             start = time.perf_counter()
             res = run_sweep(runs, Path(tmp) / f"local{workers}", workers=workers)
             times[f"local {workers}"] = time.perf_counter() - start
-            per_run += [r.metrics["wall_time_s"] for r in res.runs]
+            per_run += [r.timing["wall_s"] for r in res.runs]
             assert all(r.status == "completed" and not r.cached for r in res.runs)
         for workers in (1, 2):
             with LocalCluster(processes=True, host="127.0.0.1", n_workers=workers,

@@ -163,14 +163,105 @@ def _share_scope_when_inlining() -> bool:
     return True
 
 
-def njit(*args, **kwargs):
-    """``numba.njit`` with the project's options (``@njit`` or ``@njit(...)``); cached on
-    disk only once :func:`enable_cache` has run."""
-    import numba
+class LazyKernel:
+    """A kernel decorated by :func:`njit`: numba is imported and the dispatcher made (its
+    compile, or its load from the disk cache, follows at the first call, as numba's own)
+    only when the kernel is first used, so importing a kernel module costs neither numba's
+    import nor a dispatcher per function.
 
-    _share_scope_when_inlining()
-    cache = bool(_CACHE["enabled"]) or os.environ.get(CACHE_ENV) == "1"
-    opts = {**JIT_OPTIONS, "cache": cache, **kwargs}
-    if args and callable(args[0]):
-        return numba.njit(**opts)(args[0])
-    return numba.njit(*args, **opts)
+    Calls and attributes (``py_func``, ``stats``, ``inspect_asm`` ...) go to the dispatcher.
+    When it is made, every kernel its function reads (module globals, attributes of msmctl
+    modules, closure cells) is made first and bound in place of its proxy, so numba, which
+    types a jitted function's globals when it compiles, sees dispatchers only.
+    """
+
+    def __init__(self, func, opts: dict) -> None:
+        self._func = func
+        self._opts = opts
+        self._dispatcher = None
+        # what functools.wraps would copy: help(), pytest and the docs see the function
+        self.__doc__ = func.__doc__
+        self.__name__ = func.__name__
+        self.__qualname__ = func.__qualname__
+        self.__module__ = func.__module__
+        self.__wrapped__ = func
+
+    def dispatcher(self):
+        """The numba dispatcher, made on first use (see the class docstring)."""
+        d = self._dispatcher
+        if d is None:
+            d = self._make()
+        return d
+
+    def _make(self):
+        import numba
+
+        _share_scope_when_inlining()
+        func = self._func
+        _bind_dependencies(func)
+        cache = bool(_CACHE["enabled"]) or os.environ.get(CACHE_ENV) == "1"
+        d = numba.njit(**{**JIT_OPTIONS, "cache": cache, **self._opts})(func)
+        self._dispatcher = d
+        g = func.__globals__
+        if g.get(func.__name__) is self:  # the defining module calls the dispatcher itself
+            g[func.__name__] = d
+        return d
+
+    def __call__(self, *args, **kwargs):
+        return self.dispatcher()(*args, **kwargs)
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):  # private and dunder names: not the dispatcher's
+            raise AttributeError(name)
+        return getattr(self.dispatcher(), name)
+
+    def __repr__(self) -> str:
+        state = "made" if self._dispatcher is not None else "not yet made"
+        return f"<msmctl kernel {self.__qualname__} ({state})>"
+
+
+def _code_names(code) -> set[str]:
+    """Global and attribute names a code object and its nested code objects read."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if hasattr(const, "co_names"):
+            names |= _code_names(const)
+    return names
+
+
+def _bind_dependencies(func) -> None:
+    """Make the dispatcher of every :class:`LazyKernel` ``func`` reads and bind it where
+    ``func`` finds it (its module's globals, an msmctl module's attribute, a closure cell)."""
+    g = func.__globals__
+    names = _code_names(func.__code__)
+    for name in names:
+        value = g.get(name)
+        if isinstance(value, LazyKernel):
+            g[name] = value.dispatcher()
+        elif isinstance(value, type(sys)) and value.__name__.startswith("msmctl"):
+            for attr in names:  # ``K.kernel`` inside a kernel: numba reads the attribute
+                inner = value.__dict__.get(attr)
+                if isinstance(inner, LazyKernel):
+                    setattr(value, attr, inner.dispatcher())
+    for cell in func.__closure__ or ():
+        try:
+            value = cell.cell_contents
+        except ValueError:  # a cell not yet filled
+            continue
+        if isinstance(value, LazyKernel):
+            cell.cell_contents = value.dispatcher()
+
+
+def njit(*args, **kwargs):
+    """``numba.njit`` with the project's options (``@njit`` or ``@njit(...)``), made lazily
+    (:class:`LazyKernel`: numba is imported at the first use of a kernel, not at import);
+    cached on disk once :func:`enable_cache` has run before that first use."""
+    if args and callable(args[0]) and not kwargs and len(args) == 1:
+        return LazyKernel(args[0], {})
+    if args:
+        raise TypeError("njit: msmctl kernels take options by keyword only (no signatures)")
+
+    def decorate(func):
+        return LazyKernel(func, kwargs)
+
+    return decorate

@@ -1,17 +1,17 @@
 """The only spec -> object factory: hysteresis models, plants, sensors, controllers,
-measurement paths and the UDP emulator's plant, from validated specs."""
+measurement paths and the plant msmtarget simulates, from validated specs."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
-from functools import lru_cache
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from pydantic import BaseModel
 
 import msmctl.blocks.hysteresis as hyst
-from msmctl.backends.target import LoopPlant, make_plant
+from msmctl._cache import code_version, memo
 from msmctl.blocks.feedforward import STABILITY_LIMIT, Feedforward
 from msmctl.blocks.hysteresis.preisach import grid_thresholds
 from msmctl.blocks.loop import Controller, Plant
@@ -24,7 +24,7 @@ from msmctl.blocks.lti import (
 )
 from msmctl.blocks.pi import DiscretePI
 from msmctl.blocks.sensor import Sensor
-from msmctl.design import design_pi
+from msmctl.design import PIDesign, design_pi, pi_margins
 from msmctl.errors import SpecError
 from msmctl.identification import LinearPath
 from msmctl.safety import check_current_limits
@@ -123,15 +123,64 @@ def plant_tf_for_design(spec: Any):
     return (list(dyn.num), list(dyn.den)), F, float(dyn.delay)
 
 
-@lru_cache(maxsize=64)
-def _design(G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float,
-            delay: float):
-    """:func:`msmctl.blocks.pi.design_pi`, once per design in a process: a sweep's runs share
-    it, and its margin search takes 0.15 s."""
+#: the code a PI design's value depends on: part of its cache key
+_DESIGN_CODE = ("msmctl.design", "msmctl.blocks.lti", "msmctl.thesis")
 
-    F = sensor_filter_coefficients(filter_hz) if filter_hz else None
-    return design_pi(G, F, bandwidth=bandwidth, phase_margin_deg=phase_margin_deg,
-                     delay=delay)
+
+def _design(G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float,
+            delay: float) -> PIDesign:
+    """:func:`msmctl.design.design_pi`, once per distinct design: a grid's points, later
+    processes and workers share it through :func:`msmctl._cache.memo` (its margin search
+    and scipy's import cost more than everything else a check does)."""
+
+    def compute() -> dict[str, float]:
+        F = sensor_filter_coefficients(filter_hz) if filter_hz else None
+        return design_pi(G, F, bandwidth=bandwidth, phase_margin_deg=phase_margin_deg,
+                         delay=delay).as_dict()
+
+    inputs = {"G": [list(map(float, G[0])), list(map(float, G[1]))],
+              "filter_hz": None if filter_hz is None else float(filter_hz),
+              "bandwidth": float(bandwidth), "phase_margin_deg": float(phase_margin_deg),
+              "delay": float(delay)}
+    return PIDesign(**memo("pi_design", inputs, code_version(_DESIGN_CODE), compute))
+
+
+def margins(kp: float, ki: float, spec: Any) -> tuple[float, float, float]:
+    """:func:`msmctl.design.pi_margins` of given gains on a spec's design loop
+    (:func:`plant_tf_for_design`), once per distinct input (:func:`msmctl._cache.memo`)."""
+    G, F, delay = plant_tf_for_design(spec)
+    inputs = {"kp": float(kp), "ki": float(ki),
+              "G": [list(map(float, G[0])), list(map(float, G[1]))],
+              "F": None if F is None else [np.asarray(c, dtype=float).tolist() for c in F],
+              "delay": delay}
+    return tuple(memo("pi_margins", inputs, code_version(_DESIGN_CODE),
+                      lambda: list(pi_margins(kp, ki, G, F, delay))))
+
+
+#: the code a model's stroke depends on: part of its cache key
+_STROKE_CODE = ("msmctl.blocks.hysteresis", "msmctl.build", "msmctl.spec.schema")
+
+
+def model_stroke(spec: Any, lo: float, hi: float, *, seed: int = 0) -> tuple[float, float]:
+    """The output range of a model's major loop over ``[lo, hi]`` A (up from ``lo``, then
+    down again, 2001 points a branch, from the model's initial state).
+
+    A value of the spec alone: once per distinct model spec, seed and range, in this
+    process and later ones (:func:`msmctl._cache.memo`); a model read from a file is
+    evaluated each time (its file may change under the same spec).
+    """
+
+    def compute() -> list[float]:
+        model = build_model(spec, seed=seed)
+        up = np.linspace(lo, hi, 2001)
+        y = model.apply(np.concatenate([up, up[::-1]]))
+        return [float(y.min()), float(y.max())]
+
+    if isinstance(spec, StoredModelSpec):
+        return tuple(compute())
+    inputs = {"model": spec.model_dump(mode="json"), "type": type(spec).__name__,
+              "seed": int(seed), "lo": float(lo), "hi": float(hi)}
+    return tuple(memo("stroke", inputs, code_version(_STROKE_CODE), compute))
 
 
 def build_blocks(spec: Any, *, shown: str | None = None):
@@ -184,15 +233,32 @@ def build_blocks(spec: Any, *, shown: str | None = None):
     return plant, controller, info
 
 
-def target_plant(spec: Any):
-    """The plant side of a tracking spec for the UDP target emulator: actuator + laser.
+@dataclass
+class SimPlant:
+    """The plant side of a spec, as msmtarget's ``sim`` I/O simulates it: the actuator
+    blocks, and the laser's noise (standard deviation, m, and seed) and quantisation (m).
+    :func:`plant_file_for_spec` writes it as a plant file."""
 
-    Returns a :class:`msmctl.backends.target.LoopPlant` over :class:`msmctl.blocks.loop.Plant`, with
-    the spec's sensor noise (same seed as the simulation) and quantisation.
+    plant: Plant
+    noise: float = 0.0
+    quantisation: float = 0.0
+    seed: int = 0
+
+    @property
+    def q(self) -> float:
+        """The reading's quantisation step, m."""
+        return self.quantisation
+
+
+def target_plant(spec: Any):
+    """The plant side of a tracking spec for msmtarget's sim I/O: actuator + laser.
+
+    Returns a :class:`SimPlant` over :class:`msmctl.blocks.loop.Plant`, with the spec's
+    sensor noise (same seed as the simulation) and quantisation.
     """
 
     plant, controller, _ = build_blocks(spec)
-    return LoopPlant(plant, noise=float(controller.sensor.noise_std),
+    return SimPlant(plant, noise=float(controller.sensor.noise_std),
                      quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)
 
 
@@ -259,28 +325,20 @@ def hysteresis_only_plant(true, fs: float):
     return Plant(true, None, 0.0, fs)
 
 
-def emulator_plant(text: str | None):
-    """The UDP target emulator's plant from a ``--plant`` argument: a spec file's plant
-    (:func:`spec_plant`), else :func:`msmctl.backends.target.make_plant` (``thesis``,
-    ``first-order[:...]``)."""
-    if text is not None and text.partition(":")[0].endswith((".yaml", ".yml")):
-        return spec_plant(text)
-    return make_plant(text)
-
-
-def spec_plant(path: str) -> LoopPlant:
-    """The plant side of a spec file (its first run): a tracking spec's actuator + laser, a
+def spec_plant(path: str, sets: Iterable[str] = ()) -> SimPlant:
+    """The plant side of a spec file (its first run, with the ``--set`` overrides
+    ``sets``): a tracking spec's actuator + laser, a
     hysteresis spec's model read one sample later, or an identification spec's true model
     behind its dynamics (:func:`identification_plant`).
 
-    The same builder as the simulation backend (:func:`target_plant`), so the emulator's
-    plant is the simulated one, bit for bit.
+    The same builder as the simulation backend (:func:`target_plant`), so msmtarget's
+    simulated plant is the simulated one, bit for bit.
     """
-    runs = load_runs(path)
+    runs = load_runs(path, sets)
     spec = runs[0].spec
     if spec.kind == "hysteresis":
         # an open-loop spec: the model alone, read one sample later (no dynamics, no noise)
-        return LoopPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
+        return SimPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
                                spec.sim.fs))
     if spec.kind == "identification":
         return identification_plant(spec)
@@ -290,8 +348,8 @@ def spec_plant(path: str) -> LoopPlant:
     return target_plant(spec)
 
 
-def identification_plant(spec: Any) -> LoopPlant:
-    """The plant an identification spec simulates, for the UDP target emulator: the true
+def identification_plant(spec: Any) -> SimPlant:
+    """The plant an identification spec simulates, for msmtarget's sim I/O: the true
     ``model``, then ``plant.dynamics`` (normalised unless ``normalise: false``; null: the
     model read one sample later) and the sensor's noise and quantisation (the filter is the
     host's). The same blocks and noise seed as the simulated measurement.
@@ -306,5 +364,35 @@ def identification_plant(spec: Any) -> LoopPlant:
     else:
         G, delay = dynamics_tf(dyn)
         plant = Plant(true, G, delay, spec.sim.fs)
-    return LoopPlant(plant, noise=float(spec.sensor.noise_std),
+    return SimPlant(plant, noise=float(spec.sensor.noise_std),
                      quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)
+
+
+def plant_file_for_spec(spec_path: str, n_samples: int | None = None,
+                        sets: Iterable[str] = ()) -> bytes:
+    """The msmtarget ``sim`` plant file of a spec's plant (:func:`spec_plant`, with the
+    overrides ``sets``): the same blocks and noise as ``--backend sim``, with ``n_samples``
+    noise samples (default: the spec's longest run plus one, for the open-loop read-back).
+    """
+    from msmctl.backends.paramset import encode_plant
+
+    lp = spec_plant(spec_path, sets)
+    if n_samples is None:
+        n_samples = max(_target_samples(r.spec) for r in load_runs(spec_path, sets))
+    noise = (np.random.default_rng(lp.seed).normal(0.0, lp.noise, n_samples)
+             if lp.noise > 0 else np.zeros(n_samples))
+    lp.plant.reset()
+    return encode_plant(lp.plant, noise, lp.q)
+
+
+def _target_samples(spec: Any) -> int:
+    """An upper bound of the samples of one target run of ``spec``: its run, plus one for
+    the open-loop read-back; an identification's excitation segments (each a run long)
+    and its validation."""
+    n = int(spec.sim.n_samples) + 1
+    if spec.kind == "identification":
+        segments = len(spec.excitation or ()) or 1
+        # the validation input leads with 0.1 s at the range's low end
+        val = round((float(spec.validation.duration) + 0.1) * float(spec.sim.fs)) + 2
+        n = max(segments * n, val)
+    return n

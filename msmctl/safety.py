@@ -1,10 +1,9 @@
 """Safety limits that no spec can switch off.
 
-The coil of the MSM actuator is rated for 0..5 A (thesis, section 3.1). Every current that
-leaves msmctl for the plant is clamped to the spec's limits, and a spec whose limits leave
-the rated range is refused. The target's watchdog (no command for
-:data:`WATCHDOG_PERIODS` periods: current to 0 A) and the host's silence timeout are
-constants here, not spec keys.
+The coil of the MSM actuator is rated for 0..5 A (thesis, section 3.1). A spec whose
+limits leave the rated range is refused; msmtarget clamps every current to the tighter of
+the run's limits and its own rated range (from its config file, which no host can change),
+and ramps the coil to 0 A when the host's heartbeat stops.
 """
 
 from __future__ import annotations
@@ -16,13 +15,6 @@ from msmctl.thesis import RATED_CURRENT_A
 
 #: rated coil current range of the actuator (A)
 RATED_CURRENT: tuple[float, float] = RATED_CURRENT_A
-#: the target commands 0 A after this many sampling periods without a COMMAND
-WATCHDOG_PERIODS: int = 5
-#: the host's default patience, in sampling periods without a SAMPLE (500 ms at 2 kHz): this
-#: 2-core VM freezes a process now and then, even idle (a bare Python 2 kHz loop: up to
-#: 204 ms late; the target silent for 113 and 137 ms in runs that 100 ms then failed); the
-#: coil is safe meanwhile, the target's watchdog above is its own
-HOST_TIMEOUT_PERIODS: int = 1000
 
 
 def check_current_limits(

@@ -44,6 +44,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -59,6 +60,9 @@ from msmctl._version import __version__
 from msmctl.errors import EnvironmentProblem, SpecError
 
 STATUSES = ("completed", "diverged", "failed", "interrupted")
+#: root attributes that time a run (s): the kernel calls alone, loading or compiling the
+#: kernel, and the whole run (its checks, the experiment and the file's writing)
+TIMING_ATTRS = ("kernel_s", "load_s", "wall_s")
 
 
 @dataclass
@@ -77,6 +81,14 @@ class RunResult:
         completed | diverged | failed | interrupted.
     message : str
         Why a run did not complete (e.g. "non-finite output at t = 1.2345 s").
+    after_store : callable, optional
+        Called once the run file is written (a hardware run: the target may now forget
+        its log); not stored.
+    timing : dict
+        Seconds the run took, as root attributes of its file (:data:`TIMING_ATTRS`): a
+        simulation's ``kernel_s`` (the kernel calls alone) and ``load_s`` (loading or
+        compiling the kernel); :func:`write_run` adds ``wall_s``. Not metrics: they time
+        the machine, not the run.
     """
 
     signals: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
@@ -84,6 +96,8 @@ class RunResult:
     model: Any = None
     status: str = "completed"
     message: str = ""
+    after_store: Any = field(default=None, compare=False, repr=False)
+    timing: dict[str, float] = field(default_factory=dict, compare=False)
 
 
 @dataclass
@@ -241,6 +255,7 @@ def _platform() -> dict[str, str]:
     return {"cpu": name, "blas": blas}
 
 
+@lru_cache(maxsize=1)
 def _versions() -> dict[str, str]:
     import importlib.metadata as md
 
@@ -264,11 +279,39 @@ def _attr_value(value: Any) -> Any:
     return json.dumps(value, default=str)
 
 
+def _set_attrs(obj: Any, values: dict[str, Any]) -> None:
+    """Write new attributes on an h5py object, as ``obj.attrs[key] = value`` writes them.
+
+    Scalars and strings go through h5py's low-level API in one call each (the high-level
+    setter writes each under a temporary name, then renames it: twice the HDF5 calls, and
+    a run file has dozens of attributes); anything else, or a name already present, takes
+    the high-level setter.
+    """
+    import h5py
+
+    scalar = h5py.h5s.create(h5py.h5s.SCALAR)
+    for key, value in values.items():
+        if isinstance(value, str):
+            arr = np.array(value, dtype=h5py.string_dtype("utf-8"))
+        elif isinstance(value, bool | int | float | np.bool_ | np.integer | np.floating):
+            arr = np.asarray(value)
+        else:
+            obj.attrs[key] = value
+            continue
+        name = key.encode("utf-8")
+        if h5py.h5a.exists(obj.id, name):
+            obj.attrs[key] = value
+            continue
+        h5py.h5a.create(obj.id, name, h5py.h5t.py_create(arr.dtype, logical=True),
+                        scalar).write(arr)
+
+
 def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
               config_hash: str, seed: int, schema_version: int, kind: str = "",
               name: str = "", params: dict[str, Any] | None = None,
               overrides: Sequence[str] = (), command: str | None = None,
-              backend: str = "sim") -> Path:
+              backend: str = "sim", started: float | None = None,
+              check_s: float = 0.0) -> Path:
     """Write one run file atomically (temporary name, then ``os.replace``).
 
     Parameters
@@ -290,6 +333,11 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
     backend : str
         Where the run ran (``sim``, ``udp``): the ``backend`` attribute. A hardware run is
         another result of the same config, so resume looks for the same backend.
+    started : float, optional
+        ``time.perf_counter()`` when the run began: the ``wall_s`` attribute is
+        ``check_s`` plus the time from then to the end of the file's writing.
+    check_s : float
+        Seconds the run's checks took before it began.
 
     Returns
     -------
@@ -306,40 +354,36 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
     # not swallowed by h5py's clean-up
     with deferred_sigint(), atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
-            a = f.attrs
-            a.update(_versions())
-            a["schema_version"] = schema_version
-            a["created"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-            a["git_commit"] = sha + ("+dirty" if dirty else "")
-            a["git_dirty"] = "unknown" if dirty is None else bool(dirty)
-            a["command_line"] = command_line() if command is None else command
-            a["overrides"] = json.dumps(list(overrides))
-            a["hostname"] = socket.gethostname()
-            a["seed"] = seed
-            a["status"] = result.status
-            a["message"] = result.message
-            a["kind"] = kind
-            a["name"] = name
-            a["config_hash"] = config_hash
-            a["backend"] = backend
-            a["params"] = json.dumps(params or {}, default=str, sort_keys=True)
+            root = dict(_versions())
+            root.update(
+                schema_version=schema_version,
+                created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                git_commit=sha + ("+dirty" if dirty else ""),
+                git_dirty="unknown" if dirty is None else bool(dirty),
+                command_line=command_line() if command is None else command,
+                overrides=json.dumps(list(overrides)), hostname=socket.gethostname(),
+                seed=seed, status=result.status, message=result.message, kind=kind,
+                name=name, config_hash=config_hash, backend=backend,
+                params=json.dumps(params or {}, default=str, sort_keys=True))
+            root.update((k, float(v)) for k, v in result.timing.items())
+            _set_attrs(f, root)
             f.create_dataset("config", data=config_text, dtype=h5py.string_dtype("utf-8"))
             sig = f.create_group("signals")
             for key, (values, units) in result.signals.items():
                 ds = sig.create_dataset(key, data=np.asarray(values, dtype=np.float64))
-                ds.attrs["units"] = units
+                _set_attrs(ds, {"units": units})
             _attach_time_scale(sig)
             met = f.create_group("metrics")
-            for key, value in result.metrics.items():
-                met.attrs[key] = _attr_value(value)
+            _set_attrs(met, {key: _attr_value(value) for key, value in result.metrics.items()})
             if result.model is not None:
                 datasets, attrs = result.model.to_arrays()
                 grp = f.create_group("model")
-                grp.attrs["class"] = type(result.model).__name__
-                for key, value in attrs.items():
-                    grp.attrs[key] = _attr_value(value)
+                _set_attrs(grp, {"class": type(result.model).__name__,
+                                 **{key: _attr_value(value) for key, value in attrs.items()}})
                 for key, value in datasets.items():
                     grp.create_dataset(key, data=np.asarray(value))
+            if started is not None:  # last, so that it covers the writing
+                _set_attrs(f, {"wall_s": float(check_s + time.perf_counter() - started)})
     return path
 
 
@@ -398,6 +442,41 @@ def read_model(path: str | os.PathLike) -> Any:
     return model_class(cls).from_arrays(datasets, attrs)
 
 
+def read_run_header(path: str | os.PathLike) -> tuple[dict[str, Any], str, dict[str, str],
+                                                       dict[str, Any], Any]:
+    """A run file without its signals' values (what a report's tables need):
+    ``(attrs, config text, signal units, metrics, model)``, the model as ``(class,
+    datasets, attrs)`` or None.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read or is not a run file.
+    """
+    return _read(Path(path), signals=False)[:5]
+
+
+def _read(path: Path, signals: bool) -> tuple:
+    """The one reading of a run file: attributes, config text, units, metrics, the model's
+    arrays and, with ``signals``, the signals' values."""
+    import h5py
+
+    try:
+        with deferred_sigint(), h5py.File(path, "r") as f:
+            attrs = {k: _plain(v) for k, v in f.attrs.items()}
+            if "config" not in f or "signals" not in f:
+                raise ValueError(f"{path}: not an msmctl run file (no config or signals)")
+            config_text = str(_plain(f["config"][()]))
+            values = {k: ds[()] for k, ds in f["signals"].items()} if signals else None
+            units = {k: str(_plain(ds.attrs.get("units", ""))) for k, ds in f["signals"].items()}
+            metrics = {k: _plain(v) for k, v in f["metrics"].attrs.items()} \
+                if "metrics" in f else {}
+            found = read_model_arrays(f)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the run file ({exc})") from None
+    return attrs, config_text, units, metrics, found, values
+
+
 def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
     """Read a run file: attributes, config, signals, metrics and model.
 
@@ -417,23 +496,10 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
     ValueError
         If the file cannot be read or is not a run file.
     """
-    import h5py
     import yaml
 
     path = Path(path)
-    try:
-        with deferred_sigint(), h5py.File(path, "r") as f:
-            attrs = {k: _plain(v) for k, v in f.attrs.items()}
-            if "config" not in f or "signals" not in f:
-                raise ValueError(f"{path}: not an msmctl run file (no config or signals)")
-            config_text = str(_plain(f["config"][()]))
-            signals = {k: ds[()] for k, ds in f["signals"].items()}
-            units = {k: str(_plain(ds.attrs.get("units", ""))) for k, ds in f["signals"].items()}
-            metrics = {k: _plain(v) for k, v in f["metrics"].attrs.items()} \
-                if "metrics" in f else {}
-            found = read_model_arrays(f)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the run file ({exc})") from None
+    attrs, config_text, units, metrics, found, signals = _read(path, signals=True)
     try:
         config = yaml.safe_load(config_text)
     except yaml.YAMLError as exc:

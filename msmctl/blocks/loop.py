@@ -177,14 +177,20 @@ _KERNELS: dict[tuple, object] = {}
 
 
 def variant_key(use_fb: bool, use_ff: bool, use_id: bool, pkind: int, mkind: int,
-                substeps: int, delay: int) -> tuple:
+                substeps: int, delay: int, quantised: bool = True) -> tuple:
     """The compile-time constants of a closed-loop run: ``(use_fb, use_ff, use_id, plant
-    kind, feedforward model kind, one sub-step, has a delay)``; blocks a mode leaves out
-    are normalised away, so e.g. every feedback-only run shares one variant."""
+    kind, feedforward model kind, one sub-step, has a delay, quantised reading)``; blocks a
+    mode leaves out are normalised away, so e.g. every feedback-only run shares one variant.
+
+    ``quantised`` is ``q > 0``: without it the reading is ``x + noise`` as
+    :func:`~msmctl.blocks.sensor.measure` gives it for ``q = 0``, and LLVM, which turns the
+    run-time test on ``q`` into a select, no longer computes the division and rounding of
+    every sample on the loop's critical path.
+    """
     if not use_ff:
         mkind, substeps = KIND_LINEAR, 1
     return (bool(use_fb), bool(use_ff), bool(use_id), int(pkind), int(mkind),
-            int(substeps) == 1, int(delay) > 0)
+            int(substeps) == 1, int(delay) > 0, bool(quantised))
 
 
 def kernel(key: tuple):
@@ -204,7 +210,7 @@ def kernel(key: tuple):
     return k
 
 
-def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay):
+def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantised=True):
     """Compile :func:`simulate`'s loop for one combination of constants."""
 
     @njit
@@ -230,7 +236,10 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay):
         done = r.shape[0]
         for k in range(r.shape[0]):
             x = lti2_out(g[6], g[7], 0.0, gx0, gx1, 0.0)  # plant_output
-            y_meas = measure(x, noise[k], q)
+            if quantised:
+                y_meas = measure(x, noise[k], q)
+            else:  # measure's own arithmetic for q = 0
+                y_meas = x + noise[k]
             if use_id:
                 # x_k is the plant's answer to u_{k-1}: pair them (the identifier sees H)
                 if k > 0:
@@ -301,7 +310,8 @@ def simulate(
     :func:`plant_output` / :func:`plant_advance`), :func:`measure` and
     :func:`controller_core`, the functions the UDP target and host run.
     """
-    run = kernel(variant_key(use_fb, use_ff, use_id, pkind, mkind, substeps, dbuf.shape[0]))
+    run = kernel(variant_key(use_fb, use_ff, use_id, pkind, mkind, substeps, dbuf.shape[0],
+                             q > 0.0))
     return run(
         r, noise, q, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
         fA, fB, fC, fD, fx, kp, ki, pi_state,
@@ -483,6 +493,8 @@ _NO_IDENTIFIER = {
     "state": np.zeros(0), "w": np.zeros(0), "mem": np.zeros(MEM_SIZE),
     "idx": np.zeros(0, dtype=np.int64), "sgn": np.zeros(0), "wold": np.zeros(0),
 }  # fmt: skip
+#: the identifier's error output of a run without one
+_NO_ERROR = np.zeros(0)
 _IDENTIFIER_KEYS = ("alpha", "beta", "order_a", "a_sorted", "order_b", "b_sorted", "state",
                     "w", "mem", "idx", "sgn", "wold")
 
@@ -507,8 +519,40 @@ def _identifier_arrays(controller: Controller, identifier) -> dict[str, np.ndarr
     return ka
 
 
+#: the signals the kernel writes, in its argument order
+OUTPUT_NAMES = ("u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
+
+
+def allocate_outputs(n: int, identifier: bool = False) -> dict[str, np.ndarray]:
+    """The kernel's output signals at full length ``n``, for :func:`run_closed_loop`'s
+    ``out``: one block, its pages written once here.
+
+    A run that fills fresh memory takes a page fault for every page it writes first; here
+    they are taken before the kernel runs, so the kernel's time is its own and the same in
+    the first run of a process as in the others (a block already resident costs a
+    memset).
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    identifier : bool
+        Also ``diff_error`` (the identifier's e(k)).
+
+    Returns
+    -------
+    dict of numpy.ndarray
+        :data:`OUTPUT_NAMES` (and ``diff_error``), each C-contiguous of length ``n``.
+    """
+    names = OUTPUT_NAMES + (("diff_error",) if identifier else ())
+    block = np.empty((len(names), int(n)))
+    block.fill(0.0)
+    return dict(zip(names, block, strict=True))
+
+
 def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: np.ndarray,
-                    quantisation: float = 0.0, identifier=None
+                    quantisation: float = 0.0, identifier=None, *,
+                    out: dict[str, np.ndarray] | None = None, offset: int = 0
                     ) -> tuple[dict[str, np.ndarray], int]:
     """Simulate the closed loop over the reference ``r`` (m) with sensor noise ``noise`` (m).
 
@@ -527,13 +571,22 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
         relay-evaluated Preisach over the identifier's grid with scale 1; its ``weights``
         attribute goes stale (rebuild from ``controller.mpf``), and the identifier's
         ``weights_`` are updated at the end.
+    out : dict of numpy.ndarray, optional
+        Output signals to write into instead of fresh ones (e.g. from
+        :func:`allocate_outputs`): :data:`OUTPUT_NAMES` (and ``diff_error`` with an
+        identifier), float64, C-contiguous, at least ``offset + len(r)`` long. A run in
+        chunks passes the same arrays with the chunk's offset, so nothing is allocated or
+        copied per chunk.
+    offset : int
+        Where in ``out`` this call's first sample goes.
 
     Returns
     -------
     signals : dict
         ``t, r, u, u_ff, u_fb, x, h, y_meas, y, y_model`` (units in :data:`SIGNAL_UNITS`),
         plus ``diff_error`` (the identifier's e(k)) with an identifier, truncated to the
-        samples completed.
+        samples completed. With ``out``: views of ``out`` over the samples this call
+        wrote (no ``t`` and ``r``: the caller has them).
     done : int
         Samples completed; ``< len(r)`` means the run diverged there.
     """
@@ -543,11 +596,23 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
         raise ValueError(f"noise: expected shape {r.shape}, got {noise.shape}")
     n = r.size
     ka = _NO_IDENTIFIER if identifier is None else _identifier_arrays(controller, identifier)
-    names = ("u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
-    # empty, not zeros: the kernel writes every sample up to the count returned, and the
-    # signals are cut there (zeroing 8 signals cost as much as a third of the run)
-    out = {k: np.empty(n) for k in names}
-    e = np.empty(n if identifier is not None else 0)
+    if out is None:
+        # empty, not zeros: the kernel writes every sample up to the count returned, and
+        # the signals are cut there
+        sink = {k: np.empty(n) for k in OUTPUT_NAMES}
+        e = np.empty(n if identifier is not None else 0)
+    else:
+        offset = int(offset)
+        keys = OUTPUT_NAMES + (("diff_error",) if identifier is not None else ())
+        sink = {}
+        for k in keys:
+            a = out[k]
+            if a.dtype != np.float64 or a.ndim != 1 or not a.flags.c_contiguous \
+                    or not 0 <= offset <= a.size - n:
+                raise ValueError(f"out[{k!r}]: expected a C-contiguous float64 vector of at "
+                                 f"least {offset + n} samples")
+            sink[k] = a[offset: offset + n]
+        e = sink.pop("diff_error") if identifier is not None else _NO_ERROR
     fil, pi, ff, lim = controller.kernel_args()
     done = simulate(
         controller.use_fb, controller.use_ff, identifier is not None, r, noise,
@@ -555,11 +620,17 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
         plant.kind, plant.hpf, plant.hpi, plant.hsf, plant.hsi,
         plant.G.A, plant.G.B, plant.G.C, plant.gx, plant.dbuf, plant.dpos,
         *fil, *pi, *ff, *lim, *(ka[k] for k in _IDENTIFIER_KEYS),
-        *(out[k] for k in names), e,
+        *(sink[k] for k in OUTPUT_NAMES), e,
     )  # fmt: skip
-    signals = {"t": np.arange(n, dtype=np.float64) / controller.fs, "r": r}
-    signals.update(out)
     if identifier is not None:
         identifier.weights_[:] = ka["w"]
+    if out is not None:
+        signals = dict(sink)
+        if identifier is not None:
+            signals["diff_error"] = e
+        return {k: v[:done] for k, v in signals.items()}, int(done)
+    signals = {"t": np.arange(n, dtype=np.float64) / controller.fs, "r": r}
+    signals.update(sink)
+    if identifier is not None:
         signals["diff_error"] = e
     return {k: v[:done] for k, v in signals.items()}, int(done)

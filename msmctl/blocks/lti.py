@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from msmctl._cache import code_version, memo
 from msmctl._numba import njit
 from msmctl.errors import SpecError
 from msmctl.thesis import (
@@ -186,17 +187,29 @@ def _controllable_form(num: np.ndarray, den: np.ndarray):
     return A, B, C, d
 
 
+def _expm(m: np.ndarray) -> np.ndarray:
+    """scipy's ``expm(m)``, once per distinct matrix (:func:`msmctl._cache.memo`): a
+    grid's blocks and later processes read it back, bit for bit, without importing
+    scipy.linalg."""
+
+    def compute() -> list:
+        from scipy.linalg import expm
+
+        return expm(m).tolist()
+
+    value = memo("expm", m.tolist(), code_version(("msmctl.blocks.lti",)), compute)
+    return np.array(value, dtype=np.float64)
+
+
 def _discretise(A, B, C, D: float, ts: float, method: str):
     """Zero-order hold (exact for inputs held between samples: the matrix exponential of
     ``[[A, B], [0, 0]] ts``) or Tustin (bilinear) discretisation."""
-    from scipy.linalg import expm
-
     n = A.shape[0]
     if method == "zoh":
         m = np.zeros((n + 1, n + 1))
         m[:n, :n] = A * ts
         m[:n, n] = B * ts
-        e = expm(m)
+        e = _expm(m)
         return e[:n, :n], e[:n, n], C.copy(), D
     ima = np.eye(n) - 0.5 * ts * A
     ad = np.linalg.solve(ima, np.eye(n) + 0.5 * ts * A)

@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from msmctl.cli._common import fail
-from msmctl.safety import HOST_TIMEOUT_PERIODS
 
 
 class _RichReporter:
@@ -56,18 +55,26 @@ HEADLINE_METRICS = (
 )
 
 
+#: run times the summary table shows when any run has them: (key, column header)
+TIMING_COLUMNS = (("kernel_s", "kernel [s]"), ("wall_s", "wall [s]"))
+
+
 def _table(execution, console) -> None:
     from rich.table import Table
 
-    shown = [(k, h) for k, h in HEADLINE_METRICS
-             if any(isinstance(r.metrics.get(k), float | int) for r in execution.runs)]
+    def value(r, key):
+        return r.timing.get(key) if key in dict(TIMING_COLUMNS) else r.metrics.get(key)
+
+    columns = (*HEADLINE_METRICS, *TIMING_COLUMNS)
+    shown = [(k, h) for k, h in columns
+             if any(isinstance(value(r, k), float | int) for r in execution.runs)]
     table = Table(title="msmctl run")
     for col in ("run", "status", *(h for _, h in shown), "file"):
         table.add_column(col, overflow="fold")
     for r in execution.runs:
         cells = []
         for key, _ in shown:
-            v = r.metrics.get(key)
+            v = value(r, key)
             cells.append(f"{v:.4g}" if isinstance(v, float | int) else "-")
         table.add_row(r.label, r.status + (f" ({r.message})" if r.message else ""), *cells,
                       r.file)
@@ -87,14 +94,14 @@ def run(
                                          "(a real-time target over UDP).")] = "sim",
     target: Annotated[str | None, typer.Option("--target", help="HOST:PORT of the target "
                                                "(udp backend).")] = None,
-    timeout_periods: Annotated[float, typer.Option(
-        "--timeout-periods", min=1, max=10_000,
-        help="udp: the host's patience: silence from the target longer than this many "
-        "periods fails the run at 0 A (the target's own watchdog is fixed: 5 periods).")
-    ] = float(HOST_TIMEOUT_PERIODS),
+    link: Annotated[str, typer.Option(
+        "--link", help="udp: authenticated (every datagram carries a MAC) or dedicated-link "
+        "(telemetry without MAC, for an isolated link; the control plane stays "
+        "authenticated).")] = "authenticated",
     start_timeout: Annotated[float, typer.Option(
         "--start-timeout", min=0.1, max=600,
-        help="udp: seconds to wait for the target to acknowledge START.")] = 10.0,
+        help="udp: seconds to wait for the target's WELCOME (a target still serving a host "
+        "that died answers BUSY until its heartbeat timeout).")] = 10.0,
     key_file: Annotated[Path | None, typer.Option(
         "--key-file", help="udp: the key shared with the target (default: "
         "$MSMCTL_KEY_FILE or ~/.config/msmctl/target.key).")] = None,
@@ -112,11 +119,9 @@ def run(
     try:
         runs = prepare(spec, set_ or [], backend)
         if backend == "udp":
-            from msmctl.backends.udp import parse_target
+            from msmctl.runner.execute import hardware_link
 
-            if not target:
-                raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
-            parse_target(target)
+            hardware_link(target, link, start_timeout, key_file)
     except SpecError as exc:
         fail(exc.one_line())
     except ValueError as exc:
@@ -130,7 +135,7 @@ def run(
     reporter = _RichReporter(err)
     with reporter.bar:
         execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs,
-                            backend=backend, target=target, timeout_periods=timeout_periods,
+                            backend=backend, target=target, profile=link,
                             start_timeout=start_timeout, key_file=key_file, force=force,
                             on_wait=lambda m: err.print(f"msmctl: {m}", markup=False))
     if json_:

@@ -31,15 +31,14 @@ _Target = Annotated[str | None, typer.Option("--target", help="HOST:PORT of the 
 _KeyFile = Annotated[Path | None, typer.Option(
     "--key-file", help="udp: the key shared with the target (default: $MSMCTL_KEY_FILE or "
     "~/.config/msmctl/target.key).")]
-_Patience = Annotated[float | None, typer.Option(
-    "--timeout-periods", min=1, max=10_000, help="udp: the host's patience in sampling "
-    "periods (default 200).")]
+_Profile = Annotated[str | None, typer.Option(
+    "--link", help="udp: authenticated (default) or dedicated-link (telemetry without MAC).")]
 _StartTimeout = Annotated[float | None, typer.Option(
-    "--start-timeout", min=0.1, max=600, help="udp: seconds to wait for the target to "
-    "acknowledge START (default 10).")]
+    "--start-timeout", min=0.1, max=600, help="udp: seconds to wait for the target's "
+    "WELCOME (default 10).")]
 
 
-def _link(backend: str, target, key_file, timeout_periods, start_timeout):
+def _link(backend: str, target, key_file, profile, start_timeout):
     """The hardware link of ``--backend udp`` (None for sim); SpecError for bad input."""
     from msmctl.errors import SpecError
     from msmctl.kinds import BACKENDS
@@ -50,7 +49,7 @@ def _link(backend: str, target, key_file, timeout_periods, start_timeout):
                         key="--backend")
     if backend == "sim":
         return None
-    return hardware_link(target, timeout_periods, start_timeout, key_file)
+    return hardware_link(target, profile, start_timeout, key_file)
 
 
 class _RichSweepReporter:
@@ -157,7 +156,7 @@ def sweep(
     backend: _Backend = "sim",
     target: _Target = None,
     key_file: _KeyFile = None,
-    timeout_periods: _Patience = None,
+    link: _Profile = None,
     start_timeout: _StartTimeout = None,
 ) -> None:
     """Run a spec's grid in parallel (local pool or Dask), or one run after the other on a
@@ -170,13 +169,13 @@ def sweep(
     spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
         scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
-        link = _link(backend, target, key_file, timeout_periods, start_timeout)
+        hw = _link(backend, target, key_file, link, start_timeout)
         runs = prepare(spec, set_ or [], backend)
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
     result, _ = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=False,
-                         force=force, link=link)
+                         force=force, link=hw)
     _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs]}, json_)
 
 
@@ -195,7 +194,7 @@ def sweep_k(
     backend: _Backend = "sim",
     target: _Target = None,
     key_file: _KeyFile = None,
-    timeout_periods: _Patience = None,
+    link: _Profile = None,
     start_timeout: _StartTimeout = None,
 ) -> None:
     """Sweep the feedforward gain K across the spec's grid (in simulation, or on a hardware
@@ -210,13 +209,13 @@ def sweep_k(
     spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
         scheduler_address(scheduler)  # a bad address or no Dask: say so before any work
-        link = _link(backend, target, key_file, timeout_periods, start_timeout)
+        hw = _link(backend, target, key_file, link, start_timeout)
         runs = plan_k_sweep(spec, parse_k(k), set_ or [], backend)
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
     result, err = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=True,
-                           force=force, link=link)
+                           force=force, link=hw)
     best = best_k(result.runs)
     files = {}
     if result.runs:

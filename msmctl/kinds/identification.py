@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from msmctl.backends.udp import Link, LoopController
+from msmctl.backends.paramset import from_controller, open_loop
 from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
 from msmctl.blocks.loop import (
     run_closed_loop,
@@ -46,9 +46,20 @@ from msmctl.identification import (
     RecursivePreisachIdentifier,
     RefinedPreisachNNLS,
 )
-from msmctl.kinds.adaptive import RLSAdaptiveHost, run_adaptive_rls
-from msmctl.kinds.hysteresis import open_loop_on_target
-from msmctl.kinds.metrics import tracking_metrics, validate, validation_metrics
+from msmctl.kinds.adaptive import TargetHandOvers, run_adaptive_rls
+from msmctl.kinds.metrics import (
+    tracking_metrics,
+    validate,
+    validate_output,
+    validation_metrics,
+)
+from msmctl.kinds.on_target import (
+    Link,
+    keep_phase,
+    log_signals,
+    run_on_link,
+    target_metrics,
+)
 from msmctl.kinds.recorded import Recorded, fill_lost, lost_problem, read_recorded
 from msmctl.safety import check_current_limits
 from msmctl.signals import (
@@ -858,28 +869,39 @@ def run_recorded(spec: Any, *, progress=None) -> RunResult:
     return RunResult(signals=signals, metrics=metrics, model=model)
 
 
-def record_on_target(u: np.ndarray, spec: Any, link: Link) -> dict[str, Any]:
-    """Drive the target with the current ``u`` (A) open loop and make its readings a
-    measurement: lost readings interpolated (:func:`msmctl.kinds.recorded.fill_lost`, at
-    most 5 ms in a row and 1 % of the run), the sensor filter F applied on the host (as the
-    tracking controller applies it), and with ``plant.dynamics: null`` the readings moved
-    one sample earlier (a sampled loop reads ``H(u_{k-1})`` at tick k).
+def record_on_target(u: np.ndarray, spec: Any, link: Link, progress=None,
+                     phase: str = "excitation") -> dict[str, Any]:
+    """Drive msmtarget with the current ``u`` (A) open loop and make its log a
+    measurement: the sensor filter F applied on the host (as the simulated measurement
+    applies it), and with ``plant.dynamics: null`` the readings moved one sample earlier
+    (the target reads ``H(u_{k-1})`` at tick k). A log cut short (a fault) is refused;
+    NaN readings (none in a whole log) would be interpolated by
+    :func:`msmctl.kinds.recorded.fill_lost` within its limits.
 
     Returns
     -------
     dict
         ``u`` (A, as applied), ``y`` (m, filtered and aligned), ``y_meas`` (m, the raw
-        reading, NaN where lost), ``t`` (s), ``metrics`` (``udp_*``, ``lost_samples``,
-        ``lost_longest_gap``), ``status`` and ``message`` (why it cannot be used).
+        reading), ``t`` (s), ``metrics`` (``target_*``, ``lost_samples``,
+        ``lost_longest_gap``, ``u_not_as_sent``), ``status`` and ``message`` (why it cannot
+        be used).
     """
     fs = spec.sim.fs
-    res = open_loop_on_target(u, fs, link, _limits(spec))
-    sig = {k: v for k, (v, _units) in res.signals.items()}
-    out = {"u": sig.get("u", np.zeros(0)), "y_meas": sig.get("y", np.zeros(0)),
-           "t": sig.get("t", np.zeros(0)), "metrics": dict(res.metrics),
-           "status": res.status, "message": res.message,
-           "u_applied": sig.get("u_applied", np.zeros(0))}
-    if res.status != "completed":
+    lo, hi = _limits(spec)
+    blob = open_loop(u, fs=fs, u_lo=lo, u_hi=hi, **link.policy(fs))
+    run, target = run_on_link(link, blob, progress=progress)
+    recs = run.records
+    metrics = target_metrics(run, target)
+    out = {"u": np.ascontiguousarray(recs["u"], dtype=np.float64),
+           "y_meas": np.ascontiguousarray(recs["y_meas"], dtype=np.float64),
+           "t": np.arange(recs.size, dtype=np.float64) / fs, "metrics": metrics,
+           "status": run.status, "message": run.message,
+           "u_applied": np.ascontiguousarray(recs["u"], dtype=np.float64),
+           "h": np.ascontiguousarray(recs["h"], dtype=np.float64)}
+    # the next phase needs the target free: the log is kept by the host from here on
+    keep_phase(link, run, blob, phase)
+    res = out
+    if res["status"] != "completed":
         return out
     if out["y_meas"].size != u.size:
         return {**out, "status": "failed", "message": f"the target sent "
@@ -894,32 +916,16 @@ def record_on_target(u: np.ndarray, spec: Any, link: Link) -> dict[str, Any]:
         return {**out, "status": "failed", "message": problem}
     if spec.sensor.filter_hz is not None:
         sens = Sensor(fs=fs, filter_hz=spec.sensor.filter_hz)
-        y = sens.measure(y, seed=0, state=sens.new_state(y[0]))[1]
-    u_applied, mismatched = _as_applied(out["u"], out["u_applied"])
-    out["metrics"]["u_not_as_sent"] = mismatched
+        # F at rest under the first displacement, as the simulated measurement starts:
+        # the true one where the target knows it (its sim I/O), else the first reading
+        x0 = float(recs["x"][0]) if recs.size and np.isfinite(recs["x"][0]) else float(y[0])
+        y = sens.measure(y, seed=0, state=sens.new_state(x0))[1]
+    u_applied = out["u"]
+    out["metrics"]["u_not_as_sent"] = int(np.count_nonzero(u_applied != u))
     if spec.plant.dynamics is None:
         y, u_applied = y[1:], u_applied[:-1]
-    return {**out, "y": y, "u": u_applied, "t": out["t"][: u_applied.size]}
-
-
-def _as_applied(u_sent: np.ndarray, u_applied: np.ndarray) -> tuple[np.ndarray, int]:
-    """The current that really drove the plant, in the host's indexing, and how many
-    samples differ from what the host sent.
-
-    The host's ``u[k]`` answers SAMPLE ``k`` and is applied from tick ``k + 1``; each SAMPLE
-    reports the current applied at its tick, so ``u[k]`` as applied is ``u_applied[k + 1]``.
-    It differs from what was sent when the command came late (the target held the one
-    before) or the watchdog set 0 A; lost samples (NaN) and the last one keep the sent
-    value.
-    """
-    u = np.array(u_sent, dtype=np.float64)
-    if u_applied.size != u.size:  # an older host record: as sent
-        return u, 0
-    nxt = u_applied[1:]
-    known = np.isfinite(nxt)
-    differ = known & (nxt != u[:-1])
-    u[:-1][known] = nxt[known]
-    return u, int(differ.sum())
+    return {**out, "y": y, "u": u_applied, "t": out["t"][: u_applied.size],
+            "h": out["h"][: u_applied.size]}
 
 
 def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
@@ -945,7 +951,7 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
     # the intended excitation, as in simulation (what was applied may differ slightly)
     u_val = validation_input(u, spec.sim.fs, spec.validation.duration,
                              spec.validation.seed)
-    val = record_on_target(u_val, spec, link)
+    val = record_on_target(u_val, spec, link, phase="validation")
     if progress is not None:
         progress(2, 3)
     if val["status"] != "completed":
@@ -957,6 +963,15 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
                                                  val_t=val["t"])
     signals["y_meas"] = (exc["y_meas"], "m")
     signals["val_y_meas"] = (val["y_meas"], "m")
+    truth = np.isfinite(exc["h"]).all() and np.isfinite(val["h"]).all()
+    if truth:
+        # the target's I/O knows H(u) (msmtarget's sim): validate against it, as the
+        # simulation validates against the true model; the measured validation stays too
+        signals["x_h"] = (exc["h"], "m")
+        metrics["model_rmse_on_excitation"] = float(
+            np.sqrt(np.mean((signals["y_model"][0] - exc["h"]) ** 2)))
+        metrics.update(val_meas_nrmse=metrics["val_nrmse"], val_reference="true_model",
+                       **validate_output(model, val["u"], val["h"]))
     metrics.update(exc["metrics"])
     metrics.update({f"val_{k}": v for k, v in val["metrics"].items()})
     status, message = "completed", ""
@@ -970,6 +985,9 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
                         for k, v in ctrl["metrics"].items()})
         status, message = ctrl["status"], ctrl["message"]
         model = ctrl["model"]
+        if est is not None and truth:
+            metrics.update({f"final_{k}": v for k, v in
+                            validate_output(model, val["u"], val["h"]).items()})
     metrics["wall_time_s"] = time.perf_counter() - start
     if progress is not None:
         progress(1, 1)
@@ -1174,121 +1192,77 @@ def _control_blocks(spec: Any, true, model, n_ident: int):
     return plant, controller, info, r, units
 
 
-class AdaptiveHost:
-    """The host's side of Table 5.1's adaptive loop on hardware: before each controller
-    step the recursive identifier takes one sample, the current that produced the reading
-    (what the target reports it applied: a late command or a watchdog trip is seen as it
-    was; without a report, the current sent one period earlier, the pairing of the
-    simulation kernel) and the reading, and its weights become the feedforward's at once.
-    One identifier step costs about 13 us here (n = 35), well inside the half-period
-    deadline.
-
-    Parameters
-    ----------
-    controller : msmctl.blocks.loop.Controller
-        With a relay-evaluated Preisach feedforward on the identifier's grid, scale 1.
-    estimator : RecursivePreisachIdentifier
-        Fitted on the identification phase; it goes on learning here.
-    """
-
-    def __init__(self, controller, estimator) -> None:
-        self.controller, self.estimator = controller, estimator
-        self._u, self._y = np.zeros(1), np.zeros(1)
-        self._u_prev = 0.0  # the current this host sent last (A)
-        self._applied: float | None = None  # the target's report for this sample (A)
-
-    def reset(self) -> None:
-        """Fresh controller state (compiled first), the identifier's weights in its
-        feedforward."""
-        c = self.controller
-        c.reset()
-        c.step(0.0, 0.0)  # numba compiles or loads now, not in the loop
-        c.reset()
-        self._w = _ff_weights(c)  # a view: reset rebuilt the kernel parameters
-        self._w[:] = self.estimator.weights_
-        self._u_prev, self._applied = 0.0, None
-
-    def applied(self, u: float) -> None:
-        """The current the target applied at this sample (A)."""
-        self._applied = u
-
-    def step(self, k: int, r: float, y_meas: float) -> tuple[float, float]:
-        """Identify on ``(u applied, y_meas_k)`` (from the second sample on), then one
-        controller sample: ``(u, y)``."""
-        if k > 0:
-            self._u[0] = self._u_prev if self._applied is None else self._applied
-            self._y[0] = y_meas
-            self.estimator.partial_fit(self._u, self._y)
-            self._w[:] = self.estimator.weights_
-            # and its output offset, as the simulation kernel hands it over
-            self.controller.mpf[1] = self.estimator.offset_
-        u = self.controller.step(r, y_meas)
-        self._u_prev, self._applied = u, None
-        return u, self.controller.out[0]
-
-
 def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
                       ) -> dict[str, Any]:
-    """:func:`control_phase` on hardware: the same controller, paced by the target, its
-    error signal the laser reading ``y_meas``; with ``estimator`` the identifier keeps
-    learning on the host from ``y_meas`` (:class:`AdaptiveHost`).
+    """:func:`control_phase` on msmtarget: the same controller compiled into a parameter
+    set and run on the target; with ``estimator`` (``method: rls``) the identifier keeps
+    learning on the host from the telemetry and hands its weights over by SWAP
+    (:class:`~msmctl.kinds.adaptive.TargetHandOvers`).
 
-    Returns the same dict as :func:`control_phase`; signals ``t``, ``r``, ``u``,
-    ``u_applied``, ``y_meas``, ``y`` (the host's filtered reading) and the metrics with
-    ``error_signal = y_meas`` and the run's ``udp_*``.
+    Returns the same dict as :func:`control_phase`, with the log's signals (``x`` where
+    the target knows it, its ``sim`` I/O; the metrics then on ``r - x``, else on the
+    reading ``y_meas``: ``error_signal`` says which) and the ``target_*`` metrics. The
+    plain recursive identifier (``method: recursive``) adapts at every sample, inside the
+    loop, which the target does not run: refused.
     """
     fs = spec.sim.fs
     ctl = spec.control
     true = build_model(spec.model, seed=spec.seed)  # only to build the blocks' shapes
     _, controller, info, r, units = _control_blocks(spec, true, model, n_ident)
+    host = None
     if estimator is not None:
         if controller.ff is None:
             raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
                             "model; control.controller.mode feedback has none",
                             key="identifier.adaptive")
+        if not isinstance(estimator, RecursiveNNLSIdentifier):
+            raise SpecError("identifier.adaptive: on the udp backend the adaptive mode needs "
+                            "method rls (hand-overs by SWAP); method recursive adapts inside "
+                            "the loop at every sample, which msmtarget does not run",
+                            key="identifier.adaptive")
         controller.ff.model = _relay_copy(model)
-        if isinstance(estimator, RecursiveNNLSIdentifier):
-            every, gate, verify, delay = _adapt_settings(spec)
-            controller.reset()
-            # the identifier in its own process: a worker thread's GIL hand-offs cost the
-            # host 0.5-0.75 % of its deadlines on the emulator (msmctl.kinds.adaptive_process)
-            # wait=False: a decision the child is late with goes in use when it is there
-            # (counted in adapt_late_points) instead of holding the period
-            host = RLSAdaptiveHost(controller, estimator, every, gate, verify=verify,
-                                   process=True, delay=delay, wait=False)
-            info = {**info, **_adapt_info(every, gate, delay, fs)}
-        else:
-            host = AdaptiveHost(controller, estimator)
+        controller.reset()
+        every, gate, verify, delay = _adapt_settings(spec)
+        host = TargetHandOvers(controller, estimator, r.size, every, gate, verify=verify,
+                               delay=delay)
+        info = {**info, **_adapt_info(every, gate, delay, fs)}
     else:
-        host = LoopController(controller)
-    try:
-        res = link.run(r, fs, host, (controller.u_lo, controller.u_hi))
-    finally:
-        if isinstance(host, RLSAdaptiveHost):
-            host.close()  # the identifier's worker thread
-    sig = {k: np.asarray(v, dtype=np.float64) for k, v in res.signals.items()}
+        controller.reset()
+    blob = from_controller(controller, r, **link.policy(fs))
+    run, target = run_on_link(link, blob, on_records=host and host.records,
+                              work=host and host.work)
+    keep_phase(link, run, blob, "control")
+    recs = run.records
+    sig = {k: v for k, (v, _) in log_signals(recs, fs).items()}
     t = n_ident / fs + sig["t"]
-    ok = np.isfinite(sig["y_meas"])
-    m = tracking_metrics(t[ok], sig["r"][ok], sig["y_meas"][ok], sig["u"], fs,
+    error = "x" if recs.size and np.isfinite(sig["x"]).all() else "y_meas"
+    m = tracking_metrics(t, sig["r"], sig[error], sig["u"], fs,
                          tuple(ctl.window) if ctl.window else None)
+    if units != "m":
+        m = {k.replace("_m2", "").replace("_m", "") if k.startswith(("mse", "rmse", "max"))
+             else k: v for k, v in m.items()}
     metrics = {**info, **m, "adaptive": int(estimator is not None),
-               "control_start_s": n_ident / fs, "error_signal": "y_meas",
-               **{f"udp_{k}": v for k, v in res.metrics.items()}}
-    final = model
-    if isinstance(estimator, RecursiveNNLSIdentifier):
+               "control_start_s": n_ident / fs, "error_signal": error,
+               **target_metrics(run, target)}
+    final = controller.ff.model if controller.ff is not None else model
+    extra: dict[str, np.ndarray] = {}
+    if host is not None:
+        swapped = (recs["flags"] & 2) != 0
+        k = recs.size
         metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_,
-                       adapt_reverted=estimator.reverted_, adapt_waits=host.waits_,
-                       adapt_late_points=host.late_)
-    if estimator is not None:
+                       adapt_reverted=estimator.reverted_,
+                       adapt_late_points=int(np.count_nonzero(
+                           (host.decided[:k] != 0) & ~swapped)))
         final = _ff_model(controller, model)
-    elif controller.ff is not None:
-        final = controller.ff.model
-    status = {"ok": "completed"}.get(res.status, res.status)
+        extra = {"diff_error": host.diff_error[:k], "handed_over": host.decided[:k]}
     signals = {"t": (t, "s"), "r": (sig["r"], units), "u": (sig["u"], "A"),
-               "u_applied": (sig["u_applied"], "A"), "y_meas": (sig["y_meas"], "m"),
-               "y": (sig["y"], "m")}
-    return {"signals": signals, "metrics": metrics, "model": final, "status": status,
-            "message": _stability_note(info, res.reason or "")}
+               "u_ff": (sig["u_ff"], "A"), "x": (sig["x"], units),
+               "y_meas": (sig["y_meas"], units), "y_model": (sig["y_model"], units)}
+    signals.update({k: (v, units) for k, v in extra.items()})
+    for name in ("tick_wake_latency", "tick_exec_time"):
+        signals[name] = (sig[name], "s")
+    return {"signals": signals, "metrics": metrics, "model": final, "status": run.status,
+            "message": _stability_note(info, run.message)}
 
 
 # ---------------------------------------------------------------------------------------

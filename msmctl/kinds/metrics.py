@@ -40,13 +40,17 @@ def validate(identified, true_model, u_val: np.ndarray) -> dict[str, float]:
         ``val_max_abs`` and ``val_p2p``.
     """
     u = np.ascontiguousarray(u_val, dtype=np.float64)
-    identified.reset()
     true_model.reset()
-    yi = identified.apply(u)
-    yt = true_model.apply(u)
-    err = yi - yt
+    return validate_output(identified, u, true_model.apply(u))
+
+
+def validate_output(identified, u_val: np.ndarray, y_true: np.ndarray) -> dict[str, float]:
+    """:func:`validate` against the true hysteresis output ``y_true`` on ``u_val`` itself
+    (as a simulated target reports it), the identified model reset first."""
+    identified.reset()
+    err = identified.apply(np.ascontiguousarray(u_val, dtype=np.float64)) - y_true
     rmse = float(np.sqrt(np.mean(err**2)))
-    p2p = float(np.ptp(yt))
+    p2p = float(np.ptp(y_true))
     return {"val_rmse": rmse, "val_nrmse": rmse / p2p if p2p > 0 else float("nan"),
             "val_rmse_m": rmse, "val_max_abs": float(np.max(np.abs(err))), "val_p2p": p2p}
 

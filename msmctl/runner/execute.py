@@ -6,6 +6,7 @@ from its file and marked ``cached``.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
@@ -23,6 +24,7 @@ from msmctl.kinds import BACKENDS, CHECKS, EXPERIMENTS, HARDWARE_KINDS
 from msmctl.safety import check_current_limits
 from msmctl.spec import RunConfig, load_runs
 from msmctl.store import (
+    TIMING_ATTRS,
     OutputLock,
     RunResult,
     find_run,
@@ -57,6 +59,9 @@ class RunOutcome:
     message: str = ""
     #: taken from an existing file instead of being run
     cached: bool = False
+    #: seconds the run took (:data:`msmctl.store.TIMING_ATTRS`: ``kernel_s``, ``load_s``,
+    #: ``wall_s``), as its file stores them
+    timing: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (non-finite metrics become strings)."""
@@ -68,7 +73,7 @@ class RunOutcome:
         return {"file": self.file, "status": self.status, "params": self.params,
                 "metrics": {k: clean(v) for k, v in self.metrics.items()},
                 "config_hash": self.config_hash, "message": self.message,
-                "cached": self.cached}
+                "cached": self.cached, "timing": {k: clean(v) for k, v in self.timing.items()}}
 
 
 @dataclass
@@ -120,6 +125,7 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
     """
     warned: set[str] = set()
     for run in runs:
+        started = time.perf_counter()
         if backend != "sim" and getattr(run.spec, "measurement", None) is not None:
             raise SpecError("a recorded measurement is identified on the host; run it "
                             "without --backend", file=shown, key="measurement")
@@ -149,6 +155,7 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
                     raise SpecError(f"{exc.message} (grid point {run.label})", file=exc.file,
                                     key=exc.key) from None
                 raise
+        run.check_s = time.perf_counter() - started
     return runs
 
 
@@ -186,23 +193,28 @@ def _available_memory() -> int | None:
     return None
 
 
-def hardware_link(target: str | None, timeout_periods: float | None = None,
+def hardware_link(target: str | None, profile: str | None = None,
                   start_timeout: float | None = None,
                   key_file: str | os.PathLike | None = None):
-    """The :class:`msmctl.backends.udp.Link` of the ``udp`` backend (defaults where None)."""
-    from msmctl.backends.udp import Link, parse_target
+    """The :class:`msmctl.backends.udp.Link` of the ``udp`` backend (defaults where
+    None): ``profile`` is ``authenticated`` or ``dedicated-link``, ``start_timeout`` the
+    seconds to wait for the target's WELCOME."""
+    from msmctl.backends.protocol import PROFILES
+    from msmctl.backends.udp import Link, parse_address
 
     if not target:
         raise SpecError("the udp backend needs --target HOST:PORT", key="--target")
     try:
-        parse_target(target)
+        parse_address(target)
     except ValueError as exc:
-        raise SpecError(str(exc), key="--target") from None
+        raise SpecError(str(exc).removeprefix("--target: "), key="--target") from None
+    if profile is not None and profile not in PROFILES:
+        raise SpecError(f"expected one of {sorted(PROFILES)}, got {profile!r}", key="--link")
     kw: dict[str, Any] = {}
-    if timeout_periods:
-        kw["timeout_periods"] = float(timeout_periods)
+    if profile:
+        kw["profile"] = profile
     if start_timeout:
-        kw["start_timeout"] = float(start_timeout)
+        kw["hello_timeout"] = float(start_timeout)
     link = Link(str(target), None if key_file is None else str(key_file), **kw)
     try:
         link.key()  # before any run: a missing or unsafe key is the user's to mend
@@ -221,7 +233,7 @@ def run_file_path(run: RunConfig, out_dir: Path, backend: str = "sim") -> Path:
 def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
             *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
             backend: str = "sim", target: str | None = None,
-            timeout_periods: float | None = None, start_timeout: float | None = None,
+            profile: str | None = None, start_timeout: float | None = None,
             key_file: str | os.PathLike | None = None, force: bool = False,
             lock: bool = True, on_wait=None, link=None) -> Execution:
     """Run every grid point of a spec and write one run file each.
@@ -245,7 +257,7 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         sweep workers run under their parent's lock and pass False.
     on_wait : callable, optional
         Told (one message) when another process holds the lock and this one waits.
-    backend, target, timeout_periods, start_timeout, key_file
+    backend, target, profile, start_timeout, key_file
         The hardware backend (``udp``) and its :class:`msmctl.backends.udp.Link`'s
         settings; or ``link`` itself. On hardware the runs go one after the other, the
         coil resting at 0 A for the spec's ``hardware.settle_s`` between two of them;
@@ -270,7 +282,7 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         backend = "udp"
     runs = prepare(spec_path, sets, backend) if runs is None else runs
     if backend != "sim" and link is None:
-        link = hardware_link(target, timeout_periods, start_timeout, key_file)
+        link = hardware_link(target, profile, start_timeout, key_file)
     hw = {"link": link} if link is not None else {}
     dirs = [Path(out) if out is not None else Path("results") / r.spec.name for r in runs]
     result = Execution()
@@ -295,6 +307,8 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
     return result
 
 
+#: the ``backend`` attribute of a run whose signals come from a recorded ``measurement``
+RECORDED = "recorded"
 #: appended to a run's message when Ctrl-C came while its file was being written (the
 #: file was finished first)
 INTERRUPTED_NOTE = "(Ctrl-C came while the file was written; the file is complete)"
@@ -306,7 +320,12 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
                  settle_s: float = 0.0) -> RunOutcome:
     """Run one grid point (or take it from its stored file) and store it; on hardware,
     wait ``settle_s`` first (the target is idle: the coil at 0 A)."""
+    started = time.perf_counter()
     spec = run.spec
+    if backend == "sim" and getattr(spec, "measurement", None) is not None:
+        # a run read from a log recorded elsewhere: its own source in the run file, the
+        # report and resume
+        backend = RECORDED
     path = run_file_path(run, out_dir, backend)
     if reporter is not None:
         reporter.start(index, count, run.label)
@@ -315,6 +334,16 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
         if reporter is not None:
             reporter.finish(hit)
         return hit
+    store = dict(config_text=run.yaml_text, config_hash=run.config_hash, seed=spec.seed,
+                 schema_version=spec.schema_version, kind=spec.kind, name=spec.name,
+                 params=run.params, overrides=run.overrides, backend=backend)
+    phases: list[Path] = []  # the phases of this run stored on their own until it is
+    if hw:  # a log the target kept from an earlier attempt of this run is stored first
+        hw = {"link": dataclasses.replace(
+            hw["link"], run_tag=int(run.config_hash[:14], 16),
+            on_recovered=lambda r: _store_recovered(r, path, store),
+            on_phase=lambda r, name: phases.append(
+                _store_recovered(r, path, store, phase=name, quiet=True)))}
     try:
         if settle_s > 0:
             time.sleep(settle_s)
@@ -328,22 +357,50 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
         res = RunResult(status="failed", message=f"{type(exc).__name__}: {exc}")
     message = res.message
     try:
-        write_run(path, res, config_text=run.yaml_text, config_hash=run.config_hash,
-                  seed=spec.seed, schema_version=spec.schema_version, kind=spec.kind,
-                  name=spec.name, params=run.params, overrides=run.overrides,
-                  backend=backend)
+        write_run(path, res, **store, started=started, check_s=run.check_s)
+        if res.after_store is not None:
+            res.after_store()  # the target forgets the log only now that it is stored
+        for kept in phases:  # the run file holds them now
+            kept.unlink(missing_ok=True)
     except KeyboardInterrupt:  # delivered right after the write, which finished
         message = f"{message}; {INTERRUPTED_NOTE}" if message else INTERRUPTED_NOTE
     except OSError as exc:
         raise EnvironmentProblem(f"cannot write the run file {path} "
                                  f"({exc.strerror or exc}); the runs before it are "
                                  f"stored") from None
+    timing = dict(res.timing)
+    timing["wall_s"] = run.check_s + time.perf_counter() - started
     outcome = RunOutcome(file=str(path), status=res.status, params=run.params,
                          metrics=dict(res.metrics), config_hash=run.config_hash,
-                         label=run.label, message=message)
+                         label=run.label, message=message, timing=timing)
     if reporter is not None:
         reporter.finish(outcome)
     return outcome
+
+
+def _store_recovered(res: RunResult, path: Path, store: dict, phase: str = "",
+                     quiet: bool = False) -> Path:
+    """Write a run the target kept from an earlier attempt (or one ``phase`` of this run)
+    to ``recovered/`` beside ``path``, under the time it was stored (never over another
+    file); returns its path."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    tag = f"-{phase}" if phase else ""
+    dest = path.parent / "recovered" / f"{path.stem}{tag}-{stamp}.h5"
+    try:
+        dest.parent.mkdir(exist_ok=True)
+        n = 1
+        while dest.exists():
+            n += 1
+            dest = path.parent / "recovered" / f"{path.stem}{tag}-{stamp}-{n}.h5"
+        write_run(dest, res, **store)
+    except OSError as exc:
+        raise EnvironmentProblem(f"cannot write the recovered run file {dest} "
+                                 f"({exc.strerror or exc}); the target keeps its log"
+                                 ) from None
+    if not quiet:
+        print(f"msmctl: stored the target's kept log of an earlier attempt ({res.message}) "
+              f"as {dest}", file=sys.stderr)
+    return dest
 
 
 def cached_outcome(run: RunConfig, out_dir: str | os.PathLike,
@@ -362,4 +419,5 @@ def cached_outcome(run: RunConfig, out_dir: str | os.PathLike,
     return RunOutcome(file=str(path), status=rec.status, params=run.params,
                       metrics=dict(rec.metrics), config_hash=run.config_hash,
                       label=run.label, message=str(rec.attrs.get("message", "")),
-                      cached=True)
+                      cached=True, timing={k: float(rec.attrs[k]) for k in TIMING_ATTRS
+                                           if k in rec.attrs})

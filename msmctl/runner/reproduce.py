@@ -136,17 +136,18 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
 
 @contextmanager
 def _target(spec: Path, backend: str, link):
-    """The link a spec's runs go to: None (simulation), the given one, or a local emulator
-    of the spec's plant, started here and stopped when the spec is done."""
+    """The link a spec's runs go to: None (simulation), the given one, or a local
+    msmtarget with the ``sim`` I/O simulating the spec's plant, started here and stopped
+    when the spec is done."""
     if backend == "sim" or link is not None:
         yield link
         return
-    from msmctl.backends.target import TargetProcess
+    from msmctl.backends.msmtarget import LocalTarget
     from msmctl.backends.udp import Link
-    from msmctl.build import emulator_plant
+    from msmctl.build import plant_file_for_spec
 
-    with TargetProcess(plant=emulator_plant(str(spec)), idle_timeout=3600.0) as tp:
-        yield Link(f"127.0.0.1:{tp.port}", str(tp.key_file))
+    with LocalTarget(plant_file_for_spec(str(spec))) as tp:
+        yield Link(tp.address, str(tp.key_file))
 
 
 if __name__ == "__main__":

@@ -180,6 +180,9 @@ class RunConfig:
     params: dict[str, Any] = field(default_factory=dict)
     label: str = "run"
     overrides: tuple[str, ...] = ()
+    #: seconds its checks took (:func:`msmctl.runner.execute.check_runs`): part of the
+    #: run's ``wall_s``, no part of its config
+    check_s: float = field(default=0.0, compare=False, repr=False)
 
     @property
     def resolved(self) -> dict:

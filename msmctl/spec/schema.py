@@ -568,11 +568,29 @@ class ExperimentBase(Block):
 
 
 class HysteresisExperiment(ExperimentBase):
-    """Open-loop response of a hysteresis model to an input signal (thesis section 2.3)."""
+    """Open-loop response of a hysteresis model to an input signal (thesis section 2.3).
+
+    With a recorded ``measurement`` (``{from: FILE, t, u, y}``) the loop is the file's: it
+    is read and checked, not simulated, and ``model`` and ``input`` may be left out.
+    """
 
     kind: Literal["hysteresis"]
-    model: ModelSpec
-    input: SignalSpec
+    model: ModelSpec | None = None
+    input: SignalSpec | None = None
+    measurement: RecordedSpec | None = None
+
+    # model and input are required without a measurement (the validator says so); left
+    # out, they stay out of the dump
+    _LATER_KEYS = ("measurement", "model", "input")
+
+    @model_validator(mode="after")
+    def _check_sources(self) -> HysteresisExperiment:
+        if self.measurement is None:
+            for key in ("model", "input"):
+                if getattr(self, key) is None:
+                    raise ValueError(f"{key}: required key is missing (or give a recorded "
+                                     f"measurement: {{from: FILE}})")
+        return self
 
 
 def _default_plant() -> PlantSpec:
@@ -596,8 +614,9 @@ class TrackingExperiment(ExperimentBase):
     reference: SignalSpec
     window: Window | None = None
     allow_beyond_stroke: bool = False
+    measurement: TrackingRecordedSpec | None = None
 
-    _LATER_KEYS = ("allow_beyond_stroke",)
+    _LATER_KEYS = ("allow_beyond_stroke", "measurement")
 
     @model_validator(mode="after")
     def _check(self) -> TrackingExperiment:
@@ -718,6 +737,17 @@ class RecordedSpec(Block):
     t: ColumnName = "t"
     u: ColumnName = "u"
     y: ColumnName = "y"
+
+
+class TrackingRecordedSpec(RecordedSpec):
+    """A tracking run recorded elsewhere: :class:`RecordedSpec` plus the reference ``r``
+    (m, default ``r``) and, optionally, the feedforward and feedback shares ``u_ff``,
+    ``u_fb`` (A). ``y`` is the position the error ``r - y`` is taken on. The run is not
+    simulated: its metrics come from the file, with the spec's ``window``."""
+
+    r: ColumnName = "r"
+    u_ff: ColumnName | None = None
+    u_fb: ColumnName | None = None
 
 
 class ValidationSpec(Block):
