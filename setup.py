@@ -1,4 +1,5 @@
-"""Build hook: the wheel carries the shipped YAML inside the package.
+"""Build hook: the wheel carries the shipped YAML and msmtarget's C sources inside the
+package.
 
 ``configs/`` and ``experiments/`` stay at the top of the repository (specs include
 ``plant/thesis_actuator.yaml`` and so on from there). :mod:`msmctl.resources` reads
@@ -17,7 +18,8 @@ from setuptools.command.build_py import build_py
 
 HERE = Path(__file__).resolve().parent
 #: the top-level folders a wheel carries, and which of their files
-SHIPPED = {"configs": ("*.yaml", "README.md"), "experiments": ("*.yaml", "README.md")}
+SHIPPED = {"configs": ("*.yaml", "README.md"), "experiments": ("*.yaml", "README.md"),
+           "target": ("*.c", "*.h", "Makefile")}  # msmtarget's sources: built on first use
 
 
 class BuildPyWithData(build_py):

@@ -26,9 +26,10 @@ from msmctl import resources
 CHECKOUT = Path(__file__).resolve().parents[1]
 TRACKING = "experiments/thesis/table5_3_tracking.yaml"
 HYSTERESIS = "experiments/thesis/fig2_9_hysteresis.yaml"
-#: what a wheel build reads from the checkout (setup.py copies configs/ and experiments/)
+#: what a wheel build reads from the checkout (setup.py copies configs/, experiments/ and
+#: target/'s sources)
 BUILD_INPUTS = ("pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "msmctl", "configs",
-                "experiments")
+                "experiments", "target")
 NO_DASK = "msmctl: error: --scheduler needs Dask: pip install 'msmctl[dask]'"
 
 
@@ -153,7 +154,8 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     for name in BUILD_INPUTS:
         if (CHECKOUT / name).is_dir():
             shutil.copytree(CHECKOUT / name, src / name,
-                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "_data"))
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "_data",
+                                                          "build", "build-asan"))
         else:
             shutil.copy2(CHECKOUT / name, src / name)
     dist = tmp_path / "dist"
@@ -164,6 +166,8 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     for folder in ("configs", "experiments"):
         for path in (CHECKOUT / folder).rglob("*.yaml"):
             assert f"msmctl/_data/{folder}/{path.relative_to(CHECKOUT / folder)}" in names
+    for path in [*(CHECKOUT / "target").glob("*.[ch]"), CHECKOUT / "target" / "Makefile"]:
+        assert f"msmctl/_data/target/{path.name}" in names  # msmtarget builds from these
     # data files inside the package itself (the report's thesis values)
     for path in (CHECKOUT / "msmctl").rglob("*.yaml"):
         assert path.relative_to(CHECKOUT).as_posix() in names

@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[1] / "msmctl"
 
 #: the layers, lowest first: a module may import from its own row and the rows above it
 LAYERS: list[tuple[str, ...]] = [
-    ("msmctl._version", "msmctl.errors", "msmctl.thesis", "msmctl._numba", "msmctl.resources"),
+    ("msmctl._version", "msmctl.errors", "msmctl.thesis", "msmctl._numba", "msmctl._cache",
+     "msmctl.resources"),
     ("msmctl.spec",),
     ("msmctl.signals", "msmctl.safety"),
     ("msmctl.blocks.hysteresis", "msmctl.blocks.lti", "msmctl.blocks.sensor",
