@@ -6,9 +6,9 @@ No ``fastmath``: relay switching at thresholds must not depend on reordered arit
 Step functions that the closed loop calls every sample are ``@njit(inline="always")``:
 numba passes each array argument as its seven struct fields, so a call to a step function
 over several state arrays costs more than its arithmetic. An inlined body must stay free
-of array slices, allocations and branches after which an array is still used (the
-piecewise model's ``_interp_flat`` was a plain call until it was rewritten so): those put
-reference counting into the caller's loop (measured: 45-80 ns per sample instead of 6). The rule
+of array slices, allocations and branches after which an array is still used: those put
+reference counting into the caller's loop, which then costs several times its arithmetic
+per sample (``benchmarks/bench_loop.py`` compares the kernel with a plain loop). The rule
 behind it: numba increfs each array an inlined body binds and decrefs it after its last
 use; LLVM prunes the pair only when that last use (so the decref) lies in one block with
 no call between. So an inlined step reads every array last in one unconditional block (one
@@ -34,10 +34,11 @@ Without a writable location msmctl compiles in memory and says so once on stderr
 Compile time: numba's inliner copies a callee's IR one block at a time, each block with
 its own deepcopy memo, so every block copies the function's whole variable scope again
 (numba/numba#8989): O(blocks x variables) per inlined call, and the closed loop inlines
-nested step functions. 80 % of a 70 s cold compile of one closed-loop variant went there.
+nested step functions, so most of a closed-loop variant's cold compile goes there.
 :func:`_share_scope_when_inlining` makes the copy one deepcopy of all blocks (one memo),
 so the copied blocks share one scope as the original's do; the same IR comes out (the
-digest tests hold bit for bit, the compiled loops' assembly is identical), 3-10x sooner.
+digest tests hold bit for bit, the compiled loops' assembly is identical), several times
+sooner (``benchmarks/bench_compile.py`` times a cold compile with and without it).
 It is applied when the first msmctl kernel is decorated and then holds for the whole
 process, the user's own numba functions included; it patches only the numba source it was
 checked against (otherwise numba stays as it is), and ``MSMCTL_NUMBA_INLINE_PATCH=0`` in

@@ -68,8 +68,8 @@ class HandOvers:
     Where the reference did not move over the window since the last point (a held
     reference: a step after its edge), nothing is handed over: the PI's integral action
     removes the feedforward model's steady-state error there, so a new model can only
-    disturb the loop (measured on the Fig. 5.9 steps: one hand-over flips the PI's limit
-    cycle on the staircase into a larger one, for good). Elsewhere the learning weights
+    disturb the loop (on the Fig. 5.9 steps, one hand-over flips the PI's limit cycle on
+    the staircase into a larger one, for good). Elsewhere the learning weights
     are offered (:meth:`~msmctl.identification.RecursiveNNLSIdentifier.offer`: the gate).
 
     With ``verify`` (a margin, e.g. 0), a hand-over is checked by what it did: when the
@@ -100,8 +100,8 @@ class HandOvers:
         est = self.estimator
         if not r_moved:
             # a held reference: the PI's integral removes the model's steady-state error,
-            # a new feedforward model could only disturb the loop (measured on the Fig.
-            # 5.9 steps: one hand-over flips the PI's limit cycle into a larger one)
+            # a new feedforward model could only disturb the loop (on the Fig. 5.9 steps,
+            # one hand-over flips the PI's limit cycle into a larger one)
             self._changed, self._prev = False, sq_error
             return 0
         if (
