@@ -16,11 +16,11 @@ ROOT = Path(__file__).resolve().parents[1] / "msmctl"
 LAYERS: list[tuple[str, ...]] = [
     ("msmctl._version", "msmctl.errors", "msmctl.thesis", "msmctl._numba", "msmctl._cache",
      "msmctl.resources"),
-    ("msmctl.spec",),
     ("msmctl.signals", "msmctl.safety"),
     ("msmctl.blocks.hysteresis", "msmctl.blocks.lti", "msmctl.blocks.sensor",
      "msmctl.blocks.pi", "msmctl.blocks.feedforward", "msmctl.blocks"),
     ("msmctl.identification",),
+    ("msmctl.spec",),  # a spec's identifier builds its estimator (spec.identifier)
     ("msmctl.blocks.loop",),
     ("msmctl.design",),
     ("msmctl.store",),
