@@ -18,10 +18,10 @@ LAYERS: list[tuple[str, ...]] = [
      "msmctl.resources"),
     ("msmctl.signals", "msmctl.safety"),
     ("msmctl.blocks.hysteresis", "msmctl.blocks.lti", "msmctl.blocks.sensor",
-     "msmctl.blocks.pi", "msmctl.blocks.feedforward", "msmctl.blocks"),
+     "msmctl.blocks.pi", "msmctl.blocks.feedforward", "msmctl.blocks.identifier",
+     "msmctl.blocks.loop", "msmctl.blocks"),
     ("msmctl.identification",),
     ("msmctl.spec",),  # a spec's identifier builds its estimator (spec.identifier)
-    ("msmctl.blocks.loop",),
     ("msmctl.design",),
     ("msmctl.store",),
     ("msmctl.backends",),

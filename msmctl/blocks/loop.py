@@ -30,6 +30,7 @@ import numpy as np
 from msmctl._numba import njit
 from msmctl.blocks.feedforward import ff_step
 from msmctl.blocks.hysteresis._kernels import KIND_PREISACH_RELAY, hyst_step
+from msmctl.blocks.identifier import M_OFFSET, MEM_SIZE, ident_step
 from msmctl.blocks.lti import (
     DelayLine,
     DiscreteLTI,
@@ -41,7 +42,6 @@ from msmctl.blocks.lti import (
 )
 from msmctl.blocks.pi import pi_core, saturate
 from msmctl.blocks.sensor import measure
-from msmctl.identification.recursive import M_OFFSET, MEM_SIZE, ident_step
 
 #: plant "kind" for a linear plant: no hysteresis block, G sees the current itself
 KIND_LINEAR = -1
@@ -299,7 +299,7 @@ def simulate(
     filled up to the returned count; a count below ``len(r)`` means the run diverged
     (a non-finite value, or a displacement beyond :data:`DIVERGED_M`) at that sample.
 
-    With ``use_id`` the recursive identifier (:func:`~msmctl.identification.recursive.
+    With ``use_id`` the recursive identifier (:func:`~msmctl.blocks.identifier.
     ident_step`, arrays ``alpha`` ... ``wold``) runs in the loop on ``(u_{k-1}, y_meas_k)``
     and ``o_e`` receives its e(k): ``w`` is a view of ``mpf`` (the feedforward model's
     weights, relay layout), so the feedforward uses every correction from the next sample

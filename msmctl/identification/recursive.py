@@ -22,66 +22,24 @@ from __future__ import annotations
 import numpy as np
 
 from msmctl._numba import njit
+from msmctl.blocks.identifier import (
+    M_FIXOFF,
+    M_GAIN,
+    M_NSW,
+    M_OFFGAIN,
+    M_OFFSET,
+    MEM_SIZE,
+    ident_step,
+    switch_relays,
+)
 from msmctl.blocks.lti import lti_step_rows
 from msmctl.identification.base import OnlineIdentifier
 from msmctl.identification.path import LinearPath
-from msmctl.identification.relays import _whole, switch_relays
+from msmctl.identification.relays import _whole
 
 # ---------------------------------------------------------------------------------------
 # online recursive identification (thesis section 4.1)
 # ---------------------------------------------------------------------------------------
-
-#: layout of the plain identifier's scalar memory ``mem``
-M_UPREV, M_YPREV, M_SHAT, M_OFFSET, M_STARTED, M_NSW, M_GAIN, M_OFFGAIN, M_FIXOFF = range(9)
-MEM_SIZE = 9
-
-
-@njit
-def ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx, sgn,
-               wold, u, y):
-    """One sample of the direct recursive identifier (eqs. 4.1-4.6); returns e(k).
-
-    ``state`` (relay states), ``w`` (weights) and ``mem`` (see ``M_*``) are updated in
-    place; ``idx``/``sgn``/``wold`` (length L) receive the switched relays, their new states
-    and their weights before the correction (``mem[M_NSW]`` of them). Allocation-free, so a
-    closed-loop kernel can call it every sample (the adaptive mode of section 5.1).
-    """
-    if mem[M_STARTED] == 0.0:
-        n = switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, u, u,
-                          True, idx, sgn)
-        sh = 0.0
-        for i in range(w.shape[0]):
-            sh += w[i] * state[i]
-        mem[M_SHAT] = sh
-        if mem[M_FIXOFF] == 0.0:
-            mem[M_OFFSET] = y - sh
-        mem[M_UPREV] = u
-        mem[M_YPREV] = y
-        mem[M_STARTED] = 1.0
-        mem[M_NSW] = 0.0
-        return 0.0
-    n = switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, mem[M_UPREV],
-                      u, False, idx, sgn)
-    # predicted increment: each switched relay moves the output by 2 w_i sgn_i (eq. 4.1)
-    dyhat = 0.0
-    for j in range(n):
-        i = idx[j]
-        wold[j] = w[i]
-        dyhat += 2.0 * sgn[j] * w[i]
-    e = (y - mem[M_YPREV]) - dyhat
-    if n > 0:
-        r = mem[M_GAIN] * e / (2.0 * n)
-        for j in range(n):
-            w[idx[j]] += sgn[j] * r
-        # level with the new weights: the switch plus the switched relays' corrections
-        mem[M_SHAT] += dyhat + 0.5 * mem[M_GAIN] * e
-    if mem[M_FIXOFF] == 0.0:
-        mem[M_OFFSET] += mem[M_OFFGAIN] * (y - mem[M_SHAT] - mem[M_OFFSET])
-    mem[M_UPREV] = u
-    mem[M_YPREV] = y
-    mem[M_NSW] = n
-    return e
-
 
 @njit
 def _ident_run(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx, sgn,

@@ -9,6 +9,7 @@ import numpy as np
 
 from msmctl._numba import njit
 from msmctl.blocks.hysteresis._kernels import relay_rule
+from msmctl.blocks.identifier import switch_relays  # noqa: F401  (the identifiers' scan)
 
 
 class RelayIndex:
@@ -42,50 +43,6 @@ class RelayIndex:
     def arrays(self) -> tuple[np.ndarray, ...]:
         """``(alpha, beta, order_a, a_sorted, order_b, b_sorted)`` for the kernels."""
         return (self.alpha, self.beta, self.order_a, self.a_sorted, self.order_b, self.b_sorted)
-
-
-@njit
-def switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, x_prev, x, full,
-                  idx, sgn):
-    """Apply input ``x`` to the relays; record which switched and in which direction.
-
-    After any sample at input ``x_prev`` every relay with ``beta >= x_prev`` is -1 and every
-    relay with ``alpha <= x_prev < ...`` above its beta is +1, so on an up-move only relays
-    with ``alpha`` in ``[x_prev, x]`` can switch (on), on a down-move only those with
-    ``beta`` in ``[x, x_prev]`` (off): a binary search plus a scan over that range.
-    ``full`` forces a pass over all relays (first sample, or a state set from outside).
-
-    Returns the number ``n`` of switched relays; ``idx[:n]`` holds their indices and
-    ``sgn[:n]`` the new states (+1 for S+, -1 for S-).
-    """
-    if full:
-        return _switch_scan(alpha, beta, state, x, None, 0, alpha.shape[0], idx, sgn)
-    if x > x_prev:
-        lo = np.searchsorted(a_sorted, x_prev, side="left")
-        hi = np.searchsorted(a_sorted, x, side="right")
-        return _switch_scan(alpha, beta, state, x, order_a, lo, hi, idx, sgn)
-    if x < x_prev:
-        lo = np.searchsorted(b_sorted, x, side="left")
-        hi = np.searchsorted(b_sorted, x_prev, side="right")
-        return _switch_scan(alpha, beta, state, x, order_b, lo, hi, idx, sgn)
-    return 0
-
-
-@njit(inline="always")
-def _switch_scan(alpha, beta, state, x, order, lo, hi, idx, sgn):
-    # relays order[lo:hi] (or lo:hi itself without an order) under x; switched ones are
-    # recorded in idx/sgn, their count returned
-    n = 0
-    for j in range(lo, hi):
-        i = j if order is None else order[j]
-        old = state[i]
-        relay_rule(state, i, alpha[i], beta[i], x)
-        s = state[i]
-        if s != old:
-            idx[n] = i
-            sgn[n] = s
-            n += 1
-    return n
 
 
 @njit
