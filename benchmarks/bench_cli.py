@@ -13,12 +13,13 @@ kernel times are the runs' own ``kernel_s`` from ``--json``. Medians of ``REPEAT
 commands interleaved, so load on a shared machine hits all of them alike. The report
 commands are another engineer's; they are not timed here.
 
-Run: ``.venv/bin/python benchmarks/bench_cli.py [--quick]``. Not a test: figures depend on
-the machine.
+Run: ``.venv/bin/python benchmarks/bench_cli.py [--quick] [--write-results]``. Not a test:
+figures depend on the machine.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shutil
@@ -28,6 +29,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _results import add_results_option, recorded
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the directory the commands run in (``python -m msmctl`` imports msmctl from there first):
@@ -90,8 +93,17 @@ def med(values: list[float]) -> float:
 
 
 def main() -> None:
-    quick = "--quick" in sys.argv
-    repeats = 3 if quick else REPEATS
+    """Parse the arguments, run the benchmark, write the results if asked."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="3 repeats instead of 5")
+    add_results_option(ap)
+    args = ap.parse_args()
+    with recorded("bench_cli", "the CLI around its kernel", args.write_results):
+        run(3 if args.quick else REPEATS)
+
+
+def run(repeats: int) -> None:
+    """Time every command, interleaved, and print one line each."""
     work = Path(tempfile.mkdtemp(prefix="bench_cli-"))
     env = dict(os.environ)
     try:

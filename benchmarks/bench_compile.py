@@ -8,17 +8,21 @@ as it is (it copies an inlined callee's IR once per block, each time with the wh
 see ``msmctl/_numba.py``). The two kinds alternate, so load on the shared machine hits
 both alike; the compiled assembly of both is compared (must be identical).
 
-Run: ``.venv/bin/python benchmarks/bench_compile.py [REPEATS]`` (default 3). Not a test.
+Run: ``.venv/bin/python benchmarks/bench_compile.py [REPEATS] [--write-results]``
+(default 3 repeats). Not a test.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import statistics
 import subprocess
 import sys
 from pathlib import Path
+
+from _results import add_results_option, recorded
 
 CHILD = """\
 import hashlib, json, sys, time
@@ -49,7 +53,18 @@ def compile_once(patch: bool) -> dict:
 
 
 def main() -> None:
-    repeats = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+    """Parse the arguments, run the benchmark, write the results if asked."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("repeats", type=int, nargs="?", default=3)
+    add_results_option(ap)
+    args = ap.parse_args()
+    with recorded("bench_compile", "cold compile of the thesis loop, inliner patch on and "
+                  "off", args.write_results):
+        run(args.repeats)
+
+
+def run(repeats: int) -> None:
+    """Alternate patched and plain cold compiles; print each and the medians."""
     runs: dict[bool, list[dict]] = {True: [], False: []}
     for i in range(repeats):
         for patch in (True, False):

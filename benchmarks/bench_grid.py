@@ -8,6 +8,7 @@ The goal (issue "closed loop at the speed of its arithmetic"): the per-run overh
 1,600 points within 1.2x of that at 100.
 
     .venv/bin/python benchmarks/bench_grid.py [--repeat 3] [--small 100] [--large 1600]
+        [--write-results]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import time
 from pathlib import Path
 
 import yaml
+from _results import add_results_option, recorded
 
 
 def spec(points: int) -> dict:
@@ -53,7 +55,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--small", type=int, default=100)
     ap.add_argument("--large", type=int, default=1600)
+    add_results_option(ap)
     args = ap.parse_args()
+    with recorded("bench_grid", "msmctl run's per-run overhead against the grid size",
+                  args.write_results):
+        run(args)
+
+
+def run(args: argparse.Namespace) -> None:
+    """Time both grid sizes, alternating, and print the table."""
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         per_run(10, root)  # warm-up: imports, numba compile or cache load

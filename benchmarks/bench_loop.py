@@ -14,7 +14,8 @@ to fresh pages cost up to 4 ms a run, on whichever loop gets fresh memory). The 
 must agree bit for bit (checked). Then whether a fresh process compiles any kernel variant
 or loads it from numba's cache.
 
-Run: ``.venv/bin/python benchmarks/bench_loop.py``. Not a test: figures depend on the machine.
+Run: ``.venv/bin/python benchmarks/bench_loop.py [--write-results]``. Not a test: figures
+depend on the machine.
 """
 
 from __future__ import annotations
@@ -370,4 +371,12 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import argparse
+
+    from _results import add_results_option, recorded
+
+    _ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_results_option(_ap)
+    with recorded("bench_loop", "the closed loop against a plain numba loop",
+                  _ap.parse_args().write_results):
+        main()

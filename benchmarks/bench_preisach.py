@@ -1,12 +1,13 @@
 """Throughput of the Preisach evaluators (samples/s) and their real-time factor at 2 kHz.
 
-Run: ``.venv/bin/python benchmarks/bench_preisach.py [--repeats 5]``. Prints the fast
-evaluator at n = 35 and n = 1000, the numba relay loop at n = 35 and a plain per-sample
-vectorised numpy evaluation at n = 35 (``np.where`` over all relays per sample), each the
-median of several repeats after a warm-up, plus the ratio fast / numpy at n = 35. Then the
-memory of building an n = 3000 mesh (4.5 M relays, fresh processes, ``tracemalloc``): its
-peak against what the model keeps, beside the straightforward numpy construction of the
-same tables (``np.unique`` ranks, ``np.add.at``, two ``cumsum``, ``np.concatenate``).
+Run: ``.venv/bin/python benchmarks/bench_preisach.py [--repeats 5] [--write-results]``.
+Prints the fast evaluator at n = 35 and n = 1000, the numba relay loop at n = 35 and a
+plain per-sample vectorised numpy evaluation at n = 35 (``np.where`` over all relays per
+sample), each the median of several repeats after a warm-up, plus the ratio fast / numpy
+at n = 35. Then the memory of building an n = 3000 mesh (4.5 M relays, fresh processes,
+``tracemalloc``): its peak against what the model keeps, beside the straightforward numpy
+construction of the same tables (``np.unique`` ranks, ``np.add.at``, two ``cumsum``,
+``np.concatenate``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import sys
 import time
 
 import numpy as np
+from _results import add_results_option, recorded
 
 from msmctl.blocks.hysteresis import Preisach
 
@@ -52,10 +54,19 @@ def median_rate(run, n_samples: int, repeats: int) -> float:
 
 
 def main() -> None:
-    """Time the evaluators and print one line per case."""
+    """Parse the arguments, run both parts, write the results if asked."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
+    add_results_option(ap)
     args = ap.parse_args()
+    with recorded("bench_preisach", "Preisach evaluators' throughput and a mesh build's "
+                  "memory", args.write_results):
+        throughput(args.repeats)
+        mesh_memory()
+
+
+def throughput(repeats: int) -> None:
+    """Time the evaluators and print one line per case."""
 
     m35 = Preisach.grid(n=35, density="random", seed=0, evaluator="fast")
     r35 = Preisach.grid(n=35, density="random", seed=0, evaluator="relay")
@@ -82,14 +93,14 @@ def main() -> None:
     for name, model, n_samples in cases:
         u = test_input(n_samples)
         if model is None:
-            rates[name] = median_rate(lambda u=u: numpy_per_sample(r35, u), n_samples, args.repeats)
+            rates[name] = median_rate(lambda u=u: numpy_per_sample(r35, u), n_samples, repeats)
         else:
 
             def run(model=model, u=u):
                 model.reset()
                 model.apply(u)
 
-            rates[name] = median_rate(run, n_samples, args.repeats)
+            rates[name] = median_rate(run, n_samples, repeats)
         rate = rates[name]
         print(f"{name:32s} {rate:14,.0f} samples/s  {rate / FS:12,.1f} x real time at 2 kHz")
     fast, numpy_rate = rates[cases[0][0]], rates[cases[3][0]]
@@ -142,4 +153,3 @@ def mesh_memory() -> None:
 
 if __name__ == "__main__":
     main()
-    mesh_memory()

@@ -1,13 +1,14 @@
 """Sweep scaling: a 24-run closed-loop sweep, 1 vs 2 workers, local pool and Dask.
 
-Each run is a 50 s tracking run at 2 kHz with 900 feedforward substeps per sample (about
-1 s of computation on this machine; 150 substeps gave 1 s before the closed-loop kernel got
-7x faster, and with 0.2 s runs the local pool's 0.6 s start-up dominates). Every
+Each run is a 50 s tracking run at 2 kHz with 900 feedforward substeps per sample, so
+that a run computes for long enough (about a second) that the local pool's start-up does
+not dominate; the script prints the computation per run it got. Every
 configuration writes into a fresh directory, so nothing is cached; the numba disk cache is
 on (as in the CLI) and warmed by a 2-worker sweep first. Prints wall times and speed-ups; run
 it on an otherwise idle machine::
 
     .venv/bin/python benchmarks/bench_sweep.py [--runs 24] [--duration 50] [--substeps 900]
+        [--write-results]
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 
 import yaml
+from _results import add_results_option, recorded
 
 
 def spec(runs: int, duration: float, substeps: int) -> dict:
@@ -34,7 +36,15 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=24)
     ap.add_argument("--duration", type=float, default=50.0)
     ap.add_argument("--substeps", type=int, default=900)
+    add_results_option(ap)
     args = ap.parse_args()
+    with recorded("bench_sweep", "sweep scaling, 1 vs 2 workers, local pool and Dask",
+                  args.write_results):
+        run(args)
+
+
+def run(args: argparse.Namespace) -> None:
+    """Time the sweep in each configuration and print the table."""
 
     from distributed import LocalCluster
 

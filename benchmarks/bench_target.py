@@ -15,8 +15,10 @@ With ``cyclictest`` (Debian rt-tests) on PATH, the floor of this machine too: a 
 ``clock_nanosleep(TIMER_ABSTIME)`` loop at the same priority, idle and loaded.
 
 A burner is ``python -c 'while True: pass'``; both are killed at the end of their run.
-This machine is a shared 2-vCPU VM: quote the medians and ratios of one run, side by side,
-and the maxima as measured (hypervisor stalls), never as a bound.
+On a shared VM, quote the medians and ratios of one run, side by side, and the maxima as
+measured (hypervisor stalls), never as a bound.
+
+Run: ``.venv/bin/python benchmarks/bench_target.py [--seconds 60] [--write-results]``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import time
 from contextlib import contextmanager
 
 import numpy as np
+from _results import add_results_option, recorded
 
 FS = 2000.0
 SPEC = "experiments/thesis/hardware/table5_4_energy.yaml"
@@ -161,8 +164,15 @@ def cyclictest(seconds: float) -> str | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
+    add_results_option(ap)
     args = ap.parse_args()
-    s = args.seconds
+    with recorded("bench_target", "msmtarget at 2 kHz, idle and with two CPU burners",
+                  args.write_results):
+        run(args.seconds)
+
+
+def run(s: float) -> None:
+    """The four runs (and cyclictest's floor), one line each."""
     print(f"bench_target: {s:g} s per run at {FS:g} Hz, {os.cpu_count()} CPUs, "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
     rows = []
