@@ -10,7 +10,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 
-.PHONY: run test target hardware lint bench clean
+.PHONY: run test target hardware lint bench clean docs
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -66,8 +66,15 @@ test: $(STAMP_DEV)
 	$(PYTEST) -m realtime || [ $$? -eq 5 ] || status=1; \
 	exit $$status
 
+# what CI's lint job runs (.github/workflows/ci.yml), and the pre-commit hooks
 lint: $(STAMP_DEV)
 	$(BIN)/ruff check msmctl tests benchmarks
+	$(BIN)/ruff format --check msmctl tests benchmarks
+
+# the docs site (docs/, mkdocs.yml) into site/; --strict: any warning (a broken link, a
+# docstring mkdocstrings cannot read) fails the build, as tests/test_docs.py checks
+docs: $(STAMP_DEV)
+	$(BIN)/mkdocs build --strict --site-dir site
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_preisach.py
