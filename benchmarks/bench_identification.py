@@ -22,21 +22,16 @@ from msmctl._numba import njit
 from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
 from msmctl.blocks.hysteresis._kernels import relay_rule
 from msmctl.blocks.lti import lti_step_rows
+from msmctl.build import make_path, mesh_thresholds
 from msmctl.identification import (
     FilteredPreisachIdentifier,
     PreisachNNLS,
     RecursivePreisachIdentifier,
     RefinedPreisachNNLS,
 )
+from msmctl.identification.measurement import fig4_2_inputs, fig4_8_inputs, measure
 from msmctl.identification.path import filtered_relay_regressors
 from msmctl.identification.relays import relay_groups
-from msmctl.kinds.identification import (
-    fig4_2_inputs,
-    fig4_8_inputs,
-    make_path,
-    measure,
-    mesh_thresholds,
-)
 
 FS = 2000.0
 

@@ -21,7 +21,7 @@ from msmctl.identification import (
     RecursiveNNLSIdentifier,
     RecursivePreisachIdentifier,
 )
-from msmctl.kinds.identification import fig4_8_inputs, measure
+from msmctl.identification.measurement import fig4_8_inputs, measure
 from msmctl.thesis import LASER_NOISE_STD_M, SENSOR_FILTER_HZ
 
 FS = 2000.0

@@ -20,8 +20,10 @@ from msmctl.blocks.loop import run_closed_loop
 from msmctl.build import build_model
 from msmctl.errors import SpecError
 from msmctl.identification.rls import R_ECAND2, R_EPUB2, R_NCD, R_NCDS, R_NGATE
+from msmctl.kinds import control_phase as cp
 from msmctl.kinds import identification as ident
 from msmctl.kinds.adaptive import TargetHandOvers, ff_weights
+from msmctl.kinds.identify import excitation_input, identify, spec_chain
 from msmctl.spec import load_runs
 
 SPEC = Path("experiments/thesis/adaptive_actuator.yaml")
@@ -63,20 +65,17 @@ def _adaptive_run(tmp_path: Path, reference: int = 0, step_at: float | None = No
 def _identified(spec):
     """The identification phase of ``spec`` as run_simulated does it: (true, u, estimator)."""
     true = build_model(spec.model, seed=spec.seed)
-    u = ident.excitation_input(spec)
-    chain = ident._chain(spec)
-    opts, _, mesh = ident._settings(spec)
-    res = ident.identify(
+    u = excitation_input(spec)
+    chain = spec_chain(spec)
+    res = identify(
         true,
         u,
         spec.sim.fs,
-        "rls",
+        spec.identifier,
         dynamics=chain["dynamics"],
         noise_std=float(spec.sensor.noise_std),
         filter_hz=chain["filter_hz"],
-        grid=mesh,
         seed=spec.seed + 7919,
-        options=opts,
         delay_s=chain["delay_s"],
         g_tf=chain["g_tf"],
     )
@@ -90,7 +89,7 @@ def _sim_and_host(spec, seed: int = 0):
     true, u, est = _identified(spec)
     model = est.to_model()
     sim_est = copy.deepcopy(est)
-    kernel = ident.control_phase(spec, true, model, sim_est, u.size)
+    kernel = cp.control_phase(spec, true, model, sim_est, u.size)
     assert kernel["status"] == "completed"
     on_host = copy.deepcopy(est)
     controller, r, every, run = _host_loop(spec, true, model, on_host, u.size, seed=seed)
@@ -127,10 +126,10 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), seed: int
     sample, and the
     batches numbered in ``lost`` never reach the host (it fetches them). Returns
     ``(host controller, r, every, target's signals with 'late')``."""
-    plant, controller, _, r, _ = ident._control_blocks(spec, true, model, n)
-    controller.ff.model = ident._relay_copy(model)
+    plant, controller, _, r, _ = cp.control_blocks(spec, true, model, n)
+    controller.ff.model = cp.relay_copy(model)
     controller.reset()
-    every, gate_on, verify, delay = ident._adapt_settings(spec)
+    every, gate_on, verify, delay = cp.adapt_settings(spec)
     host = TargetHandOvers(controller, estimator, r.size, every, gate_on, verify=verify,
                            delay=delay)
     host.GAP_S = 0.0
@@ -171,7 +170,7 @@ def test_the_host_side_of_an_adaptive_target_run_is_the_simulation_bit_for_bit(
         gate, delay, seed, tmp_path):
     spec = _adaptive_run(tmp_path, adapt_gate=gate, adapt_delay=delay)
     model, kernel, sim_est, on_host, controller, r, every, run = _sim_and_host(spec, seed)
-    gate_on = ident._adapt_settings(spec)[1]
+    gate_on = cp.adapt_settings(spec)[1]
     u_kernel = kernel["signals"]["u"][0]
     assert np.ptp(u_kernel) > 1.0  # the loop tracked something
     assert run["late"] == 0
@@ -189,7 +188,7 @@ def test_the_host_side_of_an_adaptive_target_run_is_the_simulation_bit_for_bit(
         # every hand-over put the learning weights in use: they moved
         assert not np.array_equal(kernel["model"].weights, model.weights)
     # each hand-over in use from its point + delay (the last point's maybe past the end)
-    d = ident._adapt_settings(spec)[3]
+    d = cp.adapt_settings(spec)[3]
     taken = np.flatnonzero(kernel["signals"]["handed_over"][0])
     assert np.all(taken % every == d)
     applied = [b for b in range(every, r.size, every) if b + d < r.size]
@@ -231,10 +230,10 @@ def test_lost_telemetry_is_fetched_and_no_point_is_skipped(tmp_path):
     spec = _adaptive_run(tmp_path, adapt_delay=0.004)
     true, u, est = _identified(spec)
     sim_est = copy.deepcopy(est)
-    kernel = ident.control_phase(spec, true, est.to_model(), sim_est, u.size)
+    kernel = cp.control_phase(spec, true, est.to_model(), sim_est, u.size)
     # a lost batch is seen as a hole when the next arrives: batches of at most half the
     # delay leave the fetch time before the SWAP is due
-    d = ident._adapt_settings(spec)[3]
+    d = cp.adapt_settings(spec)[3]
     _, r, every, run = _host_loop(spec, true, est.to_model(), est, u.size,
                                   lost=set(range(3, 1000, 7)), most=d // 2)
     assert est.offers_ == sim_est.offers_ == r.size // every - (r.size % every == 0)
@@ -284,7 +283,7 @@ def test_a_chunked_closed_loop_is_the_one_call_loop(tmp_path):
     model = est.to_model()
     outs = []
     for chunks in (1, 7):
-        plant, controller, _, r, _ = ident._control_blocks(spec, true, model, u.size)
+        plant, controller, _, r, _ = cp.control_blocks(spec, true, model, u.size)
         noise = controller.sensor.noise(r.size, seed=1)
         parts = []
         for idx in np.array_split(np.arange(r.size), chunks):
@@ -302,10 +301,10 @@ def test_a_delayed_hand_over_changes_the_loop_only_from_its_point_plus_the_delay
     for delay in (None, 0.01):
         spec = _adaptive_run(tmp_path, adapt_gate=False, adapt_delay=delay)
         true, u, est = _identified(spec)
-        out = ident.control_phase(spec, true, est.to_model(), est, u.size)
+        out = cp.control_phase(spec, true, est.to_model(), est, u.size)
         assert out["status"] == "completed"
         runs[delay] = out["signals"]["u"][0], est.offers_
-    every, _, _, d = ident._adapt_settings(spec)
+    every, _, _, d = cp.adapt_settings(spec)
     assert d == 20
     (u0, offers0), (u1, offers1) = runs[None], runs[0.01]
     np.testing.assert_array_equal(u0[: every], u1[: every])

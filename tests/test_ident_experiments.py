@@ -59,14 +59,16 @@ def test_run_identifies_a_known_model_on_the_same_mesh(tmp_path):
     np.testing.assert_allclose(res.model.weights, true.weights, atol=3e-4)
 
 
-def test_filtered_noisy_path_reports_metres_and_ignores_inapplicable_settings(tmp_path):
+def test_filtered_noisy_path_reports_metres_and_refuses_settings_of_other_methods(tmp_path):
     data = {**IDENT, "model": {"type": "preisach", "n": 5, "density": "random",
                                "scale": 1e-4, "offset": 1e-4},
             "plant": {"dynamics": {}}, "sensor": {"noise_std": 1e-7, "filter_hz": 10.0},
-            "identifier": {"method": "nnls", "mesh": {"n": 5}, "step": 5, "gain": 0.5}}
+            "identifier": {"method": "nnls", "mesh": {"n": 5}, "step": 5}}
+    with pytest.raises(SpecError, match=r"identifier\.gain: unknown key"):
+        _spec(tmp_path, {**data, "identifier": {**data["identifier"], "gain": 0.5}})
     res = run_identification_spec(_spec(tmp_path, data))
     m = res.metrics
-    assert m["output_units"] == "m" and m["ignored_settings"] == "gain"
+    assert m["output_units"] == "m" and "ignored_settings" not in m and m["method"] == "nnls"
     assert m["val_rmse_m"] < 1e-6 and m["val_nrmse"] < 0.01  # of a 0.2 mm stroke
     assert res.signals["y"][1] == "m"
 

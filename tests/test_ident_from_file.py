@@ -27,7 +27,7 @@ from msmctl.blocks.hysteresis import PiecewiseActuator
 from msmctl.build import dynamics_tf
 from msmctl.cli.app import app
 from msmctl.errors import SpecError
-from msmctl.kinds.identification import measure, validation_input
+from msmctl.identification.measurement import measure, validation_input
 from msmctl.spec import load_runs
 from msmctl.spec.schema import DynamicsSpec
 from msmctl.store import RunResult, read_run, write_run

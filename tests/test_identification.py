@@ -21,7 +21,7 @@ from msmctl.identification import (
 )
 from msmctl.identification.recursive import ident_step
 from msmctl.identification.relays import switch_relays
-from msmctl.kinds.identification import measure
+from msmctl.identification.measurement import measure
 from msmctl.kinds.metrics import validate
 
 FS = 2000.0

@@ -12,7 +12,8 @@ from msmctl.identification import (
     RecursiveNNLSIdentifier,
     filtered_relay_regressors,
 )
-from msmctl.kinds.identification import fig4_8_inputs, identify, validation_input
+from msmctl.identification.measurement import fig4_8_inputs, validation_input
+from msmctl.kinds.identify import identify
 from msmctl.kinds.metrics import validate
 from msmctl.resources import experiments_dir
 from msmctl.spec.compose import load_runs
@@ -91,8 +92,8 @@ def test_hidden_gaussian_n50_on_n35_mesh(refine):
     fs = 2000.0
     true = Preisach.grid(50, 0.001, 4.99, density="gaussian")
     u = fig4_8_inputs(fs, 3, 30.0)["rich"]
-    res = identify(true, u, fs, "rls", dynamics=True, noise_std=8e-6, filter_hz=10.0,
-                   grid={"n": 35}, seed=11, options={"refine": refine})
+    res = identify(true, u, fs, {"method": "rls", "mesh": {"n": 35}, "refine": refine},
+                   dynamics=True, noise_std=8e-6, filter_hz=10.0, seed=11)
     m = validate(res["model"], true, validation_input(u, fs, 20.0))
     assert m["val_nrmse"] < 0.02
 

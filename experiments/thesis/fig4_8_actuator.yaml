@@ -25,8 +25,6 @@ identifier: &identifier
   mesh: {n: 35, lo: 0.001, hi: 4.99}
   through_path: true            # regressors filtered like the measurement
   step: 20                      # NNLS: every 20th sample is a regression row
-  gain: 0.05                    # recursive: NLMS step
-  eps: 10.0                     # recursive: regularisation relative to (2 max|g|)^2
 excitation:
   - {type: triangle, label: triangle, amplitude: 2.5, offset: 2.5, frequency: 0.1,
      phase: -1.5707963267948966, units: A, clip: [0.0, 5.0]}
@@ -41,10 +39,12 @@ validation: {duration: 20.0, seed: 12345}
 # Measured val_rmse_m (rich excitation, noise and filter on): NNLS 13.4 um (n = 35), 8.9 um
 # (n = 70, 5 min), refined from n = 35: 1.7 um (2268 relays, ~2 min); online filtered
 # 22.6 um (n = 35); the thesis's approach 45.8 um; KP 0.84 um.
+# Each method takes only its own settings: the recursive ones an NLMS step (gain) and,
+# through the path, its regularisation relative to (2 max|g|)^2 (eps); KP the rows' step.
 grid:
   identifier:
-    - {<<: *identifier, method: recursive}
-    - {<<: *identifier, method: recursive_unfiltered}
-    - {<<: *identifier, method: nnls}
-    - {<<: *identifier, method: nnls, refine: 8, label: nnls_refined}
-    - {<<: *identifier, method: kp}
+    - {method: recursive, mesh: {n: 35, lo: 0.001, hi: 4.99}, gain: 0.05, eps: 10.0}
+    - {method: recursive_unfiltered, mesh: {n: 35, lo: 0.001, hi: 4.99}, gain: 0.05}
+    - *identifier
+    - {<<: *identifier, refine: 8, label: nnls_refined}
+    - {method: kp, through_path: true, step: 20}

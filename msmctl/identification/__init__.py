@@ -2,8 +2,12 @@
 through a known linear path, and recursive NNLS on the level through it), offline NNLS
 (plain and refined) and KP fits.
 
-All follow the estimator habit: settings in ``__init__``, ``fit(u, y)`` returns ``self``,
-fitted attributes end in ``_``, ``partial_fit`` for online updates.
+All follow one estimator surface: settings in ``__init__``; ``fit(u, y, progress=None)``
+returns ``self``; ``partial_fit(u, y)`` continues with more samples (online: the state
+carries over; offline: the fit again on every sample seen); ``to_model()`` gives the
+identified hysteresis model; fitted attributes end in ``_``. An identifier spec
+(:mod:`msmctl.spec.identifier`) builds the estimator of its method. Simulated measurements
+are :mod:`msmctl.identification.measurement`.
 """
 
 from msmctl.identification.kp_fit import KPFit

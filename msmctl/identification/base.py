@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -73,10 +74,15 @@ class OnlineIdentifier(_PreisachEstimatorBase):
         """Run the kernel over ``(u, y)``; returns e(k) and the weight-error samples."""
         raise NotImplementedError  # pragma: no cover (abstract)
 
-    def fit(self, u, y) -> OnlineIdentifier:
-        """Identify from scratch on a record (``u`` in A, ``y`` in output units)."""
+    def fit(self, u, y, progress: Callable[[int, int], None] | None = None
+            ) -> OnlineIdentifier:
+        """Identify from scratch on a record (``u`` in A, ``y`` in output units);
+        ``progress(done, total)``, if given, hears of the one pass (1, 1)."""
         self._start()
-        return self.partial_fit(u, y)
+        self.partial_fit(u, y)
+        if progress is not None:
+            progress(1, 1)
+        return self
 
     def partial_fit(self, u, y) -> OnlineIdentifier:
         """Continue the online identification with more samples (state carries over)."""
@@ -98,6 +104,29 @@ class OnlineIdentifier(_PreisachEstimatorBase):
     def n_unswitched_(self) -> int:
         """Relays the data never switched (their weights stay at ``initial_weight``)."""
         return int(np.count_nonzero(~self.switched_))
+
+
+class OfflineFit:
+    """``partial_fit`` of the offline estimators: the fit again on every sample seen.
+
+    An offline fit has no state to carry over but its data: ``fit(u, y)`` keeps the
+    record in ``samples_``, and ``partial_fit(u, y)`` refits on ``samples_`` followed by
+    ``(u, y)``, so ``fit(u1, y1).partial_fit(u2, y2)`` is ``fit`` on the joined record.
+    """
+
+    samples_: tuple[np.ndarray, np.ndarray]
+
+    def fit(self, u, y, progress: Callable[[int, int], None] | None = None
+            ) -> OfflineFit:  # pragma: no cover (abstract)
+        raise NotImplementedError
+
+    def partial_fit(self, u, y) -> OfflineFit:
+        """Fit again on the samples seen so far and ``(u, y)`` (the first call: ``fit``)."""
+        u, y = _check_uy(u, y)
+        seen = getattr(self, "samples_", None)
+        if seen is not None:
+            u, y = np.concatenate([seen[0], u]), np.concatenate([seen[1], y])
+        return self.fit(u, y)
 
 
 def summary(est: Any) -> dict[str, float]:

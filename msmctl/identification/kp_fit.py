@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from msmctl.blocks.hysteresis import KP
+from msmctl.identification.base import OfflineFit
 from msmctl.identification.path import LinearPath, filter_signal
 from msmctl.identification.relays import _check_uy, _whole
 
 
-class KPFit:
+class KPFit(OfflineFit):
     """Krasnosel'skii-Pokrovskii operator fit by :func:`scipy.optimize.least_squares`.
 
     Fits the thresholds, weights, ramp widths and offset of a
@@ -33,8 +36,12 @@ class KPFit:
     ----------
     model_ : KP
         The fitted model.
-    cost_ : float
-        RMS residual on the kept samples (units of ``y``).
+    residual_rms_ : float
+        RMS residual on the kept samples (units of ``y``); ``cost_`` is the same.
+    nfev_ : int
+        Evaluations the optimiser made.
+    samples_ : (numpy.ndarray, numpy.ndarray)
+        The record fitted (:meth:`partial_fit` adds to it).
     """
 
     def __init__(self, start=None, path: LinearPath | None = None, step: int = 10,
@@ -60,12 +67,13 @@ class KPFit:
             out = filter_signal(self.path, out, out[0])
         return out
 
-    def fit(self, u, y) -> KPFit:
-        """Fit on a record (``u`` in A, ``y`` measured)."""
+    def fit(self, u, y, progress: Callable[[int, int], None] | None = None) -> KPFit:
+        """Fit on a record (``u`` in A, ``y`` measured); ``progress(done, total)``, if
+        given, hears of the one stage (1, 1)."""
         from scipy.optimize import least_squares
 
-
         u, y = _check_uy(u, y)
+        self.samples_ = (u, y)
         self.start_ = KP.actuator_staircase() if self.start is None else self.start
         v0 = np.concatenate([self.start_.to_vector(), [self.start_.offset]])
         sl = slice(self.skip, None, self.step)
@@ -82,8 +90,15 @@ class KPFit:
                             diff_step=1e-3)
         self.model_ = self._model(res.x)
         self.cost_ = float(np.sqrt(np.mean(res.fun ** 2)) * scale)
+        self.residual_rms_ = self.cost_
         self.nfev_ = int(res.nfev)
+        if progress is not None:
+            progress(1, 1)
         return self
+
+    def to_model(self) -> KP:
+        """The fitted KP model."""
+        return self.model_
 
     def predict(self, u) -> np.ndarray:
         """Output of the fitted KP model on ``u`` from its initial state (no path)."""

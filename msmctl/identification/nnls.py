@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from msmctl.identification.base import _PreisachEstimatorBase
+from msmctl.identification.base import OfflineFit, _PreisachEstimatorBase
 from msmctl.identification.path import LinearPath, filtered_relay_regressors
 from msmctl.identification.relays import _as_1d, _check_uy, _whole, relay_groups, relay_states
 
@@ -40,7 +40,7 @@ def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
         return res.x, float(np.sum((A @ res.x - b) ** 2)) + extra
 
 
-class PreisachNNLS(_PreisachEstimatorBase):
+class PreisachNNLS(OfflineFit, _PreisachEstimatorBase):
     """Offline Preisach weights by non-negative least squares, with a free offset.
 
     Solves ``min ||Phi w + c 1 - y||`` over ``w >= 0`` and free ``c`` with
@@ -115,6 +115,7 @@ class PreisachNNLS(_PreisachEstimatorBase):
         """Fit on a record (``u`` in A, ``y`` measured, same length); ``progress(done,
         total)``, if given, hears of the fit's two stages (regressors, least squares)."""
         u, y = _check_uy(u, y)
+        self.samples_ = (u, y)
         if self.merge:
             rep, group, sw = relay_groups(self.alpha, self.beta, u)
             # one column per switched group; unswitched relays are constant columns
@@ -213,6 +214,8 @@ class RefinedPreisachNNLS(PreisachNNLS):
             raise ValueError(f"fraction: expected 0 <= fraction < 1, got {fraction!r}")
         self.subdivisions = int(subdivisions)
         self.fraction = float(fraction)
+        # fit() replaces alpha/beta by the refined set: a later fit starts from this mesh
+        self._mesh = (self.alpha, self.beta)
 
     def fit(self, u, y, progress=None) -> RefinedPreisachNNLS:
         """Fit the coarse mesh, refine it around the weighted relays, fit again;
@@ -227,13 +230,15 @@ class RefinedPreisachNNLS(PreisachNNLS):
 
             def fine_progress(done: int, total: int) -> None:
                 progress(total + done, 2 * total)
-        self.coarse_ = PreisachNNLS(self.alpha, self.beta, **kw).fit(u, y, coarse_progress)
-        thresholds = np.unique(np.concatenate([self.alpha, self.beta]))
+        alpha, beta = self._mesh
+        self.coarse_ = PreisachNNLS(alpha, beta, **kw).fit(u, y, coarse_progress)
+        thresholds = np.unique(np.concatenate([alpha, beta]))
         gaps = np.diff(thresholds)
         spacing = float(np.median(gaps[gaps > 1e-9])) if gaps.size else 1.0
-        a, b = refine_relays(self.alpha, self.beta, self.coarse_.weights_, spacing,
+        a, b = refine_relays(alpha, beta, self.coarse_.weights_, spacing,
                              self.subdivisions, self.fraction)
         fine = PreisachNNLS(a, b, **kw).fit(u, y, fine_progress)
+        self.samples_ = fine.samples_
         self._init_grid(a, b, 0.0, None, None)
         self.weights_, self._offset = fine.weights_, fine._offset
         self.switched_, self.n_columns_ = fine.switched_, fine.n_columns_

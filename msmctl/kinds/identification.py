@@ -1,17 +1,17 @@
-"""Identification experiments: simulate a measurement, identify, validate (thesis ch. 4, 5.1).
+"""The ``identification`` experiment kind (thesis ch. 4; Table 5.1 with a ``control``
+phase): a measurement from one of three sources, one identification
+(:func:`msmctl.kinds.identify.identify_measured`), a validation.
 
-The functions here are what the ``identification`` experiment kind calls:
+* simulation (:func:`run_simulated`): the true ``model`` measured through ``plant.dynamics``
+  and the ``sensor`` (:mod:`msmctl.identification.measurement`), validated against the true
+  ``H(u)``;
+* recorded data (:func:`run_recorded`): a measurement file, validated on its held-out tail
+  or a second file;
+* the target (:func:`run_on_target`): the excitation drives msmtarget open loop, validated
+  against a second run.
 
-* :func:`measure` -- the true hysteresis output ``x = H(u)``, optionally through normalised
-  G and its 2 ms delay, plus laser noise and the 10 Hz filter F: ``y = F(G_n(H(u)) + n)``.
-* :func:`identify` -- one identification method on one excitation, returning
-  ``{"signals", "metrics", "model", "estimator"}``.
-* :func:`run_identification_spec` -- the ``identification`` experiment kind (spec ->
-  RunResult), with :func:`control_phase` for Table 5.1.
-* :func:`fig4_2`, :func:`fig4_8`, :func:`table5_1_identification` -- the thesis's runs.
-
-Validation metrics are :func:`msmctl.kinds.metrics.validate`; figures live in
-:mod:`msmctl.report.figures`.
+The control phase is :mod:`msmctl.kinds.control_phase`; validation metrics are
+:mod:`msmctl.kinds.metrics`; figures live in :mod:`msmctl.report.figures`.
 """
 
 from __future__ import annotations
@@ -21,500 +21,42 @@ from typing import Any
 
 import numpy as np
 
-from msmctl.backends.paramset import from_controller, open_loop
-from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
-from msmctl.blocks.loop import (
-    run_closed_loop,
-)
-from msmctl.blocks.lti import DiscreteLTI, actuator_coefficients, delay_samples
+from msmctl.backends.paramset import open_loop
 from msmctl.blocks.sensor import Sensor
-from msmctl.build import (
-    build_blocks,
-    build_model,
-    dynamics_tf,
-    hysteresis_only_plant,
-    make_path,
-    mesh_thresholds,
-)
+from msmctl.build import build_model
 from msmctl.errors import SpecError
-from msmctl.identification import (
-    FilteredPreisachIdentifier,
-    KPFit,
-    LinearPath,
-    PreisachNNLS,
-    RecursiveNNLSIdentifier,
-    RecursivePreisachIdentifier,
-    RefinedPreisachNNLS,
+from msmctl.identification import RecursiveNNLSIdentifier, RecursivePreisachIdentifier
+from msmctl.identification.measurement import (
+    measure,
+    measured_validation,
+    through_chain,
+    validation_input,
 )
-from msmctl.kinds.adaptive import TargetHandOvers, run_adaptive_rls
-from msmctl.kinds.metrics import (
-    tracking_metrics,
-    validate,
-    validate_output,
-    validation_metrics,
+from msmctl.kinds.control_phase import (
+    adapt_settings,
+    adaptive_estimator,
+    control_on_target,
+    control_phase,
 )
-from msmctl.kinds.on_target import (
-    Link,
-    keep_phase,
-    log_signals,
-    run_on_link,
-    target_metrics,
+from msmctl.kinds.identify import (
+    current_limits,
+    excitation_input,
+    identify,
+    identify_measured,
+    spec_chain,
+    spec_path,
 )
+from msmctl.kinds.metrics import validate_output, validation_metrics
+from msmctl.kinds.on_target import Link, keep_phase, run_on_link, target_metrics
 from msmctl.kinds.recorded import Recorded, fill_lost, lost_problem, read_recorded
-from msmctl.safety import check_current_limits
-from msmctl.signals import (
-    generate,
-    increasing_sine,
-    inner_reversals,
-    random_sine,
-    smoothed_random,
-    time_vector,
-    triangle,
-)
-from msmctl.spec.schema import DynamicsSpec, PlantSpec, PreisachSpec, TrackingExperiment
+from msmctl.signals import inner_reversals
+from msmctl.spec.schema import IdentificationExperiment
 from msmctl.store import RunResult
-from msmctl.thesis import ACTUATOR_DELAY_S, LASER_NOISE_STD_M, SENSOR_FILTER_HZ
 
-METHODS = ("recursive", "recursive_unfiltered", "nnls", "kp", "rls")
-
-
-# ---------------------------------------------------------------------------------------
-# plant and measurement
-# ---------------------------------------------------------------------------------------
+Spec = IdentificationExperiment
 
 
-def measure(true_model, u: np.ndarray, fs: float, *, dynamics: bool = False,
-            noise_std: float = 0.0, filter_hz: float | None = None, seed: int = 0,
-            delay_s: float = ACTUATOR_DELAY_S, g_tf=None, quantisation: float = 0.0
-            ) -> dict[str, np.ndarray]:
-    """Simulate the open-loop measurement of a hysteresis model.
-
-    Built from the blocks of :mod:`msmctl.blocks.lti` and :mod:`msmctl.blocks.sensor` (not from
-    :class:`LinearPath`, so the identifiers' path is checked against an independent chain).
-    Every block starts at rest under the first sample. ``g_tf`` is the dynamics (default:
-    the thesis's normalised G), ``quantisation`` the reading's step (m, 0 = none).
-
-    Returns
-    -------
-    dict
-        ``x_h`` = H(u), ``x`` = actuator displacement, ``y_meas`` = noisy reading,
-        ``y`` = filtered reading (all in the model's output units).
-    """
-
-    u = np.ascontiguousarray(u, dtype=np.float64)
-    true_model.reset()
-    xh = true_model.apply(u)
-    x = xh
-    if dynamics:
-        g = DiscreteLTI(actuator_coefficients(normalised=True) if g_tf is None else g_tf, fs)
-        d = delay_samples(delay_s, fs, key="dynamics.delay")
-        xd = np.concatenate([np.full(d, xh[0]), xh[: xh.size - d]]) if d else xh
-        x = g.simulate(xd, g.new_state(xh[0]))
-    sens = Sensor(fs=fs, noise_std=noise_std, quantisation=quantisation, filter_hz=filter_hz)
-    y_meas, y = sens.measure(x, seed=seed, state=sens.new_state(x[0]))
-    return {"x_h": xh, "x": x, "y_meas": y_meas, "y": y}
-
-
-# ---------------------------------------------------------------------------------------
-# identification and validation
-# ---------------------------------------------------------------------------------------
-
-
-def identify(true_model, excitation_u: np.ndarray, fs: float = 2000.0,
-             method: str = "recursive", *, dynamics: bool = False, noise_std: float = 0.0,
-             filter_hz: float | None = None, grid: dict[str, Any] | None = None,
-             seed: int = 0, options: dict[str, Any] | None = None,
-             through_path: bool = True, delay_s: float = ACTUATOR_DELAY_S, g_tf=None,
-             quantisation: float = 0.0, progress=None) -> dict[str, Any]:
-    """Identify a hysteresis model from a simulated measurement of ``true_model``.
-
-    Parameters
-    ----------
-    true_model : HysteresisModel
-        The plant's hysteresis (its weights are used only for the weight-error history).
-    excitation_u : array_like
-        Input (A).
-    fs : float
-        Sampling rate (Hz).
-    method : {"recursive", "recursive_unfiltered", "nnls", "kp", "rls"}
-        ``recursive`` uses :class:`RecursivePreisachIdentifier` when the path is trivial and
-        :class:`FilteredPreisachIdentifier` otherwise; ``recursive_unfiltered`` is the
-        thesis's approach (filtered data, unfiltered model) kept for comparison; ``rls`` is
-        :class:`RecursiveNNLSIdentifier` (online NNLS on the level through the path;
-        ``refine_after`` in s).
-    dynamics, noise_std, filter_hz, seed, delay_s, g_tf, quantisation
-        Measurement chain (see :func:`measure`); the identifiers' path is built from the
-        same dynamics, delay and filter.
-    grid : dict, optional
-        ``{"n", "lo", "hi"}`` of the Preisach mesh (default 35, 0.001, 4.99).
-    options : dict, optional
-        Extra estimator settings (e.g. ``gain``, ``step``).
-    through_path : bool
-        Offline fits: regress through the known path (Hammerstein); False fits the
-        unfiltered model to the filtered data.
-    progress : callable, optional
-        ``progress(done, total)`` of the offline NNLS fits' stages (the refined fit is the
-        longest run of the thesis specs).
-
-    Returns
-    -------
-    dict
-        ``signals`` (u, x_h, y, y_model, diff_error, weight_error), ``metrics``
-        (n_relays, n_unswitched, fit_rmse, ...), ``model`` (the identified
-        HysteresisModel), ``estimator``.
-    """
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    u = np.ascontiguousarray(excitation_u, dtype=np.float64)
-    meas = measure(true_model, u, fs, dynamics=dynamics, noise_std=noise_std,
-                   filter_hz=filter_hz, seed=seed, delay_s=delay_s, g_tf=g_tf,
-                   quantisation=quantisation)
-    path = make_path(fs, dynamics, filter_hz, delay_s, g_tf)
-    res = identify_measured(u, meas["y"], fs, method, path=path, grid=grid, options=options,
-                            through_path=through_path,
-                            true_weights=_true_weights(true_model, method, grid),
-                            progress=progress)
-    res["signals"] = {"u": u, "x_h": meas["x_h"], **res["signals"]}
-    res["metrics"]["model_rmse_on_excitation"] = float(
-        np.sqrt(np.mean((res["signals"]["y_model"] - meas["x_h"])**2)))
-    return res
-
-
-def _true_weights(true_model, method: str, grid: dict[str, Any] | None):
-    """The true model's weights (times its scale) where it is a Preisach model on the
-    identifier's own mesh (for the weight-error history), else None."""
-    if method not in ("recursive", "recursive_unfiltered", "nnls", "rls"):
-        return None
-    alpha, beta = mesh_thresholds(grid)
-    if hasattr(true_model, "weights") and getattr(true_model, "alpha", None) is not None \
-            and np.array_equal(true_model.alpha, alpha) \
-            and np.array_equal(true_model.beta, beta):
-        return np.asarray(true_model.weights) * float(getattr(true_model, "scale", 1.0))
-    return None
-
-
-def identify_measured(u: np.ndarray, y: np.ndarray, fs: float, method: str = "recursive", *,
-                      path: LinearPath | None = None, grid: dict[str, Any] | None = None,
-                      options: dict[str, Any] | None = None, through_path: bool = True,
-                      true_weights: np.ndarray | None = None, progress=None
-                      ) -> dict[str, Any]:
-    """Identify a hysteresis model from a measurement alone: current ``u`` (A) in,
-    measurement ``y`` (m, or the model's units) out, through the known linear ``path``.
-
-    What :func:`identify` does after simulating its measurement, and what identification
-    from recorded data and on hardware does with theirs.
-
-    Parameters
-    ----------
-    u, y : array_like
-        Current (A) and measurement, one sample each per period.
-    fs : float
-        Sampling rate (Hz).
-    method : {"recursive", "recursive_unfiltered", "nnls", "kp", "rls"}
-        See :func:`identify`.
-    path : LinearPath or None
-        What lies between the hysteresis and ``y`` (:func:`msmctl.build.make_path`).
-    grid, options, through_path
-        See :func:`identify`.
-    true_weights : numpy.ndarray, optional
-        Known true weights on the mesh (simulation only), for ``weight_error``.
-    progress : callable, optional
-        See :func:`identify`.
-
-    Returns
-    -------
-    dict
-        ``signals`` (y, y_model = the identified model on ``u``, diff_error and
-        weight_error where the method has them), ``metrics``, ``model``, ``estimator``.
-    """
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    opts = dict(options or {})
-    u = np.ascontiguousarray(u, dtype=np.float64)
-    y = np.ascontiguousarray(y, dtype=np.float64)
-    metrics: dict[str, float] = {}
-    signals = {"y": y}
-    if method in ("recursive", "recursive_unfiltered", "nnls", "rls"):
-        alpha, beta = mesh_thresholds(grid)
-    tw = true_weights
-    if method == "recursive" and path is not None:
-        est = FilteredPreisachIdentifier(alpha, beta, path, true_weights=tw, **opts).fit(u, y)
-    elif method in ("recursive", "recursive_unfiltered"):
-        est = RecursivePreisachIdentifier(alpha, beta, true_weights=tw, **opts).fit(u, y)
-    elif method == "rls":
-        if "refine_after" in opts:
-            opts["refine_after"] = max(1, int(round(float(opts["refine_after"]) * fs)))
-        est = RecursiveNNLSIdentifier(alpha, beta, path if path is not None else LinearPath(),
-                                      true_weights=tw, **opts).fit(u, y)
-    elif method == "nnls":
-        refine = opts.pop("refine", None)
-        refine_fraction = opts.pop("refine_fraction", None)
-        nnls_kw = {"path": path if through_path else None, "step": 10, "skip": 0, **opts}
-        if refine:
-            est = RefinedPreisachNNLS(alpha, beta, subdivisions=int(refine),
-                                      **({} if refine_fraction is None
-                                         else {"fraction": refine_fraction}),
-                                      **nnls_kw).fit(u, y, progress)
-            metrics["n_relays_coarse"] = float(alpha.size)
-        else:
-            est = PreisachNNLS(alpha, beta, **nnls_kw).fit(u, y, progress)
-        metrics["fit_residual_rms"] = est.residual_rms_
-    else:
-        est = KPFit(path=path if through_path else None, **{"step": 10, **opts}).fit(u, y)
-        metrics["fit_residual_rms"] = est.cost_
-        metrics["kp_nfev"] = float(est.nfev_)
-    if method == "kp":
-        model = est.model_
-    else:
-        model = est.to_model()
-        metrics["n_relays"] = float(est.n_relays)
-        metrics["n_unswitched"] = float(est.n_unswitched_)
-        if getattr(est, "diff_error_", None) is not None:
-            de = est.diff_error_
-            signals["diff_error"] = de
-            tail = de[-max(1, int(fs)):]
-            metrics["diff_error_rms_last_s"] = float(np.sqrt(np.mean(tail**2)))
-            head = de[1: 1 + int(fs)]
-            metrics["diff_error_rms_first_s"] = float(np.sqrt(np.mean(head**2)))
-        if getattr(est, "weight_error_", None) is not None:
-            signals["weight_error"] = est.weight_error_
-            metrics["weight_error_final"] = float(est.weight_error_[-1])
-    model.reset()
-    signals["y_model"] = model.apply(u)
-    return {"signals": signals, "metrics": metrics, "model": model, "estimator": est}
-
-
-def through_chain(model, u: np.ndarray, fs: float, chain: dict[str, Any]) -> np.ndarray:
-    """A model's output passed through the measurement chain without noise: what the
-    measurement would read if the model were the plant (same blocks as :func:`measure`).
-
-    Parameters
-    ----------
-    model : HysteresisModel
-        Reset, then driven by ``u`` (A).
-    u : array_like
-        Current (A).
-    fs : float
-        Sampling rate (Hz).
-    chain : dict
-        :func:`measure`'s keywords ``dynamics``, ``filter_hz``, ``delay_s``, ``g_tf``.
-
-    Returns
-    -------
-    numpy.ndarray
-        The filtered reading (model units, m for a metre model).
-    """
-    return measure(model, u, fs, noise_std=0.0, **chain)["y"]
-
-
-def measured_validation(model, u: np.ndarray, y: np.ndarray, fs: float,
-                        chain: dict[str, Any], start: int = 0) -> dict[str, float]:
-    """Compare a model with a measurement: the model's output through the chain
-    (:func:`through_chain`) against ``y``, from sample ``start`` on.
-
-    The model is driven by the whole ``u`` (its memory sees the history before ``start``);
-    only the samples from ``start`` on are compared (a held-out tail).
-
-    Returns
-    -------
-    dict
-        ``val_rmse`` (y's units), ``val_nrmse`` (RMSE / peak-to-peak of the measurement),
-        ``val_max_abs``, ``val_p2p``, and ``y_path`` (the model through the chain, array).
-    """
-    y_path = through_chain(model, u, fs, chain)
-    err = y_path[start:] - y[start:]
-    rmse = float(np.sqrt(np.mean(err**2)))
-    p2p = float(np.ptp(y[start:]))
-    return {"val_rmse": rmse, "val_nrmse": rmse / p2p if p2p > 0 else float("nan"),
-            "val_max_abs": float(np.max(np.abs(err))), "val_p2p": p2p, "y_path": y_path}
-
-
-def validation_input(u_exc: np.ndarray, fs: float, duration: float = 20.0,
-                     seed: int = 12345) -> np.ndarray:
-    """A held-out input inside the excitation's range: a random-amplitude sine around the
-    range's middle, then smoothed random levels (minor loops at many places).
-
-    Parameters
-    ----------
-    u_exc : array_like
-        The excitation, whose ``[min, max]`` bounds the validation input.
-    fs : float
-        Sampling rate (Hz).
-    duration : float
-        Length (s), half of each part.
-    seed : int
-        Seed of the random parts (distinct from the excitation's).
-    """
-
-    lo, hi = float(np.min(u_exc)), float(np.max(u_exc))
-    rng = np.random.default_rng(seed)
-    n = int(round(duration * fs / 2))
-    t = time_vector(fs, n)
-    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    a = random_sine(t, 0.2 * half, half, 0.7, mid, rng)
-    b = smoothed_random(t, lo, hi, 0.8, 1.5, fs, rng)
-    # start from the low end so both models start from the same (negative) saturation
-    return np.clip(np.concatenate([np.full(int(fs * 0.1), lo), a, b]), lo, hi)
-
-
-# ---------------------------------------------------------------------------------------
-# thesis experiments
-# ---------------------------------------------------------------------------------------
-
-
-def fig4_2_inputs(fs: float = 2000.0, duration: float = 30.0, seed: int = 0
-                  ) -> dict[str, np.ndarray]:
-    """The three excitations of section 4.2 (1 Hz, 0..5 A).
-
-    ``sine``: 2.5 - 2.5 cos(2 pi t), the whole range from the negative saturation;
-    ``increasing``: amplitude growing from 0.25 to 2.5 A around 2.5 A;
-    ``sine_then_random``: the sine, then ``duration`` s of random-amplitude sine with
-    non-zero mean (amplitudes 0.2..2.4 A around 2.5 A).
-    """
-
-    n = int(round(duration * fs))
-    t = time_vector(fs, n)
-    sine = 2.5 - 2.5 * np.cos(2 * np.pi * t)
-    inc = increasing_sine(t, 0.25, 2.5, 1.0, 2.5, phase=-np.pi / 2)
-    rnd = random_sine(t, 0.2, 2.4, 1.0, 2.5, np.random.default_rng(seed))
-    return {"sine": sine, "increasing": np.clip(inc, 0.0, 5.0),
-            "sine_then_random": np.concatenate([sine, rnd])}
-
-
-def fig4_2(fs: float = 2000.0, duration: float = 30.0, n: int = 35, seed: int = 1,
-           cases: tuple[str, ...] = ("sine", "increasing", "sine_then_random"),
-           val_duration: float = 20.0) -> dict[str, dict[str, Any]]:
-    """Section 4.2: online identification of a known random 35x35 Preisach model (630
-    relays, 2 kHz, initial weights 1e-9), noise-free, for each excitation.
-
-    Returns
-    -------
-    dict
-        case -> the :func:`identify` result with the :func:`validate` metrics merged in.
-    """
-
-    true = Preisach.grid(n, 0.001, 4.99, density="random", seed=seed)
-    inputs = fig4_2_inputs(fs, duration, seed)
-    out = {}
-    for case in cases:
-        u = inputs[case]
-        res = identify(true, u, fs, "recursive", grid={"n": n})
-        res["metrics"].update(validate(res["model"], true, validation_input(u, fs,
-                                                                            val_duration)))
-        res["true_model"] = true
-        out[case] = res
-    return out
-
-
-def fig4_8_inputs(fs: float = 2000.0, seed: int = 0, rich_duration: float = 120.0
-                  ) -> dict[str, np.ndarray]:
-    """Excitations of section 4.3: the thesis's 0.1 Hz 0..5 A triangle (two periods) and a
-    richer one (random levels, smoothed: reversals all over the Preisach plane)."""
-
-    t = time_vector(fs, int(round(20.0 * fs)))
-    tri = triangle(t, 2.5, 0.1, 2.5, phase=-np.pi / 2)
-    rng = np.random.default_rng(seed)
-    tr = time_vector(fs, int(round(rich_duration * fs)))
-    rich = np.concatenate([tri, smoothed_random(tr, 0.0, 5.0, 1.0, 1.0, fs, rng)])
-    return {"triangle": tri, "rich": rich}
-
-
-def fig4_8(fs: float = 2000.0, seed: int = 3, n: int = 35,
-           methods: tuple[str, ...] = ("recursive", "recursive_unfiltered", "nnls", "kp"),
-           excitations: tuple[str, ...] = ("triangle", "rich"),
-           noise_std: float = LASER_NOISE_STD_M,
-           filter_hz: float | None = SENSOR_FILTER_HZ, dynamics: bool = True,
-           options: dict[str, dict[str, Any]] | None = None,
-           val_duration: float = 20.0) -> dict[str, dict[str, Any]]:
-    """Section 4.3 in simulation: PiecewiseActuator + normalised G + 8 um noise + 10 Hz F.
-
-    Returns
-    -------
-    dict
-        ``"<excitation>/<method>"`` -> :func:`identify` result with validation metrics
-        (``val_rmse_m`` in m; validated within the excitation's input range).
-    """
-
-    true = PiecewiseActuator()
-    inputs = fig4_8_inputs(fs, seed)
-    # noisy differential data: a small NLMS step and strong regularisation (measured on the
-    # rich excitation: gain 0.05, eps 10 -> val_rmse_m ~ 27 um; gain 0.5 diverges)
-    opts = {"recursive": {"gain": 0.05, "eps": 10.0}, "nnls": {"step": 20},
-            **(options or {})}
-    out = {}
-    for exc in excitations:
-        u = inputs[exc]
-        u_val = validation_input(u, fs, val_duration)
-        for m in methods:
-            res = identify(true, u, fs, m, dynamics=dynamics, noise_std=noise_std,
-                           filter_hz=filter_hz, grid={"n": n}, seed=seed,
-                           options=opts.get(m))
-            res["metrics"].update(validate(res["model"], true, u_val))
-            res["true_model"] = true
-            out[f"{exc}/{m}"] = res
-    return out
-
-
-def table5_1_identification(fs: float = 2000.0, duration: float = 30.0, n: int = 35,
-                            seed: int = 5) -> dict[str, Any]:
-    """First half of section 5.1: 30 s of online identification with a random input on a
-    smooth (gaussian-density) Preisach plant; the identified model is the feedforward's.
-
-    Returns
-    -------
-    dict
-        The :func:`identify` result with validation metrics, plus ``true_model``; its
-        ``estimator`` can keep adapting in closed loop through
-        :meth:`RecursivePreisachIdentifier.kernel_arrays` and
-        :func:`msmctl.identification.ident_step`.
-    """
-
-    true = Preisach.grid(n, 0.001, 4.99, density="gaussian")
-    t = time_vector(fs, int(round(duration * fs)))
-    u = smoothed_random(t, 0.0, 5.0, 0.25, 4.0, fs, np.random.default_rng(seed))
-    res = identify(true, u, fs, "recursive", grid={"n": n})
-    res["metrics"].update(validate(res["model"], true, validation_input(u, fs)))
-    res["true_model"] = true
-    return res
-
-
-# ---------------------------------------------------------------------------------------
-# the ``identification`` experiment kind
-# ---------------------------------------------------------------------------------------
-
-#: identifier settings each method's estimator takes (others in a spec are ignored and
-#: listed in the run's ``ignored_settings`` metric)
-METHOD_SETTINGS = {
-    "recursive": ("initial_weight", "gain", "offset_gain"),
-    "recursive_filtered": ("initial_weight", "gain", "eps", "offset_gain"),
-    "recursive_unfiltered": ("initial_weight", "gain", "offset_gain"),
-    "nnls": ("step", "refine", "refine_fraction"),
-    "kp": ("step",),
-    "rls": ("initial_weight", "step", "refine", "refine_fraction", "cd_steps", "ridge",
-            "refine_after", "prefilter", "support_steps"),
-}
-_ALL_SETTINGS = ("initial_weight", "gain", "eps", "offset_gain", "step", "refine",
-                 "refine_fraction", "cd_steps", "ridge", "refine_after", "prefilter",
-                 "support_steps")
-
-
-def excitation_input(spec: Any) -> np.ndarray:
-    """The excitation of an identification spec: its segments concatenated.
-
-    Each segment lasts ``identifier.duration`` when the spec has a control phase (the
-    identification phase of Table 5.1), else ``sim.duration``; segment ``i`` draws from
-    the run's random stream ``1 + i``.
-    """
-
-    fs = spec.sim.fs
-    dur = spec.identifier.duration if spec.control is not None and \
-        spec.identifier.duration is not None else spec.sim.duration
-    n = int(round(dur * fs))
-    return np.concatenate([generate(seg, fs, n, seed=spec.seed, stream=1 + i)
-                           for i, seg in enumerate(spec.excitation)])
-
-
-def run_identification_spec(spec: Any, *, progress=None, link: Link | None = None
+def run_identification_spec(spec: Spec, *, progress=None, link: Link | None = None
                             ) -> RunResult:
     """Run an ``identification`` spec (thesis ch. 4; Table 5.1 with a ``control`` phase).
 
@@ -556,42 +98,21 @@ def run_identification_spec(spec: Any, *, progress=None, link: Link | None = Non
     return run_simulated(spec, progress=progress)
 
 
-def _settings(spec: Any) -> tuple[dict[str, Any], list[str], dict[str, Any]]:
-    """``(options, ignored, mesh)``: the identifier settings the method's estimator takes
-    (only those set), the names of the others that are set, and the mesh."""
+def _method_metrics(spec: Spec) -> dict[str, Any]:
+    """The identifier's method and mesh size (a method with a mesh), for the metrics."""
     ids = spec.identifier
-    dyn = spec.plant.dynamics
-    key = "recursive_filtered" if ids.method == "recursive" and (
-        dyn is not None or spec.sensor.filter_hz is not None) else ids.method
-    given = {k: getattr(ids, k) for k in _ALL_SETTINGS if getattr(ids, k) is not None}
-    opts = {k: v for k, v in given.items() if k in METHOD_SETTINGS[key]}
-    mesh = {"n": ids.mesh.n, "lo": ids.mesh.lo, "hi": ids.mesh.hi}
-    return opts, sorted(set(given) - set(opts)), mesh
+    mesh = getattr(ids, "mesh", None)
+    return {"method": ids.method, **({} if mesh is None else {"mesh_n": mesh.n})}
 
 
-def _chain(spec: Any) -> dict[str, Any]:
-    """The measurement chain of a spec as :func:`measure`'s keywords: ``dynamics``,
-    ``filter_hz``, ``delay_s``, ``g_tf`` (the identifiers' path is built from the same)."""
-    dyn = spec.plant.dynamics
-    g_tf, delay_s = dynamics_tf(dyn) if dyn is not None else (None, 0.0)
-    return {"dynamics": dyn is not None, "filter_hz": spec.sensor.filter_hz,
-            "delay_s": delay_s, "g_tf": g_tf}
-
-
-def _limits(spec: Any) -> tuple[float, float]:
-    """The spec's coil current limits (A), checked within the rated range."""
-    return check_current_limits(*spec.plant.current_limits, key="plant.current_limits")
-
-
-def run_simulated(spec: Any, *, progress=None) -> RunResult:
+def run_simulated(spec: Spec, *, progress=None) -> RunResult:
     """An identification spec on the simulation backend.
 
     The true ``model`` is driven by the concatenated excitation (clamped to
     ``plant.current_limits``), measured through ``plant.dynamics`` (null: none; normalised
     to unit DC gain) and the ``sensor`` (noise, quantisation, filter), identified with
-    ``identifier`` (only its settings that are set and that the method's estimator takes,
-    see :data:`METHOD_SETTINGS`) and validated against the true ``H(u)`` on
-    :func:`validation_input`.
+    ``identifier`` (its settings that are set; the others take the estimator's defaults)
+    and validated against the true ``H(u)`` on :func:`validation_input`.
 
     Metrics: ``val_reference = "true_model"``; ``val_nrmse``; ``val_rmse_m`` (m) for a
     metre-scale true model, else ``val_rmse`` in the model's units (``output_units`` says
@@ -618,11 +139,9 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
         raise SpecError(f"expected identifier.duration < sim.duration "
                         f"({spec.sim.duration:g} s), got {ids.duration:g}",
                         key="identifier.duration")
-    lo, hi = _limits(spec)
+    lo, hi = current_limits(spec)
     u = np.clip(excitation_input(spec), lo, hi)
-    chain = _chain(spec)
-    method = ids.method
-    opts, ignored, mesh = _settings(spec)
+    chain = spec_chain(spec)
     tail = 1 if spec.control is None else 2  # validation, and the control phase
     fit_steps = [1]  # the fit's own stages, as it reports them (NNLS: 2, refined: 4)
 
@@ -630,20 +149,16 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
         fit_steps[0] = total
         progress(done, total + tail)
 
-    res = identify(true, u, fs, method, dynamics=chain["dynamics"],
+    res = identify(true, u, fs, ids, dynamics=chain["dynamics"],
                    noise_std=float(spec.sensor.noise_std), filter_hz=chain["filter_hz"],
-                   grid=mesh, seed=spec.seed + 7919, options=opts,
-                   through_path=ids.through_path, delay_s=chain["delay_s"],
+                   seed=spec.seed + 7919, delay_s=chain["delay_s"],
                    g_tf=chain["g_tf"], quantisation=float(spec.sensor.quantisation),
                    progress=fit_progress if progress is not None else None)
     if progress is not None:
         progress(fit_steps[0], fit_steps[0] + tail)
     model = res["model"]
-    metrics: dict[str, Any] = {"method": method, "output_units": units,
-                               "excitation_s": u.size / fs, "mesh_n": ids.mesh.n,
-                               "val_reference": "true_model"}
-    if ignored:
-        metrics["ignored_settings"] = ",".join(ignored)
+    metrics: dict[str, Any] = {**_method_metrics(spec), "output_units": units,
+                               "excitation_s": u.size / fs, "val_reference": "true_model"}
     metrics.update(res["metrics"])
     u_val = validation_input(u, fs, spec.validation.duration, spec.validation.seed)
     metrics.update(validation_metrics(model, true, u_val, units))
@@ -657,8 +172,9 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
         signals["weight_error"] = (sig["weight_error"], units)
     status, message = "completed", ""
     if spec.control is not None:
-        est = res["estimator"] if ids.adaptive else None
-        if ids.adaptive and not isinstance(est, (RecursivePreisachIdentifier,
+        adaptive = getattr(ids, "adaptive", False)
+        est = res["estimator"] if adaptive else None
+        if adaptive and not isinstance(est, (RecursivePreisachIdentifier,
                                                  RecursiveNNLSIdentifier)):
             raise SpecError("identifier.adaptive: the adaptive mode needs the plain recursive "
                             "identifier (method recursive, plant.dynamics null, "
@@ -669,7 +185,7 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
         metrics.update(ctrl["metrics"])
         status, message = ctrl["status"], ctrl["message"]
         model = ctrl["model"]
-        if ids.adaptive:
+        if adaptive:
             metrics.update({f"final_{k}": v for k, v in
                             validation_metrics(model, true, u_val, units).items()})
     metrics["wall_time_s"] = time.perf_counter() - start
@@ -679,7 +195,7 @@ def run_simulated(spec: Any, *, progress=None) -> RunResult:
                      message=message)
 
 
-def _simulated_measured_validation(spec: Any, true, model, u_val: np.ndarray,
+def _simulated_measured_validation(spec: Spec, true: Any, model: Any, u_val: np.ndarray,
                                    chain: dict[str, Any], units: str) -> dict[str, float]:
     """``val_meas_rmse_m`` (``val_meas_rmse`` for a unit-scale model) and
     ``val_meas_nrmse``: the validation input measured on the simulated plant (noise drawn
@@ -693,12 +209,13 @@ def _simulated_measured_validation(spec: Any, true, model, u_val: np.ndarray,
     return {name: v["val_rmse"], "val_meas_nrmse": v["val_nrmse"]}
 
 
+
 # ---------------------------------------------------------------------------------------
 # identification from measured data: recorded files and hardware
 # ---------------------------------------------------------------------------------------
 
 
-def identify_from_data(spec: Any, u: np.ndarray, y: np.ndarray,
+def identify_from_data(spec: Spec, u: np.ndarray, y: np.ndarray,
                        val: tuple[np.ndarray, np.ndarray] | None = None,
                        *, t: np.ndarray | None = None, val_t: np.ndarray | None = None
                        ) -> tuple[dict[str, tuple[np.ndarray, str]], dict[str, Any], Any]:
@@ -738,18 +255,11 @@ def identify_from_data(spec: Any, u: np.ndarray, y: np.ndarray,
     fs = spec.sim.fs
     ids = spec.identifier
     n_fit = u.size - (0 if val is not None else hold_out_samples(spec, u.size))
-    chain = _chain(spec)
-    opts, ignored, mesh = _settings(spec)
-    path = make_path(fs, chain["dynamics"], chain["filter_hz"], chain["delay_s"],
-                     chain["g_tf"])
-    res = identify_measured(u[:n_fit], y[:n_fit], fs, ids.method, path=path, grid=mesh,
-                            options=opts, through_path=ids.through_path)
+    chain = spec_chain(spec)
+    res = identify_measured(u[:n_fit], y[:n_fit], fs, ids, path=spec_path(spec))
     model = res["model"]
-    metrics: dict[str, Any] = {"method": ids.method, "output_units": "m",
-                               "excitation_s": n_fit / fs, "mesh_n": ids.mesh.n,
-                               "val_reference": "measurement"}
-    if ignored:
-        metrics["ignored_settings"] = ",".join(ignored)
+    metrics: dict[str, Any] = {**_method_metrics(spec), "output_units": "m",
+                               "excitation_s": n_fit / fs, "val_reference": "measurement"}
     metrics.update(res["metrics"])
     if val is None:
         v = measured_validation(model, u, y, fs, chain, start=n_fit)
@@ -776,7 +286,7 @@ def identify_from_data(spec: Any, u: np.ndarray, y: np.ndarray,
     return signals, metrics, model
 
 
-def hold_out_samples(spec: Any, n: int, shown: str | None = None) -> int:
+def hold_out_samples(spec: Spec, n: int, shown: str | None = None) -> int:
     """Samples at the end of an ``n``-sample measurement held out for validation (the last
     ``validation.duration`` s); refuses a hold-out that leaves too little to identify."""
     fs = spec.sim.fs
@@ -789,7 +299,7 @@ def hold_out_samples(spec: Any, n: int, shown: str | None = None) -> int:
     return n_val
 
 
-def load_recorded(spec: Any, shown: str | None = None) -> tuple[Recorded, Recorded | None]:
+def load_recorded(spec: Spec, shown: str | None = None) -> tuple[Recorded, Recorded | None]:
     """The recorded measurement of a spec and its validation file (None: held out).
 
     Raises
@@ -811,19 +321,19 @@ def load_recorded(spec: Any, shown: str | None = None) -> tuple[Recorded, Record
     return rec, val
 
 
-def check(spec: Any, shown: str) -> list[str]:
+def check(spec: Spec, shown: str) -> list[str]:
     """What can be known before an identification run: a recorded measurement (and
     validation file) is read and checked. Returns warnings: an excitation (or recorded
     current) that turns back only at the ends of its range (:func:`excitation_warning`)."""
-    if spec.identifier.adaptive and spec.identifier.method == "rls":
-        _adapt_settings(spec, shown)  # a delay that rounds to a whole window: refused now
+    if getattr(spec.identifier, "adaptive", False) and spec.identifier.method == "rls":
+        adapt_settings(spec, shown)  # a delay that rounds to a whole window: refused now
     if getattr(spec, "measurement", None) is not None:
         rec, val = load_recorded(spec, shown)
         # the samples the fit sees (as identify_from_data holds out the validation tail)
         n_fit = rec.u.size - (0 if val is not None else hold_out_samples(spec, rec.u.size))
         u, key = rec.u[:n_fit], "measurement"
     else:
-        lo, hi = _limits(spec)
+        lo, hi = current_limits(spec)
         u, key = np.clip(excitation_input(spec), lo, hi), "excitation"
     note = excitation_warning(u)
     return [] if note is None else [f"{shown}: {key}: {note}"]
@@ -845,7 +355,7 @@ def excitation_warning(u: np.ndarray) -> str | None:
             f"segment)")
 
 
-def run_recorded(spec: Any, *, progress=None) -> RunResult:
+def run_recorded(spec: Spec, *, progress=None) -> RunResult:
     """Identify from a recorded measurement (``measurement: {from: FILE}``).
 
     The file's current and position (see :mod:`msmctl.kinds.recorded`) go through
@@ -869,7 +379,7 @@ def run_recorded(spec: Any, *, progress=None) -> RunResult:
     return RunResult(signals=signals, metrics=metrics, model=model)
 
 
-def record_on_target(u: np.ndarray, spec: Any, link: Link, progress=None,
+def record_on_target(u: np.ndarray, spec: Spec, link: Link, progress=None,
                      phase: str = "excitation") -> dict[str, Any]:
     """Drive msmtarget with the current ``u`` (A) open loop and make its log a
     measurement: the sensor filter F applied on the host (as the simulated measurement
@@ -887,7 +397,7 @@ def record_on_target(u: np.ndarray, spec: Any, link: Link, progress=None,
         be used).
     """
     fs = spec.sim.fs
-    lo, hi = _limits(spec)
+    lo, hi = current_limits(spec)
     blob = open_loop(u, fs=fs, u_lo=lo, u_hi=hi, **link.policy(fs))
     run, target = run_on_link(link, blob, progress=progress)
     recs = run.records
@@ -928,7 +438,7 @@ def record_on_target(u: np.ndarray, spec: Any, link: Link, progress=None,
             "h": out["h"][: u_applied.size]}
 
 
-def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
+def run_on_target(spec: Spec, link: Link, *, progress=None) -> RunResult:
     """Identify on hardware: the excitation (clamped to ``plant.current_limits``) drives
     the target open loop, the model is identified from the measurement alone
     (:func:`identify_from_data`), and :func:`validation_input` is a second run on the
@@ -941,7 +451,7 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
     ``val_lost_samples``, ``val_lost_longest_gap``.
     """
     start = time.perf_counter()
-    lo, hi = _limits(spec)
+    lo, hi = current_limits(spec)
     u = np.clip(excitation_input(spec), lo, hi)
     exc = record_on_target(u, spec, link)
     if progress is not None:
@@ -977,7 +487,7 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
     status, message = "completed", ""
     if spec.control is not None:
         # Table 5.1 on hardware: the identified model in the feedforward, on the target
-        est = _adaptive_estimator(spec, exc["u"], exc["y"])
+        est = adaptive_estimator(spec, exc["u"], exc["y"])
         ctrl = control_on_target(spec, model, est, u.size, link)
         for name, (v, un) in ctrl["signals"].items():
             signals[f"ctrl_{name}"] = (v, un)
@@ -995,28 +505,6 @@ def run_on_target(spec: Any, link: Link, *, progress=None) -> RunResult:
                      message=message)
 
 
-def _adaptive_estimator(spec: Any, u: np.ndarray, y: np.ndarray):
-    """With ``identifier.adaptive``, the plain recursive identifier in the state the
-    identification phase left it (fitted again on the same data, with the same settings:
-    the same arithmetic as the fit that gave the model); else None."""
-    ids = spec.identifier
-    if not ids.adaptive:
-        return None
-    chain = _chain(spec)
-    if ids.method == "rls":  # the online NNLS through the path (msmctl.kinds.adaptive)
-        opts, _, mesh = _settings(spec)
-        path = make_path(spec.sim.fs, chain["dynamics"], chain["filter_hz"],
-                         chain["delay_s"], chain["g_tf"])
-        return identify_measured(u, y, spec.sim.fs, "rls", path=path, grid=mesh,
-                                 options=opts)["estimator"]
-    if ids.method != "recursive" or chain["dynamics"] or chain["filter_hz"] is not None:
-        raise SpecError("identifier.adaptive: the adaptive mode needs the plain recursive "
-                        "identifier (method recursive, plant.dynamics null, "
-                        "sensor.filter_hz null)", key="identifier.adaptive")
-    opts, _, mesh = _settings(spec)
-    alpha, beta = mesh_thresholds(mesh)
-    return RecursivePreisachIdentifier(alpha, beta, **opts).fit(u, y)
-
 
 def _raw_signals(rec: dict[str, Any]) -> dict[str, tuple[np.ndarray, str]]:
     return {"t": (rec["t"], "s"), "u": (rec["u"], "A"), "y_meas": (rec["y_meas"], "m")}
@@ -1030,243 +518,3 @@ def _target_failure(rec: dict[str, Any], what: str) -> RunResult:
         status = "failed"
     return RunResult(signals=_raw_signals(rec), metrics=dict(rec["metrics"]), status=status,
                      message=f"{what} run on the target: {rec['message'] or status}")
-
-
-def control_phase(spec: Any, true, model, estimator, n_ident: int) -> dict[str, Any]:
-    """Track ``control.reference`` with the identified ``model`` as the feedforward.
-
-    The run covers ``sim.duration``; the first ``n_ident`` samples were the identification
-    phase, so control runs from ``t = n_ident / fs`` on a fresh plant (the true hysteresis
-    after ``plant.dynamics``; null: the hysteresis alone, one sample of delay), and the
-    ``control.window`` is in the run's time. With ``estimator`` (the plain recursive
-    identifier, ``identifier.adaptive: true``), the closed loop keeps identifying
-    the feedforward's weights in place while it runs.
-
-    Returns
-    -------
-    dict
-        ``signals`` (t, r, u, u_ff, x, y_meas, y_model, and diff_error when adaptive),
-        ``metrics`` (tracking metrics with ``mse_m2``/``rmse_m`` for a metre model, else
-        ``mse``/``rmse`` in its units), ``model`` (the feedforward's model after the run),
-        ``status``, ``message``.
-    """
-
-    fs = spec.sim.fs
-    ctl = spec.control
-    plant, controller, info, r, units = _control_blocks(spec, true, model, n_ident)
-    noise = controller.sensor.noise(r.size, seed=spec.seed + 104729) \
-        if controller.sensor.noise_std > 0 else np.zeros(r.size)
-    q = float(spec.sensor.quantisation)
-    extra: dict[str, np.ndarray] = {}
-    if estimator is not None and controller.ff is None:
-        raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
-                        "model; control.controller.mode feedback has none",
-                        key="identifier.adaptive")
-    if estimator is None:
-        sig, done = run_closed_loop(plant, controller, r, noise, q)
-        # mode feedback has no feedforward: the identified model is unchanged
-        final = controller.ff.model if controller.ff is not None else model
-    elif isinstance(estimator, RecursiveNNLSIdentifier):
-        # the online NNLS through the path: hand-overs every identifier.adapt_every s
-        controller.ff.model = _relay_copy(model)
-        controller.reset()
-        every, gate, verify, delay = _adapt_settings(spec)
-        sig, done = run_adaptive_rls(plant, controller, r, noise, q, estimator, every, gate,
-                                     verify=verify, delay=delay)
-        final = _ff_model(controller, model)
-        extra["diff_error"] = sig["diff_error"]
-        extra["handed_over"] = sig["handed_over"]
-        info = {**info, **_adapt_info(every, gate, delay, fs),
-                "adapt_offers": estimator.offers_, "adapt_accepted": estimator.accepted_,
-                "adapt_reverted": estimator.reverted_}
-    else:
-        controller.ff.model = _relay_copy(model)
-        controller.reset()
-        sig, done = run_closed_loop(plant, controller, r, noise, q, identifier=estimator)
-        final = _ff_model(controller, model)
-        extra["diff_error"] = sig["diff_error"]
-    t = n_ident / fs + np.arange(sig["r"].size) / fs
-    m = tracking_metrics(t, sig["r"], sig["x"], sig["u"], fs,
-                         tuple(ctl.window) if ctl.window else None)
-    if units != "m":
-        m = {k.replace("_m2", "").replace("_m", "") if k.startswith(("mse", "rmse", "max"))
-             else k: v for k, v in m.items()}
-    metrics = {**info, **m, "adaptive": int(estimator is not None),
-               "control_start_s": n_ident / fs}
-    status, message = "completed", ""
-    if done < r.size:
-        status = "diverged"
-        message = f"non-finite or runaway state at t = {t[-1] if t.size else 0.0:.6g} s"
-    message = _stability_note(info, message)
-    signals = {"t": (t, "s"), "r": (sig["r"], units), "u": (sig["u"], "A"),
-               "u_ff": (sig["u_ff"], "A"), "x": (sig["x"], units),
-               "y_meas": (sig["y_meas"], units), "y_model": (sig["y_model"], units)}
-    signals.update({k: (v, units) for k, v in extra.items()})
-    return {"signals": signals, "metrics": metrics, "model": final, "status": status,
-            "message": message}
-
-
-def _adapt_settings(spec: Any, shown: str | None = None
-                    ) -> tuple[int, bool, float | None, int]:
-    """``(every, gate, verify, delay)`` of the adaptive rls identifier: samples between
-    hand-overs (``identifier.adapt_every`` s, default 1 s), whether the gate is on, the
-    margin of the check of each hand-over by the tracking error (None: no check), and the
-    samples from a point to its decision's use (``identifier.adapt_delay`` s, default 0)."""
-    ids = spec.identifier
-    fs = spec.sim.fs
-    every = max(1, int(round((1.0 if ids.adapt_every is None else ids.adapt_every) * fs)))
-    delay = int(round((ids.adapt_delay or 0.0) * fs))
-    if delay >= every:
-        raise SpecError(f"expected fewer samples than adapt_every ({every} at {fs:g} Hz), "
-                        f"got {delay}", file=shown, key="identifier.adapt_delay")
-    return every, bool(ids.adapt_gate), ids.adapt_verify, delay
-
-
-def _adapt_info(every: int, gate: bool, delay: int, fs: float) -> dict[str, float]:
-    """The adaptive settings a run's metrics record; ``adapt_delay_s`` only with a delay,
-    so the metrics of specs without the key stay as they were."""
-    info = {"adapt_delay_s": delay / fs} if delay else {}
-    return {**info, "adapt_every_s": every / fs, "adapt_gate": int(gate)}
-
-
-def _relay_copy(model) -> Preisach:
-    """The identified model, relay-evaluated at scale 1: the form the adaptive loop adapts
-    in place (its weights in output units)."""
-    return Preisach(model.alpha, model.beta, model.weights, scale=1.0, offset=model.offset,
-                    evaluator="relay")
-
-
-def _ff_weights(controller) -> np.ndarray:
-    """The feedforward's relay weights inside the controller's kernel parameters (a view)."""
-    L = int(controller.mpi[0])
-    return controller.mpf[2 + 2 * L: 2 + 3 * L]
-
-
-def _ff_model(controller, model) -> Preisach:
-    """The feedforward's model after an adaptive run: the identified relays, the weights
-    the loop ended with."""
-    return Preisach(model.alpha, model.beta, _ff_weights(controller).copy(), scale=1.0,
-                    offset=float(controller.mpf[1]))
-
-
-def _stability_note(info: dict[str, Any], message: str) -> str:
-    if info.get("ff_beyond_stability_limit"):
-        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
-                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
-        return f"{message}; {note}" if message else note
-    return message
-
-
-def _control_blocks(spec: Any, true, model, n_ident: int):
-    """The control phase's plant, controller (the identified ``model`` as the feedforward),
-    info, reference (the samples after ``n_ident``) and output units."""
-    fs = spec.sim.fs
-    n = spec.sim.n_samples
-    ctl = spec.control
-    units = getattr(true, "output_units", "m")
-    r = generate(ctl.reference, fs, n, seed=spec.seed, stream=101)[n_ident:]
-    # a tracking spec over the same blocks, so build_blocks makes plant and controller;
-    # constructed, not validated: identified weights may be slightly negative
-    ff = ctl.controller.feedforward.model_copy(update={"model": PreisachSpec.model_construct(
-        type="preisach", alpha=list(model.alpha), beta=list(model.beta),
-        weights=list(model.weights), scale=model.scale, offset=model.offset)})
-    dyn = spec.plant.dynamics
-    if dyn is not None:  # identification's convention: normalised unless told otherwise
-        dyn = dyn.model_copy(update={"normalise": dyn.normalise is not False})
-    plant_spec = PlantSpec.model_construct(hysteresis=spec.model, dynamics=dyn,
-                                           current_limits=(0.0, 5.0))
-    tspec = TrackingExperiment.model_construct(
-        sim=spec.sim, seed=spec.seed, plant=plant_spec, sensor=spec.sensor,
-        controller=ctl.controller.model_copy(update={"feedforward": ff}),
-        reference=ctl.reference, window=ctl.window, kind="tracking", name=spec.name)
-    if dyn is None:
-        # build_blocks needs a G: build with the default, then swap in the bare hysteresis
-
-        plant_spec.dynamics = DynamicsSpec()
-    plant, controller, info = build_blocks(tspec)
-    plant.hysteresis = true
-    if dyn is None:
-        plant = hysteresis_only_plant(true, fs)
-    else:
-        plant.reset()
-    return plant, controller, info, r, units
-
-
-def control_on_target(spec: Any, model, estimator, n_ident: int, link: Link
-                      ) -> dict[str, Any]:
-    """:func:`control_phase` on msmtarget: the same controller compiled into a parameter
-    set and run on the target; with ``estimator`` (``method: rls``) the identifier keeps
-    learning on the host from the telemetry and hands its weights over by SWAP
-    (:class:`~msmctl.kinds.adaptive.TargetHandOvers`).
-
-    Returns the same dict as :func:`control_phase`, with the log's signals (``x`` where
-    the target knows it, its ``sim`` I/O; the metrics then on ``r - x``, else on the
-    reading ``y_meas``: ``error_signal`` says which) and the ``target_*`` metrics. The
-    plain recursive identifier (``method: recursive``) adapts at every sample, inside the
-    loop, which the target does not run: refused.
-    """
-    fs = spec.sim.fs
-    ctl = spec.control
-    true = build_model(spec.model, seed=spec.seed)  # only to build the blocks' shapes
-    _, controller, info, r, units = _control_blocks(spec, true, model, n_ident)
-    host = None
-    if estimator is not None:
-        if controller.ff is None:
-            raise SpecError("identifier.adaptive: the adaptive mode adapts the feedforward's "
-                            "model; control.controller.mode feedback has none",
-                            key="identifier.adaptive")
-        if not isinstance(estimator, RecursiveNNLSIdentifier):
-            raise SpecError("identifier.adaptive: on the udp backend the adaptive mode needs "
-                            "method rls (hand-overs by SWAP); method recursive adapts inside "
-                            "the loop at every sample, which msmtarget does not run",
-                            key="identifier.adaptive")
-        controller.ff.model = _relay_copy(model)
-        controller.reset()
-        every, gate, verify, delay = _adapt_settings(spec)
-        host = TargetHandOvers(controller, estimator, r.size, every, gate, verify=verify,
-                               delay=delay)
-        info = {**info, **_adapt_info(every, gate, delay, fs)}
-    else:
-        controller.reset()
-    blob = from_controller(controller, r, **link.policy(fs))
-    run, target = run_on_link(link, blob, on_records=host and host.records,
-                              work=host and host.work)
-    keep_phase(link, run, blob, "control")
-    recs = run.records
-    sig = {k: v for k, (v, _) in log_signals(recs, fs).items()}
-    t = n_ident / fs + sig["t"]
-    error = "x" if recs.size and np.isfinite(sig["x"]).all() else "y_meas"
-    m = tracking_metrics(t, sig["r"], sig[error], sig["u"], fs,
-                         tuple(ctl.window) if ctl.window else None)
-    if units != "m":
-        m = {k.replace("_m2", "").replace("_m", "") if k.startswith(("mse", "rmse", "max"))
-             else k: v for k, v in m.items()}
-    metrics = {**info, **m, "adaptive": int(estimator is not None),
-               "control_start_s": n_ident / fs, "error_signal": error,
-               **target_metrics(run, target)}
-    final = controller.ff.model if controller.ff is not None else model
-    extra: dict[str, np.ndarray] = {}
-    if host is not None:
-        swapped = (recs["flags"] & 2) != 0
-        k = recs.size
-        metrics.update(adapt_offers=estimator.offers_, adapt_accepted=estimator.accepted_,
-                       adapt_reverted=estimator.reverted_,
-                       adapt_late_points=int(np.count_nonzero(
-                           (host.decided[:k] != 0) & ~swapped)))
-        final = _ff_model(controller, model)
-        extra = {"diff_error": host.diff_error[:k], "handed_over": host.decided[:k]}
-    signals = {"t": (t, "s"), "r": (sig["r"], units), "u": (sig["u"], "A"),
-               "u_ff": (sig["u_ff"], "A"), "x": (sig["x"], units),
-               "y_meas": (sig["y_meas"], units), "y_model": (sig["y_model"], units)}
-    signals.update({k: (v, units) for k, v in extra.items()})
-    for name in ("tick_wake_latency", "tick_exec_time"):
-        signals[name] = (sig[name], "s")
-    return {"signals": signals, "metrics": metrics, "model": final, "status": run.status,
-            "message": _stability_note(info, run.message)}
-
-
-# ---------------------------------------------------------------------------------------
-# figures
-# ---------------------------------------------------------------------------------------
-
-

@@ -31,7 +31,7 @@ from msmctl.backends.paramset import MODES, from_controller, open_loop, set_hash
 from msmctl.blocks.feedforward import STABILITY_LIMIT
 from msmctl.build import build_blocks
 from msmctl.errors import SpecError
-from msmctl.kinds.identification import excitation_input
+from msmctl.kinds.identify import excitation_input
 from msmctl.safety import RATED_CURRENT, check_current_limits
 from msmctl.signals import generate, time_vector
 from msmctl.spec import RunConfig

@@ -28,7 +28,8 @@ def _error_path(loc: Sequence[Any], data: Any) -> str:
     for i, item in enumerate(loc):
         more = i < len(loc) - 1
         if isinstance(node, dict):
-            if item in (node.get("type"), node.get("kind")) and item not in node:
+            tags = (node.get("type"), node.get("kind"), node.get("method", "recursive"))
+            if item in tags and item not in node:
                 continue  # a discriminated union's tag
             if item in node and not (item == "from" and more):
                 parts.append(str(item))
@@ -127,6 +128,8 @@ def validate_spec(data: Any, shown: str, *, origin: dict[str, str] | None = None
                 disc = "type"
                 if err["type"] == "union_tag_not_found":
                     msg = "expected a type key (preisach, piecewise, kp) or a from key"
+            elif disc.startswith("_method_tag"):
+                disc = "method"
             elif disc.startswith("_"):
                 disc = ""
             if disc:

@@ -24,20 +24,13 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    TypeAdapter,
-    model_serializer,
-    model_validator,
-)
+from pydantic import BaseModel, Discriminator, Field, Tag, TypeAdapter, model_validator
 
 from msmctl import thesis
+from msmctl.spec.blocks import Block, NonNegFloat, Pair, PosFloat, Seed
+from msmctl.spec.identifier import IdentifierSpec, RecursiveSpec
 
 SCHEMA_VERSION = 1
 #: the largest number of samples one run may have (a guard against typos like fs: 2e9)
@@ -48,39 +41,8 @@ LASER_NOISE_STD = thesis.LASER_NOISE_STD_M
 CURRENT_RANGE = thesis.RATED_CURRENT_A
 
 
-class Block(BaseModel):
-    """Base of every spec block: unknown keys and non-finite numbers are rejected.
-
-    Keys added after a schema version shipped are listed in ``_LATER_KEYS``: they stay out
-    of the dump while they hold their default, so the config hashes (run identities) of
-    existing specs do not change.
-    """
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
-    _LATER_KEYS: ClassVar[tuple[str, ...]] = ()
-
-    @model_serializer(mode="wrap")
-    def _omit_later_keys_at_default(self, handler):
-        data = handler(self)
-        later = {k for c in type(self).__mro__ for k in getattr(c, "_LATER_KEYS", ())}
-        if later and isinstance(data, dict):
-            fields = type(self).model_fields
-            for key in sorted(later):
-                if getattr(self, key) != fields[key].get_default(call_default_factory=True):
-                    continue
-                for name in (key, fields[key].alias):  # dumped by name or by alias
-                    if name is not None:
-                        data.pop(name, None)
-        return data
-
-
-PosFloat = Annotated[float, Field(gt=0)]
-#: a seed numpy's generators and HDF5's int64 attributes both take
-Seed = Annotated[int, Field(ge=0, le=2**63 - 1)]
 #: what a signal's numbers may mean: a current, a displacement or a plain number
 UNITS = ("A", "m", "1")
-NonNegFloat = Annotated[float, Field(ge=0)]
-Pair = tuple[float, float]
 
 
 def _check_window(window: Pair | None, t0: float, t1: float, name: str) -> None:
@@ -629,77 +591,6 @@ class TrackingExperiment(ExperimentBase):
         return self
 
 
-class MeshSpec(Block):
-    """A Preisach mesh of Appendix A.1: ``n`` (L = n(n+1)/2 relays), thresholds ``lo..hi`` (A)."""
-
-    n: Annotated[int, Field(ge=1, le=2000)] = 35
-    lo: float = 0.001
-    hi: float = 4.99
-
-    @model_validator(mode="after")
-    def _range(self) -> MeshSpec:
-        if not self.lo < self.hi:
-            raise ValueError(f"lo, hi: expected lo < hi, got lo={self.lo}, hi={self.hi}")
-        return self
-
-
-class IdentifierSpec(Block):
-    """How to identify: ``method`` (recursive: eqs. 4.1-4.6 online, through the sensor's
-    filter when there is one; recursive_unfiltered: the thesis's filtered data against an
-    unfiltered model; nnls: offline non-negative least squares; kp: offline KP fit; rls:
-    online recursive NNLS on the measurement's level through the path, optionally refining
-    the mesh after ``refine_after`` s), the
-    mesh, and the estimator's settings (left out: the estimator's defaults). ``refine: M``
-    (nnls): fit the mesh, then again with the mesh M times finer around the relays that
-    carry more than ``refine_fraction`` (default 1 %) of the weight."""
-
-    method: Literal["recursive", "recursive_unfiltered", "nnls", "kp", "rls"] = "recursive"
-    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.+=-]{1,40}$")] | None = None
-    mesh: MeshSpec = Field(default_factory=MeshSpec)
-    initial_weight: NonNegFloat | None = None
-    gain: PosFloat | None = None
-    eps: PosFloat | None = None
-    offset_gain: NonNegFloat | None = None
-    step: Annotated[int, Field(ge=1)] | None = None
-    refine: Annotated[int, Field(ge=1, le=64)] | None = None
-    refine_fraction: Annotated[float, Field(ge=0, lt=1)] | None = None
-    through_path: bool = True
-    duration: PosFloat | None = None
-    adaptive: bool = False
-    # rls (online recursive NNLS on the level, RecursiveNNLSIdentifier): coordinate steps
-    # per sample, ridge (in rows), and the time (s) of the online refinement (``refine``)
-    cd_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
-    ridge: NonNegFloat | None = None
-    refine_after: PosFloat | None = None
-    # adaptive rls (msmctl.kinds.adaptive): the feedforward takes the learning weights at
-    # hand-over points every ``adapt_every`` s (default 1 s), with ``adapt_gate`` only
-    # where they predicted the rows since the last point better than the weights in use
-    adapt_every: PosFloat | None = None
-    adapt_gate: bool = True
-    # ... and with ``adapt_verify`` (a margin) a hand-over after which the tracking error
-    # grew by more than that fraction is taken back at the next point
-    adapt_verify: NonNegFloat | None = None
-    # ... and a point's decision (taken on the samples before it) goes in use
-    # ``adapt_delay`` s after the point (default 0): on hardware the identifier then decides
-    # while the loop runs on, instead of the host waiting for it at the point
-    adapt_delay: NonNegFloat | None = None
-    # rls: "sensor" whitens the sensor noise in the rows (F's denominator, summed over each
-    # row's samples): a short path memory, so cheap rows (RecursiveNNLSIdentifier)
-    prefilter: Literal["sensor"] | None = None
-    support_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
-
-    _LATER_KEYS = ("cd_steps", "ridge", "refine_after", "adapt_every", "adapt_gate",
-                   "adapt_verify", "prefilter", "support_steps", "adapt_delay")
-
-    @model_validator(mode="after")
-    def _delay_within_every(self) -> IdentifierSpec:
-        every = 1.0 if self.adapt_every is None else self.adapt_every
-        if self.adapt_delay is not None and not self.adapt_delay < every:
-            raise ValueError(f"adapt_delay: expected less than adapt_every ({every:g} s), "
-                             f"got {self.adapt_delay:g}")
-        return self
-
-
 class IdentPlantSpec(Block):
     """What lies between the hysteresis and the sensor: ``dynamics`` (null: nothing), and
     the coil's ``current_limits`` (A): the excitation is clamped to them on either backend
@@ -785,7 +676,7 @@ class IdentificationExperiment(ExperimentBase):
     model: ModelSpec | None = None
     plant: IdentPlantSpec = Field(default_factory=IdentPlantSpec)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
-    identifier: IdentifierSpec = Field(default_factory=IdentifierSpec)
+    identifier: IdentifierSpec = Field(default_factory=RecursiveSpec)
     excitation: Annotated[list[SignalSpec], Field(min_length=1, max_length=64)] | None = None
     validation: ValidationSpec = Field(default_factory=ValidationSpec)
     control: ControlPhaseSpec | None = None
@@ -810,6 +701,14 @@ class IdentificationExperiment(ExperimentBase):
                                  f"({self.sim.duration:g} s), got {ident:g}")
             _check_pair(self.control.window, "control.window")
             _check_window(self.control.window, ident, self.sim.duration, "control.window")
+            if self.control.reference.units != "m":
+                raise ValueError("control.reference.units: a tracking reference is a "
+                                 f"displacement, expected 'm', got "
+                                 f"{self.control.reference.units!r}")
+        if getattr(self.identifier, "eps", None) is not None and \
+                self.plant.dynamics is None and self.sensor.filter_hz is None:
+            raise ValueError("identifier.eps: regularises the identifier through a path; "
+                             "expected plant.dynamics or sensor.filter_hz (or no eps)")
         return self
 
     def _check_sources(self) -> None:
