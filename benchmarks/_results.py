@@ -72,8 +72,9 @@ def replace_section(text: str, name: str, body: str) -> str:
     if not starts and not ends:
         return text.rstrip("\n") + "\n\n" + block + "\n"
     if len(starts) != 1 or len(ends) != 1:
-        raise ValueError(f"section {name!r}: {len(starts)} begin and {len(ends)} end markers, "
-                         f"expected one each")
+        raise ValueError(
+            f"section {name!r}: {len(starts)} begin and {len(ends)} end markers, expected one each"
+        )
     if ends[0] < starts[0]:
         raise ValueError(f"section {name!r}: its end marker comes before its begin marker")
     return text[: starts[0]] + block + text[ends[0] :]
@@ -99,13 +100,20 @@ def _version(module: str) -> str:
 
 def machine() -> str:
     """One line naming this machine: CPU model, core count, OS, Python, numpy, numba."""
-    return (f"{_cpu_model()}, {os.cpu_count()} cores, {platform.system()} "
-            f"{platform.release()}; Python {platform.python_version()}, numpy "
-            f"{_version('numpy')}, numba {_version('numba')}")
+    return (
+        f"{_cpu_model()}, {os.cpu_count()} cores, {platform.system()} "
+        f"{platform.release()}; Python {platform.python_version()}, numpy "
+        f"{_version('numpy')}, numba {_version('numba')}"
+    )
 
 
-def section(name: str, title: str, output: str, when: _dt.datetime | None = None,
-            argv: list[str] | None = None) -> str:
+def section(
+    name: str,
+    title: str,
+    output: str,
+    when: _dt.datetime | None = None,
+    argv: list[str] | None = None,
+) -> str:
     """The markdown of one section: heading, date and machine, command, printed table.
 
     Parameters
@@ -129,10 +137,12 @@ def section(name: str, title: str, output: str, when: _dt.datetime | None = None
     when = when or _dt.datetime.now().astimezone()
     args = " ".join(sys.argv[1:] if argv is None else argv)
     command = f".venv/bin/python benchmarks/{name}.py {args}".rstrip()
-    return (f"## {name}.py: {title}\n\n"
-            f"{when:%Y-%m-%d %H:%M %Z}, {machine()}. Written by the script "
-            f"(`--write-results`):\n\n"
-            f"```\n$ {command}\n{output.rstrip()}\n```")
+    return (
+        f"## {name}.py: {title}\n\n"
+        f"{when:%Y-%m-%d %H:%M %Z}, {machine()}. Written by the script "
+        f"(`--write-results`):\n\n"
+        f"```\n$ {command}\n{output.rstrip()}\n```"
+    )
 
 
 def write_section(name: str, body: str, path: Path = RESULTS) -> None:
@@ -176,5 +186,8 @@ def recorded(name: str, title: str, enabled: bool, path: Path = RESULTS) -> Iter
 
 def add_results_option(ap: argparse.ArgumentParser) -> None:
     """Add ``--write-results`` to a benchmark's argument parser."""
-    ap.add_argument("--write-results", action="store_true",
-                    help=f"also write the printed table into its section of {RESULTS.name}")
+    ap.add_argument(
+        "--write-results",
+        action="store_true",
+        help=f"also write the printed table into its section of {RESULTS.name}",
+    )

@@ -2,12 +2,12 @@
 filtered relay regressors with and without flushing subnormal filter states (the plain
 reference, same run), and the offline NNLS fit of Fig. 4.8 (staircase actuator through G,
 delay, noise and F; 140 s record, every 20th sample a row) at n = 35 and 70: time and
-peak traced memory, BVLS on the full matrix (the default, bit-identical to before) beside
-the QR-reduced one, and the refined fit with both.
+peak traced memory, BVLS on the full matrix (the default) beside the QR-reduced one, and
+the refined fit with both.
 
-Run: ``.venv/bin/python benchmarks/bench_identification.py [--direct-70]`` (``--direct-70``
-also runs the full-matrix BVLS at n = 70: minutes). Not a test: the figures depend on the
-machine. Compilation is excluded (a warm-up run first).
+Run: ``.venv/bin/python benchmarks/bench_identification.py [--direct-70] [--write-results]``
+(``--direct-70`` also runs the full-matrix BVLS at n = 70: minutes). Not a test: the
+figures depend on the machine. Compilation is excluded (a warm-up run first).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import time
 import tracemalloc
 
 import numpy as np
+from _results import add_results_option, recorded
 
 from msmctl._numba import njit
 from msmctl.blocks.hysteresis import PiecewiseActuator, Preisach
@@ -143,7 +144,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--direct-70", action="store_true",
                     help="also the full-matrix BVLS at n = 70 (minutes)")
+    add_results_option(ap)
     args = ap.parse_args()
+    with recorded("bench_identification", "online identifiers, filtered regressors and the "
+                  "offline NNLS fit", args.write_results):
+        run(args.direct_70)
+
+
+def run(direct_70: bool) -> None:
+    """Every part in turn, one line each."""
     online()
     u, y, path = fig4_8_record()
     regressors(u, path)
@@ -154,7 +163,7 @@ def main() -> None:
           f"{np.max(np.abs(q.weights_ - d.weights_)):.1e} (largest weight "
           f"{d.weights_.max():.1e}), offset {abs(q.offset_ - d.offset_):.1e}")
     nnls(u, y, path, 70, "qr")
-    if args.direct_70:
+    if direct_70:
         nnls(u, y, path, 70, "direct")
     nnls(u, y, path, 35, "qr", refined=True)
     nnls(u, y, path, 35, "direct", refined=True)

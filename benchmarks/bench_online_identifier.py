@@ -2,17 +2,20 @@
 recursive identifiers, in the same run, on the Fig. 4.8 data (actuator staircase through
 normalised G + 2 ms delay + 8 um noise + 10 Hz filter, 140 s at 2 kHz).
 
-Run: ``.venv/bin/python benchmarks/bench_online_identifier.py``. Not a test: the figures
-depend on the machine. Issue 14's goal: the refined identifier in its <= 5 um configuration
-at least 200x real time at 2 kHz (at most 2.5 us per sample on average). Compilation is
-excluded (a warm-up run first); the figures are medians of repeats.
+Run: ``.venv/bin/python benchmarks/bench_online_identifier.py [--repeat 5]
+[--write-results]``. Not a test: the figures depend on the machine. Issue 14's goal: the
+refined identifier in its <= 5 um configuration at least 200x real time at 2 kHz (at most
+2.5 us per sample on average). Compilation is excluded (a warm-up run first); the figures
+are medians of repeats.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
+from _results import add_results_option, recorded
 
 from msmctl.blocks.hysteresis import PiecewiseActuator
 from msmctl.build import make_path, mesh_thresholds
@@ -37,7 +40,19 @@ def _median_seconds(make, u, y, repeat: int) -> float:
     return float(np.median(times))
 
 
-def main(repeat: int = 5) -> None:
+def main() -> None:
+    """Parse the arguments, run the benchmark, write the results if asked."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    add_results_option(ap)
+    args = ap.parse_args()
+    with recorded("bench_online_identifier", "the online identifiers on the Fig. 4.8 data",
+                  args.write_results):
+        run(args.repeat)
+
+
+def run(repeat: int = 5) -> None:
+    """Time each identifier configuration, one line each."""
     true = PiecewiseActuator()
     u = fig4_8_inputs(FS, 3)["rich"]
     y = measure(true, u, FS, dynamics=True, noise_std=LASER_NOISE_STD_M,
