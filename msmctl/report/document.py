@@ -32,11 +32,14 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from msmctl.report.figures import _figures
-from msmctl.report.runs import collect_runs
+from msmctl.report.runs import Run, collect_runs
 from msmctl.report.tables import FORMATS, Table, adaptive_tables, experiment_tables
 from msmctl.report.thesis import (
+    Comparison,
+    Verdict,
     differences_section,
     load_values,
     thesis_comparisons,
@@ -44,19 +47,7 @@ from msmctl.report.thesis import (
 )
 from msmctl.store import remove_stale_temporaries, write_text_atomic
 
-# --------------------------------------------------------------------------- tables
 
-
-# --------------------------------------------------------------------------- reading
-
-
-# --------------------------------------------------------------------------- the thesis tables
-
-
-# --------------------------------------------------------------------------- figures
-
-
-# --------------------------------------------------------------------------- the report
 @dataclass
 class Report:
     """What :func:`write_report` wrote and what it could not read."""
@@ -121,11 +112,7 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
     fdir.mkdir(exist_ok=True)
     for d in (root, tdir, fdir, fdir / "runs"):  # what a killed report left behind
         remove_stale_temporaries(d)
-    table_files = []
-    for t in tables:
-        table_files.append(write_text_atomic(tdir / f"{t.name}.csv", t.to_csv()))
-        if fmt == "tex":
-            table_files.append(write_text_atomic(tdir / f"{t.name}.tex", t.to_tex()))
+    table_files = _write_tables(tables, tdir, fmt)
     say(f"{len(tables)} tables written; figures")
     rendered = _figures(runs, fdir, problems, workers)
     figures = rendered.figures
@@ -135,17 +122,41 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
              "marked.", ""]
     if problems:
         lines += ["## Problems", "", *(f"- {p}" for p in problems), ""]
-    lines += ["## Thesis tables", "",
-              "Each thesis table beside msmctl's runs: the thesis's value as printed, read in "
-              "msmctl's SI unit (the reading is in the title and argued in "
-              "`msmctl/report/thesis_values.yaml`), msmctl's value and their ratio; below "
-              "it, each conclusion the thesis draws, marked from the numbers. Runs of one "
-              "experiment whose resolved configs differ (a 10 s and a 50 s run) are separate "
-              "groups, named by the keys that differ. Where a table's runs come from "
-              "several sources (sim: msmctl's simulation; udp: a rig msmctl drives; "
-              "recorded: a log read from a file, named with its sha256), it has a value, "
-              "ratio and run file column per source, and each conclusion is marked per "
-              "source.", ""]
+    lines += _thesis_lines(comparisons, figure_marks, runs, values)
+    lines += _adaptive_lines(adaptive)
+    lines += ["## Experiments", ""] + [t.to_md() for t in
+                                       tables[len(thesis) + len(adaptive):]]
+    lines += ["## Figures", ""] + [f"![{p.stem}]({p.relative_to(root).as_posix()})"
+                                   for p in figures]
+    report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")
+    return Report(report, tables, table_files, figures, problems, len(runs))
+
+
+def _write_tables(tables: list[Table], tdir: Path, fmt: str) -> list[Path]:
+    """Each table as ``tdir/<name>.csv``, and ``tdir/<name>.tex`` with ``fmt="tex"``."""
+    table_files = []
+    for t in tables:
+        table_files.append(write_text_atomic(tdir / f"{t.name}.csv", t.to_csv()))
+        if fmt == "tex":
+            table_files.append(write_text_atomic(tdir / f"{t.name}.tex", t.to_tex()))
+    return table_files
+
+
+def _thesis_lines(comparisons: list[Comparison], figure_marks: list[Verdict],
+                  runs: list[Run], values: dict[str, Any] | None) -> list[str]:
+    """The report's "Thesis tables" section: each table beside the runs, its conclusions
+    marked, those drawn from figures, and (with the thesis values) the differences."""
+    lines = ["## Thesis tables", "",
+             "Each thesis table beside msmctl's runs: the thesis's value as printed, read in "
+             "msmctl's SI unit (the reading is in the title and argued in "
+             "`msmctl/report/thesis_values.yaml`), msmctl's value and their ratio; below "
+             "it, each conclusion the thesis draws, marked from the numbers. Runs of one "
+             "experiment whose resolved configs differ (a 10 s and a 50 s run) are separate "
+             "groups, named by the keys that differ. Where a table's runs come from "
+             "several sources (sim: msmctl's simulation; udp: a rig msmctl drives; "
+             "recorded: a log read from a file, named with its sha256), it has a value, "
+             "ratio and run file column per source, and each conclusion is marked per "
+             "source.", ""]
     for c in comparisons:
         lines += [c.table.to_md(), *(f"- note: {n}" for n in c.notes),
                   *verdict_lines(c.verdicts), ""]
@@ -155,20 +166,18 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
                   *verdict_lines(figure_marks), ""]
     if values is not None:
         lines += differences_section(comparisons, figure_marks, runs, values)
-    if adaptive:
-        lines += ["## Adaptive compensation of the actuator", "",
-                  "Tracking RMSE with the fixed offline model, the fixed online model and the "
-                  "online model adapting during control (experiments/thesis/"
-                  "adaptive_actuator.yaml); adaptive - online says by how much adapting "
-                  "changed it. Hand-overs taken counts the new weights the feedforward "
-                  "took of those offered; on a held reference (a step after its edge) "
-                  "nothing is offered, by design, so there adaptive is online.", "",
-                  *(t.to_md() for t in adaptive)]
-    lines += ["## Experiments", ""] + [t.to_md() for t in
-                                       tables[len(thesis) + len(adaptive):]]
-    lines += ["## Figures", ""] + [f"![{p.stem}]({p.relative_to(root).as_posix()})"
-                                   for p in figures]
-    report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")
-    return Report(report, tables, table_files, figures, problems, len(runs))
+    return lines
 
 
+def _adaptive_lines(adaptive: list[Table]) -> list[str]:
+    """The report's "Adaptive compensation" section; empty without adaptive runs."""
+    if not adaptive:
+        return []
+    return ["## Adaptive compensation of the actuator", "",
+            "Tracking RMSE with the fixed offline model, the fixed online model and the "
+            "online model adapting during control (experiments/thesis/"
+            "adaptive_actuator.yaml); adaptive - online says by how much adapting "
+            "changed it. Hand-overs taken counts the new weights the feedforward "
+            "took of those offered; on a held reference (a step after its edge) "
+            "nothing is offered, by design, so there adaptive is online.", "",
+            *(t.to_md() for t in adaptive)]
