@@ -34,8 +34,8 @@ from msmctl.store import RunResult
 #: samples of a run's first chunk: enough to time the kernel, short enough to be a small
 #: share of any run
 FIRST_CHUNK = 4_096
-#: kernel seconds between two progress reports (and Ctrl-C checks): a report costs tens of
-#: microseconds, far below 5 % of this
+#: kernel seconds between two progress reports (and Ctrl-C checks): long enough that a
+#: report's fixed cost is a negligible share of it, short enough for a prompt Ctrl-C
 PROGRESS_S = 0.2
 
 

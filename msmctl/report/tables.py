@@ -155,9 +155,9 @@ def _adaptive_model(r: Run) -> str:
 
 
 def adaptive_tables(runs: Sequence[Run]) -> list[Table]:
-    """Adaptive compensation of the actuator (issue 14): tracking RMSE per reference and
-    per model (fixed offline fit, fixed online identification, the online identification
-    adapting during control), and adaptive - online in m and in %.
+    """Adaptive compensation of the actuator: tracking RMSE per reference and per model
+    (fixed offline fit, fixed online identification, the online identification adapting
+    during control), and adaptive - online in m and in %.
 
     From the runs whose experiment ``name`` starts with ``adaptive_actuator``; one table
     per backend and set of other settings (the runs' identical keys aside from the
