@@ -23,7 +23,7 @@ def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
     m, k1 = X.shape[0], X.shape[1] - 1
     # one BLAS thread: with two, OpenBLAS splits the QR's and BVLS's products differently
     # and the weights change in the last bits, so a rerun on another thread count would not
-    # reproduce a stored run bit for bit (measured on the refined fit, both solvers)
+    # reproduce a stored run bit for bit (the refined fit shows it, with either solver)
     with threadpool_limits(limits=1, user_api="blas"):
         if solver == "qr" and m > k1:
             from scipy.linalg.lapack import dgeqrf
@@ -66,13 +66,12 @@ class PreisachNNLS(OfflineFit, _PreisachEstimatorBase):
         the same least-squares problem without its indistinguishable columns, so a fine
         mesh costs only its distinct columns.
     solver : {"direct", "qr"}
-        ``"direct"`` (default) runs BVLS on the full matrix, with the same results as
-        before to the bit. ``"qr"`` factors ``[Phi, 1, y] = Q R`` once, in place, and runs
-        BVLS on the square ``R``: the same problem (``||X w - y||^2 = ||R_w w -
-        Q^T y||^2 + r^2``), but BVLS's repeated least-squares solves see ``columns + 1``
-        rows instead of one per kept sample, in 2/3 of the memory; its weights agree with
-        ``"direct"`` to rounding (Fig. 4.8, n = 35: 7.7e-19 on weights of 2e-5) but not
-        to the bit.
+        ``"direct"`` (default) runs BVLS on the full matrix. ``"qr"`` factors
+        ``[Phi, 1, y] = Q R`` once, in place, and runs BVLS on the square ``R``: the same
+        problem (``||X w - y||^2 = ||R_w w - Q^T y||^2 + r^2``), but BVLS's repeated
+        least-squares solves see ``columns + 1`` rows instead of one per kept sample, in
+        2/3 of the memory; its weights agree with ``"direct"`` to rounding but not to the
+        bit (``benchmarks/bench_identification.py`` compares them).
     Attributes
     ----------
     weights_, offset_ : as for the online identifiers
@@ -184,8 +183,8 @@ class RefinedPreisachNNLS(PreisachNNLS):
 
     A narrow switching ramp (the actuator's are 0.05-0.09 A wide) needs thresholds placed
     within a fraction of its width; a uniform mesh fine enough everywhere costs
-    ``O(n^2)`` regressors. Measured on ``fig4_8_actuator.yaml`` (noise and filter on):
-    n = 35 alone 13.4 um validation RMSE; refined with 8 subdivisions, 2268 relays, 1.7 um.
+    ``O(n^2)`` regressors; ``experiments/thesis/fig4_8_actuator.yaml`` compares the coarse
+    and the refined fit (``benchmarks/bench_identification.py`` their cost).
 
     Parameters
     ----------

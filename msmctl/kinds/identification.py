@@ -344,8 +344,8 @@ def excitation_warning(u: np.ndarray) -> str | None:
     None: it never turns back inside its range (:func:`msmctl.signals.inner_reversals`),
     so it fixes the weights' sums along the loop's two branches but not how they spread
     over the Preisach plane, and the fit is one of many that match the record equally
-    well (measured: validation RMSE 2.1-32.5 um at one fit residual on records that
-    differed in a few held samples)."""
+    well (records that differ in a few held samples can give the same fit residual and
+    validation errors far apart)."""
     if u.size < 3 or inner_reversals(u) > 0:
         return None
     return (f"the current turns back only at the ends of its range ({float(np.min(u)):g}.."
