@@ -60,9 +60,12 @@ class Report:
     n_runs: int
 
 
-def write_report(root: str | os.PathLike, fmt: str = "md",
-                 progress: Callable[[str], None] | None = None,
-                 workers: int | None = None) -> Report:
+def write_report(
+    root: str | os.PathLike,
+    fmt: str = "md",
+    progress: Callable[[str], None] | None = None,
+    workers: int | None = None,
+) -> Report:
     """Write ``report.md``, ``tables/*.csv`` (and ``*.tex`` with ``fmt="tex"``) and
     ``figures/*.png`` for the run files under ``root``.
 
@@ -117,17 +120,22 @@ def write_report(root: str | os.PathLike, fmt: str = "md",
     rendered = _figures(runs, fdir, problems, workers)
     figures = rendered.figures
     say(f"{len(figures)} figures written ({rendered.drawn} drawn, {rendered.kept} unchanged)")
-    lines = [f"# msmctl report: {root}", "", f"{len(runs)} run files read.", "",
-             "MSE in m^2 and energy in A^2 s (SI, as stored); figures show mm or um where "
-             "marked.", ""]
+    lines = [
+        f"# msmctl report: {root}",
+        "",
+        f"{len(runs)} run files read.",
+        "",
+        "MSE in m^2 and energy in A^2 s (SI, as stored); figures show mm or um where marked.",
+        "",
+    ]
     if problems:
         lines += ["## Problems", "", *(f"- {p}" for p in problems), ""]
     lines += _thesis_lines(comparisons, figure_marks, runs, values)
     lines += _adaptive_lines(adaptive)
-    lines += ["## Experiments", ""] + [t.to_md() for t in
-                                       tables[len(thesis) + len(adaptive):]]
-    lines += ["## Figures", ""] + [f"![{p.stem}]({p.relative_to(root).as_posix()})"
-                                   for p in figures]
+    lines += ["## Experiments", ""] + [t.to_md() for t in tables[len(thesis) + len(adaptive) :]]
+    lines += ["## Figures", ""] + [
+        f"![{p.stem}]({p.relative_to(root).as_posix()})" for p in figures
+    ]
     report = write_text_atomic(root / "report.md", "\n".join(lines) + "\n")
     return Report(report, tables, table_files, figures, problems, len(runs))
 
@@ -142,28 +150,44 @@ def _write_tables(tables: list[Table], tdir: Path, fmt: str) -> list[Path]:
     return table_files
 
 
-def _thesis_lines(comparisons: list[Comparison], figure_marks: list[Verdict],
-                  runs: list[Run], values: dict[str, Any] | None) -> list[str]:
+def _thesis_lines(
+    comparisons: list[Comparison],
+    figure_marks: list[Verdict],
+    runs: list[Run],
+    values: dict[str, Any] | None,
+) -> list[str]:
     """The report's "Thesis tables" section: each table beside the runs, its conclusions
     marked, those drawn from figures, and (with the thesis values) the differences."""
-    lines = ["## Thesis tables", "",
-             "Each thesis table beside msmctl's runs: the thesis's value as printed, read in "
-             "msmctl's SI unit (the reading is in the title and argued in "
-             "`msmctl/report/thesis_values.yaml`), msmctl's value and their ratio; below "
-             "it, each conclusion the thesis draws, marked from the numbers. Runs of one "
-             "experiment whose resolved configs differ (a 10 s and a 50 s run) are separate "
-             "groups, named by the keys that differ. Where a table's runs come from "
-             "several sources (sim: msmctl's simulation; udp: a rig msmctl drives; "
-             "recorded: a log read from a file, named with its sha256), it has a value, "
-             "ratio and run file column per source, and each conclusion is marked per "
-             "source.", ""]
+    lines = [
+        "## Thesis tables",
+        "",
+        "Each thesis table beside msmctl's runs: the thesis's value as printed, read in "
+        "msmctl's SI unit (the reading is in the title and argued in "
+        "`msmctl/report/thesis_values.yaml`), msmctl's value and their ratio; below "
+        "it, each conclusion the thesis draws, marked from the numbers. Runs of one "
+        "experiment whose resolved configs differ (a 10 s and a 50 s run) are separate "
+        "groups, named by the keys that differ. Where a table's runs come from "
+        "several sources (sim: msmctl's simulation; udp: a rig msmctl drives; "
+        "recorded: a log read from a file, named with its sha256), it has a value, "
+        "ratio and run file column per source, and each conclusion is marked per "
+        "source.",
+        "",
+    ]
     for c in comparisons:
-        lines += [c.table.to_md(), *(f"- note: {n}" for n in c.notes),
-                  *verdict_lines(c.verdicts), ""]
+        lines += [
+            c.table.to_md(),
+            *(f"- note: {n}" for n in c.notes),
+            *verdict_lines(c.verdicts),
+            "",
+        ]
     if figure_marks:
         names = ", ".join(sorted({f"Fig. {v.table[3:].replace('_', '.')}" for v in figure_marks}))
-        lines += [f"**Conclusions the thesis draws from its figures ({names})**", "",
-                  *verdict_lines(figure_marks), ""]
+        lines += [
+            f"**Conclusions the thesis draws from its figures ({names})**",
+            "",
+            *verdict_lines(figure_marks),
+            "",
+        ]
     if values is not None:
         lines += differences_section(comparisons, figure_marks, runs, values)
     return lines
@@ -173,11 +197,15 @@ def _adaptive_lines(adaptive: list[Table]) -> list[str]:
     """The report's "Adaptive compensation" section; empty without adaptive runs."""
     if not adaptive:
         return []
-    return ["## Adaptive compensation of the actuator", "",
-            "Tracking RMSE with the fixed offline model, the fixed online model and the "
-            "online model adapting during control (experiments/thesis/"
-            "adaptive_actuator.yaml); adaptive - online says by how much adapting "
-            "changed it. Hand-overs taken counts the new weights the feedforward "
-            "took of those offered; on a held reference (a step after its edge) "
-            "nothing is offered, by design, so there adaptive is online.", "",
-            *(t.to_md() for t in adaptive)]
+    return [
+        "## Adaptive compensation of the actuator",
+        "",
+        "Tracking RMSE with the fixed offline model, the fixed online model and the "
+        "online model adapting during control (experiments/thesis/"
+        "adaptive_actuator.yaml); adaptive - online says by how much adapting "
+        "changed it. Hand-overs taken counts the new weights the feedforward "
+        "took of those offered; on a held reference (a step after its edge) "
+        "nothing is offered, by design, so there adaptive is online.",
+        "",
+        *(t.to_md() for t in adaptive),
+    ]
