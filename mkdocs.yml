@@ -51,6 +51,9 @@ plugins:
           paths: [.]
           options:
             docstring_style: numpy
+            # :func:`x` and the other Sphinx roles of the docstrings, as code spans
+            extensions:
+              - docs/_ext/sphinx_roles.py:SphinxRoles
             show_source: false
             show_root_heading: true
             show_root_full_path: false
@@ -59,3 +62,7 @@ plugins:
             members_order: source
             filters: ["!^_"]
             heading_level: 2
+
+# the griffe extension is build code, not a page or an asset of the site
+exclude_docs: |
+  _ext/

@@ -47,7 +47,7 @@ def load_spec(spec: SpecSource, sets: Iterable[str] = ()) -> list[RunConfig]:
 
     Parameters
     ----------
-    spec : path-like or mapping
+    spec : str, os.PathLike or Mapping
         A YAML spec file (a relative path that does not exist, e.g.
         ``experiments/thesis/x.yaml``, names the shipped spec), or a spec as plain data
         (what the YAML file would hold); the ``include:``s of a mapping are looked up
@@ -88,11 +88,11 @@ def run_spec(spec: SpecSource, sets: Iterable[str] = (), out: str | os.PathLike 
 
     Parameters
     ----------
-    spec : path-like or mapping
+    spec : str, os.PathLike or Mapping
         A YAML spec file or a spec as plain data (see :func:`load_spec`).
     sets : iterable of str
         ``key.path=value`` overrides; recorded in each file's ``overrides`` attribute.
-    out : path-like, optional
+    out : str or os.PathLike, optional
         Output directory; default ``results/<name>`` (relative to the current directory).
 
     Returns

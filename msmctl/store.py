@@ -316,7 +316,7 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
 
     Parameters
     ----------
-    path : path-like
+    path : str or os.PathLike
         Destination; its directory is created if needed.
     result : RunResult
         Signals, metrics, model and status.
@@ -482,7 +482,7 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
 
     Parameters
     ----------
-    path : path-like
+    path : str or os.PathLike
         The run file.
     load_model : bool
         Rebuild the stored model (else ``model`` is None; ``model_arrays`` is kept).
