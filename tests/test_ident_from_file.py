@@ -52,6 +52,11 @@ SIM = textwrap.dedent(f"""\
 """)
 
 
+def identifier(method: str) -> str:
+    """The identifier block of ``method`` (YAML): the 12-mesh where the method has a mesh."""
+    return "{method: kp}" if method == "kp" else f"{{method: {method}, mesh: {{n: 12}}}}"
+
+
 def file_spec(measurement: str, validation: str | None = "val.csv", method: str = "nnls",
               extra: str = "") -> str:
     """An identification spec reading ``measurement`` (relative to the spec's folder)."""
@@ -62,7 +67,7 @@ def file_spec(measurement: str, validation: str | None = "val.csv", method: str 
         sim: {{fs: {FS}, duration: 100.0}}
         plant: {{dynamics: {json.dumps(DYN)}}}
         sensor: {{filter_hz: 10.0}}
-        identifier: {{method: {method}, mesh: {{n: 12}}}}
+        identifier: {identifier(method)}
         measurement: {measurement}
         validation: {val}
     """) + extra
@@ -80,7 +85,7 @@ def data(tmp_path_factory):
     (root / "sim.yaml").write_text(SIM)
     runs = {}
     for method in ("nnls", "kp", "recursive"):
-        (rec,) = msmctl.run_spec(root / "sim.yaml", [f"identifier.method={method}"],
+        (rec,) = msmctl.run_spec(root / "sim.yaml", [f"identifier={identifier(method)}"],
                                  out=root / "sim")
         assert rec.status == "completed", rec.attrs["message"]
         runs[method] = rec

@@ -115,6 +115,7 @@ def test_every_method_identifies_from_the_hardware_measurement(identified, metho
     root, _, hw = identified
     assert hw["status"] == "completed", hw["message"]
     spec = tmp_path / "again.yaml"
+    mesh = "" if method == "kp" else ", mesh: {n: 12}"  # KP has no mesh
     spec.write_text(textwrap.dedent(f"""\
         name: again
         kind: identification
@@ -122,7 +123,7 @@ def test_every_method_identifies_from_the_hardware_measurement(identified, metho
         plant:
           dynamics: {{num: [45.57], den: [1.0, 737.9, 5.439e5], delay: 0.002}}
         sensor: {{filter_hz: 10.0}}
-        identifier: {{method: {method}, mesh: {{n: 12}}{extra}}}
+        identifier: {{method: {method}{mesh}{extra}}}
         measurement: {{from: {hw['file']}}}
         validation: {{duration: 1.5}}
     """))

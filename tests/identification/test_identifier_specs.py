@@ -83,7 +83,8 @@ def test_a_layout_key_away_from_its_default_is_still_refused():
     ({"method": "rls", "refine": 2, "refine_after": 0.5}, None, RecursiveNNLSIdentifier),
 ])
 def test_build_makes_the_methods_estimator_with_its_settings(data, path, cls):
-    est = ADAPTER.validate_python({"mesh": {"n": 6}, **data}).build(path, FS)
+    mesh = {} if data["method"] == "kp" else {"mesh": {"n": 6}}
+    est = ADAPTER.validate_python({**mesh, **data}).build(path, FS)
     assert type(est) is cls
     if "eps" in data:
         assert est.eps == 2.0
