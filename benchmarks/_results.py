@@ -4,8 +4,8 @@ Each section sits between two HTML comments, ``<!-- NAME:begin -->`` and
 ``<!-- NAME:end -->``, with ``NAME`` the script's name (``bench_cli``). A script run with
 ``--write-results`` prints as usual and then replaces its section with what it printed,
 headed by the date, the machine (CPU model, core count, kernel, Python, numpy and numba
-versions) and the command line; every other section of the file is left as it was. A
-section that is not in the file yet is appended at its end.
+versions), the load average and the command line; every other section of the file is
+left as it was. A section that is not in the file yet is appended at its end.
 
 Use it as::
 
@@ -107,6 +107,15 @@ def machine() -> str:
     )
 
 
+def _load() -> str:
+    # on a shared machine the load says how far to trust the absolute figures
+    try:
+        one, five, fifteen = os.getloadavg()
+    except OSError:
+        return "load average unknown"
+    return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min) at the end"
+
+
 def section(
     name: str,
     title: str,
@@ -139,8 +148,8 @@ def section(
     command = f".venv/bin/python benchmarks/{name}.py {args}".rstrip()
     return (
         f"## {name}.py: {title}\n\n"
-        f"{when:%Y-%m-%d %H:%M %Z}, {machine()}. Written by the script "
-        f"(`--write-results`):\n\n"
+        f"{when:%Y-%m-%d %H:%M %Z}, {machine()}; {_load()}. Written by the "
+        f"script (`--write-results`):\n\n"
         f"```\n$ {command}\n{output.rstrip()}\n```"
     )
 

@@ -98,6 +98,7 @@ def test_the_section_names_its_date_machine_and_command():
     assert body.startswith("## bench_x.py: what it measures\n")
     assert "2030-01-02 03:04 UTC" in body
     assert re.search(r"\d+ cores, .*Python \d+\.\d+.*numpy .*numba ", body)
+    assert re.search(r"load average [\d.]+ / [\d.]+ / [\d.]+", body)
     assert "$ .venv/bin/python benchmarks/bench_x.py --repeat 1\nline 1\nline 2\n```" in body
 
 
