@@ -183,6 +183,8 @@ def test_documents_have_commands() -> None:
         assert any(d == doc for d, _, _ in COMMANDS), f"{doc}: no shell command found"
 
 
+# slow: together they run the quick start's experiments and report (about a minute)
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("doc", "index", "command"), COMMANDS, ids=[f"{d}:{i}" for d, i, _ in COMMANDS]
 )
@@ -192,6 +194,7 @@ def test_command_runs(
     check_command(command, workdir, env)
 
 
+@pytest.mark.slow
 def test_readme_spec_validates(workdir: Path, env: dict[str, str]) -> None:
     """The README's one spec is a valid spec as written."""
     specs = [
