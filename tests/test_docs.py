@@ -85,21 +85,23 @@ def _parts(command: str) -> list[list[str]]:
 
 
 def _check_pip(args: list[str]) -> None:
-    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
-        "optional-dependencies"
-    ]
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"]
     targets = [a for a in args[args.index("install") + 1 :] if not a.startswith("-")]
     assert targets, f"pip install without a target: {args}"
     for target in targets:
         m = re.fullmatch(r"\.(?:\[([\w,-]+)\])?", target)
         assert m, f"pip install {target}: the docs install the checkout ('.' or '.[extra]')"
-        for extra in (m.group(1) or "").split(","):
-            if not extra:
-                continue
+        requirements = list(project["dependencies"])
+        for extra in filter(None, (m.group(1) or "").split(",")):
             assert extra in extras, f"pip install {target}: no extra {extra!r} in pyproject"
-            for req in extras[extra]:
-                name = re.split(r"[\s<>=!~;\[]", req, maxsplit=1)[0]
-                metadata.distribution(name)  # raises PackageNotFoundError if missing
+            requirements += extras[extra]
+        for req in requirements:
+            name = re.split(r"[\s<>=!~;\[]", req, maxsplit=1)[0]
+            try:
+                metadata.distribution(name)
+            except metadata.PackageNotFoundError:
+                pytest.fail(f"pip install {target}: {name} is not installed here")
 
 
 def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
