@@ -17,10 +17,13 @@ import shlex
 import subprocess
 import sys
 import tomllib
+import typing
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import pytest
+from pydantic import BaseModel
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the documents whose shell commands are run, in order: the README's quick start repeats
@@ -223,6 +226,33 @@ def test_readme_links_resolve() -> None:
     for link in links:
         if "://" not in link:
             assert (ROOT / link).exists(), f"README.md links to a missing {link}"
+
+
+def _spec_keys(tp: Any, seen: set[type], keys: dict[str, str]) -> dict[str, str]:
+    """Every key of the spec schema under ``tp`` -> the block that has it."""
+    if typing.get_origin(tp) is not None:  # Annotated, Union, list, dict, ...
+        for arg in typing.get_args(tp):
+            _spec_keys(arg, seen, keys)
+    elif isinstance(tp, type) and issubclass(tp, BaseModel) and tp not in seen:
+        seen.add(tp)
+        for name, field in tp.model_fields.items():
+            keys.setdefault(field.alias or name, tp.__name__)
+            _spec_keys(field.annotation, seen, keys)
+    return keys
+
+
+def test_spec_reference_names_every_key() -> None:
+    """docs/spec.md names every key of every kind in a code span: a key added to the schema
+    is documented too."""
+    from msmctl.spec.schema import ExperimentSpec
+
+    words: set[str] = set()
+    for span in re.findall(r"`([^`]+)`", (ROOT / "docs" / "spec.md").read_text()):
+        words.update(re.findall(r"[A-Za-z_]\w*", span))
+    keys = _spec_keys(ExperimentSpec, set(), {})
+    assert len(keys) > 50
+    missing = {k: block for k, block in keys.items() if k not in words}
+    assert not missing, f"docs/spec.md does not name these keys (key: block): {missing}"
 
 
 def test_broken_command_fails(workdir: Path, env: dict[str, str]) -> None:
