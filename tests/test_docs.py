@@ -255,6 +255,22 @@ def test_spec_reference_names_every_key() -> None:
     assert not missing, f"docs/spec.md does not name these keys (key: block): {missing}"
 
 
+def test_cli_reference_names_every_option() -> None:
+    """docs/cli.md has a section per command that names each of its options."""
+    import typer
+
+    from msmctl.cli.app import app
+
+    doc = (ROOT / "docs" / "cli.md").read_text()
+    missing = {}
+    for name, command in typer.main.get_command(app).commands.items():
+        section = re.search(rf"### `msmctl {re.escape(name)}`(.*?)(?=\n##|\Z)", doc, re.S)
+        assert section, f"docs/cli.md has no section for msmctl {name}"
+        opts = [o for p in command.params for o in p.opts if o.startswith("--")]
+        missing[name] = [o for o in opts if o != "--help" and o not in section.group(1)]
+    assert not any(missing.values()), f"docs/cli.md does not name these options: {missing}"
+
+
 def test_broken_command_fails(workdir: Path, env: dict[str, str]) -> None:
     """The checks can fail: a command that does not exist, a make target that does not,
     an extra that does not."""
