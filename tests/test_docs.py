@@ -177,6 +177,9 @@ def env() -> dict[str, str]:
     env = dict(os.environ)
     # what ". .venv/bin/activate" does for the commands after it
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    # under make test, the outer make's flags (its jobserver) are not this make -n's
+    for name in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL"):
+        env.pop(name, None)
     env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".pytest_cache" / "numba"))
     env.setdefault("MSMCTL_NUMBA_CACHE", "1")
     env.setdefault("COLUMNS", "120")
