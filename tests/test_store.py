@@ -4,29 +4,42 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import shutil
 import socket
+import subprocess
 
 import h5py
 import numpy as np
 import pytest
 
-from msmctl import __version__
+from msmctl import __version__, resources
 from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.store import RunResult, git_commit, read_model, read_run, write_run
+from msmctl.store import NO_CHECKOUT, RunResult, git_commit, read_model, read_run, write_run
 
 
 def _result(model=None, status="completed"):
     t = np.arange(100) / 2000.0
     u = 2.5 + 2.5 * np.sin(2 * np.pi * 20 * t)
     y = model.apply(u) if model is not None else u * 2
-    return RunResult(signals={"t": (t, "s"), "u": (u, "A"), "y": (y, "1")},
-                     metrics={"y_pp": float(np.ptp(y)), "note": "ok"}, model=model,
-                     status=status, message="")
+    return RunResult(
+        signals={"t": (t, "s"), "u": (u, "A"), "y": (y, "1")},
+        metrics={"y_pp": float(np.ptp(y)), "note": "ok"},
+        model=model,
+        status=status,
+        message="",
+    )
 
 
 def _write(path, result, **kw):
-    args = dict(config_text="name: x\n", config_hash="ab" * 32, seed=5, schema_version=1,
-                kind="hysteresis", name="x", params={"model.n": 5})
+    args = dict(
+        config_text="name: x\n",
+        config_hash="ab" * 32,
+        seed=5,
+        schema_version=1,
+        kind="hysteresis",
+        name="x",
+        params={"model.n": 5},
+    )
     args.update(kw)
     return write_run(path, result, **args)
 
@@ -37,9 +50,22 @@ def test_layout_attributes_and_round_trip(tmp_path):
     path = _write(tmp_path / "sub" / "run.h5", res)
     with h5py.File(path, "r") as f:
         a = f.attrs
-        for key in ("msmctl_version", "schema_version", "created", "git_commit", "git_dirty",
-                    "seed", "status", "config_hash", "numpy_version", "numba_version",
-                    "scipy_version", "control_version", "cpu", "blas"):
+        for key in (
+            "msmctl_version",
+            "schema_version",
+            "created",
+            "git_commit",
+            "git_dirty",
+            "seed",
+            "status",
+            "config_hash",
+            "numpy_version",
+            "numba_version",
+            "scipy_version",
+            "control_version",
+            "cpu",
+            "blas",
+        ):
             assert key in a, key
         # the platform a rerun must match to be bit for bit (README: /config)
         assert a["cpu"] and a["cpu"] != "unknown"
@@ -60,11 +86,15 @@ def test_layout_attributes_and_round_trip(tmp_path):
     assert rec.status == "completed"
 
 
-@pytest.mark.parametrize("make", [
-    lambda: Preisach.grid(n=7, density="gaussian"),
-    lambda: PiecewiseActuator(),
-    lambda: KP.actuator_staircase(),
-], ids=["preisach", "piecewise", "kp"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: Preisach.grid(n=7, density="gaussian"),
+        lambda: PiecewiseActuator(),
+        lambda: KP.actuator_staircase(),
+    ],
+    ids=["preisach", "piecewise", "kp"],
+)
 def test_stored_model_reloads_to_bit_identical_outputs(tmp_path, make):
     model = make()
     path = _write(tmp_path / "run.h5", RunResult(model=model))
@@ -112,10 +142,56 @@ def test_bad_status_and_unreadable_files(tmp_path):
         read_model(_write(tmp_path / "nomodel.h5", _result(None)))
 
 
-def test_git_commit_is_a_sha_or_unknown():
-    sha, dirty = git_commit()
-    assert sha == "unknown" or (len(sha) == 40 and int(sha, 16) >= 0)
-    assert dirty in (True, False, None)
+@pytest.fixture
+def fresh_git_commit():
+    """:func:`git_commit` with its memo cleared before and after the test."""
+    git_commit.cache_clear()
+    yield git_commit
+    git_commit.cache_clear()
+
+
+def test_git_commit_of_this_tree(fresh_git_commit):
+    # a git checkout, a checkout without git on PATH, or a source tarball (no .git): the
+    # suite runs in all three
+    sha, dirty = fresh_git_commit()
+    if resources.checkout_root() is None:
+        assert (sha, dirty) == (NO_CHECKOUT, None)
+    elif sha == "unknown":
+        assert dirty is None
+    else:
+        assert len(sha) == 40 and int(sha, 16) >= 0 and dirty in (True, False)
+
+
+def test_git_commit_outside_a_checkout_is_the_installed_package(fresh_git_commit, monkeypatch):
+    monkeypatch.setattr(resources, "checkout_root", lambda: None)
+    assert fresh_git_commit() == (NO_CHECKOUT, None)
+
+
+def test_git_commit_without_git_is_unknown(fresh_git_commit, monkeypatch, tmp_path):
+    monkeypatch.setattr(resources, "checkout_root", lambda: tmp_path)
+    monkeypatch.setenv("PATH", str(tmp_path / "no-bin"))
+    assert fresh_git_commit() == ("unknown", None)
+
+
+def test_git_commit_reads_sha_and_dirty_of_the_checkout(fresh_git_commit, monkeypatch, tmp_path):
+    git = shutil.which("git")
+    if git is None:
+        pytest.skip("no git on PATH")
+
+    def run(*args):
+        return subprocess.run(
+            [git, "-C", str(tmp_path), *args], check=True, capture_output=True, text=True
+        ).stdout.strip()
+
+    run("init", "-q")
+    (tmp_path / "a.txt").write_text("one\n")
+    run("add", "a.txt")
+    run("-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-q", "-m", "one")
+    monkeypatch.setattr(resources, "checkout_root", lambda: tmp_path)
+    assert fresh_git_commit() == (run("rev-parse", "HEAD"), False)
+    (tmp_path / "a.txt").write_text("two\n")
+    git_commit.cache_clear()
+    assert fresh_git_commit() == (run("rev-parse", "HEAD"), True)
 
 
 def test_params_attribute_is_json(tmp_path):
@@ -137,8 +213,7 @@ def test_t_is_the_dimension_scale_of_every_signal_of_its_length(tmp_path):
             assert sig[key].dims[0][0] == sig["t"]
         assert len(sig["ctrl_t"].dims[0]) == 0
         assert sig["ctrl_t"].attrs["units"] == "s"
-    with xr.open_dataset(path, group="signals", engine="h5netcdf",
-                         phony_dims="sort") as ds:
+    with xr.open_dataset(path, group="signals", engine="h5netcdf", phony_dims="sort") as ds:
         assert "t" in ds.coords and "t" in ds.indexes
         assert ds["u"].dims == ("t",) and ds["ctrl_t"].dims != ("t",)
         for key, (values, units) in res.signals.items():
