@@ -63,17 +63,18 @@ grid:
 def timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, str]:
     """Seconds a command takes as a whole process, and its stdout."""
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=CWD,
-                          check=False)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=CWD, check=False)
     dt = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(map(str, cmd))}: exit {proc.returncode}: "
-                           f"{proc.stderr[-1500:]}")
+        raise RuntimeError(
+            f"{' '.join(map(str, cmd))}: exit {proc.returncode}: {proc.stderr[-1500:]}"
+        )
     return dt, proc.stdout
 
 
-def run_json(spec: Path, out: Path, env: dict[str, str] | None = None,
-             sets: tuple[str, ...] = ()) -> tuple[float, list[dict]]:
+def run_json(
+    spec: Path, out: Path, env: dict[str, str] | None = None, sets: tuple[str, ...] = ()
+) -> tuple[float, list[dict]]:
     """``msmctl run --json`` into an empty ``out``: (process seconds, the runs)."""
     shutil.rmtree(out, ignore_errors=True)
     extra = [a for s in sets for a in ("--set", s)]
@@ -84,8 +85,10 @@ def run_json(spec: Path, out: Path, env: dict[str, str] | None = None,
 def kernel_s(runs: list[dict]) -> float:
     """The runs' kernel seconds (an older msmctl without ``timing``: its chunk loop's
     ``wall_time_s``)."""
-    return sum(float(r["timing"]["kernel_s"]) if "timing" in r
-               else float(r["metrics"]["wall_time_s"]) for r in runs)
+    return sum(
+        float(r["timing"]["kernel_s"]) if "timing" in r else float(r["metrics"]["wall_time_s"])
+        for r in runs
+    )
 
 
 def med(values: list[float]) -> float:
@@ -116,17 +119,24 @@ def run(repeats: int) -> None:
             dt, runs = run_json(TABLE_5_3, work / "warm", env)
             warm.append(dt)
             warm_kernel.append(kernel_s(runs))
-            warm_both_rf += [r["metrics"]["realtime_factor"] for r in runs
-                             if r["params"].get("controller.mode") == "both"]
+            warm_both_rf += [
+                r["metrics"]["realtime_factor"]
+                for r in runs
+                if r["params"].get("controller.mode") == "both"
+            ]
         f = med(floor)
-        print(f"one run, {repeats} interleaved repeats, medians; import floor "
-              f"(python -c 'import numpy, numba, h5py') {f:.3f} s")
+        print(
+            f"one run, {repeats} interleaved repeats, medians; import floor "
+            f"(python -c 'import numpy, numba, h5py') {f:.3f} s"
+        )
         print(f"  msmctl --help                 {med(helps):7.3f} s   (goal <= 0.3 s)")
         print(f"  msmctl validate Table 5.3     {med(validates):7.3f} s")
         w, k = med(warm), med(warm_kernel)
-        print(f"  msmctl run Table 5.3, warm    {w:7.3f} s   = floor + {w - f:.3f} s (goal "
-              f"<= floor + 0.35 s); its kernels {k * 1e3:.1f} ms: {(w - f) / k:.0f}x the "
-              f"kernels above the floor")
+        print(
+            f"  msmctl run Table 5.3, warm    {w:7.3f} s   = floor + {w - f:.3f} s (goal "
+            f"<= floor + 0.35 s); its kernels {k * 1e3:.1f} ms: {(w - f) / k:.0f}x the "
+            f"kernels above the floor"
+        )
 
         # cold: a fresh cache root, every kernel compiled and every derived value computed
         cold_env = {**env, "XDG_CACHE_HOME": str(work / "cold-cache")}
@@ -134,8 +144,10 @@ def run(repeats: int) -> None:
         cold_env.pop("MSMCTL_NUMBA_CACHE", None)
         dt, runs = run_json(TABLE_5_3, work / "cold", cold_env)
         loads = sum(float(r.get("timing", {}).get("load_s", 0.0)) for r in runs)
-        print(f"  msmctl run Table 5.3, cold    {dt:7.3f} s   (once; kernels loaded or "
-              f"compiled in {loads:.2f} s, the kernels ran {kernel_s(runs) * 1e3:.1f} ms)")
+        print(
+            f"  msmctl run Table 5.3, cold    {dt:7.3f} s   (once; kernels loaded or "
+            f"compiled in {loads:.2f} s, the kernels ran {kernel_s(runs) * 1e3:.1f} ms)"
+        )
 
         # a grid of short runs in one process
         spec = work / "grid.yaml"
@@ -151,26 +163,33 @@ def run(repeats: int) -> None:
             grid_kernels.append(kernel_s(runs))
         g, gk = med(grids), med(grid_kernels)
         goal = 3 * gk + 0.010 * GRID_RUNS
-        print(f"  grid of {GRID_RUNS} 2-s runs      {g:7.3f} s above the floor "
-              f"({g / GRID_RUNS * 1e3:.1f} ms a run); kernels {gk * 1e3:.1f} ms; goal "
-              f"<= 3 x kernels + 10 ms a run = {goal:.3f} s")
+        print(
+            f"  grid of {GRID_RUNS} 2-s runs      {g:7.3f} s above the floor "
+            f"({g / GRID_RUNS * 1e3:.1f} ms a run); kernels {gk * 1e3:.1f} ms; goal "
+            f"<= 3 x kernels + 10 ms a run = {goal:.3f} s"
+        )
 
         # the realtime factor, process to process
         per_process = []
         for _ in range(5):
             _, runs = run_json(TABLE_5_4, work / "t54", env)
-            per_process.append([r["metrics"]["realtime_factor"] for r in runs
-                                if r["params"].get("controller.mode") == "feedback"])
+            per_process.append(
+                [
+                    r["metrics"]["realtime_factor"]
+                    for r in runs
+                    if r["params"].get("controller.mode") == "feedback"
+                ]
+            )
         allrf = [v for p in per_process for v in p]
-        print("  Table 5.4 feedback runs, realtime factor in five processes (first run "
-              "first):")
+        print("  Table 5.4 feedback runs, realtime factor in five processes (first run first):")
         for i, p in enumerate(per_process):
             print(f"    process {i + 1}: " + ", ".join(f"{v:,.0f}x" for v in p))
-        print(f"    max / min over all {len(allrf)}: {max(allrf) / min(allrf):.2f} "
-              f"(goal <= 1.5)")
-        print(f"  Table 5.3 mode-both runs, realtime factor: median "
-              f"{med(warm_both_rf):,.0f}x (min {min(warm_both_rf):,.0f}x, max "
-              f"{max(warm_both_rf):,.0f}x); compare bench_loop.py's thesis loop")
+        print(f"    max / min over all {len(allrf)}: {max(allrf) / min(allrf):.2f} (goal <= 1.5)")
+        print(
+            f"  Table 5.3 mode-both runs, realtime factor: median "
+            f"{med(warm_both_rf):,.0f}x (min {min(warm_both_rf):,.0f}x, max "
+            f"{max(warm_both_rf):,.0f}x); compare bench_loop.py's thesis loop"
+        )
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

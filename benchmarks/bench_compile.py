@@ -47,8 +47,9 @@ def compile_once(patch: bool) -> dict:
     env.pop("NUMBA_CACHE_DIR", None)
     env.pop("MSMCTL_NUMBA_CACHE", None)
     code = CHILD.format(bench=str(Path(__file__).resolve().parent))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -58,8 +59,11 @@ def main() -> None:
     ap.add_argument("repeats", type=int, nargs="?", default=3)
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_compile", "cold compile of the thesis loop, inliner patch on and "
-                  "off", args.write_results):
+    with recorded(
+        "bench_compile",
+        "cold compile of the thesis loop, inliner patch on and off",
+        args.write_results,
+    ):
         run(args.repeats)
 
 
@@ -70,13 +74,18 @@ def run(repeats: int) -> None:
         for patch in (True, False):
             res = compile_once(patch)
             runs[patch].append(res)
-            print(f"repeat {i + 1}: patch {'on ' if patch else 'off'} "
-                  f"{res['s']:6.1f} s (applied: {res['patched']})", flush=True)
+            print(
+                f"repeat {i + 1}: patch {'on ' if patch else 'off'} "
+                f"{res['s']:6.1f} s (applied: {res['patched']})",
+                flush=True,
+            )
     on = statistics.median(r["s"] for r in runs[True])
     off = statistics.median(r["s"] for r in runs[False])
     same = {r["asm"] for r in runs[True] + runs[False]}
-    print(f"thesis loop, cold compile + 0.1 s run, median of {repeats}: patch on {on:.1f} s, "
-          f"off {off:.1f} s ({off / on:.1f}x); assembly identical: {len(same) == 1}")
+    print(
+        f"thesis loop, cold compile + 0.1 s run, median of {repeats}: patch on {on:.1f} s, "
+        f"off {off:.1f} s ({off / on:.1f}x); assembly identical: {len(same) == 1}"
+    )
 
 
 if __name__ == "__main__":

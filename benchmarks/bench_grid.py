@@ -24,12 +24,15 @@ from _results import add_results_option, recorded
 
 
 def spec(points: int) -> dict:
-    return {"schema_version": 1, "name": "bench_grid", "kind": "hysteresis",
-            "sim": {"fs": 2000.0, "duration": 0.005},
-            "model": {"type": "piecewise"},
-            "input": {"type": "sine", "units": "A", "amplitude": 2.5, "offset": 2.5,
-                      "frequency": 1.0},
-            "grid": {"seed": list(range(points))}}
+    return {
+        "schema_version": 1,
+        "name": "bench_grid",
+        "kind": "hysteresis",
+        "sim": {"fs": 2000.0, "duration": 0.005},
+        "model": {"type": "piecewise"},
+        "input": {"type": "sine", "units": "A", "amplitude": 2.5, "offset": 2.5, "frequency": 1.0},
+        "grid": {"seed": list(range(points))},
+    }
 
 
 def per_run(points: int, root: Path) -> float:
@@ -57,8 +60,9 @@ def main() -> None:
     ap.add_argument("--large", type=int, default=1600)
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_grid", "msmctl run's per-run overhead against the grid size",
-                  args.write_results):
+    with recorded(
+        "bench_grid", "msmctl run's per-run overhead against the grid size", args.write_results
+    ):
         run(args)
 
 
@@ -73,10 +77,14 @@ def run(args: argparse.Namespace) -> None:
             large.append(per_run(args.large, root))
     s, lg = statistics.median(small), statistics.median(large)
     print(f"msmctl run, per-run wall time (median of {args.repeat}, alternating):")
-    print(f"  {args.small:>5} grid points: {s * 1e3:.2f} ms per run  "
-          f"(all: {', '.join(f'{v * 1e3:.2f}' for v in small)})")
-    print(f"  {args.large:>5} grid points: {lg * 1e3:.2f} ms per run  "
-          f"(all: {', '.join(f'{v * 1e3:.2f}' for v in large)})")
+    print(
+        f"  {args.small:>5} grid points: {s * 1e3:.2f} ms per run  "
+        f"(all: {', '.join(f'{v * 1e3:.2f}' for v in small)})"
+    )
+    print(
+        f"  {args.large:>5} grid points: {lg * 1e3:.2f} ms per run  "
+        f"(all: {', '.join(f'{v * 1e3:.2f}' for v in large)})"
+    )
     print(f"  ratio {args.large}/{args.small}: {lg / s:.2f} (goal: at most 1.2)")
 
 

@@ -50,8 +50,9 @@ def _rate(make, u, y, repeat=3):
 def fig4_8_record():
     """``(u, y, path)``: the rich excitation of Fig. 4.8 measured through the thesis's chain."""
     u = fig4_8_inputs(FS, seed=3)["rich"]
-    y = measure(PiecewiseActuator(), u, FS, dynamics=True, noise_std=8e-6, filter_hz=10.0,
-                seed=3)["y"]
+    y = measure(PiecewiseActuator(), u, FS, dynamics=True, noise_std=8e-6, filter_hz=10.0, seed=3)[
+        "y"
+    ]
     return u, y, make_path(FS, dynamics=True, filter_hz=10.0)
 
 
@@ -99,14 +100,16 @@ def regressors(u, path) -> None:
 
     def plain(uu):
         out = np.empty(((uu.size + 19) // 20, a.size))
-        plain_regressors(a, b, st.copy(), path.A, path.B, path.C, path.D, path.dc_gain(),
-                         path.delay, uu, 20, out)
+        plain_regressors(
+            a, b, st.copy(), path.A, path.B, path.C, path.D, path.dc_gain(), path.delay, uu, 20, out
+        )
         return out
 
-    runs = {"plain first version": plain,
-            "msmctl, no flush": lambda uu: filtered_relay_regressors(a, b, uu, path, 20,
-                                                                     flush=0.0),
-            "msmctl": lambda uu: filtered_relay_regressors(a, b, uu, path, 20)}
+    runs = {
+        "plain first version": plain,
+        "msmctl, no flush": lambda uu: filtered_relay_regressors(a, b, uu, path, 20, flush=0.0),
+        "msmctl": lambda uu: filtered_relay_regressors(a, b, uu, path, 20),
+    }
     times, out = {}, {}
     for run in runs.values():
         run(u[:100])  # compile
@@ -118,9 +121,11 @@ def regressors(u, path) -> None:
     print(f"filtered regressors, {a.size} relays x {u.size:,} samples, min of 2:")
     base = min(times["plain first version"])
     for name, t in times.items():
-        print(f"  {name:20s} {min(t):6.2f} s  {min(t) / (u.size * a.size) * 1e9:6.1f} "
-              f"ns/relay-sample  {base / min(t):5.1f}x  byte-identical to the plain: "
-              f"{out[name].tobytes() == out['plain first version'].tobytes()}")
+        print(
+            f"  {name:20s} {min(t):6.2f} s  {min(t) / (u.size * a.size) * 1e9:6.1f} "
+            f"ns/relay-sample  {base / min(t):5.1f}x  byte-identical to the plain: "
+            f"{out[name].tobytes() == out['plain first version'].tobytes()}"
+        )
 
 
 def nnls(u, y, path, n: int, solver: str, refined: bool = False) -> PreisachNNLS:
@@ -134,20 +139,26 @@ def nnls(u, y, path, n: int, solver: str, refined: bool = False) -> PreisachNNLS
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     what = f"refined x8 from n = {n}" if refined else f"n = {n}"
-    print(f"NNLS {what} ({est.n_relays} relays, {est.n_columns_} columns), solver "
-          f"{solver!r}: {dt:.1f} s, peak {peak / 2**20:,.0f} MiB, residual "
-          f"{est.residual_rms_ * 1e6:.6f} um")
+    print(
+        f"NNLS {what} ({est.n_relays} relays, {est.n_columns_} columns), solver "
+        f"{solver!r}: {dt:.1f} s, peak {peak / 2**20:,.0f} MiB, residual "
+        f"{est.residual_rms_ * 1e6:.6f} um"
+    )
     return est
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--direct-70", action="store_true",
-                    help="also the full-matrix BVLS at n = 70 (minutes)")
+    ap.add_argument(
+        "--direct-70", action="store_true", help="also the full-matrix BVLS at n = 70 (minutes)"
+    )
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_identification", "online identifiers, filtered regressors and the "
-                  "offline NNLS fit", args.write_results):
+    with recorded(
+        "bench_identification",
+        "online identifiers, filtered regressors and the offline NNLS fit",
+        args.write_results,
+    ):
         run(args.direct_70)
 
 
@@ -159,9 +170,11 @@ def run(direct_70: bool) -> None:
     PreisachNNLS(*mesh_thresholds({"n": 5}), path=path, step=20).fit(u[:4000], y[:4000])
     q = nnls(u, y, path, 35, "qr")
     d = nnls(u, y, path, 35, "direct")
-    print(f"  n = 35, qr vs direct: max |weight difference| "
-          f"{np.max(np.abs(q.weights_ - d.weights_)):.1e} (largest weight "
-          f"{d.weights_.max():.1e}), offset {abs(q.offset_ - d.offset_):.1e}")
+    print(
+        f"  n = 35, qr vs direct: max |weight difference| "
+        f"{np.max(np.abs(q.weights_ - d.weights_)):.1e} (largest weight "
+        f"{d.weights_.max():.1e}), offset {abs(q.offset_ - d.offset_):.1e}"
+    )
     nnls(u, y, path, 70, "qr")
     if direct_70:
         nnls(u, y, path, 70, "direct")

@@ -46,8 +46,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_online_identifier", "the online identifiers on the Fig. 4.8 data",
-                  args.write_results):
+    with recorded(
+        "bench_online_identifier", "the online identifiers on the Fig. 4.8 data", args.write_results
+    ):
         run(args.repeat)
 
 
@@ -55,34 +56,41 @@ def run(repeat: int = 5) -> None:
     """Time each identifier configuration, one line each."""
     true = PiecewiseActuator()
     u = fig4_8_inputs(FS, 3)["rich"]
-    y = measure(true, u, FS, dynamics=True, noise_std=LASER_NOISE_STD_M,
-                filter_hz=SENSOR_FILTER_HZ, seed=3)["y"]
+    y = measure(
+        true, u, FS, dynamics=True, noise_std=LASER_NOISE_STD_M, filter_hz=SENSOR_FILTER_HZ, seed=3
+    )["y"]
     path = make_path(FS, True, SENSOR_FILTER_HZ)
     a, b = mesh_thresholds({"n": 35})
     cases = {
-        "rls, n = 35 (630 relays), step 10, cd_steps 2":
-            lambda: RecursiveNNLSIdentifier(a, b, path),
-        "rls, n = 35, step 20, cd_steps 1":
-            lambda: RecursiveNNLSIdentifier(a, b, path, step=20, cd_steps=1),
-        "recursive NLMS with filtered regressors (method recursive), n = 35":
-            lambda: FilteredPreisachIdentifier(a, b, path, gain=0.05, eps=10.0),
-        "plain recursive (eqs. 4.1-4.6, no path), n = 35":
-            lambda: RecursivePreisachIdentifier(a, b, gain=0.05),
+        "rls, n = 35 (630 relays), step 10, cd_steps 2": lambda: RecursiveNNLSIdentifier(
+            a, b, path
+        ),
+        "rls, n = 35, step 20, cd_steps 1": lambda: RecursiveNNLSIdentifier(
+            a, b, path, step=20, cd_steps=1
+        ),
+        "recursive NLMS with filtered regressors (method recursive), n = 35": lambda: (
+            FilteredPreisachIdentifier(a, b, path, gain=0.05, eps=10.0)
+        ),
+        "plain recursive (eqs. 4.1-4.6, no path), n = 35": lambda: RecursivePreisachIdentifier(
+            a, b, gain=0.05
+        ),
         "rls refined online, unwhitened rows (the first <= 5 um configuration: refine 4 "
-        "after 20 s, cd_steps 8)":
-            lambda: RecursiveNNLSIdentifier(a, b, path, cd_steps=8, refine=4,
-                                            refine_after=40000),
+        "after 20 s, cd_steps 8)": lambda: RecursiveNNLSIdentifier(
+            a, b, path, cd_steps=8, refine=4, refine_after=40000
+        ),
         "rls refined online, whitened rows (fig4_8_online.yaml, the <= 5 um configuration: "
-        "refine 4 after 20 s, prefilter sensor, cd_steps 2)":
-            lambda: RecursiveNNLSIdentifier(a, b, path, cd_steps=2, refine=4,
-                                            refine_after=40000, prefilter="sensor"),
+        "refine 4 after 20 s, prefilter sensor, cd_steps 2)": lambda: RecursiveNNLSIdentifier(
+            a, b, path, cd_steps=2, refine=4, refine_after=40000, prefilter="sensor"
+        ),
     }
     print(f"{u.size / FS:.0f} s at {FS:.0f} Hz, medians of {repeat} runs")
     for name, make in cases.items():
         rep = repeat if "refined" not in name else max(3, repeat // 2)
         sec = _median_seconds(make, u, y, rep)
-        print(f"{name}: {u.size / sec / 1e6:.3f} M samples/s, "
-              f"{u.size / FS / sec:,.0f}x real time, {sec / u.size * 1e6:.2f} us per sample")
+        print(
+            f"{name}: {u.size / sec / 1e6:.3f} M samples/s, "
+            f"{u.size / FS / sec:,.0f}x real time, {sec / u.size * 1e6:.2f} us per sample"
+        )
 
 
 if __name__ == "__main__":

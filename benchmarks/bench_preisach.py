@@ -59,8 +59,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_preisach", "Preisach evaluators' throughput and a mesh build's "
-                  "memory", args.write_results):
+    with recorded(
+        "bench_preisach",
+        "Preisach evaluators' throughput and a mesh build's memory",
+        args.write_results,
+    ):
         throughput(args.repeats)
         mesh_memory()
 
@@ -144,11 +147,16 @@ print(cur, peak)
 def mesh_memory() -> None:
     """Peak vs kept memory of an n = 3000 mesh build, msmctl's and the plain numpy way."""
     for how in ("msmctl", "numpy"):
-        cur, peak = (int(v) for v in subprocess.run(
-            [sys.executable, "-c", MESH_PROBE, how], capture_output=True, text=True,
-            check=True).stdout.split())
-        print(f"n=3000 mesh (4,501,500 relays), {how:6s} build: kept {cur / 2**20:5.0f} MiB, "
-              f"peak {peak / 2**20:5.0f} MiB, peak / kept {peak / cur:.2f} (target <= 1.3)")
+        cur, peak = (
+            int(v)
+            for v in subprocess.run(
+                [sys.executable, "-c", MESH_PROBE, how], capture_output=True, text=True, check=True
+            ).stdout.split()
+        )
+        print(
+            f"n=3000 mesh (4,501,500 relays), {how:6s} build: kept {cur / 2**20:5.0f} MiB, "
+            f"peak {peak / 2**20:5.0f} MiB, peak / kept {peak / cur:.2f} (target <= 1.3)"
+        )
 
 
 if __name__ == "__main__":

@@ -23,12 +23,24 @@ from _results import add_results_option, recorded
 
 
 def spec(runs: int, duration: float, substeps: int) -> dict:
-    return {"schema_version": 1, "name": "bench_sweep", "kind": "tracking", "seed": 0,
-            "sim": {"fs": 2000.0, "duration": duration}, "window": [duration - 4, duration - 2],
-            "reference": {"type": "sine", "units": "m", "amplitude": 1.1e-4, "offset": 1.1e-4,
-                          "frequency": 0.5, "phase": -1.5707963267948966},
-            "controller": {"mode": "both", "feedforward": {"substeps": substeps}},
-            "grid": {"seed": list(range(runs))}}
+    return {
+        "schema_version": 1,
+        "name": "bench_sweep",
+        "kind": "tracking",
+        "seed": 0,
+        "sim": {"fs": 2000.0, "duration": duration},
+        "window": [duration - 4, duration - 2],
+        "reference": {
+            "type": "sine",
+            "units": "m",
+            "amplitude": 1.1e-4,
+            "offset": 1.1e-4,
+            "frequency": 0.5,
+            "phase": -1.5707963267948966,
+        },
+        "controller": {"mode": "both", "feedforward": {"substeps": substeps}},
+        "grid": {"seed": list(range(runs))},
+    }
 
 
 def main() -> None:
@@ -38,8 +50,9 @@ def main() -> None:
     ap.add_argument("--substeps", type=int, default=900)
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_sweep", "sweep scaling, 1 vs 2 workers, local pool and Dask",
-                  args.write_results):
+    with recorded(
+        "bench_sweep", "sweep scaling, 1 vs 2 workers, local pool and Dask", args.write_results
+    ):
         run(args)
 
 
@@ -69,19 +82,30 @@ def run(args: argparse.Namespace) -> None:
             per_run += [r.timing["wall_s"] for r in res.runs]
             assert all(r.status == "completed" and not r.cached for r in res.runs)
         for workers in (1, 2):
-            with LocalCluster(processes=True, host="127.0.0.1", n_workers=workers,
-                              threads_per_worker=1, dashboard_address=None) as cluster:
+            with LocalCluster(
+                processes=True,
+                host="127.0.0.1",
+                n_workers=workers,
+                threads_per_worker=1,
+                dashboard_address=None,
+            ) as cluster:
                 # workers import msmctl and load the kernels on their first task: warm up
-                run_sweep(runs[:workers], Path(tmp) / f"warmdask{workers}",
-                          scheduler=cluster.scheduler_address)
+                run_sweep(
+                    runs[:workers],
+                    Path(tmp) / f"warmdask{workers}",
+                    scheduler=cluster.scheduler_address,
+                )
                 start = time.perf_counter()
-                res = run_sweep(runs, Path(tmp) / f"dask{workers}",
-                                scheduler=cluster.scheduler_address)
+                res = run_sweep(
+                    runs, Path(tmp) / f"dask{workers}", scheduler=cluster.scheduler_address
+                )
                 times[f"dask {workers}"] = time.perf_counter() - start
             assert all(r.status == "completed" and not r.cached for r in res.runs)
-    print(f"{args.runs} runs, {args.duration:g} s at 2 kHz, {args.substeps} substeps; "
-          f"computation per run {min(per_run):.2f}..{max(per_run):.2f} s "
-          f"(mean {sum(per_run) / len(per_run):.2f} s)")
+    print(
+        f"{args.runs} runs, {args.duration:g} s at 2 kHz, {args.substeps} substeps; "
+        f"computation per run {min(per_run):.2f}..{max(per_run):.2f} s "
+        f"(mean {sum(per_run) / len(per_run):.2f} s)"
+    )
     for name, t in times.items():
         print(f"  {name:<8} worker(s): {t:7.1f} s wall")
     for kind in ("local", "dask"):

@@ -55,9 +55,11 @@ def burners(n: int):
 
 def _row(name: str, wake_ns: np.ndarray, exec_ns: np.ndarray, overruns: int) -> str:
     w, e = wake_ns / 1e3, exec_ns / 1e3
-    return (f"  {name:<34} wake p50 {np.percentile(w, 50):7.1f}  p99 {np.percentile(w, 99):7.1f}"
-            f"  max {w.max():9.1f} us | exec p50 {np.percentile(e, 50):6.1f}  p99 "
-            f"{np.percentile(e, 99):6.1f}  max {e.max():8.1f} us | overruns {overruns}")
+    return (
+        f"  {name:<34} wake p50 {np.percentile(w, 50):7.1f}  p99 {np.percentile(w, 99):7.1f}"
+        f"  max {w.max():9.1f} us | exec p50 {np.percentile(e, 50):6.1f}  p99 "
+        f"{np.percentile(e, 99):6.1f}  max {e.max():8.1f} us | overruns {overruns}"
+    )
 
 
 def run_msmtarget(seconds: float) -> tuple[np.ndarray, np.ndarray, int, str]:
@@ -76,8 +78,11 @@ def run_msmtarget(seconds: float) -> tuple[np.ndarray, np.ndarray, int, str]:
         run, _ = run_on_link(link, open_loop(u, fs=FS, u_lo=0.0, u_hi=5.0, **link.policy(FS)))
         run.discard()
         err = tp.stderr()
-        rt = "SCHED_FIFO" if "loop thread: SCHED_FIFO" in err and "not permitted" not in err \
+        rt = (
+            "SCHED_FIFO"
+            if "loop thread: SCHED_FIFO" in err and "not permitted" not in err
             else "no real-time"
+        )
     recs = run.records
     assert recs.size == n, (run.status, run.message)
     overruns = int(np.count_nonzero(recs["flags"] & 4))
@@ -145,12 +150,27 @@ def cyclictest(seconds: float) -> str | None:
     1-us histogram; None without it."""
     if shutil.which("cyclictest") is None:
         return None
-    res = subprocess.run(["cyclictest", "--mlockall", "--priority=80", "--interval=500",
-                          "--distance=0", "--threads=1", "-q", "--histogram=20000",
-                          f"--duration={int(seconds)}"],
-                         capture_output=True, text=True, check=False)
-    counts = [tuple(map(int, ln.split())) for ln in res.stdout.splitlines()
-              if re.fullmatch(r"\d+\s+\d+", ln.strip())]
+    res = subprocess.run(
+        [
+            "cyclictest",
+            "--mlockall",
+            "--priority=80",
+            "--interval=500",
+            "--distance=0",
+            "--threads=1",
+            "-q",
+            "--histogram=20000",
+            f"--duration={int(seconds)}",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    counts = [
+        tuple(map(int, ln.split()))
+        for ln in res.stdout.splitlines()
+        if re.fullmatch(r"\d+\s+\d+", ln.strip())
+    ]
     m = re.search(r"# Max Latencies:\s*(\d+)", res.stdout)
     if not counts or not m:
         return res.stderr[-200:] or res.stdout[-200:]
@@ -166,15 +186,18 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     add_results_option(ap)
     args = ap.parse_args()
-    with recorded("bench_target", "msmtarget at 2 kHz, idle and with two CPU burners",
-                  args.write_results):
+    with recorded(
+        "bench_target", "msmtarget at 2 kHz, idle and with two CPU burners", args.write_results
+    ):
         run(args.seconds)
 
 
 def run(s: float) -> None:
     """The four runs (and cyclictest's floor), one line each."""
-    print(f"bench_target: {s:g} s per run at {FS:g} Hz, {os.cpu_count()} CPUs, "
-          f"{time.strftime('%Y-%m-%d %H:%M')}")
+    print(
+        f"bench_target: {s:g} s per run at {FS:g} Hz, {os.cpu_count()} CPUs, "
+        f"{time.strftime('%Y-%m-%d %H:%M')}"
+    )
     rows = []
     for load in (0, 2):
         label = "idle" if not load else f"{load} burners"
