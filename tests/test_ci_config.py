@@ -4,6 +4,7 @@ lowest-versions job pins the floors that pyproject.toml states."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -117,8 +118,15 @@ def test_one_ruff_for_ci_pre_commit_and_this_venv():
 @pytest.mark.skipif(shutil.which("make") is None, reason="no make")
 def test_make_lint_runs_what_the_lint_job_runs():
     # the lint job runs `make lint` (checked above); this is what make lint runs
+    # under make test, the outer make's flags (its jobserver) are not this make -n's
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
     out = subprocess.run(
-        ["make", "-n", "-s", "lint"], cwd=ROOT, capture_output=True, text=True, check=True
+        ["make", "-n", "-s", "lint"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     ruff = [
         re.sub(r"^\S*ruff ", "ruff ", line.strip())
