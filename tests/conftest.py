@@ -1,17 +1,19 @@
-"""Shared fixtures: a tiny valid spec and a CliRunner helper; the ``realtime`` marker;
-faster numba compiles (:mod:`compile_speed`; ``MSMCTL_TEST_COMPILE_SPEED=0`` leaves them
-as numba has them)."""
+"""Shared fixtures: a tiny valid spec, a CliRunner helper and a local target; the
+``realtime`` marker; faster numba compiles (:mod:`compile_speed`;
+``MSMCTL_TEST_COMPILE_SPEED=0`` leaves them as numba has them). Helpers that are not
+fixtures are in :mod:`helpers`."""
 
 from __future__ import annotations
 
 import fnmatch
 import os
-import textwrap
 from pathlib import Path
 
 import compile_speed
 import pytest
-import yaml
+
+# re-exported for test modules that still import them from conftest (use helpers)
+from helpers import TINY_SPEC, target_args, write_yaml  # noqa: F401
 from typer.testing import CliRunner
 
 from msmctl.cli.app import app
@@ -23,19 +25,6 @@ if os.environ.get("MSMCTL_TEST_COMPILE_SPEED", "1") != "0":
 # a thread for tens of ms now and then, which a rig's policy must act on but which changes
 # no sample of a record (the policy's own test sets it explicitly); child processes inherit
 os.environ.setdefault("MSMCTL_OVERRUN_ROW_S", "0")
-
-#: a valid, fast hysteresis spec (a 5x5 mesh, 0.2 s at 2 kHz)
-TINY_SPEC = {
-    "schema_version": 1,
-    "name": "tiny",
-    "kind": "hysteresis",
-    "seed": 3,
-    "sim": {"fs": 2000.0, "duration": 0.2},
-    "model": {"type": "preisach", "n": 5, "density": "random"},
-    "input": {"type": "sine", "amplitude": 2.5, "offset": 2.5, "frequency": 10.0,
-              "phase": -1.5707963267948966, "clip": [0.0, 5.0]},
-}
-
 
 #: test files whose tests run against the target emulator in real time (2 kHz): under CPU
 #: contention the target falls silent and they fail, so ``make test`` runs them on their own,
@@ -49,13 +38,6 @@ def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if any(fnmatch.fnmatch(item.path.name, pattern) for pattern in REALTIME_FILES):
             item.add_marker(pytest.mark.realtime)
-
-
-def write_yaml(path: Path, data) -> Path:
-    """Write ``data`` (a mapping, or YAML text) to ``path``."""
-    text = data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False)
-    path.write_text(textwrap.dedent(text) if isinstance(data, str) else text)
-    return path
 
 
 @pytest.fixture
@@ -98,8 +80,3 @@ def local_target():
     yield start
     for tp in started:
         tp.close()
-
-
-def target_args(tp) -> list[str]:
-    """The CLI arguments that point a command at the local target ``tp``."""
-    return ["--backend", "udp", "--target", tp.address, "--key-file", str(tp.key_file)]

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 
 import msmctl
 from msmctl.blocks.hysteresis import Preisach

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 import yaml
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -8,13 +8,13 @@ import hashlib
 import json
 import math
 import re
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 import scipy.io
 import scipy.signal
+from helpers import ROOT
 
 from msmctl.backends.paramset import decode_set, from_controller
 from msmctl.build import build_blocks
@@ -22,7 +22,6 @@ from msmctl.runner.export import UNITS, VARIABLES, export_spec
 from msmctl.signals import generate
 from msmctl.spec import load_runs
 
-ROOT = Path(__file__).resolve().parents[1]
 TRACKING_SPECS = sorted(str(p.relative_to(ROOT)) for p in
                         (ROOT / "experiments" / "thesis").rglob("*.yaml")
                         if "kind: tracking" in p.read_text())

@@ -19,11 +19,11 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import TINY_SPEC, write_yaml
+from helpers import ROOT, TINY_SPEC, write_yaml
 
 from msmctl import resources
 
-CHECKOUT = Path(__file__).resolve().parents[1]
+CHECKOUT = ROOT
 TRACKING = "experiments/thesis/table5_3_tracking.yaml"
 HYSTERESIS = "experiments/thesis/fig2_9_hysteresis.yaml"
 #: what a wheel build reads from the checkout (setup.py copies configs/, experiments/ and

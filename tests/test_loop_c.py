@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT
 
 from msmctl.backends import paramset as ps
 from msmctl.blocks.feedforward import Feedforward
@@ -26,7 +27,6 @@ from msmctl.blocks.pi import DiscretePI, saturate
 from msmctl.blocks.sensor import Sensor, measure
 from msmctl.thesis import ACTUATOR_DELAY_S
 
-ROOT = Path(__file__).resolve().parents[1]
 TARGET = ROOT / "target"
 FS = 2000.0
 N = 3000

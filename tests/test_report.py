@@ -13,7 +13,7 @@ import sys
 import textwrap
 
 import pytest
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 
 from msmctl.runner.execute import execute
 from msmctl.store import read_run

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 
 from msmctl.report.canvas import INPUTS_KEY, _figure, png_text, thin
 from msmctl.report.figures import figure_tasks

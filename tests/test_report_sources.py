@@ -5,13 +5,13 @@ conclusion is marked per source; the recorded runs name their log and its sha256
 
 from __future__ import annotations
 
-import csv
 import re
 from pathlib import Path
 
 import pytest
 import scipy.io
 import yaml
+from helpers import read_csv
 
 from msmctl.report.thesis import load_values
 from msmctl.spec.compose import file_sha256
@@ -52,14 +52,8 @@ def results(tmp_path_factory):
     return root
 
 
-def _csv(path):
-    with path.open() as fh:
-        rows = list(csv.reader(fh))
-    return rows[0], rows[1:]
-
-
 def test_table_has_a_column_per_source_equal_to_the_run_files(results):
-    header, rows = _csv(results / "tables" / "table5_3.csv")
+    header, rows = read_csv(results / "tables" / "table5_3.csv")
     for name in ("msmctl sim [m^2]", "msmctl recorded [m^2]", "thesis read as [m^2]",
                  "sim run file", "recorded run file"):
         assert name in header, name

@@ -3,13 +3,12 @@ from the numbers in the table, and runs of different configs are never one row."
 
 from __future__ import annotations
 
-import csv
 import math
 import re
 
 import numpy as np
 import pytest
-from conftest import write_yaml
+from helpers import read_csv, write_yaml
 
 from msmctl.report.runs import collect_runs
 from msmctl.report.thesis import (
@@ -64,17 +63,11 @@ def reported(results):
     return results
 
 
-def _csv(path):
-    with path.open() as fh:
-        rows = list(csv.reader(fh))
-    return rows[0], rows[1:]
-
-
 def test_thesis_column_is_the_data_file(reported):
     results = reported
     for name in ("table5_3", "table5_4"):
         spec = VALUES["tables"][name]
-        header, rows = _csv(results / "tables" / f"{name}.csv")
+        header, rows = read_csv(results / "tables" / f"{name}.csv")
         th = header.index(next(h for h in header if h.startswith("thesis [")))
         si = header.index(next(h for h in header if h.startswith("thesis read as")))
         ms = header.index(next(h for h in header if h.startswith("msmctl [")))
@@ -101,7 +94,7 @@ def test_thesis_column_is_the_data_file(reported):
 
 def test_configs_that_differ_are_separate_rows(reported):
     results = reported
-    header, rows = _csv(results / "tables" / "table5_3.csv")
+    header, rows = read_csv(results / "tables" / "table5_3.csv")
     group = header.index("msmctl runs (experiment [config that differs])")
     dur = header.index("duration [s]")
     groups = {r[group] for r in rows}
@@ -112,7 +105,7 @@ def test_configs_that_differ_are_separate_rows(reported):
     assert len(keys) == len(set(keys)) == 12
     for r in rows:
         assert float(r[dur]) == (1.0 if "duration=1.0" in r[group] else 1.5)
-    _, gen = _csv(results / "tables" / "runs_table5_3_tracking.csv")
+    _, gen = read_csv(results / "tables" / "runs_table5_3_tracking.csv")
     assert len(gen) == 12 and {row[2] for row in gen} == {
         "sim.duration=1.0, window=[0.5, 1.0]", "sim.duration=1.5, window=[0.75, 1.5]"}
 
@@ -147,7 +140,7 @@ def test_marks_follow_from_the_numbers(reported):
             assert all(v.mark == NOT_MEASURED for v in comp.verdicts)  # no such runs
             continue
         spec = VALUES["tables"][name]
-        header, rows = _csv(results / "tables" / f"{name}.csv")
+        header, rows = read_csv(results / "tables" / f"{name}.csv")
         group = header.index("msmctl runs (experiment [config that differs])")
         ms = header.index(next(h for h in header if h.startswith("msmctl [")))
         tech = {"Feedback": "feedback", "Feedforward": "feedforward",

@@ -13,11 +13,10 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "experiments" / "thesis" / "table5_3_tracking.yaml"
 HEAVY = ("numba", "scipy.optimize", "scipy.linalg", "scipy.signal", "control", "matplotlib",
          "h5py", "dask", "distributed")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 
 from msmctl import store
 from msmctl.runner import ksweep

@@ -25,8 +25,8 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 TARGET = ROOT / "target"
 BINARY = TARGET / "build-asan" / "msmtarget"
 

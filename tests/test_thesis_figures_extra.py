@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT
 from naive import naive_kp, naive_piecewise, naive_preisach
 
 import msmctl
@@ -23,7 +24,7 @@ from msmctl.report.figures_thesis import loop_area, model_text
 from msmctl.report.runs import Run
 from msmctl.report.thesis import transfer_periods
 
-SPECS = Path(__file__).resolve().parents[1] / "experiments" / "thesis"
+SPECS = ROOT / "experiments" / "thesis"
 
 #: spec -> the overrides that shorten it here
 SHORT = {

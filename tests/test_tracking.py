@@ -1,16 +1,15 @@
 """The tracking kind end to end: thesis specs, stored metrics recomputed from stored signals."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT
 from typer.testing import CliRunner
 
 from msmctl.cli.app import app
 from msmctl.store import read_run
 
-ROOT = Path(__file__).resolve().parent.parent
 THESIS = ROOT / "experiments" / "thesis"
 
 

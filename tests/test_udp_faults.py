@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import target_args, write_yaml
+from helpers import target_args, write_yaml
 from typer.testing import CliRunner
 
 from msmctl import store

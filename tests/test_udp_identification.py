@@ -11,7 +11,7 @@ import textwrap
 
 import numpy as np
 import pytest
-from conftest import target_args
+from helpers import target_args
 from typer.testing import CliRunner
 
 from msmctl.cli.app import app

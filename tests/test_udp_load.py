@@ -13,7 +13,7 @@ import time
 from contextlib import contextmanager
 
 import numpy as np
-from conftest import target_args, write_yaml
+from helpers import target_args, write_yaml
 
 from msmctl.store import read_run
 

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import target_args, write_yaml
+from helpers import target_args, write_yaml
 from typer.testing import CliRunner
 
 from msmctl.backends.protocol import create_key
