@@ -367,3 +367,25 @@ def test_fast_tables_built_in_place_equal_the_numpy_construction(density):
     assert np.array_equal(m._ranks[0], ia) and np.array_equal(m._ranks[1], ib)
     # the mesh is handed over without a copy, and stays read-only
     assert not (m.alpha.flags.writeable or m.beta.flags.writeable or m.weights.flags.writeable)
+
+
+def test_relay_params_name_the_kernel_layout():
+    # RelayParams is the one place that knows where the relay evaluator keeps its parts;
+    # its views are the kernel's parameters, so a weight written there changes the output
+    m = Preisach.grid(n=6, density="random", seed=2, scale=2.0, offset=0.5, evaluator="relay")
+    p = m.relay_params()
+    assert p.n == m.alpha.size and p.scale == 2.0 and p.offset == 0.5
+    np.testing.assert_array_equal(p.alpha, m.alpha)
+    np.testing.assert_array_equal(p.beta, m.beta)
+    np.testing.assert_array_equal(p.weights, m.weights)
+    pf = m.kernel_params()[0]
+    assert p.weights_index == pf.size - m.alpha.size
+    assert pf[p.offset_index] == 0.5
+    u = np.linspace(0.0, 5.0, 40)
+    y0 = m.apply(u)
+    m.reset()
+    p.weights[:] *= 3.0
+    p.offset = 1.5
+    np.testing.assert_allclose(m.apply(u), 1.5 + 3.0 * (y0 - 0.5), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="relay"):
+        Preisach.grid(n=6, evaluator="fast").relay_params()

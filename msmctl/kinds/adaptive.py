@@ -31,20 +31,21 @@ import time
 
 import numpy as np
 
+from msmctl.blocks.hysteresis.preisach import RelayParams
 from msmctl.blocks.loop import run_closed_loop
 
 
 def ff_weights(controller) -> np.ndarray:
     """The feedforward's relay weights inside the controller's kernel parameters (a view)."""
-    L = int(controller.mpi[0])
-    return controller.mpf[2 + 2 * L : 2 + 3 * L]
+    return RelayParams(controller.mpf, controller.mpi).weights
 
 
 def hand_over(controller, estimator) -> None:
     """Put the estimator's weights in use (and their offset) into the feedforward."""
     w, c = estimator.published()
-    ff_weights(controller)[:] = w
-    controller.mpf[1] = c
+    mp = RelayParams(controller.mpf, controller.mpi)
+    mp.weights[:] = w
+    mp.offset = c
 
 
 def _check(controller, estimator, every: int) -> None:
@@ -54,7 +55,8 @@ def _check(controller, estimator, every: int) -> None:
     if (
         controller.ff is None
         or L != estimator.n_relays
-        or not np.array_equal(controller.mpf[2 : 2 + L], estimator.alpha)
+        or not np.array_equal(RelayParams(controller.mpf, controller.mpi).alpha,
+                              estimator.alpha)
     ):
         raise ValueError(
             "controller.ff.model: expected a relay-evaluated Preisach model "
@@ -322,10 +324,11 @@ class TargetHandOvers:
             at = b + self.delay
             if decision and at < self.n:
                 hand_over(self.controller, est)
-                L, mpf = self._L, self.controller.mpf
+                mp = RelayParams(self.controller.mpf, self.controller.mpi)
+                o = mp.offset_index
                 self._swap_id += 1
                 send_swap(sess, self._swap_id, at,
-                          [(1, mpf[1:2]), (2 + 2 * L, mpf[2 + 2 * L: 2 + 3 * L])])
+                          [(o, mp.params_f[o: o + 1]), (mp.weights_index, mp.weights)])
                 self.swaps_ += 1
                 self.decided[at] = decision
             self._next_point += self.every

@@ -36,6 +36,15 @@ KIND_PREISACH_FAST = 1
 KIND_PIECEWISE = 2
 KIND_KP = 3
 
+#: ``params_f`` of ``KIND_PREISACH_RELAY``: the output's scale and offset, then the
+#: thresholds and weights from :data:`RELAY_HEADER_F` on, each block ``L`` long (see
+#: :class:`~msmctl.blocks.hysteresis.preisach.RelayParams` for named views)
+RELAY_SCALE = 0
+RELAY_OFFSET = 1
+RELAY_HEADER_F = 2
+#: block numbers of the relay layout: ``params_f[RELAY_HEADER_F + b * L + i]``
+RELAY_ALPHA, RELAY_BETA, RELAY_WEIGHTS = 0, 1, 2
+
 #: chain index of the two stack sentinels of the fast evaluator
 FAST_SENTINEL_MAX = np.int64(2**62)
 FAST_SENTINEL_MIN = np.int64(-1)
@@ -54,7 +63,8 @@ def relay_rule(state, i, alpha, beta, x):
 
     ``x <= beta`` switches to -1 first, else ``x >= alpha`` switches to +1, else the relay
     keeps its state; so a relay with ``alpha == beta == x`` goes to -1. Stores only on a
-    switch condition (measured: an unconditional store costs 11 % on the relay loop).
+    switch condition: an unconditional store slows the relay loop
+    (``benchmarks/bench_preisach.py``).
     """
     if x <= beta:
         state[i] = -1
@@ -84,11 +94,14 @@ def _preisach_relay_step(params_f, params_i, state_f, x):
     # offsets, not slices: a slice is a new array, and reference counting it in every
     # sample of an inlined loop costs more than the relays themselves
     n = params_i[0]
+    oa = RELAY_HEADER_F + RELAY_ALPHA * n
+    ob = RELAY_HEADER_F + RELAY_BETA * n
+    ow = RELAY_HEADER_F + RELAY_WEIGHTS * n
     acc = 0.0
     for i in range(n):
-        relay_rule(state_f, i, params_f[2 + i], params_f[2 + n + i], x)
-        acc += params_f[2 + 2 * n + i] * state_f[i]
-    return params_f[1] + params_f[0] * acc
+        relay_rule(state_f, i, params_f[oa + i], params_f[ob + i], x)
+        acc += params_f[ow + i] * state_f[i]
+    return params_f[RELAY_OFFSET] + params_f[RELAY_SCALE] * acc
 
 
 # --- fast Preisach evaluator ----------------------------------------------------------
@@ -172,8 +185,8 @@ def _preisach_fast_step(params_f, params_i, state_f, state_i, x):
     o = FAST_HEADER_I + 3 * k  # entry j lives at state_i[1 + 3j : 4 + 3j] = (c, p, s)
     # One exit, and every array's last use in the final block: numba reference-counts
     # the arrays of an inlined step, and its pruning of those counts fails when their
-    # last uses (so their decrefs) fall in different branches (measured: 6 atomic
-    # operations per sample). Hence the unconditional stores of k and y at the end (on a
+    # last uses (so their decrefs) fall in different branches (atomic operations on every
+    # sample). Hence the unconditional stores of k and y at the end (on a
     # repeat they store the values already there).
     y = state_f[k]
     if c != state_i[o]:
@@ -211,9 +224,9 @@ def _preisach_fast_apply(params_f, params_i, state_f, state_i, u_arr, out):
     compares the two), five times faster than calling the step per sample.
 
     The stack update is written out twice on purpose: sharing it through an inlined helper
-    made this loop 5.6x slower and the closed loop's step 1.6x slower (2.7 -> 15.3 ms and
-    14.6 -> 23.7 ms for 400k samples at n = 35: numba reference-counts the arrays of an
-    inlined helper with loops), a plain call slower still. Keep the two in step."""
+    makes both this loop and the closed loop's step several times slower (numba
+    reference-counts the arrays of an inlined helper with loops; see
+    ``benchmarks/bench_preisach.py``), a plain call slower still. Keep the two in step."""
     na = params_i[0]
     nb = params_i[1]
     nt = nb + 1
@@ -314,8 +327,8 @@ def _interp_flat(pf, ox, oy, n, x):
 
 @njit(inline="always")
 def _piecewise_step(params_f, params_i, state_f, x):
-    # offsets into params_f rather than slices: slices are new arrays, whose reference
-    # counting in the inlined closed loop cost ~60 ns per sample
+    # offsets into params_f rather than slices: slices are new arrays, reference-counted
+    # on every sample of the inlined closed loop
     nr = params_i[0]
     nd = params_i[1]
     rise = _interp_flat(params_f, 0, nr, nr, x)

@@ -131,6 +131,66 @@ def grid_density(
     )
 
 
+class RelayParams:
+    """Named views into the kernel parameters of a relay-evaluated Preisach model.
+
+    ``params_f`` is ``[scale, offset, alpha(L), beta(L), weights(L)]`` (layout constants
+    ``RELAY_*`` in :mod:`msmctl.blocks.hysteresis._kernels`); the properties are views, so
+    writing the weights or the offset changes the model the kernel evaluates (the adaptive
+    loop corrects a feedforward model's weights in place this way).
+
+    Parameters
+    ----------
+    params_f, params_i : numpy.ndarray
+        As from :meth:`Preisach.kernel_params` with ``evaluator="relay"``.
+    """
+
+    def __init__(self, params_f: np.ndarray, params_i: np.ndarray) -> None:
+        self.params_f = params_f
+        self.n = int(params_i[0])
+
+    def _block(self, b: int) -> slice:
+        start = K.RELAY_HEADER_F + b * self.n
+        return slice(start, start + self.n)
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Up thresholds (A), a view."""
+        return self.params_f[self._block(K.RELAY_ALPHA)]
+
+    @property
+    def beta(self) -> np.ndarray:
+        """Down thresholds (A), a view."""
+        return self.params_f[self._block(K.RELAY_BETA)]
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Relay weights, a view."""
+        return self.params_f[self._block(K.RELAY_WEIGHTS)]
+
+    @property
+    def weights_index(self) -> int:
+        """Index of the first weight in ``params_f`` (for a partial parameter update)."""
+        return self._block(K.RELAY_WEIGHTS).start
+
+    #: index of the offset in ``params_f``
+    offset_index = K.RELAY_OFFSET
+
+    @property
+    def scale(self) -> float:
+        """Output scale."""
+        return float(self.params_f[K.RELAY_SCALE])
+
+    @property
+    def offset(self) -> float:
+        """Output offset."""
+        return float(self.params_f[K.RELAY_OFFSET])
+
+    @offset.setter
+    def offset(self, value: float) -> None:
+        self.params_f[K.RELAY_OFFSET] = value
+
+
 class Preisach(HysteresisModel):
     """Discrete Preisach model over any relay set.
 
@@ -269,6 +329,7 @@ class Preisach(HysteresisModel):
 
     def _build_params(self) -> tuple[np.ndarray, np.ndarray]:
         if self.evaluator == "relay":
+            # the RELAY_* layout of _kernels (RelayParams names its parts)
             pf = np.concatenate([[self.scale, self.offset], self.alpha, self.beta, self.weights])
             return pf, np.array([self.alpha.size], dtype=np.int64)
         # built in place (n = 3000: 4.5 M relays, a 72 MB table): ranks by searchsorted
@@ -301,6 +362,12 @@ class Preisach(HysteresisModel):
     def kernel_params(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the cached ``(params_f, params_i)`` of the chosen evaluator."""
         return self._params
+
+    def relay_params(self) -> RelayParams:
+        """Named views into :meth:`kernel_params` (a relay-evaluated model only)."""
+        if self.evaluator != "relay":
+            raise ValueError(f"evaluator: relay_params needs 'relay', got {self.evaluator!r}")
+        return RelayParams(*self._params)
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Fresh state arrays: relay states, or the fast evaluator's two-sentinel stack."""
