@@ -28,6 +28,7 @@ raise the limit M-fold.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,6 +39,24 @@ from msmctl.blocks.pi import saturate
 
 #: K h s beyond which the discrete feedforward loop is unstable (see the module docstring)
 STABILITY_LIMIT = 2.0
+
+
+class FFArgs(NamedTuple):
+    """The feedforward's share of the loop kernels' arguments (see :func:`ff_step`).
+
+    ``kind``, ``pf``, ``pi`` are the model ``H_m`` flattened, ``sf``/``si`` its state and
+    ``state`` the ``[z, y*]`` of :func:`ff_step`; the states are updated in place.
+    """
+
+    K: float
+    h: float
+    substeps: int
+    kind: int
+    pf: np.ndarray
+    pi: np.ndarray
+    sf: np.ndarray
+    si: np.ndarray
+    state: np.ndarray
 
 
 @njit(inline="always")

@@ -24,23 +24,26 @@ the recursive identifier in the loop on the feedforward model's weights (adaptiv
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from msmctl._numba import njit
-from msmctl.blocks.feedforward import ff_step
-from msmctl.blocks.hysteresis._kernels import KIND_PREISACH_RELAY, hyst_step
-from msmctl.blocks.identifier import M_OFFSET, MEM_SIZE, ident_step
+from msmctl.blocks.feedforward import FFArgs, ff_step
+from msmctl.blocks.hysteresis._kernels import KIND_PREISACH_RELAY, RELAY_OFFSET, hyst_step
+from msmctl.blocks.hysteresis.preisach import RelayParams
+from msmctl.blocks.identifier import M_OFFSET, MEM_SIZE, IdentArrays, ident_step
 from msmctl.blocks.lti import (
     DelayLine,
     DiscreteLTI,
+    LTIArgs,
     delay_core,
     lti2_coefs,
     lti2_next,
     lti2_out,
     lti_output,
 )
-from msmctl.blocks.pi import pi_core, saturate
+from msmctl.blocks.pi import PIArgs, pi_core, saturate
 from msmctl.blocks.sensor import measure
 
 #: plant "kind" for a linear plant: no hysteresis block, G sees the current itself
@@ -76,42 +79,88 @@ def plant_core(kind, has_delay, pf, pi, sf, si, g, gx0, gx1, dbuf, dpos, u):
     return h, gx0, gx1, dpos
 
 
+class PlantArgs(NamedTuple):
+    """The plant's share of the loop kernels' arguments (see :class:`Plant`).
+
+    ``pf, pi, sf, si`` are the hysteresis model flattened with its state (empty for the
+    linear plant), ``gA, gB, gC, gx`` G's matrices and state, ``dbuf, dpos`` the delay
+    line; the states are updated in place.
+    """
+
+    pf: np.ndarray
+    pi: np.ndarray
+    sf: np.ndarray
+    si: np.ndarray
+    gA: np.ndarray
+    gB: np.ndarray
+    gC: np.ndarray
+    gx: np.ndarray
+    dbuf: np.ndarray
+    dpos: np.ndarray
+
+
+class Limits(NamedTuple):
+    """The sampling period (s) and the current limits (A) the controller works within."""
+
+    Ts: float
+    u_lo: float
+    u_hi: float
+
+
+class Outputs(NamedTuple):
+    """The arrays a closed-loop run writes, one value per sample (:data:`OUTPUT_NAMES`,
+    then the identifier's e(k), zero-length without one)."""
+
+    u: np.ndarray
+    u_ff: np.ndarray
+    u_fb: np.ndarray
+    x: np.ndarray
+    h: np.ndarray
+    y_meas: np.ndarray
+    y: np.ndarray
+    y_model: np.ndarray
+    e: np.ndarray
+
+
 @njit(inline="always")
-def plant_advance(kind, pf, pi, sf, si, gA, gB, gx, dbuf, dpos, u):
-    """Advance the plant with current ``u`` (A): ``H(u)`` -> delay -> ``G`` state update.
+def plant_advance(kind, plant, u):
+    """Advance the plant (a :class:`PlantArgs`) with current ``u`` (A): ``H(u)`` -> delay
+    -> ``G`` state update.
 
     Returns the hysteresis output ``H(u)`` (m for the actuator models; ``u`` itself for
     :data:`KIND_LINEAR`).
     """
-    g = (gA[0, 0], gA[0, 1], gA[1, 0], gA[1, 1], gB[0], gB[1])
-    h, gx[0], gx[1], dpos[0] = plant_core(kind, dbuf.shape[0] > 0, pf, pi, sf, si, g,
-                                          gx[0], gx[1], dbuf, dpos[0], u)
+    gA, gx, dpos = plant.gA, plant.gx, plant.dpos
+    g = (gA[0, 0], gA[0, 1], gA[1, 0], gA[1, 1], plant.gB[0], plant.gB[1])
+    h, gx[0], gx[1], dpos[0] = plant_core(kind, plant.dbuf.shape[0] > 0, plant.pf, plant.pi,
+                                          plant.sf, plant.si, g, gx[0], gx[1], plant.dbuf,
+                                          dpos[0], u)
     return h
 
 
 @njit(inline="always")
-def controller_core(
-    use_fb, use_ff, r, y_meas, fc, fx0, fx1,
-    kp, ki, integ,
-    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
-    Ts, u_lo, u_hi,
-):  # fmt: skip
+def controller_core(use_fb, use_ff, r, y_meas, fc, fx0, fx1, pi, integ, ff, substeps, mkind,
+                    lim):
     """:func:`controller_step` with the filter's and the integrator's state in registers.
 
-    ``fc`` is F's :func:`~msmctl.blocks.lti.lti2_coefs` tuple. Returns ``(u, y, u_ff, u_fb,
-    y_model, fx0, fx1, integ)``. The one definition of the controller's sample:
-    :func:`controller_step` (the UDP host) and the closed-loop kernel both call it.
+    ``fc`` is F's :func:`~msmctl.blocks.lti.lti2_coefs` tuple, ``pi`` a
+    :class:`~msmctl.blocks.pi.PIArgs`, ``ff`` a :class:`~msmctl.blocks.feedforward.FFArgs`
+    (its ``substeps`` and ``kind`` given apart, so that a compiled loop can pass them as
+    constants) and ``lim`` the :class:`Limits`. Returns ``(u, y, u_ff, u_fb, y_model, fx0,
+    fx1, integ)``. The one definition of the controller's sample: :func:`controller_step`
+    (the UDP host) and the closed-loop kernel both call it.
     """
     u_ff = 0.0
     if use_ff:
-        u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
+        u_ff = ff_step(ff.K, ff.h, substeps, lim.u_lo, lim.u_hi, mkind, ff.pf, ff.pi, ff.sf,
+                       ff.si, ff.state, r)
     u, y, u_fb, fx0, fx1, integ = measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1,
-                                                kp, ki, integ, Ts, u_lo, u_hi)
-    return u, y, u_ff, u_fb, ff_state[1], fx0, fx1, integ
+                                                pi.kp, pi.ki, integ, lim)
+    return u, y, u_ff, u_fb, ff.state[1], fx0, fx1, integ
 
 
 @njit(inline="always")
-def measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1, kp, ki, integ, Ts, u_lo, u_hi):
+def measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1, kp, ki, integ, lim):
     """The part of :func:`controller_core` that needs the reading: the filter, the PI (its
     anti-windup sees the feedforward share ``u_ff``) and the limiter. The feedforward needs
     only the reference, so the UDP host computes it ahead (:func:`feedforward_ahead`) and
@@ -121,52 +170,47 @@ def measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1, kp, ki, integ, Ts, u_lo
     fx0, fx1 = lti2_next(fc[0], fc[1], fc[2], fc[3], fc[4], fc[5], fx0, fx1, y_meas)
     u_fb = 0.0
     if use_fb:
-        u_fb, integ = pi_core(kp, ki, Ts, u_lo, u_hi, integ, r - y, u_ff)
-    return saturate(u_ff + u_fb, u_lo, u_hi), y, u_fb, fx0, fx1, integ
+        u_fb, integ = pi_core(kp, ki, lim.Ts, lim.u_lo, lim.u_hi, integ, r - y, u_ff)
+    return saturate(u_ff + u_fb, lim.u_lo, lim.u_hi), y, u_fb, fx0, fx1, integ
 
 
 @njit(inline="always")
-def controller_step(
-    use_fb, use_ff, r, y_meas,
-    fA, fB, fC, fD, fx,
-    kp, ki, pi_state,
-    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
-    Ts, u_lo, u_hi, out,
-):  # fmt: skip
+def controller_step(use_fb, use_ff, r, y_meas, filt, pi, ff, lim, out):
     """One controller sample; returns the limited coil current ``u`` (A).
 
-    Filters the reading (``y = F y_meas``), runs the feedforward on ``r`` and the PI on
-    ``r - y`` (its anti-windup sees the feedforward share), and limits the sum to
-    ``[u_lo, u_hi]``. ``out`` receives ``[y, u_ff, u_fb, y_model]``.
+    Filters the reading (``y = F y_meas``, ``filt`` an
+    :class:`~msmctl.blocks.lti.LTIArgs`), runs the feedforward (``ff``) on ``r`` and the
+    PI (``pi``) on ``r - y`` (its anti-windup sees the feedforward share), and limits the
+    sum to ``lim``. ``out`` receives ``[y, u_ff, u_fb, y_model]``.
     """
-    u, out[0], out[1], out[2], out[3], fx[0], fx[1], pi_state[0] = controller_core(
-        use_fb, use_ff, r, y_meas, lti2_coefs(fA, fB, fC, fD), fx[0], fx[1],
-        kp, ki, pi_state[0], K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
-        Ts, u_lo, u_hi,
+    fx, ps = filt.x, pi.state
+    u, out[0], out[1], out[2], out[3], fx[0], fx[1], ps[0] = controller_core(
+        use_fb, use_ff, r, y_meas, lti2_coefs(filt.A, filt.B, filt.C, filt.D), fx[0], fx[1],
+        pi, ps[0], ff, ff.substeps, ff.kind, lim,
     )  # fmt: skip
     return u
 
 
 @njit
-def feedforward_ahead(use_ff, r, K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
-                      u_lo, u_hi, ahead):
+def feedforward_ahead(use_ff, r, ff, lim, ahead):
     """The feedforward's share of a sample, computed before its reading arrives: ``ahead``
     receives ``[u_ff, y_model]`` for :func:`measured_step`. With :func:`measured_step` the
     same arithmetic as :func:`controller_step`, split where the reading enters."""
     u_ff = 0.0
     if use_ff:
-        u_ff = ff_step(K, h_ff, substeps, u_lo, u_hi, mkind, mpf, mpi, msf, msi, ff_state, r)
-    ahead[0], ahead[1] = u_ff, ff_state[1]
+        u_ff = ff_step(ff.K, ff.h, ff.substeps, lim.u_lo, lim.u_hi, ff.kind, ff.pf, ff.pi,
+                       ff.sf, ff.si, ff.state, r)
+    ahead[0], ahead[1] = u_ff, ff.state[1]
 
 
 @njit
-def measured_step(use_fb, r, y_meas, fA, fB, fC, fD, fx, kp, ki, pi_state, Ts, u_lo, u_hi,
-                  ahead, out):
+def measured_step(use_fb, r, y_meas, filt, pi, lim, ahead, out):
     """The rest of the sample once the reading is in, with the share in ``ahead``; returns
     ``u`` (A) and fills ``out`` as :func:`controller_step` does."""
-    u, out[0], out[2], fx[0], fx[1], pi_state[0] = measured_core(
-        use_fb, r, y_meas, ahead[0], lti2_coefs(fA, fB, fC, fD), fx[0], fx[1],
-        kp, ki, pi_state[0], Ts, u_lo, u_hi,
+    fx, ps = filt.x, pi.state
+    u, out[0], out[2], fx[0], fx[1], ps[0] = measured_core(
+        use_fb, r, y_meas, ahead[0], lti2_coefs(filt.A, filt.B, filt.C, filt.D), fx[0], fx[1],
+        pi.kp, pi.ki, ps[0], lim,
     )  # fmt: skip
     out[1], out[3] = ahead[0], ahead[1]
     return u
@@ -198,10 +242,11 @@ def kernel(key: tuple):
 
     The flags and block kinds are closure constants, which numba compiles as constants: the
     unused blocks' branches vanish before reference counting is placed, so one variant's
-    loop is as lean as a loop written by hand for that mode (the run-time flags of a single
-    kernel cost 245-335 ns per sample in reference counting and dispatch, against 4-8 ns
-    of arithmetic). numba caches closures on disk, keyed by the values of their cells, so
-    every variant used is compiled once per kernel-source version (see
+    loop is as lean as a loop written by hand for that mode (run-time flags in a single
+    kernel would cost reference counting and dispatch on every sample, many times the
+    arithmetic; ``benchmarks/bench_loop.py`` compares the kernel with such a hand-written
+    loop). numba caches closures on disk, keyed by the values of their cells, so every
+    variant used is compiled once per kernel-source version (see
     :func:`msmctl._numba.enable_cache`).
     """
     k = _KERNELS.get(key)
@@ -214,24 +259,21 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
     """Compile :func:`simulate`'s loop for one combination of constants."""
 
     @njit
-    def closed_loop(
-        r, noise, q,
-        ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
-        fA, fB, fC, fD, fx,
-        kp, ki, pi_state,
-        K, h_ff, substeps, mpf, mpi, msf, msi, ff_state,
-        Ts, u_lo, u_hi,
-        alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
-        o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
-    ):  # fmt: skip
-        # block coefficients and small states in registers for the whole run; the states
-        # go back to their arrays at every exit
-        g = lti2_coefs(gA, gB, gC, 0.0)
-        fc = lti2_coefs(fA, fB, fC, fD)
-        gx0, gx1 = gx[0], gx[1]
-        fx0, fx1 = fx[0], fx[1]
-        integ = pi_state[0]
-        dp = dpos[0]
+    def closed_loop(r, noise, q, plant, filt, pi, ff, lim, ident, out):
+        # block coefficients, small states and the arrays the loop writes in registers for
+        # the whole run; the states go back to their arrays at every exit
+        g = lti2_coefs(plant.gA, plant.gB, plant.gC, 0.0)
+        fc = lti2_coefs(filt.A, filt.B, filt.C, filt.D)
+        ppf, ppi, psf, psi, dbuf = plant.pf, plant.pi, plant.sf, plant.si, plant.dbuf
+        gx0, gx1 = plant.gx[0], plant.gx[1]
+        fx0, fx1 = filt.x[0], filt.x[1]
+        integ = pi.state[0]
+        dp = plant.dpos[0]
+        mpf = ff.pf
+        alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold = \
+            ident
+        o_u, o_uff, o_ufb, o_x, o_h = out.u, out.u_ff, out.u_fb, out.x, out.h
+        o_ymeas, o_y, o_ymodel, o_e = out.y_meas, out.y, out.y_model, out.e
         u_prev = 0.0
         done = r.shape[0]
         for k in range(r.shape[0]):
@@ -245,19 +287,16 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
                 if k > 0:
                     o_e[k] = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted,
                                         istate, w, imem, idx, sgn, wold, u_prev, y_meas)
-                    mpf[1] = imem[M_OFFSET]
+                    mpf[RELAY_OFFSET] = imem[M_OFFSET]
                 else:
                     o_e[k] = 0.0
             if one_substep:
                 u, y, u_ff, u_fb, y_model, fx0, fx1, integ = controller_core(
-                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, kp, ki, integ,
-                    K, h_ff, 1, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi,
-                )  # fmt: skip
+                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, pi, integ, ff, 1, mkind, lim)
             else:
                 u, y, u_ff, u_fb, y_model, fx0, fx1, integ = controller_core(
-                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, kp, ki, integ,
-                    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi,
-                )  # fmt: skip
+                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, pi, integ, ff, ff.substeps,
+                    mkind, lim)
             if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
                 done = k
                 break
@@ -272,53 +311,60 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
             o_uff[k] = u_ff
             o_ufb[k] = u_fb
             o_ymodel[k] = y_model
-        gx[0] = gx0
-        gx[1] = gx1
-        fx[0] = fx0
-        fx[1] = fx1
-        pi_state[0] = integ
-        dpos[0] = dp
+        plant.gx[0] = gx0
+        plant.gx[1] = gx1
+        filt.x[0] = fx0
+        filt.x[1] = fx1
+        pi.state[0] = integ
+        plant.dpos[0] = dp
         return done
 
     return closed_loop
 
 
-def simulate(
-    use_fb, use_ff, use_id, r, noise, q,
-    pkind, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
-    fA, fB, fC, fD, fx,
-    kp, ki, pi_state,
-    K, h_ff, substeps, mkind, mpf, mpi, msf, msi, ff_state,
-    Ts, u_lo, u_hi,
-    alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
-    o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
-):  # fmt: skip
+def simulate(use_fb: bool, use_ff: bool, use_id: bool, r: np.ndarray, noise: np.ndarray,
+             q: float, pkind: int, plant: PlantArgs, filt: LTIArgs, pi: PIArgs, ff: FFArgs,
+             lim: Limits, ident: IdentArrays, out: Outputs) -> int:
     """Run the whole closed loop over ``r``; returns the number of samples completed.
 
     All state arrays are mutated in place and every output array (length ``len(r)``) is
     filled up to the returned count; a count below ``len(r)`` means the run diverged
     (a non-finite value, or a displacement beyond :data:`DIVERGED_M`) at that sample.
 
-    With ``use_id`` the recursive identifier (:func:`~msmctl.blocks.identifier.
-    ident_step`, arrays ``alpha`` ... ``wold``) runs in the loop on ``(u_{k-1}, y_meas_k)``
-    and ``o_e`` receives its e(k): ``w`` is a view of ``mpf`` (the feedforward model's
-    weights, relay layout), so the feedforward uses every correction from the next sample
-    on (the adaptive mode of section 5.1). Without it, those arrays are zero-length.
+    Parameters
+    ----------
+    use_fb, use_ff, use_id : bool
+        Feedback, feedforward, and the recursive identifier in the loop.
+    r, noise : numpy.ndarray
+        Reference and sensor noise, one value per sample.
+    q : float
+        Reading quantisation step (0: none).
+    pkind : int
+        The plant's hysteresis kind (or :data:`KIND_LINEAR`).
+    plant, filt, pi, ff, lim
+        The blocks' parameters and states (:class:`PlantArgs`, the filter F as
+        :class:`~msmctl.blocks.lti.LTIArgs`, :class:`~msmctl.blocks.pi.PIArgs`,
+        :class:`~msmctl.blocks.feedforward.FFArgs`, :class:`Limits`).
+    ident : IdentArrays
+        With ``use_id``, the recursive identifier
+        (:func:`~msmctl.blocks.identifier.ident_step`) runs in the loop on ``(u_{k-1},
+        y_meas_k)`` and ``out.e`` receives its e(k): ``ident.w`` is a view of ``ff.pf``
+        (the feedforward model's weights, relay layout), so the feedforward uses every
+        correction from the next sample on (the adaptive mode of section 5.1). Without
+        it, those arrays are zero-length.
+    out : Outputs
+        The signals written.
 
-    The flags, the two kinds, ``substeps == 1`` and ``len(dbuf) > 0`` pick the compiled
-    variant (:func:`kernel`); the loop is the composition of :func:`plant_core` (as
-    :func:`plant_output` / :func:`plant_advance`), :func:`measure` and
+    Notes
+    -----
+    The flags, the two kinds, ``ff.substeps == 1`` and ``len(plant.dbuf) > 0`` pick the
+    compiled variant (:func:`kernel`); the loop is the composition of :func:`plant_core`
+    (as :func:`plant_output` / :func:`plant_advance`), :func:`measure` and
     :func:`controller_core`, the functions the UDP target and host run.
     """
-    run = kernel(variant_key(use_fb, use_ff, use_id, pkind, mkind, substeps, dbuf.shape[0],
-                             q > 0.0))
-    return run(
-        r, noise, q, ppf, ppi, psf, psi, gA, gB, gC, gx, dbuf, dpos,
-        fA, fB, fC, fD, fx, kp, ki, pi_state,
-        K, h_ff, substeps, mpf, mpi, msf, msi, ff_state, Ts, u_lo, u_hi,
-        alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold,
-        o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel, o_e,
-    )  # fmt: skip
+    run = kernel(variant_key(use_fb, use_ff, use_id, pkind, ff.kind, ff.substeps,
+                             plant.dbuf.shape[0], q > 0.0))
+    return run(r, noise, q, plant, filt, pi, ff, lim, ident, out)
 
 
 # --- Python side: blocks that own parameters and state --------------------------------
@@ -373,12 +419,14 @@ class Plant:
         """Current displacement ``x_k`` (m)."""
         return plant_output(self.G.C, self.gx)
 
+    def kernel_args(self) -> PlantArgs:
+        """The plant's parameters and state for the kernels (its state arrays, shared)."""
+        return PlantArgs(self.hpf, self.hpi, self.hsf, self.hsi, self.G.A, self.G.B,
+                         self.G.C, self.gx, self.dbuf, self.dpos)
+
     def advance(self, u: float) -> float:
         """Apply current ``u`` (A) for one sample; returns ``H(u)``."""
-        return plant_advance(
-            self.kind, self.hpf, self.hpi, self.hsf, self.hsi,
-            self.G.A, self.G.B, self.gx, self.dbuf, self.dpos, float(u),
-        )  # fmt: skip
+        return plant_advance(self.kind, self.kernel_args(), float(u))
 
 
 class Controller:
@@ -427,24 +475,24 @@ class Controller:
             self.msi, self.mpi = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
             self.mkind = KIND_LINEAR
 
-    def kernel_args(self) -> tuple:
-        """The controller's share of :func:`controller_step`'s arguments, in order."""
+    def kernel_args(self) -> tuple[LTIArgs, PIArgs, FFArgs, Limits]:
+        """The controller's share of the kernels' arguments: the filter F, the PI, the
+        feedforward and the limits (their state arrays, shared)."""
         f = self.sensor.filter
         kp, ki = (self.pi.kp, self.pi.ki) if self.pi is not None else (0.0, 0.0)
         K, h, m = (self.ff.K, self.ff.h, self.ff.substeps) if self.ff is not None else (0.0, 0.0, 1)
         return (
-            (f.A, f.B, f.C, f.D, self.fx),
-            (kp, ki, self.pi_state),
-            (K, h, m, self.mkind, self.mpf, self.mpi, self.msf, self.msi, self.ff_state),
-            (1.0 / self.fs, self.u_lo, self.u_hi),
+            LTIArgs(f.A, f.B, f.C, f.D, self.fx),
+            PIArgs(kp, ki, self.pi_state),
+            FFArgs(K, h, m, self.mkind, self.mpf, self.mpi, self.msf, self.msi, self.ff_state),
+            Limits(1.0 / self.fs, self.u_lo, self.u_hi),
         )
 
     def step(self, r: float, y_meas: float) -> float:
         """One sample from Python (the hardware loop): returns the current ``u`` (A)."""
         fil, pi, ff, lim = self.kernel_args()
-        return controller_step(
-            self.use_fb, self.use_ff, float(r), float(y_meas), *fil, *pi, *ff, *lim, self.out
-        )
+        return controller_step(self.use_fb, self.use_ff, float(r), float(y_meas), fil, pi, ff,
+                               lim, self.out)
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the step functions the hardware loop calls,
@@ -465,7 +513,7 @@ class Controller:
         reading): the hardware host computes it after sending a command, so that between
         the next reading's arrival and its command only :meth:`finish` runs."""
         _, _, ff, lim = self.kernel_args()
-        feedforward_ahead(self.use_ff, float(r), *ff, lim[1], lim[2], self._ahead)
+        feedforward_ahead(self.use_ff, float(r), ff, lim, self._ahead)
         self._prepared = True
 
     def finish(self, r: float, y_meas: float) -> float:
@@ -474,11 +522,9 @@ class Controller:
         if not self._prepared:
             raise RuntimeError("Controller.finish: no sample prepared (call prepare first)")
         self._prepared = False
-        f = self.sensor.filter
-        kp, ki = (self.pi.kp, self.pi.ki) if self.pi is not None else (0.0, 0.0)
-        return measured_step(self.use_fb, float(r), float(y_meas), f.A, f.B, f.C, f.D,
-                             self.fx, kp, ki, self.pi_state, 1.0 / self.fs, self.u_lo,
-                             self.u_hi, self._ahead, self.out)
+        fil, pi, _, lim = self.kernel_args()
+        return measured_step(self.use_fb, float(r), float(y_meas), fil, pi, lim, self._ahead,
+                             self.out)
 
 
 SIGNAL_UNITS = {
@@ -487,36 +533,32 @@ SIGNAL_UNITS = {
 }  # fmt: skip
 
 
-_NO_IDENTIFIER = {
-    "alpha": np.zeros(0), "beta": np.zeros(0), "order_a": np.zeros(0, dtype=np.int64),
-    "a_sorted": np.zeros(0), "order_b": np.zeros(0, dtype=np.int64), "b_sorted": np.zeros(0),
-    "state": np.zeros(0), "w": np.zeros(0), "mem": np.zeros(MEM_SIZE),
-    "idx": np.zeros(0, dtype=np.int64), "sgn": np.zeros(0), "wold": np.zeros(0),
-}  # fmt: skip
+_NO_IDENTIFIER = IdentArrays(
+    alpha=np.zeros(0), beta=np.zeros(0), order_a=np.zeros(0, dtype=np.int64),
+    a_sorted=np.zeros(0), order_b=np.zeros(0, dtype=np.int64), b_sorted=np.zeros(0),
+    state=np.zeros(0), w=np.zeros(0), mem=np.zeros(MEM_SIZE),
+    idx=np.zeros(0, dtype=np.int64), sgn=np.zeros(0), wold=np.zeros(0),
+)  # fmt: skip
 #: the identifier's error output of a run without one
 _NO_ERROR = np.zeros(0)
-_IDENTIFIER_KEYS = ("alpha", "beta", "order_a", "a_sorted", "order_b", "b_sorted", "state",
-                    "w", "mem", "idx", "sgn", "wold")
 
 
-def _identifier_arrays(controller: Controller, identifier) -> dict[str, np.ndarray]:
+def _identifier_arrays(controller: Controller, identifier) -> IdentArrays:
     """The identifier's kernel arrays, its weights made one array with the feedforward's."""
     if controller.ff is None or controller.mkind != KIND_PREISACH_RELAY:
         raise ValueError("controller.ff.model: the adaptive loop needs a relay-evaluated "
                          "Preisach feedforward model (evaluator='relay')")
     ka = dict(identifier.kernel_arrays())
-    L = ka["alpha"].size
-    mpf = controller.mpf
-    if int(controller.mpi[0]) != L or not (
-            np.array_equal(mpf[2: 2 + L], ka["alpha"])
-            and np.array_equal(mpf[2 + L: 2 + 2 * L], ka["beta"])):
+    mp = RelayParams(controller.mpf, controller.mpi)
+    if mp.n != ka["alpha"].size or not (
+            np.array_equal(mp.alpha, ka["alpha"]) and np.array_equal(mp.beta, ka["beta"])):
         raise ValueError("controller.ff.model: its relays differ from the identifier's grid")
-    if mpf[0] != 1.0:
+    if mp.scale != 1.0:
         raise ValueError("controller.ff.model: expected scale 1 (weights in output units)")
     # the identifier continues on the feedforward's weights (same values, one array)
-    mpf[2 + 2 * L: 2 + 3 * L] = ka["w"]
-    ka["w"] = mpf[2 + 2 * L: 2 + 3 * L]
-    return ka
+    mp.weights[:] = ka["w"]
+    ka["w"] = mp.weights
+    return IdentArrays(**ka)
 
 
 #: the signals the kernel writes, in its argument order
@@ -616,14 +658,11 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
     fil, pi, ff, lim = controller.kernel_args()
     done = simulate(
         controller.use_fb, controller.use_ff, identifier is not None, r, noise,
-        float(quantisation),
-        plant.kind, plant.hpf, plant.hpi, plant.hsf, plant.hsi,
-        plant.G.A, plant.G.B, plant.G.C, plant.gx, plant.dbuf, plant.dpos,
-        *fil, *pi, *ff, *lim, *(ka[k] for k in _IDENTIFIER_KEYS),
-        *(sink[k] for k in OUTPUT_NAMES), e,
-    )  # fmt: skip
+        float(quantisation), plant.kind, plant.kernel_args(), fil, pi, ff, lim, ka,
+        Outputs(*(sink[k] for k in OUTPUT_NAMES), e),
+    )
     if identifier is not None:
-        identifier.weights_[:] = ka["w"]
+        identifier.weights_[:] = ka.w
     if out is not None:
         signals = dict(sink)
         if identifier is not None:

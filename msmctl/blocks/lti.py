@@ -23,7 +23,7 @@ which is exact at the sample instants for a current held between samples (ZOH).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -344,6 +344,17 @@ class DiscreteLTI:
         return out
 
 
+class LTIArgs(NamedTuple):
+    """A second-order block's share of the loop kernels' arguments: its matrices
+    (:class:`DiscreteLTI`'s ``A, B, C, D``) and its state ``x``, updated in place."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: float
+    x: np.ndarray
+
+
 @njit(inline="always")
 def lti2_out(c0, c1, d, x0, x1, u):
     """Output ``d u + c0 x0 + c1 x1`` of a second-order block with its state in scalars.
@@ -411,8 +422,8 @@ def lti_step_rows(A, B, C, D, X, xn, v, y):
     one row per relay, the filtered identifier's model level). ``y`` comes in holding a
     value to add to ``D v`` first (``-0.0``, the exact additive identity, for nothing). A
     plain call per sample on purpose: inlined into the regressors' loop over relays it
-    made them 3.9x slower (numba reference-counts the arrays of inlined helpers with
-    loops).
+    makes them several times slower (numba reference-counts the arrays of inlined helpers
+    with loops).
     """
     n = A.shape[0]
     for r in range(X.shape[0]):

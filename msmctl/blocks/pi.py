@@ -11,14 +11,20 @@ loop's frequency response on a dense grid, with the delay exact (``exp(-j w tau)
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import NamedTuple
 
 import numpy as np
 
 from msmctl._numba import njit
 
-if TYPE_CHECKING:
-    pass
+
+class PIArgs(NamedTuple):
+    """The PI's share of the loop kernels' arguments: its gains and its integrator."""
+
+    kp: float
+    ki: float
+    #: ``[I]`` (A), the integrator, updated in place
+    state: np.ndarray
 
 
 @njit(inline="always")
