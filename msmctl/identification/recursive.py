@@ -19,6 +19,8 @@ gives -1, else ``x >= alpha`` gives +1, else the state is kept.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from msmctl._numba import njit
@@ -187,54 +189,86 @@ class RecursivePreisachIdentifier(OnlineIdentifier):
 FMEM_SIZE = 17
 
 
-@njit
-def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem,
-                        idx, sgn, g, ev_rel, ev_t, ev_s, dphi, touched, tlist,
-                        A, B, C, D, px, pxn, pv, py, dbuf, u, y):
-    """One sample of the recursive identifier through a known linear path; returns e_f(k).
+class FilteredRelays(NamedTuple):
+    """The mesh of :func:`ident_step_filtered`: thresholds and their sorted copies
+    (:meth:`~msmctl.identification.relays.RelayIndex.arrays`), the relay states, the
+    weights and the switch scan's outputs ``idx``/``sgn``."""
 
-    The measurement is ``y = h * (c + sum w_i gamma_i) + noise`` with ``h`` the path (impulse
-    response ``g``, length M). Each relay's filtered regressor ``phi_i = h * gamma_i`` has
-    increments ``dphi_i(k) = sum_s 2 sigma_s g(k - t_s)`` over its switches ``(t_s,
-    sigma_s)`` within the last M samples, so only relays switched within the window have a
-    non-zero regressor increment. Events ``(relay, time, sign)`` live in a chronological
-    ring buffer (``ev_*``); per sample the cost is the number of events in the window.
+    alpha: np.ndarray
+    beta: np.ndarray
+    order_a: np.ndarray
+    a_sorted: np.ndarray
+    order_b: np.ndarray
+    b_sorted: np.ndarray
+    state: np.ndarray
+    w: np.ndarray
+    idx: np.ndarray
+    sgn: np.ndarray
 
-    Update (NLMS on the differential error with filtered regressors):
-    ``e_f = y(k) - y(k-1) - sum_i w_i dphi_i(k)``, ``w_i += gain e_f dphi_i / (eps +
-    ||dphi||^2)``. The offset is tracked on the level, with the model output filtered
-    through the path's state space (``A, B, C, D``, ``px``/``pxn`` states, ``dbuf`` delay).
-    """
-    L = w.shape[0]
-    M = g.shape[0]
+
+class FilteredEvents(NamedTuple):
+    """The path's impulse response ``g`` and the ring of switch events (relay, sample,
+    sign) within its length, with the per-sample regressor increments ``dphi`` of the
+    relays in ``tlist`` (``touched`` marks them)."""
+
+    g: np.ndarray
+    ev_rel: np.ndarray
+    ev_t: np.ndarray
+    ev_s: np.ndarray
+    dphi: np.ndarray
+    touched: np.ndarray
+    tlist: np.ndarray
+
+
+class FilteredPath(NamedTuple):
+    """The path's state space ``A, B, C, D`` with its state rows ``px``/``pxn``, the
+    one-sample input and output ``pv``/``py`` of :func:`~msmctl.blocks.lti.lti_step_rows`
+    and the delay line ``dbuf``, for the offset's filtered model level."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: float
+    px: np.ndarray
+    pxn: np.ndarray
+    pv: np.ndarray
+    py: np.ndarray
+    dbuf: np.ndarray
+
+
+@njit(inline="always")
+def _filtered_start(rel, path, mem, u, y):
+    # the first sample: every relay's state from scratch, the path at rest under the model
+    switch_relays(rel.alpha, rel.beta, rel.order_a, rel.a_sorted, rel.order_b, rel.b_sorted,
+                  rel.state, u, u, True, rel.idx, rel.sgn)
+    w, state, px, dbuf = rel.w, rel.state, path.px, path.dbuf
+    sh = 0.0
+    for i in range(w.shape[0]):
+        sh += w[i] * state[i]
+    mem[F_SHAT] = sh
+    # the path rests under the first model output: filter sh - sh0, add dc * sh0
+    mem[F_SH0] = sh
+    for i in range(px.shape[1]):
+        px[0, i] = 0.0
+    for i in range(dbuf.shape[0]):
+        dbuf[i] = 0.0
+    if mem[F_FIXOFF] == 0.0:
+        mem[F_OFFSET] = y - mem[F_DC] * sh
+    mem[F_UPREV] = u
+    mem[F_YPREV] = y
+    mem[F_STARTED] = 1.0
+    mem[F_K] = 1.0
+    mem[F_NSW] = 0.0
+
+
+@njit(inline="always")
+def _filtered_events(rel, ev, n, k, head, count, sh):
+    # record the n switches of this sample in the event ring and expire the events older
+    # than the impulse response; returns (head, count, model level)
+    idx, sgn, w = rel.idx, rel.sgn, rel.w
+    ev_rel, ev_t, ev_s = ev.ev_rel, ev.ev_t, ev.ev_s
+    M = ev.g.shape[0]
     cap = ev_rel.shape[0]
-    k = int(mem[F_K])
-    if mem[F_STARTED] == 0.0:
-        switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, u, u, True,
-                      idx, sgn)
-        sh = 0.0
-        for i in range(L):
-            sh += w[i] * state[i]
-        mem[F_SHAT] = sh
-        # the path rests under the first model output: filter sh - sh0, add dc * sh0
-        mem[F_SH0] = sh
-        for i in range(px.shape[1]):
-            px[0, i] = 0.0
-        for i in range(dbuf.shape[0]):
-            dbuf[i] = 0.0
-        if mem[F_FIXOFF] == 0.0:
-            mem[F_OFFSET] = y - mem[F_DC] * sh
-        mem[F_UPREV] = u
-        mem[F_YPREV] = y
-        mem[F_STARTED] = 1.0
-        mem[F_K] = 1.0
-        mem[F_NSW] = 0.0
-        return 0.0
-    n = switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, mem[F_UPREV],
-                      u, False, idx, sgn)
-    head = int(mem[F_HEAD])
-    count = int(mem[F_COUNT])
-    sh = mem[F_SHAT]
     for j in range(n):
         i = idx[j]
         sh += 2.0 * sgn[j] * w[i]
@@ -250,13 +284,22 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
         ev_t[pos] = k
         ev_s[pos] = sgn[j]
         count += 1
-    # expire events older than the impulse response
     while count > 0 and k - ev_t[head] >= M:
         head += 1
         if head == cap:
             head = 0
         count -= 1
-    # accumulate the regressor increments of the relays with events in the window
+    return head, count, sh
+
+
+@njit(inline="always")
+def _filtered_correct(rel, ev, mem, k, head, count, sh, y):
+    # accumulate the regressor increments of the relays with events in the window and
+    # take the NLMS step; returns (e_f, number of relays touched, model level)
+    w, state = rel.w, rel.state
+    g, ev_rel, ev_t, ev_s = ev.g, ev.ev_rel, ev.ev_t, ev.ev_s
+    dphi, touched, tlist = ev.dphi, ev.touched, ev.tlist
+    cap = ev_rel.shape[0]
     nt = 0
     pos = head
     for _ in range(count):
@@ -287,9 +330,15 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
             sh += dw * state[r]
     for j in range(nt):
         touched[tlist[j]] = 0
-    mem[F_SHAT] = sh
-    # filtered model level for the offset estimate (path applied to sum w gamma)
+    return e, nt, sh
+
+
+@njit(inline="always")
+def _filtered_level(path, mem, sh):
+    # the model level filtered through the path (its state space and delay): what the
+    # offset estimate compares the measurement with
     vin = sh - mem[F_SH0]
+    dbuf = path.dbuf
     nd = dbuf.shape[0]
     if nd > 0:
         p = int(mem[F_DPOS])
@@ -300,11 +349,49 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
             p = 0
         mem[F_DPOS] = p
         vin = tmp
-    pv[0] = vin
-    py[0] = mem[F_DC] * mem[F_SH0]
-    lti_step_rows(A, B, C, D, px, pxn, pv, py)
-    yf = py[0]
-    if mem[F_FIXOFF] == 0.0 and k > M:
+    path.pv[0] = vin
+    path.py[0] = mem[F_DC] * mem[F_SH0]
+    lti_step_rows(path.A, path.B, path.C, path.D, path.px, path.pxn, path.pv, path.py)
+    return path.py[0]
+
+
+@njit
+def ident_step_filtered(rel, ev, path, mem, u, y):
+    """One sample of the recursive identifier through a known linear path; returns e_f(k).
+
+    The measurement is ``y = h * (c + sum w_i gamma_i) + noise`` with ``h`` the path (impulse
+    response ``ev.g``, length M). Each relay's filtered regressor ``phi_i = h * gamma_i``
+    has increments ``dphi_i(k) = sum_s 2 sigma_s g(k - t_s)`` over its switches ``(t_s,
+    sigma_s)`` within the last M samples, so only relays switched within the window have a
+    non-zero regressor increment. Events ``(relay, time, sign)`` live in a chronological
+    ring buffer (``ev.ev_*``); per sample the cost is the number of events in the window.
+
+    Update (NLMS on the differential error with filtered regressors):
+    ``e_f = y(k) - y(k-1) - sum_i w_i dphi_i(k)``, ``w_i += gain e_f dphi_i / (eps +
+    ||dphi||^2)``. The offset is tracked on the level, with the model output filtered
+    through the path's state space (``path``).
+
+    Parameters
+    ----------
+    rel, ev, path : FilteredRelays, FilteredEvents, FilteredPath
+        The identifier's arrays, updated in place.
+    mem : numpy.ndarray
+        Its scalar memory (``F_*``).
+    u, y : float
+        The sample's input and measurement.
+    """
+    if mem[F_STARTED] == 0.0:
+        _filtered_start(rel, path, mem, u, y)
+        return 0.0
+    k = int(mem[F_K])
+    n = switch_relays(rel.alpha, rel.beta, rel.order_a, rel.a_sorted, rel.order_b,
+                      rel.b_sorted, rel.state, mem[F_UPREV], u, False, rel.idx, rel.sgn)
+    head, count, sh = _filtered_events(rel, ev, n, k, int(mem[F_HEAD]), int(mem[F_COUNT]),
+                                       mem[F_SHAT])
+    e, nt, sh = _filtered_correct(rel, ev, mem, k, head, count, sh, y)
+    mem[F_SHAT] = sh
+    yf = _filtered_level(path, mem, sh)
+    if mem[F_FIXOFF] == 0.0 and k > ev.g.shape[0]:
         mem[F_OFFSET] += mem[F_OFFGAIN] * (y - yf - mem[F_OFFSET])
     mem[F_HEAD] = head
     mem[F_COUNT] = count
@@ -317,15 +404,11 @@ def ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state
 
 
 @njit
-def _ident_run_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx,
-                        sgn, g, ev_rel, ev_t, ev_s, dphi, touched, tlist, A, B, C, D, px, pxn,
-                        pv, py, dbuf, u, y, w_true, e_out, werr_out, werr_every, ever):
+def _ident_run_filtered(rel, ev, path, mem, u, y, w_true, e_out, werr_out, werr_every, ever):
     track = w_true.shape[0] > 0
+    w, idx = rel.w, rel.idx
     for k in range(u.shape[0]):
-        e_out[k] = ident_step_filtered(alpha, beta, order_a, a_sorted, order_b, b_sorted,
-                                       state, w, mem, idx, sgn, g, ev_rel, ev_t, ev_s, dphi,
-                                       touched, tlist, A, B, C, D, px, pxn, pv, py, dbuf,
-                                       u[k], y[k])
+        e_out[k] = ident_step_filtered(rel, ev, path, mem, u[k], y[k])
         for j in range(int(mem[F_NSW])):
             ever[idx[j]] = 1
         if track:
@@ -423,11 +506,12 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
         nrec = (u.shape[0] + self.werr_every - 1) // self.werr_every if wt.size else 0
         werr = np.empty(nrec)
         p = self.path
-        _ident_run_filtered(*self.index_.arrays(), self.state_, self.weights_, self.mem_,
-                            self._idx, self._sgn, self.g_, *self._ev, self._dphi,
-                            self._touched, self._tlist, p.A, p.B, p.C, p.D, self._px,
-                            self._pxn, self._pv, self._py, self._dbuf, u, y, wt, e, werr,
-                            self.werr_every,
+        rel = FilteredRelays(*self.index_.arrays(), self.state_, self.weights_, self._idx,
+                             self._sgn)
+        ev = FilteredEvents(self.g_, *self._ev, self._dphi, self._touched, self._tlist)
+        path = FilteredPath(p.A, p.B, p.C, p.D, self._px, self._pxn, self._pv, self._py,
+                            self._dbuf)
+        _ident_run_filtered(rel, ev, path, self.mem_, u, y, wt, e, werr, self.werr_every,
                             self._ever)
         return e, werr
 

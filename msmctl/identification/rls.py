@@ -46,6 +46,10 @@ from msmctl.identification.rls_kernels import (
     R_STHETA,
     R_YCUM,
     RMEM_SIZE,
+    RLSEquations,
+    RLSPath,
+    RLSRelays,
+    RLSScratch,
     _rls_run,
     rls_step,
 )
@@ -401,13 +405,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         if (self.refine is not None and not self.refined_) or self.solve_every:
             e, _ = self._run(np.array([float(u)]), np.array([float(y)]))
             return float(e[0])
-        t = self._tracked
-        return rls_step(*t.arrays(), self._state_t, self._idx_t, self._sgn_t, self._slot_of,
-                        self._s, self._tau, self._ysnap, self._oncnt, self._ever_a, self._R,
-                        self._v, self._b, self._theta, self._prior, *self._ev, self.C_,
-                        self.prefilter, self._ybuf, self._delta, self._touched, self._tlist,
-                        self._lists, self._E, self._theta_pub, self.mem_, float(u),
-                        float(y))
+        return rls_step(*self._kernel_arrays(), float(u), float(y))
 
     def update_many(self, u: np.ndarray, y: np.ndarray, e: np.ndarray) -> None:
         """:meth:`update` for each sample of ``u``, ``y`` (float64, contiguous), the level
@@ -434,12 +432,21 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
                 self._support_solve()
 
     def _kernel_chunk(self, u: np.ndarray, y: np.ndarray, e: np.ndarray) -> None:
-        t = self._tracked
-        _rls_run(*t.arrays(), self._state_t, self._idx_t, self._sgn_t, self._slot_of,
-                 self._s, self._tau, self._ysnap, self._oncnt, self._ever_a, self._R,
-                 self._v, self._b, self._theta, self._prior, *self._ev, self.C_, self.prefilter,
-                 self._ybuf, self._delta, self._touched, self._tlist, self._lists,
-                 self._E, self._theta_pub, self.mem_, u, y, e)
+        _rls_run(*self._kernel_arrays(), u, y, e)
+
+    def _kernel_arrays(self) -> tuple[RLSRelays, RLSEquations, RLSPath, RLSScratch,
+                                      np.ndarray]:
+        # the arrays of rls_step, grouped as it takes them (shared, mutable)
+        return (
+            RLSRelays(*self._tracked.arrays(), self._state_t, self._idx_t, self._sgn_t,
+                      self._slot_of),
+            RLSEquations(self._s, self._tau, self._ysnap, self._oncnt, self._ever_a, self._R,
+                         self._v, self._b, self._theta, self._prior),
+            RLSPath(*self._ev, self.C_, self.prefilter, self._ybuf),
+            RLSScratch(self._delta, self._touched, self._tlist, self._lists, self._E,
+                       self._theta_pub),
+            self.mem_,
+        )
 
     def _run(self, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = np.empty(u.shape[0])
