@@ -10,7 +10,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 
-.PHONY: run test target hardware lint bench clean docs
+.PHONY: run test test-fast target hardware lint bench clean docs
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -65,6 +65,12 @@ test: $(STAMP_DEV)
 	echo "$(PYTEST) -m realtime"; \
 	$(PYTEST) -m realtime || [ $$? -eq 5 ] || status=1; \
 	exit $$status
+
+# the development loop: what make test runs in parallel, less the tests marked slow (over
+# ~20 s each on 2 cores) and the realtime ones
+test-fast: $(STAMP_DEV)
+	@export NUMBA_CACHE_DIR="$${NUMBA_CACHE_DIR:-$(CURDIR)/.pytest_cache/numba}" MSMCTL_NUMBA_CACHE=1; \
+	$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not slow and not realtime'
 
 # what CI's lint job runs (.github/workflows/ci.yml), and the pre-commit hooks
 lint: $(STAMP_DEV)

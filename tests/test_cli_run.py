@@ -181,6 +181,7 @@ def test_unreadable_file(cli, tmp_path, target):
     assert len(res.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_make_run_uses_the_same_function(tmp_path, capsys):
     from msmctl.runner.reproduce import main
 

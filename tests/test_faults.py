@@ -180,6 +180,7 @@ def test_force_recomputes_a_stored_run(cli, tiny_spec, tmp_path):
 
 
 # --------------------------------------------------------------------------- model reuse
+@pytest.mark.slow
 def test_stored_config_with_a_model_file_reruns_bit_for_bit_elsewhere(tmp_path):
     a, b, elsewhere = tmp_path / "a", tmp_path / "b", tmp_path / "elsewhere"
     for d in (a, b, elsewhere):

@@ -76,6 +76,7 @@ def test_feedforward_equals_the_plain_python_loop(substeps):
     np.testing.assert_allclose(sig["u_ff"], ref, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "K"), [("staircase", 8e6), ("preisach", 1e6)])
 def test_substeps_keep_the_model_on_the_applied_current(name, K):
     model = (PiecewiseActuator() if name == "staircase" else

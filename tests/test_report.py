@@ -50,6 +50,7 @@ def read_csv(path):
         return list(csv.reader(fh))
 
 
+@pytest.mark.slow
 def test_thesis_tables_equal_the_run_files(results, cli):
     result = cli("report", results)
     assert result.exit_code == 0, result.output
@@ -111,6 +112,7 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     assert any(f.startswith("density_tiny") for f in figs)
 
 
+@pytest.mark.slow
 def test_tex_format_writes_tex_tables(results, cli):
     result = cli("report", results, "--format", "tex")
     assert result.exit_code == 0, result.output
@@ -118,6 +120,7 @@ def test_tex_format_writes_tex_tables(results, cli):
     assert (results / "tables" / "table5_3.tex").read_text().count(r"\\") >= 7
 
 
+@pytest.mark.slow
 def test_damaged_file_is_named_and_the_rest_written(results, tmp_path, cli):
     import shutil
 
@@ -176,6 +179,7 @@ REPORT_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_report_keeps_the_callers_backend_and_makes_no_pyplot_figure(results, tmp_path):
     root = tmp_path / "runs"
     for h5 in results.rglob("*.h5"):  # a copy: the module's results stay as they are

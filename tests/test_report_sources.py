@@ -52,6 +52,7 @@ def results(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_table_has_a_column_per_source_equal_to_the_run_files(results):
     header, rows = read_csv(results / "tables" / "table5_3.csv")
     for name in ("msmctl sim [m^2]", "msmctl recorded [m^2]", "thesis read as [m^2]",
@@ -88,6 +89,7 @@ def test_table_has_a_column_per_source_equal_to_the_run_files(results):
         assert float(row[thesis]) == pytest.approx(thesis_si[(tech, row[1])], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_conclusions_are_marked_per_source_and_logs_named_in_full(results):
     report = (results / "report.md").read_text()
     section = report[report.index("**Table 5.3"):report.index("**Table 5.4")]

@@ -63,6 +63,7 @@ def reported(results):
     return results
 
 
+@pytest.mark.slow
 def test_thesis_column_is_the_data_file(reported):
     results = reported
     for name in ("table5_3", "table5_4"):
@@ -92,6 +93,7 @@ def test_thesis_column_is_the_data_file(reported):
         assert seen == set(printed)  # every thesis row shown (steps: "(no run)")
 
 
+@pytest.mark.slow
 def test_configs_that_differ_are_separate_rows(reported):
     results = reported
     header, rows = read_csv(results / "tables" / "table5_3.csv")
@@ -128,6 +130,7 @@ def _independent_mark(check, pts):
     return all(abs(q - 1) <= check["tolerance"] for q in qs)
 
 
+@pytest.mark.slow
 def test_marks_follow_from_the_numbers(reported):
     results = reported
     report = (results / "report.md").read_text()
@@ -198,6 +201,7 @@ def test_every_conclusion_holds_on_the_thesis_numbers_as_read():
     assert sum(v.thesis_holds is True for c in comps for v in c.verdicts) == 11
 
 
+@pytest.mark.slow
 def test_reproduce_reports_progress_on_stderr(tmp_path, capsys):
     from conftest import TINY_SPEC
 

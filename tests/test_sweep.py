@@ -194,6 +194,7 @@ def _alive(pid: int) -> bool:
     return fields[0] != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig, cli):
     # compiled here first: the sweep's two fresh workers would otherwise both compile this

@@ -25,6 +25,7 @@ TABLES = {p.name: json.loads(p.read_text())
 
 
 def test_every_table_records_every_spec_with_the_same_config_hashes():
+    assert SLOW_SPECS <= set(SHORT)
     # the platforms may differ in signal bits only, never in what was run
     assert sorted(TABLES["thesis_digests.json"]) == sorted(SHORT)
     for name, table in TABLES.items():
@@ -35,7 +36,15 @@ def test_every_table_records_every_spec_with_the_same_config_hashes():
                 {h: r["label"] for h, r in first.items()}, (name, spec)
 
 
-@pytest.mark.parametrize("spec", sorted(SHORT))
+#: the specs whose shortened runs are the long ones (``make test`` runs them, ``make
+#: test-fast`` leaves them out)
+SLOW_SPECS = {"fig3_10_inversion.yaml", "fig4_2_identification.yaml", "fig4_8_actuator.yaml",
+              "fig5_4_adaptive_pi.yaml", "fig5_8_slope.yaml", "table5_1_adaptive.yaml",
+              "table5_2_tuning.yaml", "table5_3_tracking.yaml", "table5_4_energy.yaml"}
+
+
+@pytest.mark.parametrize("spec", [
+    pytest.param(s, marks=pytest.mark.slow) if s in SLOW_SPECS else s for s in sorted(SHORT)])
 def test_signals_equal_the_recorded_digests(spec, tmp_path):
     got = digests(spec, tmp_path)
     assert got in [t[spec] for t in TABLES.values() if spec in t], (

@@ -62,6 +62,7 @@ def _by(recs, key: str) -> dict[str, object]:
 
 
 # --------------------------------------------------------------------------- Figs. 2.11-2.12
+@pytest.mark.slow
 def test_fig2_12_density_changes_the_loop(records):
     recs = _by(records["fig2_11_density"], "model.density")
     assert set(recs) == {"random", "gaussian"}
@@ -95,6 +96,7 @@ def test_fig2_12_density_changes_the_loop(records):
 
 
 # --------------------------------------------------------------------------- Fig. 3.2
+@pytest.mark.slow
 def test_fig3_2_models_accommodate_at_the_first_pulse(records):
     recs = _by(records["fig3_2_pulses"], "model")
     assert set(recs) == {"staircase (App. B.2)", "KP, 3 operators"}
@@ -128,6 +130,7 @@ def _window(rec):
     return (t >= t0) & (t <= t1)
 
 
+@pytest.mark.slow
 def test_fig3_10_feedforward_inverts_the_smooth_model(records, tmp_path):
     recs = _by(records["fig3_10_inversion"], "plant.hysteresis")
     smooth, stairs = recs["Preisach 35x35, random density"], recs["staircase (App. B.2)"]
@@ -174,6 +177,7 @@ def test_fig3_10_feedforward_inverts_the_smooth_model(records, tmp_path):
 
 
 # --------------------------------------------------------------------------- Fig. 5.4
+@pytest.mark.slow
 def test_fig5_4_pi_in_the_adaptive_loop(records):
     recs = _by(records["fig5_4_adaptive_pi"], "control.controller.mode")
     ff, both = recs["feedforward"], recs["both"]
@@ -202,6 +206,7 @@ def test_fig5_4_pi_in_the_adaptive_loop(records):
 
 
 # --------------------------------------------------------------------------- the report
+@pytest.mark.slow
 def test_report_writes_the_thesis_named_figures(records, root):
     from msmctl.report import write_report
 
