@@ -41,13 +41,13 @@ hardware: $(STAMP)
 # make test runs the suite in two phases, both always, and fails if either failed:
 #  1. every test not marked realtime, on TEST_WORKERS processes (pytest-xdist; whole files
 #     to one process, so a file's numba kernels compile once);
-#  2. the realtime tests (tests/test_udp*.py, tests/test_target*.py: msmtarget at 2 kHz on
-#     loopback) alone, with nothing else running.
+#  2. the realtime tests (tests/backends/test_udp*.py, tests/target/test_target*.py:
+#     msmtarget at 2 kHz on loopback) alone, with nothing else running.
 # Before them msmtarget and its sanitizer build are made (skipped, with the reason, where
 # there is no C compiler or no OpenSSL headers: those tests then skip too).
 # Both phases, every xdist worker and every child process (CLI runs, the target emulator)
 # share one numba disk cache, so each kernel variant compiles once per suite, not once per
-# process (the realtime phase: 147 s -> 109 s from a cold cache). NUMBA_CACHE_DIR set by
+# process. NUMBA_CACHE_DIR set by
 # the user wins.
 # PYTEST_OPTS go to both, e.g. make test PYTEST_OPTS='-x --durations=20'
 TEST_WORKERS ?= 2

@@ -26,9 +26,11 @@ if os.environ.get("MSMCTL_TEST_COMPILE_SPEED", "1") != "0":
 # no sample of a record (the policy's own test sets it explicitly); child processes inherit
 os.environ.setdefault("MSMCTL_OVERRUN_ROW_S", "0")
 
-#: test files whose tests run against the target emulator in real time (2 kHz): under CPU
-#: contention the target falls silent and they fail, so ``make test`` runs them on their own,
-#: after the parallel run of the rest (``-m realtime`` / ``-m "not realtime"``)
+#: test files (by name, in any folder: tests/backends/test_udp*.py,
+#: tests/target/test_target*.py) whose tests run against the target emulator in real time
+#: (2 kHz): under CPU contention the host misses the target's heartbeat and they fail, so
+#: ``make test`` runs them on their own, after the parallel run of the rest (``-m realtime``
+#: / ``-m "not realtime"``)
 REALTIME_FILES = ("test_udp*.py", "test_target*.py")
 
 

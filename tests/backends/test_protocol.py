@@ -1,7 +1,7 @@
 """Wire protocol version 3 (host side): the datagram layout of docs/target.md, round trips,
 authentication, other versions refused by name, keys, and garbage that never raises. The
 target's C codec is tested against the same layout in target/tests/test_proto.c and over
-the wire in tests/test_target_daemon.py."""
+the wire in tests/target/test_target_daemon.py."""
 
 import hashlib
 import hmac

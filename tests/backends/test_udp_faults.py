@@ -1,7 +1,7 @@
 """Faults on the hardware path never lose a measured sample: the host killed, the target
 killed, Ctrl-C and a full disk on the host, each against msmtarget (sanitizer build) on
 loopback. The target's own refusals (floods, replays, forged MACs, a second host, invalid
-parameter sets) are in tests/test_target_daemon.py and tests/test_target_loop.py."""
+parameter sets) are in tests/target/test_target_daemon.py and tests/target/test_loop_c.py."""
 
 from __future__ import annotations
 

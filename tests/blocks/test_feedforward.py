@@ -1,11 +1,9 @@
-"""Feedforward sub-steps keep the model's hysteresis state on the current actually applied
-(issue 13, defect 2).
+"""Feedforward sub-steps keep the model's hysteresis state on the current actually applied.
 
-Before the fix, ``substeps > 1`` stepped the feedforward model through every intermediate
-integrator value while the plant received only the last one, so the model remembered
-extrema the plant never saw: with the feedforward's model equal to the plant's, the model's
-output and the plant's output parted after the first reversal and a step down held a
-lasting error (24.8 um on the staircase at K = 8e6, substeps 4; 0 with the fix).
+With ``substeps > 1`` the integrator passes through intermediate values the plant never
+receives; a model stepped through them would remember extrema the plant never saw. With
+the feedforward's model equal to the plant's, the model's output must therefore follow the
+plant's through reversals and steps, and the loop must equal the plain Python loop.
 """
 
 from __future__ import annotations

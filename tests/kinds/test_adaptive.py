@@ -2,7 +2,7 @@
 an adaptive run on msmtarget (:class:`TargetHandOvers`: it learns from telemetry batches of
 any size and SWAPs each hand-over for its point + delay) is the simulation's, sample for
 sample, here against a stand-in target that runs the same kernel without a wire (the wire
-itself: tests/test_udp_golden.py); the gate hands over only weights that predicted better;
+itself: tests/backends/test_udp_golden.py); the gate hands over only weights that predicted better;
 and the chunked closed loop is the one-call closed loop."""
 
 from __future__ import annotations
