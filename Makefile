@@ -47,8 +47,7 @@ hardware: $(STAMP)
 # there is no C compiler or no OpenSSL headers: those tests then skip too).
 # Both phases, every xdist worker and every child process (CLI runs, the target emulator)
 # share one numba disk cache, so each kernel variant compiles once per suite, not once per
-# process. NUMBA_CACHE_DIR set by
-# the user wins.
+# process. NUMBA_CACHE_DIR set by the user wins.
 # PYTEST_OPTS go to both, e.g. make test PYTEST_OPTS='-x --durations=20'
 TEST_WORKERS ?= 2
 PYTEST_OPTS ?=
