@@ -220,9 +220,9 @@ def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
     flush : float
         Filter states of magnitude below this are set to 0 before each sample (0: never).
         A relay back at its initial state has a filter state decaying toward 0, which
-        otherwise spends tens of thousands of samples as subnormal floats, each multiply
-        100 times slower. A regressor is ``dc * gamma_i(0) = +-dc`` plus the filtered part,
-        so a state of 1e-250 is some 234 orders of magnitude below the last bit of the
+        otherwise spends tens of thousands of samples as subnormal floats, where every
+        multiply is far slower. A regressor is ``dc * gamma_i(0) = +-dc`` plus the filtered
+        part, so a state of 1e-250 is some 234 orders of magnitude below the last bit of the
         regressor: flushing leaves every regressor bit-identical (checked on the thesis's
         Fig. 4.8 record, and in the tests); a relay whose filter has reached a fixed
         point under an unchanged input is skipped (it would repeat its step exactly).
