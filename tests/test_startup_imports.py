@@ -55,6 +55,7 @@ def test_help_and_version_import_nothing_heavy(args, env):
     assert _heavy_after(args, env) == []
 
 
+@pytest.mark.slow  # compiles from a cold cache
 def test_validate_a_tracking_spec_imports_nothing_heavy_once_its_values_are_cached(env):
     # the first check computes the PI design, its margins, G's discretisation and the
     # plant's stroke and stores them; every later check reads them back

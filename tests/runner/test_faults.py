@@ -230,6 +230,7 @@ def test_report_into_an_unwritable_place_fails_in_one_line_and_leaves_no_tempora
     assert not [p for p in tmp_path.rglob(".*") if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow  # compiles from a cold cache
 def test_no_writable_home_compiles_in_memory_with_one_note(tmp_path):
     env = {k: v for k, v in os.environ.items()
            if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "MSMCTL_NUMBA_CACHE",

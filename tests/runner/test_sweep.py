@@ -117,6 +117,7 @@ def test_local_pool_matches_serial_run(local_sweep, tmp_path):
     assert [p.name for p in out.glob(".*")] == [".msmctl.lock"]  # no temporaries left
 
 
+@pytest.mark.slow  # starts a dask cluster
 def test_dask_cluster_matches_local_pool(local_sweep, tmp_path, cli):
     distributed = pytest.importorskip("distributed")
     spec, out, _ = local_sweep
