@@ -264,14 +264,15 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
         # the whole run; the states go back to their arrays at every exit
         g = lti2_coefs(plant.gA, plant.gB, plant.gC, 0.0)
         fc = lti2_coefs(filt.A, filt.B, filt.C, filt.D)
-        ppf, ppi, psf, psi, dbuf = plant.pf, plant.pi, plant.sf, plant.si, plant.dbuf
         gx0, gx1 = plant.gx[0], plant.gx[1]
         fx0, fx1 = filt.x[0], filt.x[1]
         integ = pi.state[0]
         dp = plant.dpos[0]
+        ppf, ppi, psf, psi, dbuf = plant.pf, plant.pi, plant.sf, plant.si, plant.dbuf
         mpf = ff.pf
-        alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold = \
-            ident
+        if use_id:  # (a constant: pruned with the identifier's branch below)
+            alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, \
+                wold = ident
         o_u, o_uff, o_ufb, o_x, o_h = out.u, out.u_ff, out.u_fb, out.x, out.h
         o_ymeas, o_y, o_ymodel, o_e = out.y_meas, out.y, out.y_model, out.e
         u_prev = 0.0
