@@ -11,9 +11,7 @@ from pathlib import Path
 
 import compile_speed
 import pytest
-
-# re-exported for test modules that still import them from conftest (use helpers)
-from helpers import TINY_SPEC, target_args, write_yaml  # noqa: F401
+from helpers import TINY_SPEC, write_yaml
 from typer.testing import CliRunner
 
 from msmctl.cli.app import app

@@ -203,7 +203,7 @@ def test_every_conclusion_holds_on_the_thesis_numbers_as_read():
 
 @pytest.mark.slow
 def test_reproduce_reports_progress_on_stderr(tmp_path, capsys):
-    from conftest import TINY_SPEC
+    from helpers import TINY_SPEC
 
     from msmctl.runner.reproduce import main
 

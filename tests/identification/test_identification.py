@@ -19,9 +19,9 @@ from msmctl.identification import (
     filtered_relay_regressors,
     relay_states,
 )
+from msmctl.identification.measurement import measure
 from msmctl.identification.recursive import ident_step
 from msmctl.identification.relays import switch_relays
-from msmctl.identification.measurement import measure
 from msmctl.kinds.metrics import validate
 
 FS = 2000.0

@@ -13,7 +13,7 @@ import copy
 from pathlib import Path
 
 import pytest
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 
 TRACK = {
     "schema_version": 1, "name": "trk", "kind": "tracking", "seed": 0,

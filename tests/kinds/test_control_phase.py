@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import write_yaml
+from helpers import write_yaml
 
 from msmctl.blocks.loop import Controller, run_closed_loop
 from msmctl.blocks.pi import DiscretePI

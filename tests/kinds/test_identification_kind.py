@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import write_yaml
+from helpers import write_yaml
 
 from msmctl.blocks.hysteresis import Preisach
 from msmctl.blocks.loop import run_closed_loop

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from conftest import write_yaml
+from helpers import write_yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from naive import naive_inner_reversals

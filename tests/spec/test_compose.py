@@ -6,7 +6,7 @@ import typing
 
 import pytest
 import yaml
-from conftest import TINY_SPEC, write_yaml
+from helpers import TINY_SPEC, write_yaml
 
 from msmctl.errors import SpecError
 from msmctl.signals import GENERATORS
