@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
+from helpers import ROOT
 
 from msmctl.backends.msmtarget import LocalTarget, missing_toolchain
 from msmctl.backends.udp import Link
@@ -91,16 +93,27 @@ def test_a_hysteresis_spec_measures_the_models_loop_bit_for_bit(tmp_path):
     assert_same(sim, udp)
 
 
-ADAPTIVE = f"{THESIS}/adaptive_actuator.yaml"
 SHORT = ["sim.duration=3", "identifier.duration=1.5", "validation.duration=0.5",
-         "sensor.noise_std=0", "control.window=[2.5, 3.0]", "identifier.refine_after=1.0"]
+         "sensor.noise_std=0", "control.window=[2.5, 3.0]"]
+
+
+def _adaptive_spec(tmp_path) -> str:
+    """adaptive_actuator.yaml with the rls points refined after 1 s of their 1.5 s (an
+    override cannot say it: the nnls point takes no ``refine_after``)."""
+    data = yaml.safe_load((ROOT / THESIS / "adaptive_actuator.yaml").read_text())
+    for point in data["grid"]["identifier"]:
+        if point.get("method", "recursive") == "rls":
+            point["refine_after"] = 1.0
+    out = tmp_path / "adaptive_actuator.yaml"
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(out)
 
 
 @pytest.mark.parametrize("label", ["offline", "online", "adaptive"])
 def test_identification_with_a_control_phase_is_the_simulation_bit_for_bit(label, tmp_path):
     """nnls (offline), rls (online) and the adaptive rls run with SWAPs 10 ms after their
     points: excitation, validation and the control phase, each a run on the target."""
-    (sim, udp), = run_both(ADAPTIVE, SHORT, tmp_path,
+    (sim, udp), = run_both(_adaptive_spec(tmp_path), SHORT, tmp_path,
                            select=f"identifier={label}_reference=sine0.22mm")
     assert_same(sim, udp)
     a, b = read_run(sim.path).model, read_run(udp.path).model
