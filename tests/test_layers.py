@@ -1,5 +1,5 @@
-"""The package's layers (README, "Developer map"): every msmctl import, at module level or
-inside a function, goes to the same or a lower layer; there are no import cycles; and the
+"""The package's layers (docs/maintainers.md, "The layers"): every msmctl import, at module
+level or inside a function, goes to the same or a lower layer; there are no import cycles; and the
 backends, which are transport only, never import the spec layer, the kinds or the factory.
 """
 
@@ -75,7 +75,7 @@ def _rank(module: str) -> int:
             if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best:
                 best, rank = len(prefix), i
     if rank is None:
-        raise AssertionError(f"{module} is in no layer: add it to LAYERS (and the README map)")
+        raise AssertionError(f"{module} is in no layer: add it to LAYERS (and docs/maintainers.md)")
     return rank
 
 

@@ -67,7 +67,7 @@ def test_layout_attributes_and_round_trip(tmp_path):
             "blas",
         ):
             assert key in a, key
-        # the platform a rerun must match to be bit for bit (README: /config)
+        # the platform a rerun must match to be bit for bit (docs/runfile.md: /config)
         assert a["cpu"] and a["cpu"] != "unknown"
         assert a["msmctl_version"] == __version__
         assert a["status"] == "completed" and a["seed"] == 5

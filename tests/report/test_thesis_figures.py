@@ -6,7 +6,7 @@ Preisach model is sum 2 mu_i (alpha_i - beta_i) over its relays; the plain-Pytho
 ``naive.py`` give the outputs; the analytic sine is the reference; the steps of the mesh's
 staircase (from the stored density) bound what the inversion leaves. Where msmctl does not
 reproduce the thesis (Fig. 3.2's transfer response) or only barely (Fig. 5.4's harmful PI)
-the test asserts what msmctl does, as the spec headers and the README say. Last, the report
+the test asserts what msmctl does, as the spec headers and docs/thesis.md say. Last, the report
 writes the thesis-named figures and marks Fig. 5.4's conclusion from the numbers.
 """
 

@@ -135,7 +135,7 @@ def _check_against_the_set(run, s) -> None:
                                    atol=1e-12)
     if str(_get(s, "mode")[0]) in ("feedback", "both") and spec.controller.pi.__class__.\
             __name__ == "PIDesign" and spec.controller.pi.bandwidth == 31.4:
-        # eq. 3.3 (README: kp = 11272.7, ki = 306084 for the thesis's design)
+        # eq. 3.3 (kp = 11272.7, ki = 306084 for the thesis's design, as msmctl design-pi gives)
         assert _get(s, "pi.kp")[0, 0] == pytest.approx(11272.7, rel=1e-5)
 
 
