@@ -45,10 +45,11 @@ def plot_density(true_model, identified, path: str) -> None:
     wt = np.asarray(true_model.weights) * float(getattr(true_model, "scale", 1.0))
     wi = np.asarray(identified.weights) * float(getattr(identified, "scale", 1.0))
     vmax = float(max(wt.max(), wi.max()))
-    for ax, m, w, title in ((axes[0], true_model, wt, "true"),
-                            (axes[1], identified, wi, "identified")):
-        sc = ax.scatter(m.beta, m.alpha, c=w, s=30, marker="s", cmap="viridis", vmin=0,
-                        vmax=vmax)
+    for ax, m, w, title in (
+        (axes[0], true_model, wt, "true"),
+        (axes[1], identified, wi, "identified"),
+    ):
+        sc = ax.scatter(m.beta, m.alpha, c=w, s=30, marker="s", cmap="viridis", vmin=0, vmax=vmax)
         ax.set_xlabel("beta (A)")
         ax.set_ylabel("alpha (A)")
         ax.set_title(f"{title} weights")
@@ -81,8 +82,15 @@ def plot_diff_error(diff_error: np.ndarray, fs: float, path: str, title: str = "
     _save(fig, path)
 
 
-def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str,
-               units: str = "m", data_label: str = "data", title: str = "") -> None:
+def plot_loops(
+    u: np.ndarray,
+    y_data: np.ndarray,
+    y_model: np.ndarray,
+    path: str,
+    units: str = "m",
+    data_label: str = "data",
+    title: str = "",
+) -> None:
     """Model vs data hysteresis loops (output against input current).
 
     Parameters
@@ -113,8 +121,9 @@ def plot_loops(u: np.ndarray, y_data: np.ndarray, y_model: np.ndarray, path: str
     _save(fig, path)
 
 
-def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
-                  metric: str = "mse_m2", title: str = "") -> Path | None:
+def plot_mse_vs_k(
+    outcomes: Iterable[RunOutcome], path: str | os.PathLike, metric: str = "mse_m2", title: str = ""
+) -> Path | None:
     """Plot ``metric`` (m^2) against K, log axes, one line per group of other params.
 
     Parameters
@@ -138,16 +147,23 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
     for r in outcomes:
         value = r.metrics.get(metric)
         gain, lim = r.metrics.get("ff_loop_gain"), r.metrics.get("ff_stability_limit")
-        if K_KEY in r.params and isinstance(gain, int | float) and gain > 0 and \
-                isinstance(lim, int | float):
+        if (
+            K_KEY in r.params
+            and isinstance(gain, int | float)
+            and gain > 0
+            and isinstance(lim, int | float)
+        ):
             # K at which K h s_max reaches the discrete feedforward's limit (2)
             limits.add(float(f"{float(r.params[K_KEY]) * lim / gain:.6g}"))
-        if K_KEY not in r.params or not isinstance(value, int | float) or \
-                not math.isfinite(value) or value <= 0:
+        if (
+            K_KEY not in r.params
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+            or value <= 0
+        ):
             continue
         group = {k: v for k, v in r.params.items() if k != K_KEY}
-        series.setdefault(_group_text(group), []).append((float(r.params[K_KEY]),
-                                                          float(value)))
+        series.setdefault(_group_text(group), []).append((float(r.params[K_KEY]), float(value)))
     if not series:
         return None
     fig = _figure((6.4, 4.2))
@@ -156,9 +172,15 @@ def plot_mse_vs_k(outcomes: Iterable[RunOutcome], path: str | os.PathLike,
         points.sort()
         ax.loglog([p[0] for p in points], [p[1] for p in points], "o-", label=label)
     for i, k_lim in enumerate(sorted(limits)[:3]):
-        ax.axvline(k_lim, color="k", lw=0.8, ls="--",
-                   label=f"K h s$_{{max}}$ = 2 at K = {k_lim:.3g} (nominal stability limit)"
-                   if i == 0 else None)
+        ax.axvline(
+            k_lim,
+            color="k",
+            lw=0.8,
+            ls="--",
+            label=f"K h s$_{{max}}$ = 2 at K = {k_lim:.3g} (nominal stability limit)"
+            if i == 0
+            else None,
+        )
     ax.set_xlabel("feedforward integral gain K [A/(m s)]")
     ax.set_ylabel("mean square error [m$^2$]")
     ax.set_title(title or "MSE against the feedforward gain K")
@@ -216,7 +238,7 @@ def tracking_figure(r: Run, path: Path) -> Path | None:
     ref, y = r.signals["r"][0], r.signals[out][0]
     n = min(t.size, ref.size, y.size)
     scale, units = (1e3, "mm")
-    err = (ref[:n] - y[:n])
+    err = ref[:n] - y[:n]
     fig = _figure((7.0, 5.0))
     a1, a2 = fig.subplots(2, 1, sharex=True)
     a1.plot(*thin(fig, t[:n], ref[:n] * scale), label="reference r", lw=0.9)
@@ -225,8 +247,11 @@ def tracking_figure(r: Run, path: Path) -> Path | None:
     a1.legend(fontsize="small")
     a1.grid(True, alpha=0.3)
     # long grid labels: a smaller title, wrapped inside the figure rather than cut off
-    a1.set_title(f"{r.name}: {_label(r)} ({TECHNIQUES.get(run_mode(r) or '', '')})",
-                 fontsize="medium", wrap=True)
+    a1.set_title(
+        f"{r.name}: {_label(r)} ({TECHNIQUES.get(run_mode(r) or '', '')})",
+        fontsize="medium",
+        wrap=True,
+    )
     a2.plot(*thin(fig, t[:n], err * 1e6), lw=0.8, color="C3")
     a2.set_ylabel("error r - x [um]")
     a2.set_xlabel("time [s]")
@@ -246,8 +271,14 @@ def density_figure(r: Run, path: Path) -> Path | None:
         return None
     fig = _figure((5.2, 4.5))
     ax = fig.add_subplot()
-    sc = ax.scatter(data["beta"], data["alpha"], c=w, s=max(4, 4000 // max(w.size, 1)),
-                    marker="s", cmap="viridis")
+    sc = ax.scatter(
+        data["beta"],
+        data["alpha"],
+        c=w,
+        s=max(4, 4000 // max(w.size, 1)),
+        marker="s",
+        cmap="viridis",
+    )
     fig.colorbar(sc, ax=ax, label="relay weight [output units]")
     ax.set_xlabel("switch-off threshold beta [A]")
     ax.set_ylabel("switch-on threshold alpha [A]")
@@ -282,32 +313,50 @@ def bode_tasks(runs: Sequence[Run], fig_dir: Path) -> list[FigureTask]:
         kp, ki = r.metrics.get("pi_kp"), r.metrics.get("pi_ki")
         if isinstance(kp, int | float) and isinstance(ki, int | float):
             key = repr((dyn.get("num"), dyn.get("den"), dyn.get("delay"), fhz, kp, ki))
-            loops.setdefault(key, {"num": dyn.get("num", ACTUATOR_NUM),
-                                   "den": dyn.get("den", ACTUATOR_DEN),
-                                   "delay": dyn.get("delay", ACTUATOR_DELAY_S), "filter_hz": fhz,
-                                   "kp": kp, "ki": ki, "name": r.name})
+            loops.setdefault(
+                key,
+                {
+                    "num": dyn.get("num", ACTUATOR_NUM),
+                    "den": dyn.get("den", ACTUATOR_DEN),
+                    "delay": dyn.get("delay", ACTUATOR_DELAY_S),
+                    "filter_hz": fhz,
+                    "kp": kp,
+                    "ki": ki,
+                    "name": r.name,
+                },
+            )
         if r.model_class is not None and r.model_arrays is not None:
             sloped.append(r)
         k = run_k(r)
         if k is not None:
             ks.add(k)
     if not loops:
-        loops["thesis"] = {"num": ACTUATOR_NUM, "den": ACTUATOR_DEN, "delay": ACTUATOR_DELAY_S,
-                           "filter_hz": 10.0, "kp": 11279.0, "ki": 306138.0,
-                           "name": "thesis loop (eq. 3.3)"}
+        loops["thesis"] = {
+            "num": ACTUATOR_NUM,
+            "den": ACTUATOR_DEN,
+            "delay": ACTUATOR_DELAY_S,
+            "filter_hz": 10.0,
+            "kp": 11279.0,
+            "ki": 306138.0,
+            "name": "thesis loop (eq. 3.3)",
+        }
     tasks = []
     for i, loop in enumerate(list(loops.values())[:4]):
         path = fig_dir / f"bode_loop_{i + 1}.png"
         # python-control's import and 3000 frequencies: the dearest figure
         tasks.append(FigureTask(path, _bode_loop_figure, (loop, path), cost=8.0))
     path = fig_dir / "bode_feedforward_sensitivity.png"
-    tasks.append(FigureTask(path, feedforward_sensitivity_figure,
-                            (sloped, sorted(ks)[:4] or [1e5, 1e6, 1e7], path)))
+    tasks.append(
+        FigureTask(
+            path, feedforward_sensitivity_figure, (sloped, sorted(ks)[:4] or [1e5, 1e6, 1e7], path)
+        )
+    )
     return tasks
 
 
-def feedforward_sensitivity_figure(runs: Sequence[Run], k_list: Sequence[float],
-                                   path: Path) -> Path:
+def feedforward_sensitivity_figure(
+    runs: Sequence[Run], k_list: Sequence[float], path: Path
+) -> Path:
     """|B(jw)| = |jw / (jw + K A)| (eq. 3.8), a high-pass with its corner at K A rad/s, per
     K, for A = 1 and for the median of the runs' models' mean slopes (:func:`mean_slope`).
     """
@@ -325,8 +374,10 @@ def feedforward_sensitivity_figure(runs: Sequence[Run], k_list: Sequence[float],
             ax.loglog(wb, np.abs(b), style, label=label)
     ax.set_xlabel("angular frequency w [rad/s]")
     ax.set_ylabel("|B(jw)| [1]")
-    ax.set_title("Feedforward sensitivity B(jw) = jw/(jw + K A), eq. 3.8 (K in A/(m s), "
-                 "A in m/A)", fontsize="small")
+    ax.set_title(
+        "Feedforward sensitivity B(jw) = jw/(jw + K A), eq. 3.8 (K in A/(m s), A in m/A)",
+        fontsize="small",
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="x-small")
     return _save(fig, path)
@@ -354,8 +405,9 @@ def _bode_loop_figure(loop: dict[str, Any], path: Path) -> Path:
     g, f, rr = response(G) * delay, response(F), response(R)
     L = rr * g * f
     Z = rr * g / (1 + L)
-    wc, pm, gm = loop_margins(lambda x: np.interp(x, w, L.real) + 1j * np.interp(x, w, L.imag),
-                              31.4)
+    wc, pm, gm = loop_margins(
+        lambda x: np.interp(x, w, L.real) + 1j * np.interp(x, w, L.imag), 31.4
+    )
     fig = _figure((9.0, 9.0))
     axes = fig.subplots(4, 2, sharex=True)
     rows = (("G [m/A]", g), ("F [1]", f), ("L = R G F [1]", L), ("Z = R G / (1 + L) [1]", Z))
@@ -373,20 +425,35 @@ def _bode_loop_figure(loop: dict[str, Any], path: Path) -> Path:
         am.axhline(0.0, color="k", lw=0.6)
         for a in (am, ap):
             a.axvline(wc, color="C3", lw=0.8, ls="--")
-        ap.text(0.02, 0.08, f"phase margin {pm:.1f} deg at {wc:.3g} rad/s (dashed)",
-                transform=ap.transAxes, fontsize="x-small", color="C3")
+        ap.text(
+            0.02,
+            0.08,
+            f"phase margin {pm:.1f} deg at {wc:.3g} rad/s (dashed)",
+            transform=ap.transAxes,
+            fontsize="x-small",
+            color="C3",
+        )
     below = np.flatnonzero(phase <= -180.0)
     if below.size and math.isfinite(gm):
         w180 = float(w[below[0]])
         ap.axhline(-180.0, color="k", lw=0.6)
         for a in (am, ap):
             a.axvline(w180, color="C2", lw=0.8, ls=":")
-        am.text(0.02, 0.08, f"gain margin {gm:.1f} dB at {w180:.3g} rad/s (dotted)",
-                transform=am.transAxes, fontsize="x-small", color="C2")
+        am.text(
+            0.02,
+            0.08,
+            f"gain margin {gm:.1f} dB at {w180:.3g} rad/s (dotted)",
+            transform=am.transAxes,
+            fontsize="x-small",
+            color="C2",
+        )
     for a in axes[-1]:
         a.set_xlabel("angular frequency w [rad/s]")
-    fig.suptitle(f"Bode: {loop['name']} (R = {loop['kp']:.5g} + {loop['ki']:.5g}/s, "
-                 f"delay {loop['delay'] * 1e3:g} ms)", fontsize="medium")
+    fig.suptitle(
+        f"Bode: {loop['name']} (R = {loop['kp']:.5g} + {loop['ki']:.5g}/s, "
+        f"delay {loop['delay'] * 1e3:g} ms)",
+        fontsize="medium",
+    )
     return _save(fig, path)
 
 
@@ -405,9 +472,11 @@ def identification_tasks(r: Run, fdir: Path, stem: str) -> list[FigureTask]:
     from msmctl.report.render import FigureTask
 
     tasks = []
-    for prefix, func in (("ident_loops", ident_loops_figure),
-                         ("ident_diff_error", ident_diff_error_figure),
-                         ("ident_density", ident_density_figure)):
+    for prefix, func in (
+        ("ident_loops", ident_loops_figure),
+        ("ident_diff_error", ident_diff_error_figure),
+        ("ident_density", ident_density_figure),
+    ):
         path = fdir / f"{prefix}_{stem}.png"
         tasks.append(FigureTask(path, func, (r, path)))
     return tasks
@@ -418,15 +487,26 @@ def ident_loops_figure(r: Run, path: Path) -> Path | None:
     the true H(u) in simulation, through G, delay and F against a measurement."""
     sig = r.signals
     if {"u", "x_h", "y_model"} <= sig.keys():
-        plot_loops(sig["u"][0], sig["x_h"][0], sig["y_model"][0], str(path),
-                   units=sig["x_h"][1], data_label="true H(u)",
-                   title=f"{r.name}: identified model against the true H(u)")
+        plot_loops(
+            sig["u"][0],
+            sig["x_h"][0],
+            sig["y_model"][0],
+            str(path),
+            units=sig["x_h"][1],
+            data_label="true H(u)",
+            title=f"{r.name}: identified model against the true H(u)",
+        )
         return path
     if {"u", "y", "y_path"} <= sig.keys():  # measured data: the model through the path
-        plot_loops(sig["u"][0], sig["y"][0], sig["y_path"][0], str(path), units="m",
-                   data_label="measurement",
-                   title=f"{r.name}: identified model through G, delay and F against the "
-                   "measurement")
+        plot_loops(
+            sig["u"][0],
+            sig["y"][0],
+            sig["y_path"][0],
+            str(path),
+            units="m",
+            data_label="measurement",
+            title=f"{r.name}: identified model through G, delay and F against the measurement",
+        )
         return path
     return None
 
@@ -438,8 +518,12 @@ def ident_diff_error_figure(r: Run, path: Path) -> Path | None:
     t = r.signals["t"][0]
     if t.size < 2:
         return None
-    plot_diff_error(r.signals["diff_error"][0], 1.0 / (t[1] - t[0]), str(path),
-                    title=f"{r.name}: differential error e(k) of the online identifier")
+    plot_diff_error(
+        r.signals["diff_error"][0],
+        1.0 / (t[1] - t[0]),
+        str(path),
+        title=f"{r.name}: differential error e(k) of the online identifier",
+    )
     return path
 
 
@@ -471,8 +555,13 @@ def figure_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
         safe = _safe(name)
         if any(r.kind == "hysteresis" for r in group):
             path = fdir / f"loops_{safe}.png"
-            tasks.append(FigureTask(path, hysteresis_figure,
-                                    (name, [r for r in group if r.kind == "hysteresis"], path)))
+            tasks.append(
+                FigureTask(
+                    path,
+                    hysteresis_figure,
+                    (name, [r for r in group if r.kind == "hysteresis"], path),
+                )
+            )
         # one figure per run: in a subfolder, the thesis-named figures come first
         tracking = [r for r in group if "r" in r.signals]
         for r in tracking[:MAX_FIGURES_PER_EXPERIMENT]:
@@ -496,8 +585,9 @@ def figure_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
     return tasks + bode_tasks(runs, fdir)
 
 
-def _figures(runs: Sequence[Run], fdir: Path, problems: list[str],
-             workers: int | None = None) -> Rendered:
+def _figures(
+    runs: Sequence[Run], fdir: Path, problems: list[str], workers: int | None = None
+) -> Rendered:
     """Draw the report's figures (:func:`figure_tasks`) in ``workers`` processes, each
     only where its inputs changed (:func:`msmctl.report.render.render`)."""
     from msmctl.report.render import Rendered, render
@@ -515,24 +605,52 @@ def _figures(runs: Sequence[Run], fdir: Path, problems: list[str],
 #: thesis figure -> (experiment, which runs, what the curves are, title); ``select`` is a
 #: reference text or a controller mode, ``by`` the curves' parameter (technique or K)
 THESIS_FIGURES: tuple[tuple[str, str, str | None, str, str], ...] = (
-    ("fig5_3", "table5_1_adaptive", "fixed", "K",
-     "Fig. 5.3: adaptive control, effect of the gain K (identified model, then fixed)"),
-    ("fig5_5", "table5_2_tuning", "feedforward", "K",
-     "Fig. 5.5: tuning, feedforward alone against K"),
-    ("fig5_6", "table5_2_tuning", "both", "K",
-     "Fig. 5.6: tuning, feedback + feedforward against K"),
-    ("fig5_7a", "table5_3_tracking", "Sinusoidal 0.22 mm", "technique",
-     "Fig. 5.7a: sinusoidal reference, 0.22 mm"),
-    ("fig5_7b", "table5_3_tracking", "Sinusoidal 0.1 mm", "technique",
-     "Fig. 5.7b: sinusoidal reference, 0.1 mm"),
+    (
+        "fig5_3",
+        "table5_1_adaptive",
+        "fixed",
+        "K",
+        "Fig. 5.3: adaptive control, effect of the gain K (identified model, then fixed)",
+    ),
+    (
+        "fig5_5",
+        "table5_2_tuning",
+        "feedforward",
+        "K",
+        "Fig. 5.5: tuning, feedforward alone against K",
+    ),
+    (
+        "fig5_6",
+        "table5_2_tuning",
+        "both",
+        "K",
+        "Fig. 5.6: tuning, feedback + feedforward against K",
+    ),
+    (
+        "fig5_7a",
+        "table5_3_tracking",
+        "Sinusoidal 0.22 mm",
+        "technique",
+        "Fig. 5.7a: sinusoidal reference, 0.22 mm",
+    ),
+    (
+        "fig5_7b",
+        "table5_3_tracking",
+        "Sinusoidal 0.1 mm",
+        "technique",
+        "Fig. 5.7b: sinusoidal reference, 0.1 mm",
+    ),
     ("fig5_8", "fig5_8_slope", "Slope 0.2 mm", "technique", "Fig. 5.8: slope reference, 0.2 mm"),
     ("fig5_9a", "fig5_9_steps", "Step 0.2 mm", "technique", "Fig. 5.9a: step reference, 0.2 mm"),
     ("fig5_9b", "fig5_9_steps", "Step 0.1 mm", "technique", "Fig. 5.9b: step reference, 0.1 mm"),
 )
 
+#: the thesis figures of :data:`THESIS_FIGURES` drawn zoomed, the tracking K apart from
+#: the rail-to-rail ones (:func:`msmctl.report.figures_thesis.k_sweep_figure`)
+ZOOMED_FIGURES = frozenset({"fig5_3", "fig5_5"})
 
-def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path
-                     ) -> Path | None:
+
+def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path) -> Path | None:
     """The thesis's layout: the reference and each curve's displacement overlaid (mm, or
     µm below 0.1 mm), the MSE window shaded, and the coil current below (A)."""
     data = [(label, r, c) for label, r in curves if (c := _curves(r)) is not None]
@@ -543,32 +661,38 @@ def composite_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path
     fig = _figure((7.5, 5.5))
     a1, a2 = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
     t0, ref0 = data[0][2][0], data[0][2][1]
-    a1.plot(*thin(fig, t0, ref0 * scale), color="k", lw=1.1, ls="--", label="reference",
-            zorder=20)
+    a1.plot(*thin(fig, t0, ref0 * scale), color="k", lw=1.1, ls="--", label="reference", zorder=20)
     # the last curve (the highest K, often a rail-to-rail oscillation) drawn first, at the
     # back, so it does not hide the others
     for i in reversed(range(len(data))):
         label, _r, (t, _ref, x, u) = data[i]
-        a1.plot(*thin(fig, t, x * scale), lw=0.9, color=f"C{i}", label=label,
-                zorder=2 + len(data) - i)
+        a1.plot(
+            *thin(fig, t, x * scale), lw=0.9, color=f"C{i}", label=label, zorder=2 + len(data) - i
+        )
         a2.plot(*thin(fig, t, u), lw=0.7, color=f"C{i}", zorder=2 + len(data) - i)
     w = _get(data[0][1].config, "window", "control.window")
     if isinstance(w, list | tuple) and len(w) == 2:
         for a in (a1, a2):
-            a.axvspan(w[0], w[1], color="0.85", zorder=0,
-                      label="MSE window" if a is a1 else None)
+            a.axvspan(w[0], w[1], color="0.85", zorder=0, label="MSE window" if a is a1 else None)
     a1.set_ylabel(f"displacement [{unit}]")
     a2.set_ylabel("coil current [A]")
     a2.set_xlabel("time [s]")
     fig.suptitle(title, fontsize="medium")
     handles, labels = a1.get_legend_handles_labels()
-    order = sorted(range(len(labels)), key=lambda j: (labels[j] != "reference",
-                                                      labels[j] == "MSE window",
-                                                      -j if j else 0))
+    order = sorted(
+        range(len(labels)),
+        key=lambda j: (labels[j] != "reference", labels[j] == "MSE window", -j if j else 0),
+    )
     # above the axes, in one or two rows: inside them it covered the curves
-    a1.legend([handles[j] for j in order], [labels[j] for j in order], fontsize="small",
-              loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=min(len(labels), 3),
-              frameon=False)
+    a1.legend(
+        [handles[j] for j in order],
+        [labels[j] for j in order],
+        fontsize="small",
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+        ncol=min(len(labels), 3),
+        frameon=False,
+    )
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
     return _save(fig, path, dpi=110)
@@ -588,7 +712,7 @@ def thesis_figures(runs: Sequence[Run], fdir: Path) -> list[Path]:
 
 def thesis_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
     """The figures of :func:`thesis_figures`, one task each."""
-    from msmctl.report.figures_thesis import own_layout_tasks
+    from msmctl.report.figures_thesis import k_sweep_figure, own_layout_tasks
     from msmctl.report.render import FigureTask
     from msmctl.report.runs import config_variants, reference_text
 
@@ -603,22 +727,29 @@ def thesis_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
                 continue
             if select in TECHNIQUES and run_mode(r) != select:
                 continue
-            if select not in TECHNIQUES and select != "fixed" and \
-                    reference_text(r) != select:
+            if select not in TECHNIQUES and select != "fixed" and reference_text(r) != select:
                 continue
             groups.setdefault(variants.get(r.path, ""), []).append(r)
         for i, (variant, group) in enumerate(sorted(groups.items())):
             if by == "K":
                 k_div = 1.1e-4 if exp.startswith("table5_1") else 1.0
                 group = sorted(group, key=lambda r: run_k(r) or 0.0)
-                curves = [(f"K = {(run_k(r) or 0.0) * k_div:.0e}"
-                           + (" (thesis K)" if k_div != 1.0 else ""), r) for r in group]
+                curves = [
+                    (
+                        f"K = {(run_k(r) or 0.0) * k_div:.0e}"
+                        + (" (thesis K)" if k_div != 1.0 else ""),
+                        r,
+                    )
+                    for r in group
+                ]
             else:
                 order = list(TECHNIQUES)
-                group = sorted(group, key=lambda r: order.index(run_mode(r))
-                               if run_mode(r) in order else 9)
+                group = sorted(
+                    group, key=lambda r: order.index(run_mode(r)) if run_mode(r) in order else 9
+                )
                 curves = [(TECHNIQUES.get(run_mode(r) or "", "?"), r) for r in group]
             name = f"{stem}.png" if i == 0 else f"{stem}_{i + 1}.png"
             full = title + (f"\n[{variant}]" if variant else "")
-            out.append(FigureTask(fdir / name, composite_figure, (full, curves, fdir / name)))
+            draw = k_sweep_figure if stem in ZOOMED_FIGURES else composite_figure
+            out.append(FigureTask(fdir / name, draw, (full, curves, fdir / name)))
     return out

@@ -1,7 +1,8 @@
 """Thesis figures drawn in their own layouts, one composite each, named after the thesis
 figure: Figs. 2.11-2.12 (two Preisach densities and their loops), Fig. 3.2 (the
-initialisation pulse train), Figs. 3.10-3.12 (the inversion-free feedforward with K = 1e7)
-and Fig. 5.4 (the PI in the adaptive loop, with the error it makes visible).
+initialisation pulse train), Figs. 3.10-3.12 (the inversion-free feedforward with K = 1e7),
+Fig. 5.4 (the PI in the adaptive loop, with the error it makes visible) and the K sweeps of
+Figs. 5.3 and 5.5 (:func:`k_sweep_figure`, whose runs :mod:`msmctl.report.figures` picks).
 
 Each figure reads the runs of one thesis spec (``experiments/thesis/fig2_11_density.yaml``,
 ``fig3_2_pulses.yaml``, ``fig3_10_inversion.yaml``, ``fig5_4_adaptive_pi.yaml``) by
@@ -18,7 +19,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from msmctl.report.canvas import _curves, _figure, _save, thin
+from msmctl.report.canvas import (
+    RAIL_SHARE,
+    ZOOM_PERIODS,
+    _curves,
+    _figure,
+    _save,
+    one_per_label,
+    rail_share,
+    thin,
+    zoom_window,
+)
 from msmctl.report.runs import Run, _get, config_variants, run_mode
 from msmctl.report.tables import TECHNIQUES
 
@@ -491,8 +502,7 @@ def tracking_error_figure(
     fig = _figure((7.5, 7.2))
     a1, a2, a3 = fig.subplots(3, 1, sharex=True, height_ratios=[2, 1.4, 1])
     t0, ref0 = data[0][2][0], data[0][2][1]
-    a1.plot(*thin(fig, t0, ref0 * k), color="k", lw=1.1, ls="--", label="reference",
-            zorder=20)
+    a1.plot(*thin(fig, t0, ref0 * k), color="k", lw=1.1, ls="--", label="reference", zorder=20)
     for i, (label, r, (t, ref, x, u)) in enumerate(data):
         style = _draw_order(len(data) - 1 - i if last_on_top else i, len(data))
         style["color"] = f"C{i}"
@@ -573,6 +583,103 @@ def fig5_4_figure(title: str, runs: Sequence[Run], path: Path) -> Path | None:
             label += f" (RMS error {rmse * 1e6:.3g} µm in the window)"
         curves.append((label, r))
     return tracking_error_figure(title, curves, path, pi_current=True, last_on_top=True, ncol=2)
+
+
+# --------------------------------------------------------------------------- Figs. 5.3, 5.5
+#: the reference's line in :func:`k_sweep_figure`
+_REFERENCE = {"color": "k", "lw": 1.1, "ls": "--", "zorder": 20}
+
+
+def _k_sweep_rows(data: list) -> tuple[list[tuple[str, list, str]], bool]:
+    """The rows of :func:`k_sweep_figure` as (quantity, curves, y label), and whether the
+    rows of the curves that are not rail to rail are among them (the first three)."""
+    rail = [d for d in data if rail_share(d[1], d[2][0], d[2][3]) > RAIL_SHARE]
+    tracking = [d for d in data if d not in rail]
+    unit = _scale(max(float(np.nanmax(np.abs(c[1]))) for _, _, c in data))[1]
+    rows: list[tuple[str, list, str]] = []
+    if tracking:
+        rows += [
+            ("x", tracking, f"displacement [{unit}]"),
+            ("e", tracking, "error r - x [µm]"),
+            ("u", tracking, "coil current [A]"),
+        ]
+    if rail:
+        rows.append(("x", rail, f"displacement [{unit}]"))
+    return rows, bool(tracking)
+
+
+def k_sweep_figure(title: str, curves: Sequence[tuple[str, Run]], path: Path) -> Path | None:
+    """Figs. 5.3 and 5.5: a K sweep over the whole run (left) and zoomed on the reference's
+    last periods (right, :func:`msmctl.report.canvas.zoom_window`), the curves whose coil
+    current is rail to rail (:func:`msmctl.report.canvas.rail_share` above
+    :data:`msmctl.report.canvas.RAIL_SHARE`) apart from the others.
+
+    Rows: the other curves' displacement with the reference, their error r - x (µm) and
+    their coil current; then the rail-to-rail curves' displacement, when there are any.
+    The MSE window is shaded; a curve keeps its colour in every panel, the lowest K on top.
+
+    Parameters
+    ----------
+    title : str
+        The figure's title.
+    curves : sequence of (str, Run)
+        Legend label (the K) and run, lowest K first; the first run of each label is drawn.
+    path : pathlib.Path
+        PNG file to write.
+
+    Returns
+    -------
+    pathlib.Path or None
+        ``path``, or None when no run has the tracking signals.
+    """
+    data = one_per_label([(lab, r, c) for lab, r in curves if (c := _curves(r)) is not None])
+    if not data:
+        return None
+    colour = {label: f"C{i}" for i, (label, _r, _c) in enumerate(data)}
+    rows, tracks = _k_sweep_rows(data)
+    k = _scale(max(float(np.nanmax(np.abs(c[1]))) for _, _, c in data))[0]
+    fig = _figure((10.5, 2.3 * len(rows) + 1.4))
+    axes = np.atleast_2d(fig.subplots(len(rows), 2, sharex="col", width_ratios=[2.2, 1]))
+    t0, ref0 = data[0][2][0], data[0][2][1]
+    z0, z1 = zoom_window(data[0][1], t0)
+    w = _get(data[0][1].config, "window", "control.window")
+    for (kind, group, ylabel), (full, zoom) in zip(rows, axes, strict=True):
+        for ax, zoomed in ((full, False), (zoom, True)):
+            if kind == "x":
+                keep = (t0 >= z0) & (t0 <= z1) if zoomed else slice(None)
+                ax.plot(*thin(fig, t0[keep], ref0[keep] * k), label="reference", **_REFERENCE)
+            # the lowest K on top, the higher ones thinner and paler (their oscillations
+            # are the larger); the zoom draws its own samples only, so thinning keeps them
+            for i, (label, _r, (t, ref, x, u)) in enumerate(group):
+                keep = (t >= z0) & (t <= z1) if zoomed else slice(None)
+                y = {"x": x * k, "e": (ref - x) * 1e6, "u": u}[kind]
+                style = {**_draw_order(i, len(group)), "color": colour[label]}
+                ax.plot(*thin(fig, t[keep], y[keep]), label=label, **style)
+            if isinstance(w, list | tuple) and len(w) == 2:
+                # labelled in the zoom, so that the legend lists it after every K
+                ax.axvspan(
+                    w[0], w[1], color="0.85", zorder=0, label="MSE window" if zoomed else None
+                )
+            ax.grid(True, alpha=0.3)
+        full.axvline(z0, color="0.4", lw=0.8, ls=":", zorder=1)
+        full.set_ylabel(ylabel)
+        zoom.set_xlim(z0, z1)
+    if tracks:
+        axes[0][0].set_title(
+            "K whose coil current is not rail to rail (dotted: the zoom's start)", fontsize="small"
+        )
+    if len(rows) in (1, 4):  # a rail-to-rail row, last
+        axes[-1][0].set_title(
+            f"K with the coil current rail to rail (at a limit over more than "
+            f"{RAIL_SHARE:.0%} of the MSE window)",
+            fontsize="small",
+        )
+    axes[0][1].set_title(f"zoom: the last {ZOOM_PERIODS} periods", fontsize="small")
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    _figure_legend(fig, [*axes[:, 0], axes[0][1]], ncol=4)
+    fig.suptitle(title, fontsize="medium")
+    return _save(fig, path, dpi=110)
 
 
 #: thesis figure -> (experiment, drawing function, title)
@@ -674,6 +781,12 @@ def own_layout_tasks(runs: Sequence[Run], fdir: Path) -> list[FigureTask]:
             text += f"\n[{variant}]" if variant else ""
             name = f"{stem}.png" if i == 0 else f"{stem}_{i + 1}.png"
             # Fig. 3.10 runs the feedforward models (their kernels' first load)
-            out.append(FigureTask(fdir / name, draw, (text, group, fdir / name),
-                                  cost=4.0 if draw is fig3_10_figure else 1.0))
+            out.append(
+                FigureTask(
+                    fdir / name,
+                    draw,
+                    (text, group, fdir / name),
+                    cost=4.0 if draw is fig3_10_figure else 1.0,
+                )
+            )
     return out
