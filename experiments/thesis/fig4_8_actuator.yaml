@@ -36,9 +36,8 @@ validation: {duration: 20.0, seed: 12345}
 # n = 35 mesh, the same refined 8x around the relays the first pass weighted (the narrow
 # ramps need thresholds within a fraction of their 0.05-0.09 A width; a uniform mesh that
 # fine would be n ~ 280), and the 3-operator KP fit through the path.
-# Measured val_rmse_m (rich excitation, noise and filter on): NNLS 13.4 um (n = 35), 8.9 um
-# (n = 70, 5 min), refined from n = 35: 1.7 um (2268 relays, ~2 min); online filtered
-# 22.6 um (n = 35); the thesis's approach 45.8 um; KP 0.84 um.
+# Each method's validation error (val_rmse_m) and relay count (n_relays) are in the
+# report's table of this experiment, tables/runs_fig4_8_actuator.csv (msmctl report).
 # Each method takes only its own settings: the recursive ones an NLMS step (gain) and,
 # through the path, its regularisation relative to (2 max|g|)^2 (eps); KP the rows' step.
 grid:

@@ -8,9 +8,9 @@
 # The rows are whitened (prefilter: sensor): F's denominator makes the sensor noise in each
 # row white and a sum over the row's 10 samples keeps every sample's noise, so the path's
 # memory is G's ~40 ms instead of F's ~0.27 s and a row's transients are few.
-# Measured val_rmse_m: 4.82 um (refined, 1536 relays; before the whitening, cd_steps 8:
-# 4.80 um at a quarter of the speed); n = 35 without refinement 13.4 um (the offline NNLS
-# optimum on that mesh); refine: 6 reaches 3.85 um (2660 relays).
+# Its validation error (val_rmse_m) and relay count (n_relays) are in the report's table
+# of this experiment, tables/runs_fig4_8_online.csv (msmctl report); the offline NNLS on
+# the n = 35 mesh, the bound an unrefined online fit approaches, in runs_fig4_8_actuator.csv.
 schema_version: 1
 name: fig4_8_online
 kind: identification
