@@ -19,7 +19,7 @@ import textwrap
 import pytest
 
 KERNEL = textwrap.dedent("""\
-    import hashlib, json, sys
+    import hashlib, json, re, sys
     import numpy as np
     from msmctl._numba import _INLINER, njit
 
@@ -60,6 +60,9 @@ KERNEL = textwrap.dedent("""\
     lo = np.sort(rng.uniform(0, 1, 40)); hi = lo + rng.uniform(0, 1, 40)
     y = loop(np.sin(np.linspace(0, 20, 3000)) + 1.0, rng.uniform(0, 1, 40), lo, hi)
     (asm,) = loop.inspect_asm().values()
+    # older numba embeds object addresses (pickle buffers, the CPU context), which differ
+    # between any two compiles: they are not the code
+    asm = re.sub(r"(\\.const\\.pickle(?:buf|data)\\.)\\d+|0x[0-9a-f]+", r"\\1N", asm)
     print(json.dumps({"patched": _INLINER["patched"],
                       "y": hashlib.sha256(y.tobytes()).hexdigest(),
                       "asm": hashlib.sha256(asm.encode()).hexdigest()}))

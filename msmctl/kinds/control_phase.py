@@ -17,12 +17,12 @@ from pydantic import ValidationError
 
 from msmctl.backends.paramset import from_controller
 from msmctl.blocks.feedforward import Feedforward
-from msmctl.blocks.hysteresis import Preisach
+from msmctl.blocks.hysteresis import Preisach, RelayParams
 from msmctl.blocks.loop import run_closed_loop
 from msmctl.build import build_blocks, build_model, hysteresis_only_plant
 from msmctl.errors import SpecError
 from msmctl.identification import RecursiveNNLSIdentifier
-from msmctl.kinds.adaptive import TargetHandOvers, ff_weights, run_adaptive_rls
+from msmctl.kinds.adaptive import TargetHandOvers, run_adaptive_rls
 from msmctl.kinds.identify import spec_path
 from msmctl.kinds.metrics import tracking_metrics
 from msmctl.kinds.on_target import Link, keep_phase, log_signals, run_on_link, target_metrics
@@ -166,8 +166,9 @@ def relay_copy(model: Any) -> Preisach:
 def _ff_model(controller: Any, model: Any) -> Preisach:
     """The feedforward's model after an adaptive run: the identified relays, the weights
     the loop ended with."""
-    return Preisach(model.alpha, model.beta, ff_weights(controller).copy(), scale=1.0,
-                    offset=float(controller.mpf[1]))
+    relays = RelayParams(controller.mpf, controller.mpi)
+    return Preisach(model.alpha, model.beta, relays.weights.copy(), scale=1.0,
+                    offset=float(relays.offset))
 
 
 def _stability_note(info: dict[str, Any], message: str) -> str:
