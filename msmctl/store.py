@@ -36,28 +36,22 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
-import platform
 import re
-import shlex
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import msmctl.blocks.hysteresis as hyst
-from msmctl import resources
-from msmctl._version import __version__
 from msmctl.errors import EnvironmentProblem, SpecError
+from msmctl.provenance import command_line, git_commit, versions
 
 STATUSES = ("completed", "diverged", "failed", "interrupted")
 #: root attributes that time a run (s): the kernel calls alone, loading or compiling the
@@ -191,86 +185,6 @@ def _netcdf_attr(value: Any) -> Any:
     return value
 
 
-@lru_cache(maxsize=1)
-def git_commit() -> tuple[str, bool | None]:
-    """``(sha, dirty)`` of msmctl's own checkout; ``("unknown", None)`` without git.
-
-    Asks git about :func:`msmctl.resources.checkout_root` only: an installed msmctl whose
-    site-packages happens to sit inside some other repository must not record that
-    repository's commit. Outside its checkout: ``("none (installed package)", None)``.
-    """
-    root = resources.checkout_root()
-    if root is None:
-        return NO_CHECKOUT, None
-    try:
-        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10, check=True).stdout.strip()
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                 "--untracked-files=no"], capture_output=True, text=True,
-                                timeout=10, check=True).stdout
-    except (OSError, subprocess.SubprocessError):
-        return "unknown", None
-    return (sha or "unknown"), bool(status.strip())
-
-
-#: the ``git_commit`` attribute of a run written by an installed msmctl (not a checkout)
-NO_CHECKOUT = "none (installed package)"
-
-
-def command_line() -> str:
-    """The command line of this process, shell-quoted (``shlex.join(sys.argv)``)."""
-    return shlex.join(getattr(sys, "argv", None) or [])
-
-
-@lru_cache(maxsize=1)
-def _platform() -> dict[str, str]:
-    """What a run's last bits depend on beside the versions: the CPU (its name, and the one
-    numba compiles for) and the BLAS build with the kernels it chose for that CPU."""
-    name = platform.processor() or platform.machine() or "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    name = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        import llvmlite.binding as llvm
-
-        name = f"{name} (compiled for {llvm.get_host_cpu_name()})"
-    except Exception:  # pragma: no cover - llvmlite comes with numba
-        pass
-    blas = "unknown"
-    try:
-        from threadpoolctl import threadpool_info
-
-        libs = [i for i in threadpool_info() if i.get("user_api") == "blas"]
-        if libs:
-            blas = ", ".join(" ".join(str(i.get(k)) for k in ("internal_api", "version",
-                                                              "architecture") if i.get(k))
-                             for i in libs)
-    except Exception:  # pragma: no cover - threadpoolctl is a dependency
-        pass
-    return {"cpu": name, "blas": blas}
-
-
-@lru_cache(maxsize=1)
-def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-
-    out = {"msmctl_version": __version__, "python_version": platform.python_version(),
-           **_platform()}
-    for dist, key in (("numpy", "numpy"), ("numba", "numba"), ("scipy", "scipy"),
-                      ("control", "control"), ("h5py", "h5py")):
-        try:
-            out[f"{key}_version"] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[f"{key}_version"] = "unknown"
-    return out
-
-
 def _attr_value(value: Any) -> Any:
     if value is None:
         return "none"
@@ -302,16 +216,28 @@ def _set_attrs(obj: Any, values: dict[str, Any]) -> None:
         if h5py.h5a.exists(obj.id, name):
             obj.attrs[key] = value
             continue
-        h5py.h5a.create(obj.id, name, h5py.h5t.py_create(arr.dtype, logical=True),
-                        scalar).write(arr)
+        h5py.h5a.create(obj.id, name, h5py.h5t.py_create(arr.dtype, logical=True), scalar).write(
+            arr
+        )
 
 
-def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
-              config_hash: str, seed: int, schema_version: int, kind: str = "",
-              name: str = "", params: dict[str, Any] | None = None,
-              overrides: Sequence[str] = (), command: str | None = None,
-              backend: str = "sim", started: float | None = None,
-              check_s: float = 0.0) -> Path:
+def write_run(
+    path: str | os.PathLike,
+    result: RunResult,
+    *,
+    config_text: str,
+    config_hash: str,
+    seed: int,
+    schema_version: int,
+    kind: str = "",
+    name: str = "",
+    params: dict[str, Any] | None = None,
+    overrides: Sequence[str] = (),
+    command: str | None = None,
+    backend: str = "sim",
+    started: float | None = None,
+    check_s: float = 0.0,
+) -> Path:
     """Write one run file atomically (temporary name, then ``os.replace``).
 
     Parameters
@@ -354,17 +280,24 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
     # not swallowed by h5py's clean-up
     with deferred_sigint(), atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
-            root = dict(_versions())
+            root = dict(versions())
             root.update(
                 schema_version=schema_version,
                 created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                 git_commit=sha + ("+dirty" if dirty else ""),
                 git_dirty="unknown" if dirty is None else bool(dirty),
                 command_line=command_line() if command is None else command,
-                overrides=json.dumps(list(overrides)), hostname=socket.gethostname(),
-                seed=seed, status=result.status, message=result.message, kind=kind,
-                name=name, config_hash=config_hash, backend=backend,
-                params=json.dumps(params or {}, default=str, sort_keys=True))
+                overrides=json.dumps(list(overrides)),
+                hostname=socket.gethostname(),
+                seed=seed,
+                status=result.status,
+                message=result.message,
+                kind=kind,
+                name=name,
+                config_hash=config_hash,
+                backend=backend,
+                params=json.dumps(params or {}, default=str, sort_keys=True),
+            )
             root.update((k, float(v)) for k, v in result.timing.items())
             _set_attrs(f, root)
             f.create_dataset("config", data=config_text, dtype=h5py.string_dtype("utf-8"))
@@ -378,8 +311,13 @@ def write_run(path: str | os.PathLike, result: RunResult, *, config_text: str,
             if result.model is not None:
                 datasets, attrs = result.model.to_arrays()
                 grp = f.create_group("model")
-                _set_attrs(grp, {"class": type(result.model).__name__,
-                                 **{key: _attr_value(value) for key, value in attrs.items()}})
+                _set_attrs(
+                    grp,
+                    {
+                        "class": type(result.model).__name__,
+                        **{key: _attr_value(value) for key, value in attrs.items()},
+                    },
+                )
                 for key, value in datasets.items():
                     grp.create_dataset(key, data=np.asarray(value))
             if started is not None:  # last, so that it covers the writing
@@ -442,8 +380,9 @@ def read_model(path: str | os.PathLike) -> Any:
     return model_class(cls).from_arrays(datasets, attrs)
 
 
-def read_run_header(path: str | os.PathLike) -> tuple[dict[str, Any], str, dict[str, str],
-                                                       dict[str, Any], Any]:
+def read_run_header(
+    path: str | os.PathLike,
+) -> tuple[dict[str, Any], str, dict[str, str], dict[str, Any], Any]:
     """A run file without its signals' values (what a report's tables need):
     ``(attrs, config text, signal units, metrics, model)``, the model as ``(class,
     datasets, attrs)`` or None.
@@ -469,8 +408,9 @@ def _read(path: Path, signals: bool) -> tuple:
             config_text = str(_plain(f["config"][()]))
             values = {k: ds[()] for k, ds in f["signals"].items()} if signals else None
             units = {k: str(_plain(ds.attrs.get("units", ""))) for k, ds in f["signals"].items()}
-            metrics = {k: _plain(v) for k, v in f["metrics"].attrs.items()} \
-                if "metrics" in f else {}
+            metrics = (
+                {k: _plain(v) for k, v in f["metrics"].attrs.items()} if "metrics" in f else {}
+            )
             found = read_model_arrays(f)
     except OSError as exc:
         raise ValueError(f"{path}: cannot read the run file ({exc})") from None
@@ -511,9 +451,17 @@ def read_run(path: str | os.PathLike, *, load_model: bool = True) -> RunRecord:
         arrays = (datasets, mattrs)
         if load_model:
             model = model_class(cls).from_arrays(datasets, mattrs)
-    return RunRecord(path=path, attrs=attrs, config=config if isinstance(config, dict) else {},
-                     config_text=config_text, signals=signals, units=units, metrics=metrics,
-                     model=model, model_arrays=arrays)
+    return RunRecord(
+        path=path,
+        attrs=attrs,
+        config=config if isinstance(config, dict) else {},
+        config_text=config_text,
+        signals=signals,
+        units=units,
+        metrics=metrics,
+        model=model,
+        model_arrays=arrays,
+    )
 
 
 #: run statuses that are results and are never recomputed
@@ -538,9 +486,12 @@ def run_index(out_dir: str | os.PathLike) -> dict[str, list[Path]]:
     return index
 
 
-def find_run(config_hash: str, out_dir: str | os.PathLike,
-             index: dict[str, list[Path]] | None = None, backend: str = "sim"
-             ) -> Path | None:
+def find_run(
+    config_hash: str,
+    out_dir: str | os.PathLike,
+    index: dict[str, list[Path]] | None = None,
+    backend: str = "sim",
+) -> Path | None:
     """The run file in ``out_dir`` that already holds the result of the run with this
     config hash on this backend, if any (resume).
 
@@ -558,10 +509,12 @@ def find_run(config_hash: str, out_dir: str | os.PathLike,
         try:
             with deferred_sigint(), h5py.File(path, "r") as f:
                 attrs = f.attrs
-                if (str(_plain(attrs.get("config_hash", ""))) == config_hash
-                        and str(_plain(attrs.get("backend", "sim"))) == backend
-                        and str(_plain(attrs.get("status", ""))) in CACHED_STATUSES
-                        and "signals" in f):
+                if (
+                    str(_plain(attrs.get("config_hash", ""))) == config_hash
+                    and str(_plain(attrs.get("backend", "sim"))) == backend
+                    and str(_plain(attrs.get("status", ""))) in CACHED_STATUSES
+                    and "signals" in f
+                ):
                     return path
         except OSError:
             continue
@@ -597,8 +550,7 @@ def _pid_alive(pid: int) -> bool:
         return True
 
 
-def remove_stale_temporaries(out_dir: str | os.PathLike, age_s: float = STALE_TEMP_S
-                             ) -> list[Path]:
+def remove_stale_temporaries(out_dir: str | os.PathLike, age_s: float = STALE_TEMP_S) -> list[Path]:
     """Delete the temporaries (see :func:`temporary_path`) that dead processes left in
     ``out_dir``: this host's whose process is gone (kill -9, power loss), other hosts' (a
     shared file system) untouched for an hour, and names without an owner untouched for
@@ -679,8 +631,10 @@ def prepare_output_dir(path: str | os.PathLike, key: str = "--out") -> Path:
 
     directory = Path(path)
     if directory.exists() and not directory.is_dir():
-        raise SpecError(f"{directory} exists and is not a directory; expected a directory "
-                        f"for the output files", key=key)
+        raise SpecError(
+            f"{directory} exists and is not a directory; expected a directory for the output files",
+            key=key,
+        )
     try:
         directory.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=directory, prefix=".msmctl-probe-"):
@@ -716,8 +670,9 @@ class OutputLock:
         try:
             self._fh = self.path.open("a+")
         except OSError as exc:
-            raise EnvironmentProblem(f"{self.path}: cannot create the lock file "
-                                     f"({exc.strerror or exc})") from None
+            raise EnvironmentProblem(
+                f"{self.path}: cannot create the lock file ({exc.strerror or exc})"
+            ) from None
         try:
             fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

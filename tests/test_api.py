@@ -14,16 +14,20 @@ from helpers import TINY_SPEC, write_yaml
 import msmctl
 from msmctl.blocks.hysteresis import Preisach
 from msmctl.errors import SpecError
-from msmctl.store import NO_CHECKOUT, RunRecord
+from msmctl.provenance import NO_CHECKOUT
+from msmctl.store import RunRecord
 
 
 def test_import_is_light_and_the_api_is_lazy():
-    code = ("import sys, msmctl; heavy = [m for m in ('numba', 'h5py', 'matplotlib', "
-            "'xarray', 'msmctl.api') if m in sys.modules]; print(heavy); "
-            "msmctl.run_spec; import msmctl._numba as n; print(n._CACHE['enabled'] or "
-            "n._CACHE['warned'])")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, timeout=120).stdout.split()
+    code = (
+        "import sys, msmctl; heavy = [m for m in ('numba', 'h5py', 'matplotlib', "
+        "'xarray', 'msmctl.api') if m in sys.modules]; print(heavy); "
+        "msmctl.run_spec; import msmctl._numba as n; print(n._CACHE['enabled'] or "
+        "n._CACHE['warned'])"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    ).stdout.split()
     assert out == ["[]", "True"]  # nothing heavy at import; the cache is on once used
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         msmctl.nope  # noqa: B018
@@ -55,8 +59,7 @@ def test_run_spec_from_a_dict_returns_the_records_in_grid_order(tmp_path):
         assert rec.path.parent == tmp_path / "out"
 
 
-def test_run_spec_from_a_path_equals_the_dict_and_resumes(tiny_spec, tmp_path,
-                                                          monkeypatch):
+def test_run_spec_from_a_path_equals_the_dict_and_resumes(tiny_spec, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (from_path,) = msmctl.run_spec(tiny_spec)  # default out: results/<name>
     assert from_path.path.parent == tmp_path / "results" / "tiny"
@@ -72,8 +75,7 @@ def test_run_spec_from_a_path_equals_the_dict_and_resumes(tiny_spec, tmp_path,
 
 def test_a_shipped_spec_loads_from_any_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    runs = msmctl.load_spec("experiments/thesis/fig2_9_hysteresis.yaml",
-                            sets=["sim.duration=0.1"])
+    runs = msmctl.load_spec("experiments/thesis/fig2_9_hysteresis.yaml", sets=["sim.duration=0.1"])
     assert len(runs) == 4 and all(r.spec.name == "fig2_9_hysteresis" for r in runs)
 
 
@@ -86,20 +88,23 @@ def test_overrides_are_not_part_of_the_config_hash(tmp_path):
 
 
 def test_a_dict_includes_relative_to_the_current_directory(tmp_path, monkeypatch):
-    write_yaml(tmp_path / "mesh.yaml", {"model": {"type": "preisach", "n": 4,
-                                                  "density": "random"}})
+    write_yaml(tmp_path / "mesh.yaml", {"model": {"type": "preisach", "n": 4, "density": "random"}})
     monkeypatch.chdir(tmp_path)
     spec = {k: v for k, v in TINY_SPEC.items() if k != "model"}
     (run,) = msmctl.load_spec({**spec, "include": "mesh.yaml"})
     assert run.spec.model.n == 4
 
 
-@pytest.mark.parametrize("bad, match", [
-    ({**TINY_SPEC, "kind": "nope"}, "kind"),
-    ({**TINY_SPEC, "sim": {"fs": -1.0, "duration": 0.2}}, "sim.fs"),
-    ({**TINY_SPEC, "include": "missing.yaml"}, "missing.yaml"),
-    (["not", "a", "mapping"], "mapping"),
-], ids=["kind", "fs", "include", "list"])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({**TINY_SPEC, "kind": "nope"}, "kind"),
+        ({**TINY_SPEC, "sim": {"fs": -1.0, "duration": 0.2}}, "sim.fs"),
+        ({**TINY_SPEC, "include": "missing.yaml"}, "missing.yaml"),
+        (["not", "a", "mapping"], "mapping"),
+    ],
+    ids=["kind", "fs", "include", "list"],
+)
 def test_bad_input_raises_spec_error_before_any_file(bad, match, tmp_path):
     with pytest.raises(SpecError, match=match) as info:
         msmctl.run_spec(bad, out=tmp_path / "out")

@@ -14,12 +14,26 @@ ROOT = Path(__file__).resolve().parents[1] / "msmctl"
 
 #: the layers, lowest first: a module may import from its own row and the rows above it
 LAYERS: list[tuple[str, ...]] = [
-    ("msmctl._version", "msmctl.errors", "msmctl.thesis", "msmctl._numba", "msmctl._cache",
-     "msmctl.resources"),
+    (
+        "msmctl._version",
+        "msmctl.errors",
+        "msmctl.thesis",
+        "msmctl._numba",
+        "msmctl._cache",
+        "msmctl.resources",
+        "msmctl.provenance",
+    ),
     ("msmctl.signals", "msmctl.safety"),
-    ("msmctl.blocks.hysteresis", "msmctl.blocks.lti", "msmctl.blocks.sensor",
-     "msmctl.blocks.pi", "msmctl.blocks.feedforward", "msmctl.blocks.identifier",
-     "msmctl.blocks.loop", "msmctl.blocks"),
+    (
+        "msmctl.blocks.hysteresis",
+        "msmctl.blocks.lti",
+        "msmctl.blocks.sensor",
+        "msmctl.blocks.pi",
+        "msmctl.blocks.feedforward",
+        "msmctl.blocks.identifier",
+        "msmctl.blocks.loop",
+        "msmctl.blocks",
+    ),
     ("msmctl.identification",),
     ("msmctl.spec",),  # a spec's identifier builds its estimator (spec.identifier)
     ("msmctl.design",),
@@ -33,8 +47,11 @@ LAYERS: list[tuple[str, ...]] = [
     ("msmctl.cli", "msmctl.__main__", "msmctl"),
 ]
 #: (importer prefix, imported prefix) pairs that the ranks alone would allow
-FORBIDDEN = [("msmctl.backends", "msmctl.spec"), ("msmctl.backends", "msmctl.kinds"),
-             ("msmctl.backends", "msmctl.build")]
+FORBIDDEN = [
+    ("msmctl.backends", "msmctl.spec"),
+    ("msmctl.backends", "msmctl.kinds"),
+    ("msmctl.backends", "msmctl.build"),
+]
 
 
 def _module_name(path: Path) -> str:
@@ -53,8 +70,12 @@ def _imports(path: Path) -> set[str]:
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names if a.name.split(".")[0] == "msmctl")
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module \
-                and node.module.split(".")[0] == "msmctl":
+        elif (
+            isinstance(node, ast.ImportFrom)
+            and node.level == 0
+            and node.module
+            and node.module.split(".")[0] == "msmctl"
+        ):
             subs = [f"{node.module}.{a.name}" for a in node.names]
             found = [s for s in subs if s in MODULES]
             out.update(found)
@@ -92,8 +113,13 @@ def test_imports_go_to_the_same_or_a_lower_layer(module):
 
 
 def test_backends_never_see_a_spec():
-    bad = [(m, d) for m, deps in GRAPH.items() for d in deps for a, b in FORBIDDEN
-           if (m == a or m.startswith(a + ".")) and (d == b or d.startswith(b + "."))]
+    bad = [
+        (m, d)
+        for m, deps in GRAPH.items()
+        for d in deps
+        for a, b in FORBIDDEN
+        if (m == a or m.startswith(a + ".")) and (d == b or d.startswith(b + "."))
+    ]
     assert not bad
 
 
@@ -106,7 +132,7 @@ def test_no_import_cycles():
         stack.append(m)
         for d in sorted(GRAPH.get(m, ())):
             if state.get(d) == 1:
-                cycle = stack[stack.index(d):] + [d]
+                cycle = stack[stack.index(d) :] + [d]
                 raise AssertionError("import cycle: " + " -> ".join(cycle))
             if d in GRAPH and d not in state:
                 visit(d)
@@ -121,8 +147,10 @@ def test_no_import_cycles():
 def test_the_checker_sees_a_planted_violation(tmp_path):
     # the checker itself: a backend importing the spec layer is caught
     planted = tmp_path / "bad.py"
-    planted.write_text("from msmctl.spec.compose import load_runs\n"
-                       "def f():\n    from msmctl.build import build_model\n")
+    planted.write_text(
+        "from msmctl.spec.compose import load_runs\n"
+        "def f():\n    from msmctl.build import build_model\n"
+    )
     deps = _imports(planted)
     assert deps == {"msmctl.spec.compose", "msmctl.build"}
     assert any(_rank(d) > _rank("msmctl.backends.udp") for d in deps)

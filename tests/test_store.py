@@ -14,7 +14,8 @@ import pytest
 
 from msmctl import __version__, resources
 from msmctl.blocks.hysteresis import KP, PiecewiseActuator, Preisach
-from msmctl.store import NO_CHECKOUT, RunResult, git_commit, read_model, read_run, write_run
+from msmctl.provenance import NO_CHECKOUT, git_commit
+from msmctl.store import RunResult, read_model, read_run, write_run
 
 
 def _result(model=None, status="completed"):
