@@ -166,7 +166,8 @@ def plain_thesis(r, noise, gA, gB, gC, gx, dbuf, fA, fB, fC, fD, fx, kp, ki, Ts,
                 j += 1
             y0 = ppf[of + nf + j - 1]
             fall = y0 + (ppf[of + nf + j] - y0) * (u - ppf[of + j - 1]) / (
-                ppf[of + j] - ppf[of + j - 1])
+                ppf[of + j] - ppf[of + j - 1]
+            )
         yh = min(fall, max(rise, yh))
         d = dbuf[dp]
         dbuf[dp] = yh
@@ -186,8 +187,33 @@ def plain_thesis(r, noise, gA, gB, gC, gx, dbuf, fA, fB, fC, fD, fx, kp, ki, Ts,
 
 
 @numba.njit(**PLAIN_OPTS)
-def plain_linear_feedback(r, noise, gA, gB, gC, gx, dbuf, fA, fB, fC, fD, fx, kp, ki, Ts,
-                          u_lo, u_hi, o_u, o_uff, o_ufb, o_x, o_h, o_ymeas, o_y, o_ymodel):
+def plain_linear_feedback(
+    r,
+    noise,
+    gA,
+    gB,
+    gC,
+    gx,
+    dbuf,
+    fA,
+    fB,
+    fC,
+    fD,
+    fx,
+    kp,
+    ki,
+    Ts,
+    u_lo,
+    u_hi,
+    o_u,
+    o_uff,
+    o_ufb,
+    o_x,
+    o_h,
+    o_ymeas,
+    o_y,
+    o_ymodel,
+):
     """Feedback only on the linear plant: F, PI, limiter, delay, G."""
     g00, g01, g10, g11 = gA[0, 0], gA[0, 1], gA[1, 0], gA[1, 1]
     gb0, gb1, gc0, gc1 = gB[0], gB[1], gC[0], gC[1]
@@ -276,14 +302,42 @@ def plain_run(make, plain, r):
     # (page faults, up to 4 ms for 8 x 800 kB) fall on whichever loop gets fresh memory
     out = {k: np.empty(r.size) for k in NAMES}
     f, g = ctrl.sensor.filter, plant.G
-    common = (r, noise, g.A, g.B, g.C, plant.gx, plant.dbuf, f.A, f.B, f.C, f.D, ctrl.fx,
-              ctrl.pi.kp, ctrl.pi.ki, 1.0 / ctrl.fs)
+    common = (
+        r,
+        noise,
+        g.A,
+        g.B,
+        g.C,
+        plant.gx,
+        plant.dbuf,
+        f.A,
+        f.B,
+        f.C,
+        f.D,
+        ctrl.fx,
+        ctrl.pi.kp,
+        ctrl.pi.ki,
+        1.0 / ctrl.fs,
+    )
     if ctrl.ff is None:
         args = (*common, ctrl.u_lo, ctrl.u_hi)
     else:
-        args = (*common, ctrl.ff.K, ctrl.ff.h, ctrl.u_lo, ctrl.u_hi, ctrl.mpf, ctrl.mpi,
-                ctrl.msf, ctrl.msi, ctrl.ff_state[0], ctrl.ff_state[1], plant.hpf, plant.hpi,
-                plant.hsf[0])
+        args = (
+            *common,
+            ctrl.ff.K,
+            ctrl.ff.h,
+            ctrl.u_lo,
+            ctrl.u_hi,
+            ctrl.mpf,
+            ctrl.mpi,
+            ctrl.msf,
+            ctrl.msi,
+            ctrl.ff_state[0],
+            ctrl.ff_state[1],
+            plant.hpf,
+            plant.hpi,
+            plant.hsf[0],
+        )
     done = plain(*args, *(out[k] for k in NAMES))
     dt = time.perf_counter() - t0
     assert done == r.size
@@ -330,16 +384,23 @@ def compare(label: str, make, plain) -> None:
         ker.append(k)
         pln.append(p)
     print(f"{label}, {DURATION:g} s at {FS:g} Hz, {REPEATS} interleaved runs, median (min):")
-    for name, v in (("run_closed_loop (API)", api), ("kernel call alone", ker),
-                    ("plain loop + outputs", pln)):
+    for name, v in (
+        ("run_closed_loop (API)", api),
+        ("kernel call alone", ker),
+        ("plain loop + outputs", pln),
+    ):
         med, low = statistics.median(v), min(v)
-        print(f"  {name:22s} {med * 1e3:6.2f} ms ({low * 1e3:5.2f})  "
-              f"{DURATION / med:8,.0f}x ({DURATION / low:7,.0f}x) real time  "
-              f"{med / (DURATION * FS) * 1e9:5.1f} ns/sample")
+        print(
+            f"  {name:22s} {med * 1e3:6.2f} ms ({low * 1e3:5.2f})  "
+            f"{DURATION / med:8,.0f}x ({DURATION / low:7,.0f}x) real time  "
+            f"{med / (DURATION * FS) * 1e9:5.1f} ns/sample"
+        )
     ma, mk, mp = (statistics.median(v) for v in (api, ker, pln))
-    print(f"  API / plain {ma / mp:.2f}x (min {min(api) / min(pln):.2f}x), kernel alone / "
-          f"plain {mk / mp:.2f}x (min {min(ker) / min(pln):.2f}x); signals bit-identical to "
-          f"the plain loop: {same}")
+    print(
+        f"  API / plain {ma / mp:.2f}x (min {min(api) / min(pln):.2f}x), kernel alone / "
+        f"plain {mk / mp:.2f}x (min {min(ker) / min(pln):.2f}x); signals bit-identical to "
+        f"the plain loop: {same}"
+    )
 
 
 CACHE_PROBE = """
@@ -358,16 +419,21 @@ print(sum(sum(k.stats.cache_misses.values()) for k in loop._KERNELS.values()),
 
 
 def main() -> None:
-    compare("thesis loop: mode both, 630-relay fast Preisach feedforward, staircase plant",
-            blocks, plain_thesis)
-    compare("same with a 20,100-relay feedforward (n = 200)", lambda: blocks(200),
-            plain_thesis)
+    compare(
+        "thesis loop: mode both, 630-relay fast Preisach feedforward, staircase plant",
+        blocks,
+        plain_thesis,
+    )
+    compare("same with a 20,100-relay feedforward (n = 200)", lambda: blocks(200), plain_thesis)
     compare("feedback only, linear plant", linear_blocks, plain_linear_feedback)
     for attempt in ("first", "second"):
-        out = subprocess.run([sys.executable, "-c", CACHE_PROBE], capture_output=True,
-                             text=True, check=True).stdout.split()
-        print(f"{attempt} fresh process: {out[2]} kernel variants, compiled {out[0]}, "
-              f"loaded from numba's cache {out[1]}")
+        out = subprocess.run(
+            [sys.executable, "-c", CACHE_PROBE], capture_output=True, text=True, check=True
+        ).stdout.split()
+        print(
+            f"{attempt} fresh process: {out[2]} kernel variants, compiled {out[0]}, "
+            f"loaded from numba's cache {out[1]}"
+        )
 
 
 if __name__ == "__main__":
@@ -377,6 +443,7 @@ if __name__ == "__main__":
 
     _ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_results_option(_ap)
-    with recorded("bench_loop", "the closed loop against a plain numba loop",
-                  _ap.parse_args().write_results):
+    with recorded(
+        "bench_loop", "the closed loop against a plain numba loop", _ap.parse_args().write_results
+    ):
         main()

@@ -94,7 +94,7 @@ def _read(path: Path) -> Any | None:
         with open(path, encoding="utf-8") as fh:
             return json.load(fh)["value"]
     except (OSError, ValueError, KeyError, TypeError):  # absent, partial from an old
-        return None                                      # version, or not ours: recompute
+        return None  # version, or not ours: recompute
 
 
 def _write(path: Path, value: Any) -> None:
@@ -112,8 +112,9 @@ def _write(path: Path, value: Any) -> None:
                 pass
             raise
     except OSError as exc:  # a read-only or full cache costs time, never a result
-        print(f"msmctl: note: cache entry {path} not written ({exc.strerror or exc})",
-              file=sys.stderr)
+        print(
+            f"msmctl: note: cache entry {path} not written ({exc.strerror or exc})", file=sys.stderr
+        )
 
 
 def memo(namespace: str, inputs: Any, version: str, compute: Callable[[], Any]) -> Any:

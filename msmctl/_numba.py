@@ -104,8 +104,11 @@ def enable_cache() -> str | None:
     directory = os.environ.get("NUMBA_CACHE_DIR") or default_cache_dir()
     if not writable_dir(directory):
         if not _CACHE["warned"]:
-            print(f"msmctl: note: numba cache {directory} is not writable; compiling in "
-                  f"memory (each process compiles its kernels once)", file=sys.stderr)
+            print(
+                f"msmctl: note: numba cache {directory} is not writable; compiling in "
+                f"memory (each process compiles its kernels once)",
+                file=sys.stderr,
+            )
             _CACHE["warned"] = True
         return None
     os.environ["NUMBA_CACHE_DIR"] = directory
@@ -154,8 +157,7 @@ def _share_scope_when_inlining() -> bool:
         return False
     namespace = dict(vars(icc))
     try:
-        exec(compile(src.replace(_COPY_PER_BLOCK, _COPY_ONCE), icc.__file__, "exec"),
-             namespace)
+        exec(compile(src.replace(_COPY_PER_BLOCK, _COPY_ONCE), icc.__file__, "exec"), namespace)
         patched = namespace["inline_ir"]
     except Exception:  # whatever went wrong, numba's own inliner stays: slower, not wrong
         return False

@@ -79,8 +79,9 @@ def load_spec(spec: SpecSource, sets: Iterable[str] = ()) -> list[RunConfig]:
     return check_runs(runs, shown)
 
 
-def run_spec(spec: SpecSource, sets: Iterable[str] = (), out: str | os.PathLike | None = None
-             ) -> list[RunRecord]:
+def run_spec(
+    spec: SpecSource, sets: Iterable[str] = (), out: str | os.PathLike | None = None
+) -> list[RunRecord]:
     """Run every grid point of a spec on the simulation backend and read the results back.
 
     A grid point already stored in ``out`` (same config hash, completed or diverged) is

@@ -51,23 +51,41 @@ def build_model(spec: Any, *, seed: int = 0):
 
     if isinstance(spec, PreisachSpec):
         if spec.alpha is not None:
-            return hyst.Preisach(np.asarray(spec.alpha), np.asarray(spec.beta),
-                                 np.asarray(spec.weights), scale=spec.scale, offset=spec.offset)
+            return hyst.Preisach(
+                np.asarray(spec.alpha),
+                np.asarray(spec.beta),
+                np.asarray(spec.weights),
+                scale=spec.scale,
+                offset=spec.offset,
+            )
         density = np.asarray(spec.density) if isinstance(spec.density, list) else spec.density
         extra = {k: getattr(spec, k) for k in ("centre", "width") if getattr(spec, k) is not None}
-        return hyst.Preisach.grid(n=spec.n, lo=spec.lo, hi=spec.hi, density=density,
-                                  seed=spec.seed if spec.seed is not None else seed,
-                                  scale=spec.scale, offset=spec.offset, **extra)
+        return hyst.Preisach.grid(
+            n=spec.n,
+            lo=spec.lo,
+            hi=spec.hi,
+            density=density,
+            seed=spec.seed if spec.seed is not None else seed,
+            scale=spec.scale,
+            offset=spec.offset,
+            **extra,
+        )
     if isinstance(spec, PiecewiseSpec):
-        kwargs = {k: getattr(spec, k) for k in ("rise_thresholds", "rise_levels",
-                                                 "fall_thresholds", "fall_levels")
-                  if getattr(spec, k) is not None}
+        kwargs = {
+            k: getattr(spec, k)
+            for k in ("rise_thresholds", "rise_levels", "fall_thresholds", "fall_levels")
+            if getattr(spec, k) is not None
+        }
         return hyst.PiecewiseActuator(**kwargs)
     if isinstance(spec, KPSpec):
-        return hyst.KP(np.asarray(spec.alpha), np.asarray(spec.beta), np.asarray(spec.weights),
-                       np.asarray(spec.widths), offset=spec.offset)
+        return hyst.KP(
+            np.asarray(spec.alpha),
+            np.asarray(spec.beta),
+            np.asarray(spec.weights),
+            np.asarray(spec.widths),
+            offset=spec.offset,
+        )
     if isinstance(spec, StoredModelSpec):
-
         return read_model(spec.from_)
     raise TypeError(f"not a model spec: {type(spec).__name__}")
 
@@ -108,10 +126,18 @@ def design_gains(spec: Any) -> tuple[float, float, dict[str, float]]:
     if isinstance(pi, PIGains):
         return float(pi.kp), float(pi.ki), {}
     dyn = spec.plant.dynamics
-    d = _design((tuple(dyn.num), tuple(dyn.den)), spec.sensor.filter_hz, pi.bandwidth,
-                pi.phase_margin_deg, dyn.delay)
-    info = {"pi_crossover_rad_s": d.crossover_rad_s, "pi_phase_margin_deg": d.phase_margin_deg,
-            "pi_gain_margin_db": d.gain_margin_db}
+    d = _design(
+        (tuple(dyn.num), tuple(dyn.den)),
+        spec.sensor.filter_hz,
+        pi.bandwidth,
+        pi.phase_margin_deg,
+        dyn.delay,
+    )
+    info = {
+        "pi_crossover_rad_s": d.crossover_rad_s,
+        "pi_phase_margin_deg": d.phase_margin_deg,
+        "pi_gain_margin_db": d.gain_margin_db,
+    }
     return d.kp, d.ki, info
 
 
@@ -127,21 +153,26 @@ def plant_tf_for_design(spec: Any):
 _DESIGN_CODE = ("msmctl.design", "msmctl.blocks.lti", "msmctl.thesis")
 
 
-def _design(G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float,
-            delay: float) -> PIDesign:
+def _design(
+    G: tuple, filter_hz: float | None, bandwidth: float, phase_margin_deg: float, delay: float
+) -> PIDesign:
     """:func:`msmctl.design.design_pi`, once per distinct design: a grid's points, later
     processes and workers share it through :func:`msmctl._cache.memo` (its margin search
     and scipy's import cost more than everything else a check does)."""
 
     def compute() -> dict[str, float]:
         F = sensor_filter_coefficients(filter_hz) if filter_hz else None
-        return design_pi(G, F, bandwidth=bandwidth, phase_margin_deg=phase_margin_deg,
-                         delay=delay).as_dict()
+        return design_pi(
+            G, F, bandwidth=bandwidth, phase_margin_deg=phase_margin_deg, delay=delay
+        ).as_dict()
 
-    inputs = {"G": [list(map(float, G[0])), list(map(float, G[1]))],
-              "filter_hz": None if filter_hz is None else float(filter_hz),
-              "bandwidth": float(bandwidth), "phase_margin_deg": float(phase_margin_deg),
-              "delay": float(delay)}
+    inputs = {
+        "G": [list(map(float, G[0])), list(map(float, G[1]))],
+        "filter_hz": None if filter_hz is None else float(filter_hz),
+        "bandwidth": float(bandwidth),
+        "phase_margin_deg": float(phase_margin_deg),
+        "delay": float(delay),
+    }
     return PIDesign(**memo("pi_design", inputs, code_version(_DESIGN_CODE), compute))
 
 
@@ -149,12 +180,21 @@ def margins(kp: float, ki: float, spec: Any) -> tuple[float, float, float]:
     """:func:`msmctl.design.pi_margins` of given gains on a spec's design loop
     (:func:`plant_tf_for_design`), once per distinct input (:func:`msmctl._cache.memo`)."""
     G, F, delay = plant_tf_for_design(spec)
-    inputs = {"kp": float(kp), "ki": float(ki),
-              "G": [list(map(float, G[0])), list(map(float, G[1]))],
-              "F": None if F is None else [np.asarray(c, dtype=float).tolist() for c in F],
-              "delay": delay}
-    return tuple(memo("pi_margins", inputs, code_version(_DESIGN_CODE),
-                      lambda: list(pi_margins(kp, ki, G, F, delay))))
+    inputs = {
+        "kp": float(kp),
+        "ki": float(ki),
+        "G": [list(map(float, G[0])), list(map(float, G[1]))],
+        "F": None if F is None else [np.asarray(c, dtype=float).tolist() for c in F],
+        "delay": delay,
+    }
+    return tuple(
+        memo(
+            "pi_margins",
+            inputs,
+            code_version(_DESIGN_CODE),
+            lambda: list(pi_margins(kp, ki, G, F, delay)),
+        )
+    )
 
 
 #: the code a model's stroke depends on: part of its cache key
@@ -178,8 +218,13 @@ def model_stroke(spec: Any, lo: float, hi: float, *, seed: int = 0) -> tuple[flo
 
     if isinstance(spec, StoredModelSpec):
         return tuple(compute())
-    inputs = {"model": spec.model_dump(mode="json"), "type": type(spec).__name__,
-              "seed": int(seed), "lo": float(lo), "hi": float(hi)}
+    inputs = {
+        "model": spec.model_dump(mode="json"),
+        "type": type(spec).__name__,
+        "seed": int(seed),
+        "lo": float(lo),
+        "hi": float(hi),
+    }
     return tuple(memo("stroke", inputs, code_version(_STROKE_CODE), compute))
 
 
@@ -195,8 +240,9 @@ def build_blocks(spec: Any, *, shown: str | None = None):
     """
 
     fs = spec.sim.fs
-    u_lo, u_hi = check_current_limits(*spec.plant.current_limits, file=shown,
-                                      key="plant.current_limits")
+    u_lo, u_hi = check_current_limits(
+        *spec.plant.current_limits, file=shown, key="plant.current_limits"
+    )
     dyn = spec.plant.dynamics
     hyst = build_model(spec.plant.hysteresis, seed=spec.seed) if spec.plant.hysteresis else None
     G = (list(dyn.num), list(dyn.den))
@@ -204,8 +250,12 @@ def build_blocks(spec: Any, *, shown: str | None = None):
         G = normalised(G)
     plant = Plant(hyst, G, dyn.delay, fs)
 
-    sensor = Sensor(fs=fs, noise_std=float(spec.sensor.noise_std),
-                    quantisation=spec.sensor.quantisation, filter_hz=spec.sensor.filter_hz)
+    sensor = Sensor(
+        fs=fs,
+        noise_std=float(spec.sensor.noise_std),
+        quantisation=spec.sensor.quantisation,
+        filter_hz=spec.sensor.filter_hz,
+    )
     mode = spec.controller.mode
     info: dict[str, float] = {}
     pi = None
@@ -222,13 +272,21 @@ def build_blocks(spec: Any, *, shown: str | None = None):
             # the thesis (sections 5.2-5.3) feeds forward with the plant's own model
             model = build_model(spec.plant.hysteresis, seed=spec.seed)
         else:
-            raise SpecError("a feedforward on a linear plant needs a model",
-                            file=shown, key="controller.feedforward.model")
+            raise SpecError(
+                "a feedforward on a linear plant needs a model",
+                file=shown,
+                key="controller.feedforward.model",
+            )
         ff = Feedforward(model, ffs.K, fs, ffs.substeps, u_lo, u_hi)
         gain = ff.loop_gain()
-        info.update(ff_K=ffs.K, ff_substeps=ffs.substeps, ff_max_slope=ff.max_slope(),
-                    ff_loop_gain=gain, ff_stability_limit=STABILITY_LIMIT,
-                    ff_beyond_stability_limit=int(gain > STABILITY_LIMIT))
+        info.update(
+            ff_K=ffs.K,
+            ff_substeps=ffs.substeps,
+            ff_max_slope=ff.max_slope(),
+            ff_loop_gain=gain,
+            ff_stability_limit=STABILITY_LIMIT,
+            ff_beyond_stability_limit=int(gain > STABILITY_LIMIT),
+        )
     controller = Controller(mode, sensor, pi, ff, fs, u_lo, u_hi)
     return plant, controller, info
 
@@ -258,12 +316,21 @@ def target_plant(spec: Any):
     """
 
     plant, controller, _ = build_blocks(spec)
-    return SimPlant(plant, noise=float(controller.sensor.noise_std),
-                     quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)
+    return SimPlant(
+        plant,
+        noise=float(controller.sensor.noise_std),
+        quantisation=float(spec.sensor.quantisation),
+        seed=spec.seed + 7919,
+    )
 
 
-def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = SENSOR_FILTER_HZ,
-              delay_s: float = ACTUATOR_DELAY_S, g_tf=None) -> LinearPath | None:
+def make_path(
+    fs: float,
+    dynamics: bool = True,
+    filter_hz: float | None = SENSOR_FILTER_HZ,
+    delay_s: float = ACTUATOR_DELAY_S,
+    g_tf=None,
+) -> LinearPath | None:
     """The linear path from hysteresis output to the filtered measurement.
 
     Parameters
@@ -288,8 +355,9 @@ def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = SENSOR
     blocks = []
     delay = 0
     if dynamics:
-        blocks.append(DiscreteLTI(actuator_coefficients(normalised=True) if g_tf is None
-                                  else g_tf, fs))
+        blocks.append(
+            DiscreteLTI(actuator_coefficients(normalised=True) if g_tf is None else g_tf, fs)
+        )
         delay = delay_samples(delay_s, fs, key="dynamics.delay")
     if filter_hz is not None:
         blocks.append(DiscreteLTI(sensor_filter_coefficients(filter_hz), fs))
@@ -298,7 +366,7 @@ def make_path(fs: float, dynamics: bool = True, filter_hz: float | None = SENSOR
     path = LinearPath(blocks, delay)
     if filter_hz is not None:  # the noise enters before F: F's denominator whitens it
         f = blocks[-1]
-        path.noise_whitener = np.poly(f.A[:f.order, :f.order])
+        path.noise_whitener = np.poly(f.A[: f.order, : f.order])
     return path
 
 
@@ -338,13 +406,14 @@ def spec_plant(path: str, sets: Iterable[str] = ()) -> SimPlant:
     spec = runs[0].spec
     if spec.kind == "hysteresis":
         # an open-loop spec: the model alone, read one sample later (no dynamics, no noise)
-        return SimPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0,
-                               spec.sim.fs))
+        return SimPlant(Plant(build_model(spec.model, seed=spec.seed), None, 0.0, spec.sim.fs))
     if spec.kind == "identification":
         return identification_plant(spec)
     if spec.kind != "tracking":
-        raise ValueError(f"--plant: {path}: expected a tracking, hysteresis or "
-                         f"identification spec, got kind {spec.kind!r}")
+        raise ValueError(
+            f"--plant: {path}: expected a tracking, hysteresis or "
+            f"identification spec, got kind {spec.kind!r}"
+        )
     return target_plant(spec)
 
 
@@ -355,8 +424,9 @@ def identification_plant(spec: Any) -> SimPlant:
     host's). The same blocks and noise seed as the simulated measurement.
     """
     if spec.model is None:
-        raise ValueError("--plant: an identification spec with a recorded measurement has no "
-                         "plant to emulate")
+        raise ValueError(
+            "--plant: an identification spec with a recorded measurement has no plant to emulate"
+        )
     true = build_model(spec.model, seed=spec.seed)
     dyn = spec.plant.dynamics
     if dyn is None:
@@ -364,12 +434,17 @@ def identification_plant(spec: Any) -> SimPlant:
     else:
         G, delay = dynamics_tf(dyn)
         plant = Plant(true, G, delay, spec.sim.fs)
-    return SimPlant(plant, noise=float(spec.sensor.noise_std),
-                     quantisation=float(spec.sensor.quantisation), seed=spec.seed + 7919)
+    return SimPlant(
+        plant,
+        noise=float(spec.sensor.noise_std),
+        quantisation=float(spec.sensor.quantisation),
+        seed=spec.seed + 7919,
+    )
 
 
-def plant_file_for_spec(spec_path: str, n_samples: int | None = None,
-                        sets: Iterable[str] = ()) -> bytes:
+def plant_file_for_spec(
+    spec_path: str, n_samples: int | None = None, sets: Iterable[str] = ()
+) -> bytes:
     """The msmtarget ``sim`` plant file of a spec's plant (:func:`spec_plant`, with the
     overrides ``sets``): the same blocks and noise as ``--backend sim``, with ``n_samples``
     noise samples (default: the spec's longest run plus one, for the open-loop read-back).
@@ -379,8 +454,11 @@ def plant_file_for_spec(spec_path: str, n_samples: int | None = None,
     lp = spec_plant(spec_path, sets)
     if n_samples is None:
         n_samples = max(_target_samples(r.spec) for r in load_runs(spec_path, sets))
-    noise = (np.random.default_rng(lp.seed).normal(0.0, lp.noise, n_samples)
-             if lp.noise > 0 else np.zeros(n_samples))
+    noise = (
+        np.random.default_rng(lp.seed).normal(0.0, lp.noise, n_samples)
+        if lp.noise > 0
+        else np.zeros(n_samples)
+    )
     lp.plant.reset()
     return encode_plant(lp.plant, noise, lp.q)
 

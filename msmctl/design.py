@@ -1,5 +1,3 @@
-
-
 from __future__ import annotations
 
 import math
@@ -80,8 +78,10 @@ def _loop_without_pi(plant_tf, filter_tf, delay: float):
             try:
                 coeffs[name] = _siso_coefficients(tf)
             except (ValueError, TypeError, AttributeError):
-                raise ValueError(f"{name}: expected a continuous-time SISO transfer function "
-                                 "((num, den) or python-control)") from None
+                raise ValueError(
+                    f"{name}: expected a continuous-time SISO transfer function "
+                    "((num, den) or python-control)"
+                ) from None
     g, f = coeffs["plant_tf"], coeffs.get("filter_tf")
 
     def loop(w):
@@ -91,8 +91,14 @@ def _loop_without_pi(plant_tf, filter_tf, delay: float):
     return loop
 
 
-def pi_margins(kp: float, ki: float, plant_tf, filter_tf, delay: float = ACTUATOR_DELAY_S,
-               w_hint: float = THESIS_BANDWIDTH_RAD_S) -> tuple[float, float, float]:
+def pi_margins(
+    kp: float,
+    ki: float,
+    plant_tf,
+    filter_tf,
+    delay: float = ACTUATOR_DELAY_S,
+    w_hint: float = THESIS_BANDWIDTH_RAD_S,
+) -> tuple[float, float, float]:
     """Crossover (rad/s), phase margin (deg) and gain margin (dB) of ``L = R G F e^{-s tau}``
     for given PI gains ``R(s) = kp + ki/s`` (see :func:`loop_margins`)."""
     rest = _loop_without_pi(plant_tf, filter_tf, delay)
@@ -103,8 +109,10 @@ def stability_problem(phase_margin_deg: float, gain_margin_db: float) -> str | N
     """Why a loop with these margins must not run (a negative margin), else
     None. Margins are those of :func:`loop_margins`."""
     if phase_margin_deg < 0 or gain_margin_db < 0:  # nan (no crossover found) passes
-        return (f"the closed loop is unstable: phase margin {phase_margin_deg:.1f} deg, gain "
-                f"margin {gain_margin_db:.1f} dB")
+        return (
+            f"the closed loop is unstable: phase margin {phase_margin_deg:.1f} deg, gain "
+            f"margin {gain_margin_db:.1f} dB"
+        )
     return None
 
 
@@ -216,8 +224,13 @@ def loop_margins(loop, w_hint: float, decades: float = 4.0, points_per_decade: i
 
     crossings = []
     for i in np.flatnonzero(np.sign(mag[:-1]) != np.sign(mag[1:])):
-        wc = brentq(lambda x: float(np.log(np.abs(loop(np.array([x]))[0]))), w[i], w[i + 1],
-                    xtol=1e-12 * w[i], rtol=1e-14)
+        wc = brentq(
+            lambda x: float(np.log(np.abs(loop(np.array([x]))[0]))),
+            w[i],
+            w[i + 1],
+            xtol=1e-12 * w[i],
+            rtol=1e-14,
+        )
         crossings.append((math.degrees(math.pi + phase_at(wc)), wc))
     pm, wc = min(crossings) if crossings else (math.nan, math.nan)
 
@@ -226,7 +239,8 @@ def loop_margins(loop, w_hint: float, decades: float = 4.0, points_per_decade: i
     k = np.floor(shifted)
     for i in np.flatnonzero(k[:-1] != k[1:]):
         target = max(k[i], k[i + 1]) * 2 * math.pi - math.pi
-        wp = brentq(lambda x, t=target: phase_at(x) - t, w[i], w[i + 1],
-                    xtol=1e-12 * w[i], rtol=1e-14)
+        wp = brentq(
+            lambda x, t=target: phase_at(x) - t, w[i], w[i + 1], xtol=1e-12 * w[i], rtol=1e-14
+        )
         gm = min(gm, -20.0 * math.log10(abs(complex(loop(np.array([wp]))[0]))))
     return float(wc), float(pm), float(gm)

@@ -22,15 +22,22 @@ def time_vector(fs: float, n: int) -> np.ndarray:
     return np.arange(n, dtype=np.float64) / fs
 
 
-def sine(t: np.ndarray, amplitude: float, frequency: float, offset: float = 0.0,
-         phase: float = 0.0) -> np.ndarray:
+def sine(
+    t: np.ndarray, amplitude: float, frequency: float, offset: float = 0.0, phase: float = 0.0
+) -> np.ndarray:
     """``offset + amplitude * sin(2 pi f t + phase)``."""
     return offset + amplitude * np.sin(TWO_PI * frequency * t + phase)
 
 
-def increasing_sine(t: np.ndarray, amplitude_start: float, amplitude_end: float,
-                    frequency: float, offset: float = 0.0, phase: float = 0.0,
-                    duration: float | None = None) -> np.ndarray:
+def increasing_sine(
+    t: np.ndarray,
+    amplitude_start: float,
+    amplitude_end: float,
+    frequency: float,
+    offset: float = 0.0,
+    phase: float = 0.0,
+    duration: float | None = None,
+) -> np.ndarray:
     """A sine whose amplitude grows linearly from ``amplitude_start`` at t = 0 to
     ``amplitude_end`` at ``duration`` (default: the last sample)."""
     span = duration if duration is not None else (t[-1] if t.size and t[-1] > 0 else 1.0)
@@ -38,8 +45,14 @@ def increasing_sine(t: np.ndarray, amplitude_start: float, amplitude_end: float,
     return offset + amp * np.sin(TWO_PI * frequency * t + phase)
 
 
-def random_sine(t: np.ndarray, amplitude_min: float, amplitude_max: float, frequency: float,
-                offset: float, rng: np.random.Generator) -> np.ndarray:
+def random_sine(
+    t: np.ndarray,
+    amplitude_min: float,
+    amplitude_max: float,
+    frequency: float,
+    offset: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """A sine around ``offset`` whose amplitude is redrawn, uniform in [min, max], at the
     start of every period (where the sine crosses its mean, so the signal is continuous)."""
     period_index = np.floor(t * frequency).astype(np.int64)
@@ -48,8 +61,13 @@ def random_sine(t: np.ndarray, amplitude_min: float, amplitude_max: float, frequ
     return offset + amps[period_index] * np.sin(TWO_PI * frequency * t)
 
 
-def product_sine(t: np.ndarray, amplitude: float, frequencies: Sequence[float],
-                 offset: float = 0.0, phases: Sequence[float] | None = None) -> np.ndarray:
+def product_sine(
+    t: np.ndarray,
+    amplitude: float,
+    frequencies: Sequence[float],
+    offset: float = 0.0,
+    phases: Sequence[float] | None = None,
+) -> np.ndarray:
     """``offset + amplitude * prod_k sin(2 pi f_k t + phase_k)``."""
     phases = phases if phases is not None else [0.0] * len(frequencies)
     prod = np.ones_like(t)
@@ -58,8 +76,9 @@ def product_sine(t: np.ndarray, amplitude: float, frequencies: Sequence[float],
     return offset + amplitude * prod
 
 
-def triangle(t: np.ndarray, amplitude: float, frequency: float, offset: float = 0.0,
-             phase: float = 0.0) -> np.ndarray:
+def triangle(
+    t: np.ndarray, amplitude: float, frequency: float, offset: float = 0.0, phase: float = 0.0
+) -> np.ndarray:
     """A triangle wave in phase with ``sine``: through ``offset`` rising at phase 0, peak
     ``offset + amplitude`` at phase pi/2."""
     x = np.mod(frequency * t + phase / TWO_PI + 0.25, 1.0)
@@ -71,8 +90,9 @@ def ramp(t: np.ndarray, start: float, end: float, t0: float, t1: float) -> np.nd
     return np.interp(t, [t0, t1], [start, end])
 
 
-def multi_step(t: np.ndarray, times: Sequence[float], levels: Sequence[float],
-               initial: float = 0.0) -> np.ndarray:
+def multi_step(
+    t: np.ndarray, times: Sequence[float], levels: Sequence[float], initial: float = 0.0
+) -> np.ndarray:
     """``initial``, then ``levels[k]`` from ``times[k]`` on (times increasing)."""
     values = np.concatenate([[initial], np.asarray(levels, dtype=np.float64)])
     return values[np.searchsorted(np.asarray(times, dtype=np.float64), t, side="right")]
@@ -83,8 +103,15 @@ def step(t: np.ndarray, level: float, time: float = 0.0, initial: float = 0.0) -
     return multi_step(t, [time], [level], initial)
 
 
-def pulse_train(t: np.ndarray, high: float, period: float, low: float = 0.0,
-                duty: float = 0.5, delay: float = 0.0, count: int | None = None) -> np.ndarray:
+def pulse_train(
+    t: np.ndarray,
+    high: float,
+    period: float,
+    low: float = 0.0,
+    duty: float = 0.5,
+    delay: float = 0.0,
+    count: int | None = None,
+) -> np.ndarray:
     """``high`` for ``duty * period`` at the start of every period from ``delay`` on (for
     ``count`` pulses, default all), ``low`` otherwise."""
     tt = t - delay
@@ -95,8 +122,15 @@ def pulse_train(t: np.ndarray, high: float, period: float, low: float = 0.0,
     return np.where(on, high, low)
 
 
-def smoothed_random(t: np.ndarray, low: float, high: float, hold: float, cutoff_hz: float,
-                    fs: float, rng: np.random.Generator) -> np.ndarray:
+def smoothed_random(
+    t: np.ndarray,
+    low: float,
+    high: float,
+    hold: float,
+    cutoff_hz: float,
+    fs: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Random levels uniform in [low, high], each held for ``hold`` s, through two
     first-order low-pass stages at ``cutoff_hz`` (a critically damped second-order filter).
 
@@ -121,8 +155,9 @@ def _gen_sine(s: Any, t, fs, duration, rng):
 
 
 def _gen_increasing(s: Any, t, fs, duration, rng):
-    return increasing_sine(t, s.amplitude_start, s.amplitude_end, s.frequency, s.offset,
-                           s.phase, duration)
+    return increasing_sine(
+        t, s.amplitude_start, s.amplitude_end, s.frequency, s.offset, s.phase, duration
+    )
 
 
 def _gen_random_sine(s: Any, t, fs, duration, rng):

@@ -28,8 +28,16 @@ TRACKING = "experiments/thesis/table5_3_tracking.yaml"
 HYSTERESIS = "experiments/thesis/fig2_9_hysteresis.yaml"
 #: what a wheel build reads from the checkout (setup.py copies configs/, experiments/ and
 #: target/'s sources)
-BUILD_INPUTS = ("pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "msmctl", "configs",
-                "experiments", "target")
+BUILD_INPUTS = (
+    "pyproject.toml",
+    "setup.py",
+    "MANIFEST.in",
+    "README.md",
+    "msmctl",
+    "configs",
+    "experiments",
+    "target",
+)
 NO_DASK = "msmctl: error: --scheduler needs Dask: pip install 'msmctl[dask]'"
 
 
@@ -49,8 +57,13 @@ def test_existing_or_unknown_paths_are_left_alone(tmp_path, monkeypatch):
     local.write_text("name: mine\n")
     # a file that exists wins over the shipped one of the same name
     assert resources.resolve_spec_path(TRACKING) == Path(TRACKING)
-    for given in ("nope.yaml", "experiments/thesis/nope.yaml", "../experiments/x.yaml",
-                  "thesis/../../pyproject.toml", str(tmp_path / "absent.yaml")):
+    for given in (
+        "nope.yaml",
+        "experiments/thesis/nope.yaml",
+        "../experiments/x.yaml",
+        "thesis/../../pyproject.toml",
+        str(tmp_path / "absent.yaml"),
+    ):
         assert resources.resolve_spec_path(given) == Path(given)
 
 
@@ -89,8 +102,9 @@ def test_scheduler_without_dask_is_one_line(tmp_path, monkeypatch, cli, command)
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     spec = write_yaml(tmp_path / "tiny.yaml", TINY_SPEC)
     extra = ["--k", "1e5,1e6"] if command == "sweep-k" else []
-    res = cli(command, spec, *extra, "--scheduler", "tcp://127.0.0.1:8786",
-              "--out", tmp_path / "out")
+    res = cli(
+        command, spec, *extra, "--scheduler", "tcp://127.0.0.1:8786", "--out", tmp_path / "out"
+    )
     assert res.exit_code == 2
     assert res.stderr.strip().splitlines() == [NO_DASK]
     assert res.stdout == "" and not (tmp_path / "out").exists()
@@ -109,8 +123,15 @@ def test_scheduler_from_the_environment_without_dask_is_one_line(tmp_path, monke
 def test_local_pool_needs_no_dask(tmp_path, monkeypatch, cli):
     monkeypatch.setitem(sys.modules, "distributed", None)
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
-    res = cli("sweep", write_yaml(tmp_path / "tiny.yaml", TINY_SPEC), "--workers", "1",
-              "--out", tmp_path / "out", "--json")
+    res = cli(
+        "sweep",
+        write_yaml(tmp_path / "tiny.yaml", TINY_SPEC),
+        "--workers",
+        "1",
+        "--out",
+        tmp_path / "out",
+        "--json",
+    )
     assert res.exit_code == 0, res.stderr
     assert [r["status"] for r in json.loads(res.stdout)["runs"]] == ["completed"]
 
@@ -123,8 +144,10 @@ def _build_tooling_missing() -> str | None:
     except ImportError:
         return "setuptools is not installed; pip install -e '.[dev]'"
     if int(setuptools.__version__.split(".")[0]) < 77:
-        return (f"setuptools {setuptools.__version__} < 77 cannot build the SPDX licence; "
-                "pip install -e '.[dev]'")
+        return (
+            f"setuptools {setuptools.__version__} < 77 cannot build the SPDX licence; "
+            "pip install -e '.[dev]'"
+        )
     for name in BUILD_INPUTS:
         if not (CHECKOUT / name).exists():
             return f"not run from a checkout ({name} missing)"
@@ -132,8 +155,9 @@ def _build_tooling_missing() -> str | None:
 
 
 def _run(args, cwd: Path, env: dict[str, str], timeout: float = 180) -> subprocess.CompletedProcess:
-    out = subprocess.run([str(a) for a in args], cwd=cwd, env=env, capture_output=True,
-                         text=True, timeout=timeout)
+    out = subprocess.run(
+        [str(a) for a in args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
     assert out.returncode == 0, f"{args}: exit {out.returncode}\n{out.stdout}\n{out.stderr}"
     return out
 
@@ -143,9 +167,18 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     reason = _build_tooling_missing()
     if reason:
         pytest.skip(reason)
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "VIRTUAL_ENV", "MSMCTL_CONFIGS", "DASK_SCHEDULER_ADDRESS",
-                        "PYTHONHOME")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k
+        not in (
+            "PYTHONPATH",
+            "VIRTUAL_ENV",
+            "MSMCTL_CONFIGS",
+            "DASK_SCHEDULER_ADDRESS",
+            "PYTHONHOME",
+        )
+    }
     env.update(PYTHONNOUSERSITE="1", NUMBA_CACHE_DIR=str(tmp_path / "numba"))
 
     # build from a copy, so that build/ and *.egg-info of concurrent builds do not mix
@@ -153,14 +186,33 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     src.mkdir()
     for name in BUILD_INPUTS:
         if (CHECKOUT / name).is_dir():
-            shutil.copytree(CHECKOUT / name, src / name,
-                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "_data",
-                                                          "build", "build-asan"))
+            shutil.copytree(
+                CHECKOUT / name,
+                src / name,
+                ignore=shutil.ignore_patterns(
+                    "__pycache__", "*.pyc", "_data", "build", "build-asan"
+                ),
+            )
         else:
             shutil.copy2(CHECKOUT / name, src / name)
     dist = tmp_path / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-          "--no-index", "-q", "-w", dist, src], cwd=tmp_path, env=env)
+    _run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "-q",
+            "-w",
+            dist,
+            src,
+        ],
+        cwd=tmp_path,
+        env=env,
+    )
     (wheel,) = dist.glob("msmctl-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for folder in ("configs", "experiments"):
@@ -178,10 +230,27 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=tmp_path, env=env)
     py = venv / "bin" / "python"
-    _run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index",
-          "-q", wheel], cwd=tmp_path, env=env)
-    site = _run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                cwd=tmp_path, env=env).stdout.strip()
+    _run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            py,
+            "install",
+            "--no-deps",
+            "--no-index",
+            "-q",
+            wheel,
+        ],
+        cwd=tmp_path,
+        env=env,
+    )
+    site = _run(
+        [py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        cwd=tmp_path,
+        env=env,
+    ).stdout.strip()
     ours = dict.fromkeys(sysconfig.get_paths()[k] for k in ("purelib", "platlib"))
     # written after the install, so pip never sees the editable msmctl as installed there
     (Path(site) / "_msmctl_test_deps.pth").write_text("".join(f"{p}\n" for p in ours))
@@ -190,7 +259,11 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     # (a) the installed package, with its own YAML, not the checkout's
-    probe = _run([py, "-c", textwrap.dedent("""\
+    probe = _run(
+        [
+            py,
+            "-c",
+            textwrap.dedent("""\
         import json, msmctl
         from msmctl import resources
         from msmctl.runner.reproduce import thesis_specs
@@ -199,7 +272,11 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
                           "experiments": str(resources.experiments_dir()),
                           "n_specs": len(specs), "shown": resources.shown_path(specs[0]),
                           "checkout": str(resources.checkout_root())}))
-        """)], cwd=elsewhere, env=env)
+        """),
+        ],
+        cwd=elsewhere,
+        env=env,
+    )
     info = json.loads(probe.stdout)
     assert Path(info["file"]).is_relative_to(venv), info
     assert not Path(info["file"]).resolve().is_relative_to(CHECKOUT)
@@ -210,14 +287,19 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
 
     # (b) a shipped spec by its repository path, from a directory where it does not exist
     # (open loop: each closed-loop variant costs this fresh cache a compile; (c) runs one)
-    res = _run([msmctl, "run", HYSTERESIS, "--set", "sim.duration=1.0", "--out", "OUT",
-                "--json"], cwd=elsewhere, env=env)
+    res = _run(
+        [msmctl, "run", HYSTERESIS, "--set", "sim.duration=1.0", "--out", "OUT", "--json"],
+        cwd=elsewhere,
+        env=env,
+    )
     runs = json.loads(res.stdout)["runs"]
     assert len(runs) == 4 and {r["status"] for r in runs} == {"completed"}, runs  # its grid
     assert len(list((elsewhere / "OUT").glob("*.h5"))) == 4
 
     # (c) a user's spec outside the checkout that includes the shipped blocks
-    write_yaml(elsewhere / "mine.yaml", """\
+    write_yaml(
+        elsewhere / "mine.yaml",
+        """\
         schema_version: 1
         name: mine
         kind: tracking
@@ -230,7 +312,8 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
         window: [0.5, 0.9]
         grid:
           controller.mode: [both]
-        """)
+        """,
+    )
     res = _run([msmctl, "run", "mine.yaml", "--out", "MINE", "--json"], cwd=elsewhere, env=env)
     runs = json.loads(res.stdout)["runs"]
     assert [r["status"] for r in runs] == ["completed"], runs

@@ -75,8 +75,14 @@ def _compile(tmp_path, patch: str) -> dict:
     env = {**os.environ, "MSMCTL_NUMBA_INLINE_PATCH": patch}
     env.pop("NUMBA_CACHE_DIR", None)
     env.pop("MSMCTL_NUMBA_CACHE", None)  # compile in memory: nothing cached
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          env=env, timeout=300, check=False)
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(proc.stdout)
 
@@ -86,8 +92,10 @@ def test_the_patched_inliner_compiles_what_numbas_own_compiles(tmp_path):
     if not patched["patched"]:  # a numba whose inliner changed: the patch stays off
         import numba
 
-        pytest.skip(f"numba {numba.__version__}: InlineWorker.inline_ir is not the source "
-                    f"the patch was checked against")
+        pytest.skip(
+            f"numba {numba.__version__}: InlineWorker.inline_ir is not the source "
+            f"the patch was checked against"
+        )
     assert plain["patched"] is False
     assert patched["y"] == plain["y"]
     assert patched["asm"] == plain["asm"]

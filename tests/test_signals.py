@@ -25,8 +25,7 @@ def test_time_vector_is_k_over_fs_exactly():
 
 def test_sine_closed_form():
     u = S.sine(T, 2.0, 3.0, offset=1.0, phase=0.5)
-    np.testing.assert_allclose(u, 1.0 + 2.0 * np.sin(2 * np.pi * 3.0 * T + 0.5), rtol=0,
-                               atol=1e-12)
+    np.testing.assert_allclose(u, 1.0 + 2.0 * np.sin(2 * np.pi * 3.0 * T + 0.5), rtol=0, atol=1e-12)
 
 
 def test_triangle_matches_arcsin_form_and_is_in_phase_with_sine():
@@ -49,7 +48,7 @@ def test_random_sine_amplitude_per_period_mean_and_continuity():
     rng = np.random.default_rng(1)
     u = S.random_sine(T, 0.5, 2.0, 1.0, offset=2.5, rng=rng)
     for k in range(4):
-        period = u[int(k * FS): int((k + 1) * FS)] - 2.5
+        period = u[int(k * FS) : int((k + 1) * FS)] - 2.5
         amp = period.max()
         assert 0.5 <= amp <= 2.0
         assert -period.min() == pytest.approx(amp, rel=1e-6)  # one amplitude per period
@@ -96,8 +95,9 @@ def test_smoothed_random_stays_in_range_is_smooth_and_seeded():
 
 
 def test_generate_clips_and_uses_run_seed_streams():
-    spec = RandomSineSpec(amplitude_min=1.0, amplitude_max=4.0, frequency=1.0, offset=2.5,
-                          clip=(0.0, 5.0))
+    spec = RandomSineSpec(
+        amplitude_min=1.0, amplitude_max=4.0, frequency=1.0, offset=2.5, clip=(0.0, 5.0)
+    )
     u = S.generate(spec, FS, 8000, seed=7)
     assert u.min() >= 0.0 and u.max() <= 5.0 and u.max() == 5.0  # clipped at some peaks
     assert np.array_equal(u, S.generate(spec, FS, 8000, seed=7))

@@ -18,8 +18,17 @@ import pytest
 from helpers import ROOT
 
 SPEC = ROOT / "experiments" / "thesis" / "table5_3_tracking.yaml"
-HEAVY = ("numba", "scipy.optimize", "scipy.linalg", "scipy.signal", "control", "matplotlib",
-         "h5py", "dask", "distributed")
+HEAVY = (
+    "numba",
+    "scipy.optimize",
+    "scipy.linalg",
+    "scipy.signal",
+    "control",
+    "matplotlib",
+    "h5py",
+    "dask",
+    "distributed",
+)
 
 RUNNER = """
 import json, sys
@@ -34,8 +43,15 @@ print(json.dumps(sorted(m for m in HEAVY if m in sys.modules)), file=sys.stderr)
 
 
 def _heavy_after(args: list[str], env: dict[str, str]) -> list[str]:
-    proc = subprocess.run([sys.executable, "-c", RUNNER, json.dumps(args)], cwd=ROOT,
-                          env=env, capture_output=True, text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-c", RUNNER, json.dumps(args)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     last = proc.stderr.strip().splitlines()[-1]
     return json.loads(last)
 

@@ -20,8 +20,10 @@ from pathlib import Path
 import pytest
 from thesis_digests import SHORT, digests
 
-TABLES = {p.name: json.loads(p.read_text())
-          for p in sorted((Path(__file__).parent / "data").glob("thesis_digests*.json"))}
+TABLES = {
+    p.name: json.loads(p.read_text())
+    for p in sorted((Path(__file__).parent / "data").glob("thesis_digests*.json"))
+}
 
 
 def test_every_table_records_every_spec_with_the_same_config_hashes():
@@ -32,20 +34,32 @@ def test_every_table_records_every_spec_with_the_same_config_hashes():
         assert set(table) <= set(SHORT), name  # --add extends the first table only
         for spec, runs in table.items():
             first = TABLES["thesis_digests.json"][spec]
-            assert {h: r["label"] for h, r in runs.items()} == \
-                {h: r["label"] for h, r in first.items()}, (name, spec)
+            assert {h: r["label"] for h, r in runs.items()} == {
+                h: r["label"] for h, r in first.items()
+            }, (name, spec)
 
 
 #: the specs whose shortened runs are the long ones (``make test`` runs them, ``make
 #: test-fast`` leaves them out)
-SLOW_SPECS = {"fig3_10_inversion.yaml", "fig4_2_identification.yaml", "fig4_8_actuator.yaml",
-              "fig5_4_adaptive_pi.yaml", "fig5_8_slope.yaml", "table5_1_adaptive.yaml",
-              "table5_2_tuning.yaml", "table5_3_tracking.yaml", "table5_4_energy.yaml"}
+SLOW_SPECS = {
+    "fig3_10_inversion.yaml",
+    "fig4_2_identification.yaml",
+    "fig4_8_actuator.yaml",
+    "fig5_4_adaptive_pi.yaml",
+    "fig5_8_slope.yaml",
+    "table5_1_adaptive.yaml",
+    "table5_2_tuning.yaml",
+    "table5_3_tracking.yaml",
+    "table5_4_energy.yaml",
+}
 
 
-@pytest.mark.parametrize("spec", [
-    pytest.param(s, marks=pytest.mark.slow) if s in SLOW_SPECS else s for s in sorted(SHORT)])
+@pytest.mark.parametrize(
+    "spec",
+    [pytest.param(s, marks=pytest.mark.slow) if s in SLOW_SPECS else s for s in sorted(SHORT)],
+)
 def test_signals_equal_the_recorded_digests(spec, tmp_path):
     got = digests(spec, tmp_path)
     assert got in [t[spec] for t in TABLES.values() if spec in t], (
-        f"{spec}: matches none of {sorted(TABLES)}")
+        f"{spec}: matches none of {sorted(TABLES)}"
+    )

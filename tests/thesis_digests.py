@@ -35,16 +35,24 @@ SHORT = {
     "fig4_8_actuator.yaml": ["sim.duration=2.0", "validation.duration=1.0"],
     "fig5_8_slope.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
     "fig5_9_steps.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
-    "table5_1_adaptive.yaml": ["sim.duration=1.5", "identifier.duration=1.0",
-                               "control.window=[1.2,1.4]", "validation.duration=1.0"],
+    "table5_1_adaptive.yaml": [
+        "sim.duration=1.5",
+        "identifier.duration=1.0",
+        "control.window=[1.2,1.4]",
+        "validation.duration=1.0",
+    ],
     "table5_2_tuning.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
     "table5_3_tracking.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
     "table5_4_energy.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
     "fig2_11_density.yaml": ["sim.duration=1.0"],
     "fig3_2_pulses.yaml": ["sim.duration=1.0"],
     "fig3_10_inversion.yaml": ["sim.duration=2.0", "window=[1.5,1.9]"],
-    "fig5_4_adaptive_pi.yaml": ["sim.duration=1.5", "identifier.duration=1.0",
-                                "control.window=[1.2,1.4]", "validation.duration=1.0"],
+    "fig5_4_adaptive_pi.yaml": [
+        "sim.duration=1.5",
+        "identifier.duration=1.0",
+        "control.window=[1.2,1.4]",
+        "validation.duration=1.0",
+    ],
 }
 #: the recorded table
 TABLE_FILE = Path(__file__).resolve().parent / "data" / "thesis_digests.json"
@@ -65,8 +73,16 @@ def signal_digests(path: Path) -> dict[str, str]:
 
 def digests(spec: str, out_dir: Path) -> dict[str, dict]:
     """Run one shortened thesis spec through the CLI; config hash -> signal digests."""
-    cmd = [sys.executable, "-m", "msmctl", "run", str(SPECS / spec), "--out",
-           str(out_dir), "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "msmctl",
+        "run",
+        str(SPECS / spec),
+        "--out",
+        str(out_dir),
+        "--json",
+    ]
     for s in SHORT[spec]:
         cmd += ["--set", s]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -76,9 +92,11 @@ def digests(spec: str, out_dir: Path) -> dict[str, dict]:
     runs = runs["runs"] if isinstance(runs, dict) else runs
     table = {}
     for run in runs:
-        table[run["config_hash"]] = {"label": Path(run["file"]).name,
-                                     "status": run["status"],
-                                     "signals": signal_digests(Path(run["file"]))}
+        table[run["config_hash"]] = {
+            "label": Path(run["file"]).name,
+            "status": run["status"],
+            "signals": signal_digests(Path(run["file"])),
+        }
     return table
 
 

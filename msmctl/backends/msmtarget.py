@@ -40,8 +40,9 @@ def missing_toolchain() -> str | None:
         return "no C compiler (cc) on PATH"
     if shutil.which("make") is None:
         return "no make on PATH"
-    if not any(Path(p, "openssl", "hmac.h").is_file()
-               for p in ("/usr/include", "/usr/local/include")):
+    if not any(
+        Path(p, "openssl", "hmac.h").is_file() for p in ("/usr/include", "/usr/local/include")
+    ):
         return "no OpenSSL headers (Debian: apt-get install libssl-dev)"
     return None
 
@@ -76,8 +77,7 @@ def binary(program: str = "msmtarget", sanitized: bool = False) -> Path:
     with open(work / ".build-lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         goal = "asan" if sanitized else "all"
-        res = subprocess.run(["make", "-s", "-C", str(work), goal], capture_output=True,
-                             text=True)
+        res = subprocess.run(["make", "-s", "-C", str(work), goal], capture_output=True, text=True)
         if res.returncode != 0:
             tail = (res.stderr or res.stdout).strip().splitlines()[-5:]
             raise RuntimeError("cannot build msmtarget: make failed: " + " | ".join(tail))
@@ -107,10 +107,17 @@ class LocalTarget:
         More config keys (``rated_hi``, ``heartbeat_min``, ...).
     """
 
-    def __init__(self, plant: bytes, *, key_file: str | os.PathLike | None = None,
-                 log_dir: str | os.PathLike | None = None, sanitized: bool = False,
-                 realtime: bool = True, extra: dict | None = None,
-                 start_timeout: float = 20.0) -> None:
+    def __init__(
+        self,
+        plant: bytes,
+        *,
+        key_file: str | os.PathLike | None = None,
+        log_dir: str | os.PathLike | None = None,
+        sanitized: bool = False,
+        realtime: bool = True,
+        extra: dict | None = None,
+        start_timeout: float = 20.0,
+    ) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="msmtarget-")
         tmp = Path(self._tmp.name)
         self.key_file = Path(key_file) if key_file else tmp / "target.key"
@@ -120,19 +127,30 @@ class LocalTarget:
         self.plant_file = tmp / "plant.bin"
         self.plant_file.write_bytes(plant)
         self.stderr_path = tmp / "stderr.txt"
-        conf = {"io": "sim", "bind": "127.0.0.1:0", "key_file": str(self.key_file),
-                "log_dir": str(self.log_dir), "plant": str(self.plant_file)}
+        conf = {
+            "io": "sim",
+            "bind": "127.0.0.1:0",
+            "key_file": str(self.key_file),
+            "log_dir": str(self.log_dir),
+            "plant": str(self.plant_file),
+        }
         conf.update(extra or {})
         self.config = tmp / "target.conf"
         self.config.write_text("".join(f"{k} = {v}\n" for k, v in conf.items()))
         port_file = tmp / "port"
-        args = [str(binary("msmtarget", sanitized)), "--config", str(self.config),
-                "--port-file", str(port_file)]
+        args = [
+            str(binary("msmtarget", sanitized)),
+            "--config",
+            str(self.config),
+            "--port-file",
+            str(port_file),
+        ]
         if not realtime:
             args.append("--no-rt")
         self._err = open(self.stderr_path, "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(args, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.DEVNULL, stderr=self._err)
+        self.proc = subprocess.Popen(
+            args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._err
+        )
         deadline = time.monotonic() + start_timeout
         self.port = 0
         while time.monotonic() < deadline:

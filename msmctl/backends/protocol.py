@@ -92,8 +92,22 @@ END_COMPLETED, END_STOPPED, END_HOST_LOST = 1, 2, 3
 STOP_USER = 1
 
 #: one log record (docs/target.md, section 3)
-RECORD_FIELDS = ("k", "r", "u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model",
-                 "flags", "wake_ns", "exec_ns", "reserved")
+RECORD_FIELDS = (
+    "k",
+    "r",
+    "u",
+    "u_ff",
+    "u_fb",
+    "x",
+    "h",
+    "y_meas",
+    "y",
+    "y_model",
+    "flags",
+    "wake_ns",
+    "exec_ns",
+    "reserved",
+)
 RECORD_SIZE = 96
 FLAG_CLAMPED, FLAG_SWAP, FLAG_OVERRUN, FLAG_RAMP = 1, 2, 4, 8
 #: records per FETCH reply at most
@@ -108,8 +122,7 @@ def record_dtype():
     """The numpy dtype of one log record."""
     import numpy as np
 
-    return np.dtype({"names": list(RECORD_FIELDS),
-                     "formats": ["<u8"] + ["<f8"] * 9 + ["<u4"] * 4})
+    return np.dtype({"names": list(RECORD_FIELDS), "formats": ["<u8"] + ["<f8"] * 9 + ["<u4"] * 4})
 
 
 def reason_text(code: int, detail: int = 0) -> str:
@@ -179,8 +192,11 @@ class Codec:
     def __init__(self, key: bytes, host_nonce: int = 0, target_nonce: int = 0) -> None:
         if not isinstance(key, bytes | bytearray) or len(key) < 16:
             raise ValueError("key: expected at least 16 bytes")
-        context = _ZERO_CONTEXT if host_nonce == 0 and target_nonce == 0 else (
-            struct.pack("<QQ", host_nonce & _M64, target_nonce & _M64))
+        context = (
+            _ZERO_CONTEXT
+            if host_nonce == 0 and target_nonce == 0
+            else (struct.pack("<QQ", host_nonce & _M64, target_nonce & _M64))
+        )
         self._base = hmac.new(bytes(key), context, sha256)
 
     def _mac(self, body: bytes | memoryview) -> bytes:
@@ -188,25 +204,32 @@ class Codec:
         h.update(body)
         return h.digest()[:MAC_SIZE]
 
-    def encode(self, kind: int, session: int, seq: int, payload: bytes = b"",
-               mac: bool = True) -> bytes:
+    def encode(
+        self, kind: int, session: int, seq: int, payload: bytes = b"", mac: bool = True
+    ) -> bytes:
         """One datagram; ``mac=False`` only for TELEMETRY_PLAIN."""
         if len(payload) > MAX_PAYLOAD:
             raise ValueError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
-        body = _HEAD.pack(MAGIC, VERSION, kind, len(payload), session & 0xFFFFFFFF,
-                          seq & 0xFFFFFFFF) + payload
+        body = (
+            _HEAD.pack(MAGIC, VERSION, kind, len(payload), session & 0xFFFFFFFF, seq & 0xFFFFFFFF)
+            + payload
+        )
         return body + self._mac(body) if mac else body
 
-    def decode(self, data: bytes | bytearray | memoryview, plain_ok: bool = False
-               ) -> Message | DecodeError:
+    def decode(
+        self, data: bytes | bytearray | memoryview, plain_ok: bool = False
+    ) -> Message | DecodeError:
         """Authenticate and decode one datagram; never raises.
 
         ``plain_ok`` accepts TELEMETRY_PLAIN, which carries no MAC (the dedicated-link
         profile: the caller checks its session id and ``seq``).
         """
         if len(data) < HEADER_SIZE:
-            return DecodeError.VERSION if peek_version(data) not in (None, VERSION) \
+            return (
+                DecodeError.VERSION
+                if peek_version(data) not in (None, VERSION)
                 else DecodeError.SIZE
+            )
         view = memoryview(data)
         magic, version, kind, n, session, seq = _HEAD.unpack_from(view)
         if magic != MAGIC:
@@ -258,11 +281,21 @@ def decode_welcome(payload: bytes) -> Welcome | None:
         if len(payload) < _WELCOME.size + _TARGET_BLOCK.size:
             return None
         v = _TARGET_BLOCK.unpack_from(payload, _WELCOME.size)
-        target = dict(rated_lo=v[0], rated_hi=v[1], fs_min=v[2], fs_max=v[3],
-                      max_samples=v[4], max_set_bytes=v[5], heartbeat_min=v[6],
-                      heartbeat_max=v[7], io=("sim", "comedi")[v[8]] if v[8] < 2 else str(v[8]),
-                      pending=bool(v[9]), pending_hash=v[10], pending_records=v[11],
-                      pending_end=v[12])
+        target = dict(
+            rated_lo=v[0],
+            rated_hi=v[1],
+            fs_min=v[2],
+            fs_max=v[3],
+            max_samples=v[4],
+            max_set_bytes=v[5],
+            heartbeat_min=v[6],
+            heartbeat_max=v[7],
+            io=("sim", "comedi")[v[8]] if v[8] < 2 else str(v[8]),
+            pending=bool(v[9]),
+            pending_hash=v[10],
+            pending_records=v[11],
+            pending_end=v[12],
+        )
     return Welcome(status, reason, session, hn, tn, target)
 
 
@@ -271,8 +304,7 @@ def upload(set_hash: bytes, total: int, offset: int, data: bytes) -> bytes:
     return set_hash + struct.pack("<QQ", total, offset) + data
 
 
-def swap(swap_id: int, part: int, parts: int, index: int, at_sample: int,
-         values) -> bytes:
+def swap(swap_id: int, part: int, parts: int, index: int, at_sample: int, values) -> bytes:
     """SWAP's payload: ``values`` for ``mpf[index:]``, in effect from ``at_sample``."""
     import numpy as np
 
@@ -303,13 +335,27 @@ def decode_reply(payload: bytes) -> Reply | None:
     if len(payload) < _REPLY.size:
         return None
     req, status, reason, rseq, detail, _ = _REPLY.unpack_from(payload)
-    return Reply(req, status, reason, rseq, detail, payload[_REPLY.size:])
+    return Reply(req, status, reason, rseq, detail, payload[_REPLY.size :])
 
 
 _STATUS = struct.Struct("<IIQQQQQQQIIIIII")
-STATUS_FIELDS = ("state", "end", "ticks", "records", "overruns", "overruns_max_row",
-                 "clamps", "swaps", "swaps_late", "wake_p50_ns", "wake_p99_ns",
-                 "wake_max_ns", "exec_p50_ns", "exec_p99_ns", "exec_max_ns")
+STATUS_FIELDS = (
+    "state",
+    "end",
+    "ticks",
+    "records",
+    "overruns",
+    "overruns_max_row",
+    "clamps",
+    "swaps",
+    "swaps_late",
+    "wake_p50_ns",
+    "wake_p99_ns",
+    "wake_max_ns",
+    "exec_p50_ns",
+    "exec_p99_ns",
+    "exec_max_ns",
+)
 
 
 def decode_status(data: bytes) -> dict | None:
@@ -340,7 +386,7 @@ def decode_telemetry(payload: bytes):
     if len(payload) < _TELEMETRY.size:
         return None
     state, count, ticks, logged = _TELEMETRY.unpack_from(payload)
-    body = payload[_TELEMETRY.size:]
+    body = payload[_TELEMETRY.size :]
     if len(body) != count * RECORD_SIZE:
         return None
     return state, ticks, logged, np.frombuffer(body, dtype=record_dtype())
@@ -356,7 +402,7 @@ def decode_fetch(data: bytes):
     if len(data) < _FETCH_REPLY.size:
         return None
     first, count, _ = _FETCH_REPLY.unpack_from(data)
-    body = data[_FETCH_REPLY.size:]
+    body = data[_FETCH_REPLY.size :]
     if len(body) != count * RECORD_SIZE:
         return None
     return first, np.frombuffer(body, dtype=record_dtype())
@@ -398,13 +444,17 @@ def load_key(path: str | os.PathLike) -> bytes:
         st = path.stat()
         text = path.read_text(encoding="ascii").strip()
     except FileNotFoundError:
-        raise ValueError(f"{path}: no key file (start `msmctl target` once to create one, "
-                         "and copy it to the host, or pass --key-file)") from None
+        raise ValueError(
+            f"{path}: no key file (start `msmctl target` once to create one, "
+            "and copy it to the host, or pass --key-file)"
+        ) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: cannot read the key file ({exc})") from None
     if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ValueError(f"{path}: key file is accessible by others than its owner "
-                         f"(mode {stat.S_IMODE(st.st_mode):o}); chmod 600 it")
+        raise ValueError(
+            f"{path}: key file is accessible by others than its owner "
+            f"(mode {stat.S_IMODE(st.st_mode):o}); chmod 600 it"
+        )
     try:
         key = bytes.fromhex(text)
     except ValueError:

@@ -27,8 +27,14 @@ class SimOutcome:
     message: str = ""
 
 
-def run_open_loop(model, u: np.ndarray, fs: float, *, chunk: int | None = None,
-                  progress: Callable[[int, int], None] | None = None) -> SimOutcome:
+def run_open_loop(
+    model,
+    u: np.ndarray,
+    fs: float,
+    *,
+    chunk: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimOutcome:
     """Apply a hysteresis model to ``u`` chunk by chunk (state carries over).
 
     Parameters
@@ -63,14 +69,21 @@ def run_open_loop(model, u: np.ndarray, fs: float, *, chunk: int | None = None,
             if bad.size:
                 first = done + int(bad[0])
                 y[done:first] = part[: bad[0]]
-                return SimOutcome(y[:first], first, "diverged",
-                                  f"non-finite output at t = {first / fs:.6g} s "
-                                  f"(sample {first})")
+                return SimOutcome(
+                    y[:first],
+                    first,
+                    "diverged",
+                    f"non-finite output at t = {first / fs:.6g} s (sample {first})",
+                )
             y[done:stop] = part
             done = stop
             if progress is not None:
                 progress(done, total)
     except KeyboardInterrupt:
-        return SimOutcome(y[:done], done, "interrupted",
-                          f"interrupted at t = {done / fs:.6g} s ({done} of {total} samples)")
+        return SimOutcome(
+            y[:done],
+            done,
+            "interrupted",
+            f"interrupted at t = {done / fs:.6g} s ({done} of {total} samples)",
+        )
     return SimOutcome(y, done)

@@ -70,9 +70,14 @@ class Session:
         ``on_telemetry(state, ticks, logged, records)`` for every telemetry datagram.
     """
 
-    def __init__(self, address: tuple[str, int], key: bytes, *,
-                 profile: str = "authenticated",
-                 on_telemetry: Callable | None = None) -> None:
+    def __init__(
+        self,
+        address: tuple[str, int],
+        key: bytes,
+        *,
+        profile: str = "authenticated",
+        on_telemetry: Callable | None = None,
+    ) -> None:
         if profile not in proto.PROFILES:
             raise ValueError(f"--link: expected one of {sorted(proto.PROFILES)}, got {profile!r}")
         self.address, self.key, self.profile = address, key, profile
@@ -83,8 +88,9 @@ class Session:
             self.sock.connect(address)  # datagrams from any other address are not ours
         except OSError as exc:
             self.sock.close()
-            raise TargetError(f"--target {address[0]}:{address[1]}: {exc.strerror or exc}"
-                              ) from None
+            raise TargetError(
+                f"--target {address[0]}:{address[1]}: {exc.strerror or exc}"
+            ) from None
         self.sock.setblocking(False)
         self.session = 0
         self.codec: proto.Codec | None = None
@@ -128,8 +134,11 @@ class Session:
             return
         plain = self.profile == "dedicated-link"
         msg = self.codec.decode(data, plain_ok=plain)
-        if isinstance(msg, proto.DecodeError) or msg.session != self.session \
-                or msg.seq <= self._peer_seq:
+        if (
+            isinstance(msg, proto.DecodeError)
+            or msg.session != self.session
+            or msg.seq <= self._peer_seq
+        ):
             self.dropped += 1
             return
         self._peer_seq = msg.seq
@@ -157,8 +166,11 @@ class Session:
         busy = False
         while time.monotonic() < deadline:
             hn = proto.nonce()  # fresh each try: the target refuses a nonce it has seen
-            self._send(hs.encode(proto.HELLO, 0, self._next_seq(),
-                                 proto.hello(hn, proto.PROFILES[self.profile])))
+            self._send(
+                hs.encode(
+                    proto.HELLO, 0, self._next_seq(), proto.hello(hn, proto.PROFILES[self.profile])
+                )
+            )
             end = time.monotonic() + 0.2
             while time.monotonic() < end:
                 try:
@@ -179,19 +191,23 @@ class Session:
                     time.sleep(0.1)
                     break
                 if w.status != proto.OK:
-                    raise TargetError(f"--target {where}: HELLO refused: "
-                                      f"{proto.reason_text(w.reason)}")
+                    raise TargetError(
+                        f"--target {where}: HELLO refused: {proto.reason_text(w.reason)}"
+                    )
                 self.session, self.target = w.session, w.target or {}
                 self.codec = proto.Codec(self.key, hn, w.target_nonce)
                 self.last_heard = time.monotonic()
                 return self.target
         if busy:
             raise TargetBusy(f"--target {where}: busy: another host holds its session")
-        raise TargetLost(f"--target {where}: no answer to HELLO within {timeout:g} s "
-                         "(is msmtarget running there, with this key?)")
+        raise TargetLost(
+            f"--target {where}: no answer to HELLO within {timeout:g} s "
+            "(is msmtarget running there, with this key?)"
+        )
 
-    def request(self, kind: int, payload: bytes = b"", *, timeout: float = 5.0,
-                check: bool = True) -> proto.Reply:
+    def request(
+        self, kind: int, payload: bytes = b"", *, timeout: float = 5.0, check: bool = True
+    ) -> proto.Reply:
         """Send a request until its REPLY comes; raises :class:`TargetError` if refused
         (``check``) and :class:`TargetLost` after ``timeout`` s without one."""
         assert self.codec is not None, "hello() first"
@@ -211,19 +227,29 @@ class Session:
                         if check and rep.status != proto.OK:
                             what = proto.KIND_NAMES.get(kind, str(kind))
                             cls = TargetBusy if rep.status == proto.BUSY else TargetError
-                            raise cls(f"target refused {what}: "
-                                      f"{proto.reason_text(rep.reason, rep.detail)}")
+                            raise cls(
+                                f"target refused {what}: "
+                                f"{proto.reason_text(rep.reason, rep.detail)}"
+                            )
                         return rep
             if time.monotonic() >= deadline:
-                raise TargetLost(f"target at {self.address[0]}:{self.address[1]} did not "
-                                 f"answer {proto.KIND_NAMES.get(kind, kind)} within "
-                                 f"{timeout:g} s")
+                raise TargetLost(
+                    f"target at {self.address[0]}:{self.address[1]} did not "
+                    f"answer {proto.KIND_NAMES.get(kind, kind)} within "
+                    f"{timeout:g} s"
+                )
 
     def heartbeat(self) -> None:
         """One HEARTBEAT (not answered)."""
         if self.codec is not None:
-            self._send(self.codec.encode(proto.HEARTBEAT, self.session, self._next_seq(),
-                                         proto.heartbeat(time.monotonic_ns())))
+            self._send(
+                self.codec.encode(
+                    proto.HEARTBEAT,
+                    self.session,
+                    self._next_seq(),
+                    proto.heartbeat(time.monotonic_ns()),
+                )
+            )
 
     def poll(self, timeout: float) -> None:
         """Receive (telemetry, late replies) for up to ``timeout`` s."""
@@ -237,7 +263,7 @@ class Session:
         chunk = proto.MAX_PAYLOAD - 48
         offset = min(have, total)
         while offset < total:
-            part = blob[offset: offset + chunk]
+            part = blob[offset : offset + chunk]
             rep = self.request(proto.UPLOAD, proto.upload(set_hash, total, offset, part))
             got = int(np.frombuffer(rep.data[:8], "<u8")[0]) if len(rep.data) >= 8 else 0
             offset = got if got > offset else offset + len(part)
@@ -271,8 +297,9 @@ class Session:
         while missing:
             now = time.monotonic()
             if now > deadline:
-                raise TargetLost(f"FETCH: {len(missing)} blocks of the log still missing "
-                                 f"after {timeout:g} s")
+                raise TargetLost(
+                    f"FETCH: {len(missing)} blocks of the log still missing after {timeout:g} s"
+                )
             for s, (_first, at) in list(inflight.items()):
                 if now - at > REPLY_TIMEOUT_S * 3:
                     del inflight[s]
@@ -282,9 +309,14 @@ class Session:
                     break
                 s = self._next_seq()
                 inflight[s] = (first, now)
-                self._send(self.codec.encode(
-                    proto.FETCH, self.session, s,
-                    proto.fetch(base + first, min(proto.FETCH_MAX, n - first))))
+                self._send(
+                    self.codec.encode(
+                        proto.FETCH,
+                        self.session,
+                        s,
+                        proto.fetch(base + first, min(proto.FETCH_MAX, n - first)),
+                    )
+                )
             self._recv_all(0.02)
             for s in list(inflight):
                 rep = self._replies.pop(s, None)
@@ -294,7 +326,7 @@ class Session:
                 got = proto.decode_fetch(rep.data) if rep.status == proto.OK else None
                 if got is not None and got[0] == base + first and got[1].size:
                     recs = got[1][: n - first]
-                    out[first: first + recs.size] = recs
+                    out[first : first + recs.size] = recs
                     if recs.size == min(proto.FETCH_MAX, n - first):
                         missing.discard(first)
         return out
@@ -350,12 +382,21 @@ class TargetRun:
 
 #: a run's status from how the target ended it: stopped by the host (Ctrl-C) or ended
 #: because the host fell silent (killed) is interrupted; a fault of the target is failed
-_END_STATUS = {1: "completed", 2: "interrupted", 3: "interrupted", 4: "failed",
-               5: "diverged", 6: "failed"}
-_END_TEXT = {2: "stopped by the host", 3: "the target lost the host's heartbeat",
-             4: "the target's overrun policy disarmed the run",
-             5: "the loop diverged (non-finite or runaway state)",
-             6: "the target's I/O failed"}
+_END_STATUS = {
+    1: "completed",
+    2: "interrupted",
+    3: "interrupted",
+    4: "failed",
+    5: "diverged",
+    6: "failed",
+}
+_END_TEXT = {
+    2: "stopped by the host",
+    3: "the target lost the host's heartbeat",
+    4: "the target's overrun policy disarmed the run",
+    5: "the loop diverged (non-finite or runaway state)",
+    6: "the target's I/O failed",
+}
 
 
 def fetch_kept(sess: Session, expect_hash: bytes | None = None) -> TargetRun | None:
@@ -386,9 +427,14 @@ def _fetch_log(sess: Session, info: dict) -> TargetRun:
     return TargetRun(status, message, recs, True, discard=discard, set_hash=set_hash)
 
 
-def run_set(sess: Session, blob: bytes, *, progress: Callable[[int, int], None] | None = None,
-            on_records: Callable[[np.ndarray], None] | None = None,
-            work: Callable[[Session], None] | None = None) -> TargetRun:
+def run_set(
+    sess: Session,
+    blob: bytes,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    on_records: Callable[[np.ndarray], None] | None = None,
+    work: Callable[[Session], None] | None = None,
+) -> TargetRun:
     """Run one parameter set on an open session and fetch its log.
 
     ``on_records(records)`` sees every telemetry batch as it arrives; ``work(session)`` is
@@ -437,8 +483,13 @@ def run_set(sess: Session, blob: bytes, *, progress: Callable[[int, int], None] 
                 sess.request(proto.STOP, proto.stop(), timeout=2.0, check=False)
     except TargetLost as exc:
         recs = _telemetry_records(live)
-        return TargetRun("failed", f"{exc}; stored the {recs.size} samples the telemetry "
-                         "brought", recs, False, set_hash=set_hash)
+        return TargetRun(
+            "failed",
+            f"{exc}; stored the {recs.size} samples the telemetry brought",
+            recs,
+            False,
+            set_hash=set_hash,
+        )
     stats = sess.status()
     try:
         run = _fetch_log(sess, sess.loginfo())
@@ -468,8 +519,9 @@ def _telemetry_records(parts: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def send_swap(sess: Session, swap_id: int, at_sample: int,
-              ranges: list[tuple[int, np.ndarray]]) -> int:
+def send_swap(
+    sess: Session, swap_id: int, at_sample: int, ranges: list[tuple[int, np.ndarray]]
+) -> int:
     """Stage new feedforward parameters, ``mpf[index:index+len(values)]`` for each
     ``(index, values)`` of ``ranges``, all in effect from sample ``at_sample`` (one swap,
     in as many parts as the datagrams need); returns the sample at which the target
@@ -478,11 +530,10 @@ def send_swap(sess: Session, swap_id: int, at_sample: int,
     parts: list[tuple[int, np.ndarray]] = []
     for index, values in ranges:
         v = np.ascontiguousarray(values, dtype="<f8")
-        parts.extend((index + a, v[a: a + per]) for a in range(0, max(v.size, 1), per))
+        parts.extend((index + a, v[a : a + per]) for a in range(0, max(v.size, 1), per))
     taken = 0
     for p, (index, chunk) in enumerate(parts):
-        rep = sess.request(proto.SWAP, proto.swap(swap_id, p, len(parts), index, at_sample,
-                                                  chunk))
+        rep = sess.request(proto.SWAP, proto.swap(swap_id, p, len(parts), index, at_sample, chunk))
         if len(rep.data) >= 8:
             taken = int(np.frombuffer(rep.data[:8], "<u8")[0])
     return taken
@@ -531,7 +582,8 @@ class Link:
     overrun_ignore_s: float = 0.1
     overrun_max_total: int = 0
     overrun_max_row_s: float = field(
-        default_factory=lambda: float(os.environ.get("MSMCTL_OVERRUN_ROW_S", "0.05")))
+        default_factory=lambda: float(os.environ.get("MSMCTL_OVERRUN_ROW_S", "0.05"))
+    )
     ramp_rate: float = 50.0
     hello_timeout: float = 10.0
     run_tag: int = field(default=0, compare=False)
@@ -555,7 +607,13 @@ class Link:
 
     def policy(self, fs: float) -> dict:
         """The set's run-time policy fields at ``fs`` (for :mod:`msmctl.backends.paramset`)."""
-        return {"overrun": (round(self.overrun_ignore_s * fs), int(self.overrun_max_total),
-                            round(self.overrun_max_row_s * fs)),
-                "heartbeat_timeout": float(self.heartbeat_timeout),
-                "ramp_rate": float(self.ramp_rate), "run_id": int(self.run_tag)}
+        return {
+            "overrun": (
+                round(self.overrun_ignore_s * fs),
+                int(self.overrun_max_total),
+                round(self.overrun_max_row_s * fs),
+            ),
+            "heartbeat_timeout": float(self.heartbeat_timeout),
+            "ramp_rate": float(self.ramp_rate),
+            "run_id": int(self.run_tag),
+        }

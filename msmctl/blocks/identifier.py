@@ -43,8 +43,9 @@ class IdentArrays(NamedTuple):
 
 
 @njit
-def switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, x_prev, x, full,
-                  idx, sgn):
+def switch_relays(
+    alpha, beta, order_a, a_sorted, order_b, b_sorted, state, x_prev, x, full, idx, sgn
+):
     """Apply input ``x`` to the relays; record which switched and in which direction.
 
     After any sample at input ``x_prev`` every relay with ``beta >= x_prev`` is -1 and every
@@ -92,8 +93,9 @@ MEM_SIZE = 9
 
 
 @njit
-def ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx, sgn,
-               wold, u, y):
+def ident_step(
+    alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx, sgn, wold, u, y
+):
     """One sample of the direct recursive identifier (eqs. 4.1-4.6); returns e(k).
 
     ``state`` (relay states), ``w`` (weights) and ``mem`` (see ``M_*``) are updated in
@@ -102,8 +104,9 @@ def ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem,
     closed-loop kernel can call it every sample (the adaptive mode of section 5.1).
     """
     if mem[M_STARTED] == 0.0:
-        n = switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, u, u,
-                          True, idx, sgn)
+        n = switch_relays(
+            alpha, beta, order_a, a_sorted, order_b, b_sorted, state, u, u, True, idx, sgn
+        )
         sh = 0.0
         for i in range(w.shape[0]):
             sh += w[i] * state[i]
@@ -115,8 +118,9 @@ def ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem,
         mem[M_STARTED] = 1.0
         mem[M_NSW] = 0.0
         return 0.0
-    n = switch_relays(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, mem[M_UPREV],
-                      u, False, idx, sgn)
+    n = switch_relays(
+        alpha, beta, order_a, a_sorted, order_b, b_sorted, state, mem[M_UPREV], u, False, idx, sgn
+    )
     # predicted increment: each switched relay moves the output by 2 w_i sgn_i (eq. 4.1)
     dyhat = 0.0
     for j in range(n):

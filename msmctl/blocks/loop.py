@@ -132,15 +132,25 @@ def plant_advance(kind, plant, u):
     """
     gA, gx, dpos = plant.gA, plant.gx, plant.dpos
     g = (gA[0, 0], gA[0, 1], gA[1, 0], gA[1, 1], plant.gB[0], plant.gB[1])
-    h, gx[0], gx[1], dpos[0] = plant_core(kind, plant.dbuf.shape[0] > 0, plant.pf, plant.pi,
-                                          plant.sf, plant.si, g, gx[0], gx[1], plant.dbuf,
-                                          dpos[0], u)
+    h, gx[0], gx[1], dpos[0] = plant_core(
+        kind,
+        plant.dbuf.shape[0] > 0,
+        plant.pf,
+        plant.pi,
+        plant.sf,
+        plant.si,
+        g,
+        gx[0],
+        gx[1],
+        plant.dbuf,
+        dpos[0],
+        u,
+    )
     return h
 
 
 @njit(inline="always")
-def controller_core(use_fb, use_ff, r, y_meas, fc, fx0, fx1, pi, integ, ff, substeps, mkind,
-                    lim):
+def controller_core(use_fb, use_ff, r, y_meas, fc, fx0, fx1, pi, integ, ff, substeps, mkind, lim):
     """:func:`controller_step` with the filter's and the integrator's state in registers.
 
     ``fc`` is F's :func:`~msmctl.blocks.lti.lti2_coefs` tuple, ``pi`` a
@@ -152,10 +162,12 @@ def controller_core(use_fb, use_ff, r, y_meas, fc, fx0, fx1, pi, integ, ff, subs
     """
     u_ff = 0.0
     if use_ff:
-        u_ff = ff_step(ff.K, ff.h, substeps, lim.u_lo, lim.u_hi, mkind, ff.pf, ff.pi, ff.sf,
-                       ff.si, ff.state, r)
-    u, y, u_fb, fx0, fx1, integ = measured_core(use_fb, r, y_meas, u_ff, fc, fx0, fx1,
-                                                pi.kp, pi.ki, integ, lim)
+        u_ff = ff_step(
+            ff.K, ff.h, substeps, lim.u_lo, lim.u_hi, mkind, ff.pf, ff.pi, ff.sf, ff.si, ff.state, r
+        )
+    u, y, u_fb, fx0, fx1, integ = measured_core(
+        use_fb, r, y_meas, u_ff, fc, fx0, fx1, pi.kp, pi.ki, integ, lim
+    )
     return u, y, u_ff, u_fb, ff.state[1], fx0, fx1, integ
 
 
@@ -198,8 +210,20 @@ def feedforward_ahead(use_ff, r, ff, lim, ahead):
     same arithmetic as :func:`controller_step`, split where the reading enters."""
     u_ff = 0.0
     if use_ff:
-        u_ff = ff_step(ff.K, ff.h, ff.substeps, lim.u_lo, lim.u_hi, ff.kind, ff.pf, ff.pi,
-                       ff.sf, ff.si, ff.state, r)
+        u_ff = ff_step(
+            ff.K,
+            ff.h,
+            ff.substeps,
+            lim.u_lo,
+            lim.u_hi,
+            ff.kind,
+            ff.pf,
+            ff.pi,
+            ff.sf,
+            ff.si,
+            ff.state,
+            r,
+        )
     ahead[0], ahead[1] = u_ff, ff.state[1]
 
 
@@ -220,8 +244,16 @@ def measured_step(use_fb, r, y_meas, filt, pi, lim, ahead, out):
 _KERNELS: dict[tuple, object] = {}
 
 
-def variant_key(use_fb: bool, use_ff: bool, use_id: bool, pkind: int, mkind: int,
-                substeps: int, delay: int, quantised: bool = True) -> tuple:
+def variant_key(
+    use_fb: bool,
+    use_ff: bool,
+    use_id: bool,
+    pkind: int,
+    mkind: int,
+    substeps: int,
+    delay: int,
+    quantised: bool = True,
+) -> tuple:
     """The compile-time constants of a closed-loop run: ``(use_fb, use_ff, use_id, plant
     kind, feedforward model kind, one sub-step, has a delay, quantised reading)``; blocks a
     mode leaves out are normalised away, so e.g. every feedback-only run shares one variant.
@@ -233,8 +265,16 @@ def variant_key(use_fb: bool, use_ff: bool, use_id: bool, pkind: int, mkind: int
     """
     if not use_ff:
         mkind, substeps = KIND_LINEAR, 1
-    return (bool(use_fb), bool(use_ff), bool(use_id), int(pkind), int(mkind),
-            int(substeps) == 1, int(delay) > 0, bool(quantised))
+    return (
+        bool(use_fb),
+        bool(use_ff),
+        bool(use_id),
+        int(pkind),
+        int(mkind),
+        int(substeps) == 1,
+        int(delay) > 0,
+        bool(quantised),
+    )
 
 
 def kernel(key: tuple):
@@ -271,8 +311,9 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
         ppf, ppi, psf, psi, dbuf = plant.pf, plant.pi, plant.sf, plant.si, plant.dbuf
         mpf = ff.pf
         if use_id:  # (a constant: pruned with the identifier's branch below)
-            alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, \
-                wold = ident
+            alpha, beta, order_a, a_sorted, order_b, b_sorted, istate, w, imem, idx, sgn, wold = (
+                ident
+            )
         o_u, o_uff, o_ufb, o_x, o_h = out.u, out.u_ff, out.u_fb, out.x, out.h
         o_ymeas, o_y, o_ymodel, o_e = out.y_meas, out.y, out.y_model, out.e
         u_prev = 0.0
@@ -286,23 +327,51 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
             if use_id:
                 # x_k is the plant's answer to u_{k-1}: pair them (the identifier sees H)
                 if k > 0:
-                    o_e[k] = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted,
-                                        istate, w, imem, idx, sgn, wold, u_prev, y_meas)
+                    o_e[k] = ident_step(
+                        alpha,
+                        beta,
+                        order_a,
+                        a_sorted,
+                        order_b,
+                        b_sorted,
+                        istate,
+                        w,
+                        imem,
+                        idx,
+                        sgn,
+                        wold,
+                        u_prev,
+                        y_meas,
+                    )
                     mpf[RELAY_OFFSET] = imem[M_OFFSET]
                 else:
                     o_e[k] = 0.0
             if one_substep:
                 u, y, u_ff, u_fb, y_model, fx0, fx1, integ = controller_core(
-                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, pi, integ, ff, 1, mkind, lim)
+                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, pi, integ, ff, 1, mkind, lim
+                )
             else:
                 u, y, u_ff, u_fb, y_model, fx0, fx1, integ = controller_core(
-                    use_fb, use_ff, r[k], y_meas, fc, fx0, fx1, pi, integ, ff, ff.substeps,
-                    mkind, lim)
+                    use_fb,
+                    use_ff,
+                    r[k],
+                    y_meas,
+                    fc,
+                    fx0,
+                    fx1,
+                    pi,
+                    integ,
+                    ff,
+                    ff.substeps,
+                    mkind,
+                    lim,
+                )
             if not (math.isfinite(x) and abs(x) < DIVERGED_M and math.isfinite(u)):
                 done = k
                 break
-            h, gx0, gx1, dp = plant_core(pkind, has_delay, ppf, ppi, psf, psi, g, gx0, gx1,
-                                         dbuf, dp, u)
+            h, gx0, gx1, dp = plant_core(
+                pkind, has_delay, ppf, ppi, psf, psi, g, gx0, gx1, dbuf, dp, u
+            )
             u_prev = u
             o_u[k] = u
             o_x[k] = x
@@ -323,9 +392,22 @@ def _build(use_fb, use_ff, use_id, pkind, mkind, one_substep, has_delay, quantis
     return closed_loop
 
 
-def simulate(use_fb: bool, use_ff: bool, use_id: bool, r: np.ndarray, noise: np.ndarray,
-             q: float, pkind: int, plant: PlantArgs, filt: LTIArgs, pi: PIArgs, ff: FFArgs,
-             lim: Limits, ident: IdentArrays, out: Outputs) -> int:
+def simulate(
+    use_fb: bool,
+    use_ff: bool,
+    use_id: bool,
+    r: np.ndarray,
+    noise: np.ndarray,
+    q: float,
+    pkind: int,
+    plant: PlantArgs,
+    filt: LTIArgs,
+    pi: PIArgs,
+    ff: FFArgs,
+    lim: Limits,
+    ident: IdentArrays,
+    out: Outputs,
+) -> int:
     """Run the whole closed loop over ``r``; returns the number of samples completed.
 
     All state arrays are mutated in place and every output array (length ``len(r)``) is
@@ -363,8 +445,11 @@ def simulate(use_fb: bool, use_ff: bool, use_id: bool, r: np.ndarray, noise: np.
     (as :func:`plant_output` / :func:`plant_advance`), :func:`measure` and
     :func:`controller_core`, the functions the UDP target and host run.
     """
-    run = kernel(variant_key(use_fb, use_ff, use_id, pkind, ff.kind, ff.substeps,
-                             plant.dbuf.shape[0], q > 0.0))
+    run = kernel(
+        variant_key(
+            use_fb, use_ff, use_id, pkind, ff.kind, ff.substeps, plant.dbuf.shape[0], q > 0.0
+        )
+    )
     return run(r, noise, q, plant, filt, pi, ff, lim, ident, out)
 
 
@@ -422,8 +507,18 @@ class Plant:
 
     def kernel_args(self) -> PlantArgs:
         """The plant's parameters and state for the kernels (its state arrays, shared)."""
-        return PlantArgs(self.hpf, self.hpi, self.hsf, self.hsi, self.G.A, self.G.B,
-                         self.G.C, self.gx, self.dbuf, self.dpos)
+        return PlantArgs(
+            self.hpf,
+            self.hpi,
+            self.hsf,
+            self.hsi,
+            self.G.A,
+            self.G.B,
+            self.G.C,
+            self.gx,
+            self.dbuf,
+            self.dpos,
+        )
 
     def advance(self, u: float) -> float:
         """Apply current ``u`` (A) for one sample; returns ``H(u)``."""
@@ -492,8 +587,9 @@ class Controller:
     def step(self, r: float, y_meas: float) -> float:
         """One sample from Python (the hardware loop): returns the current ``u`` (A)."""
         fil, pi, ff, lim = self.kernel_args()
-        return controller_step(self.use_fb, self.use_ff, float(r), float(y_meas), fil, pi, ff,
-                               lim, self.out)
+        return controller_step(
+            self.use_fb, self.use_ff, float(r), float(y_meas), fil, pi, ff, lim, self.out
+        )
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the step functions the hardware loop calls,
@@ -524,8 +620,9 @@ class Controller:
             raise RuntimeError("Controller.finish: no sample prepared (call prepare first)")
         self._prepared = False
         fil, pi, _, lim = self.kernel_args()
-        return measured_step(self.use_fb, float(r), float(y_meas), fil, pi, lim, self._ahead,
-                             self.out)
+        return measured_step(
+            self.use_fb, float(r), float(y_meas), fil, pi, lim, self._ahead, self.out
+        )
 
 
 SIGNAL_UNITS = {
@@ -547,12 +644,15 @@ _NO_ERROR = np.zeros(0)
 def _identifier_arrays(controller: Controller, identifier) -> IdentArrays:
     """The identifier's kernel arrays, its weights made one array with the feedforward's."""
     if controller.ff is None or controller.mkind != KIND_PREISACH_RELAY:
-        raise ValueError("controller.ff.model: the adaptive loop needs a relay-evaluated "
-                         "Preisach feedforward model (evaluator='relay')")
+        raise ValueError(
+            "controller.ff.model: the adaptive loop needs a relay-evaluated "
+            "Preisach feedforward model (evaluator='relay')"
+        )
     ka = dict(identifier.kernel_arrays())
     mp = RelayParams(controller.mpf, controller.mpi)
     if mp.n != ka["alpha"].size or not (
-            np.array_equal(mp.alpha, ka["alpha"]) and np.array_equal(mp.beta, ka["beta"])):
+        np.array_equal(mp.alpha, ka["alpha"]) and np.array_equal(mp.beta, ka["beta"])
+    ):
         raise ValueError("controller.ff.model: its relays differ from the identifier's grid")
     if mp.scale != 1.0:
         raise ValueError("controller.ff.model: expected scale 1 (weights in output units)")
@@ -593,10 +693,17 @@ def allocate_outputs(n: int, identifier: bool = False) -> dict[str, np.ndarray]:
     return dict(zip(names, block, strict=True))
 
 
-def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: np.ndarray,
-                    quantisation: float = 0.0, identifier=None, *,
-                    out: dict[str, np.ndarray] | None = None, offset: int = 0
-                    ) -> tuple[dict[str, np.ndarray], int]:
+def run_closed_loop(
+    plant: Plant,
+    controller: Controller,
+    r: np.ndarray,
+    noise: np.ndarray,
+    quantisation: float = 0.0,
+    identifier=None,
+    *,
+    out: dict[str, np.ndarray] | None = None,
+    offset: int = 0,
+) -> tuple[dict[str, np.ndarray], int]:
     """Simulate the closed loop over the reference ``r`` (m) with sensor noise ``noise`` (m).
 
     Parameters
@@ -650,16 +757,33 @@ def run_closed_loop(plant: Plant, controller: Controller, r: np.ndarray, noise: 
         sink = {}
         for k in keys:
             a = out[k]
-            if a.dtype != np.float64 or a.ndim != 1 or not a.flags.c_contiguous \
-                    or not 0 <= offset <= a.size - n:
-                raise ValueError(f"out[{k!r}]: expected a C-contiguous float64 vector of at "
-                                 f"least {offset + n} samples")
-            sink[k] = a[offset: offset + n]
+            if (
+                a.dtype != np.float64
+                or a.ndim != 1
+                or not a.flags.c_contiguous
+                or not 0 <= offset <= a.size - n
+            ):
+                raise ValueError(
+                    f"out[{k!r}]: expected a C-contiguous float64 vector of at "
+                    f"least {offset + n} samples"
+                )
+            sink[k] = a[offset : offset + n]
         e = sink.pop("diff_error") if identifier is not None else _NO_ERROR
     fil, pi, ff, lim = controller.kernel_args()
     done = simulate(
-        controller.use_fb, controller.use_ff, identifier is not None, r, noise,
-        float(quantisation), plant.kind, plant.kernel_args(), fil, pi, ff, lim, ka,
+        controller.use_fb,
+        controller.use_ff,
+        identifier is not None,
+        r,
+        noise,
+        float(quantisation),
+        plant.kind,
+        plant.kernel_args(),
+        fil,
+        pi,
+        ff,
+        lim,
+        ka,
         Outputs(*(sink[k] for k in OUTPUT_NAMES), e),
     )
     if identifier is not None:

@@ -57,8 +57,9 @@ def actuator_coefficients(normalised: bool = False) -> tuple[list[float], list[f
     return num, list(ACTUATOR_DEN)
 
 
-def sensor_filter_coefficients(cutoff_hz: float = SENSOR_FILTER_HZ
-                               ) -> tuple[list[float], list[float]]:
+def sensor_filter_coefficients(
+    cutoff_hz: float = SENSOR_FILTER_HZ,
+) -> tuple[list[float], list[float]]:
     """``(num, den)`` of F(s) = 1 / (1 + s / w_g)^2 (eq. 3.1); see :func:`sensor_filter_tf`."""
     if not (isinstance(cutoff_hz, int | float) and math.isfinite(cutoff_hz) and cutoff_hz > 0):
         raise ValueError(f"cutoff_hz: expected a positive frequency in Hz, got {cutoff_hz!r}")
@@ -260,8 +261,10 @@ class DiscreteLTI:
         self.method = method
         n = den.size - 1
         if n > KERNEL_ORDER:
-            raise ValueError(f"tf: order {n}; the step kernels take blocks of order at most "
-                             f"{KERNEL_ORDER} (cascade higher-order dynamics)")
+            raise ValueError(
+                f"tf: order {n}; the step kernels take blocks of order at most "
+                f"{KERNEL_ORDER} (cascade higher-order dynamics)"
+            )
         a, b, c, d = _controllable_form(num, den)
         if n:
             a, b, c, d = _discretise(a, b, c, d, 1.0 / self.fs, method)

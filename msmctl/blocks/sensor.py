@@ -64,11 +64,13 @@ class Sensor:
                 raise ValueError(f"{name}: expected a finite value >= 0 m, got {v!r}")
         if filter_hz is not None:
             if not (math.isfinite(filter_hz) and filter_hz > 0):
-                raise ValueError(f"filter_hz: expected a positive frequency or None, "
-                                 f"got {filter_hz!r}")
+                raise ValueError(
+                    f"filter_hz: expected a positive frequency or None, got {filter_hz!r}"
+                )
             if filter_hz >= fs / 2:
-                raise ValueError(f"filter_hz: {filter_hz:g} Hz is not below the Nyquist "
-                                 f"frequency {fs / 2:g} Hz")
+                raise ValueError(
+                    f"filter_hz: {filter_hz:g} Hz is not below the Nyquist frequency {fs / 2:g} Hz"
+                )
         self.fs = float(fs)
         self.noise_std = float(noise_std)
         self.quantisation = float(quantisation)
@@ -134,8 +136,9 @@ class Sensor:
         if state is None:
             state = self.new_state()
         y_meas, y = np.empty_like(x), np.empty_like(x)
-        _sensor_run(self.noise(x.size, seed), self.quantisation, f.A, f.B, f.C, f.D, state,
-                    x, y_meas, y)
+        _sensor_run(
+            self.noise(x.size, seed), self.quantisation, f.A, f.B, f.C, f.D, state, x, y_meas, y
+        )
         return y_meas, y
 
 

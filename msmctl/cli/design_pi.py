@@ -34,8 +34,9 @@ def _number_list(value: Any, shown: str, key: str) -> list[float]:
 
     out = [_as_float(v) for v in value] if isinstance(value, list) else []
     if not out or any(v is None for v in out):
-        raise SpecError(f"expected a non-empty list of finite numbers, got {value!r}",
-                        file=shown, key=key)
+        raise SpecError(
+            f"expected a non-empty list of finite numbers, got {value!r}", file=shown, key=key
+        )
     return out
 
 
@@ -83,26 +84,33 @@ def load_plant_file(path: Path) -> tuple[Any, Any, float]:
         raise SpecError("expected a mapping with a 'plant' block", file=shown)
     data = compose(data, path.resolve().parent, shown)
     if "plant" not in data:
-        raise SpecError("missing; expected plant: {dynamics: {num, den, delay}}",
-                        file=shown, key="plant")
+        raise SpecError(
+            "missing; expected plant: {dynamics: {num, den, delay}}", file=shown, key="plant"
+        )
     dyn = _block(_block(data, "plant", shown, "plant"), "dynamics", shown, "plant.dynamics")
     for k in dyn:
         if k not in _DYNAMICS_KEYS:
-            raise SpecError(f"unknown key; expected one of {', '.join(_DYNAMICS_KEYS)}",
-                            file=shown, key=f"plant.dynamics.{k}")
+            raise SpecError(
+                f"unknown key; expected one of {', '.join(_DYNAMICS_KEYS)}",
+                file=shown,
+                key=f"plant.dynamics.{k}",
+            )
     num = _number_list(dyn.get("num", list(ACTUATOR_NUM)), shown, "plant.dynamics.num")
     den = _number_list(dyn.get("den", list(ACTUATOR_DEN)), shown, "plant.dynamics.den")
     if den[0] == 0.0:
-        raise SpecError("the leading coefficient must not be 0", file=shown,
-                        key="plant.dynamics.den")
+        raise SpecError(
+            "the leading coefficient must not be 0", file=shown, key="plant.dynamics.den"
+        )
     if len(num) > len(den):
-        raise SpecError("improper plant: num has a higher order than den", file=shown,
-                        key="plant.dynamics.num")
+        raise SpecError(
+            "improper plant: num has a higher order than den", file=shown, key="plant.dynamics.num"
+        )
     raw = dyn.get("delay", ACTUATOR_DELAY_S)
     delay = _as_float(raw)
     if delay is None or delay < 0:
-        raise SpecError(f"expected a time >= 0 s, got {raw!r}", file=shown,
-                        key="plant.dynamics.delay")
+        raise SpecError(
+            f"expected a time >= 0 s, got {raw!r}", file=shown, key="plant.dynamics.delay"
+        )
     sensor = _block(data, "sensor", shown, "sensor")
     raw = sensor.get("filter_hz", SENSOR_FILTER_HZ)
     fhz = _as_float(raw)
@@ -111,25 +119,39 @@ def load_plant_file(path: Path) -> tuple[Any, Any, float]:
     elif fhz is not None and fhz > 0:
         ftf = sensor_filter_tf(fhz)
     else:
-        raise SpecError(f"expected a positive frequency in Hz or null, got {raw!r}",
-                        file=shown, key="sensor.filter_hz")
+        raise SpecError(
+            f"expected a positive frequency in Hz or null, got {raw!r}",
+            file=shown,
+            key="sensor.filter_hz",
+        )
     return control.tf(num, den), ftf, delay
 
 
-
 def design_pi_command(
-    bandwidth: Annotated[float, typer.Option("--bandwidth", help="Crossover w_a, rad/s "
-                                             "(thesis: 31.4).")] = 31.4,
-    phase_margin: Annotated[float, typer.Option("--phase-margin", help="Phase margin, "
-                                                "degrees (thesis: 80).")] = 80.0,
-    plant: Annotated[Path | None, typer.Option("--plant", help="YAML file with plant: "
-                                               "{dynamics: {num, den, delay}} and optionally "
-                                               "sensor: {filter_hz}; other keys ignored.")]
-    = None,
+    bandwidth: Annotated[
+        float, typer.Option("--bandwidth", help="Crossover w_a, rad/s (thesis: 31.4).")
+    ] = 31.4,
+    phase_margin: Annotated[
+        float, typer.Option("--phase-margin", help="Phase margin, degrees (thesis: 80).")
+    ] = 80.0,
+    plant: Annotated[
+        Path | None,
+        typer.Option(
+            "--plant",
+            help="YAML file with plant: "
+            "{dynamics: {num, den, delay}} and optionally "
+            "sensor: {filter_hz}; other keys ignored.",
+        ),
+    ] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
-    allow_unstable: Annotated[bool, typer.Option(
-        "--allow-unstable", help="Print a design whose closed loop is unstable (negative "
-        "margins) instead of refusing it.")] = False,
+    allow_unstable: Annotated[
+        bool,
+        typer.Option(
+            "--allow-unstable",
+            help="Print a design whose closed loop is unstable (negative "
+            "margins) instead of refusing it.",
+        ),
+    ] = False,
 ) -> None:
     """PI regulator R(s) = kp + ki/s by Bode synthesis for L = R G F (thesis eq. 3.2).
 
@@ -155,11 +177,16 @@ def design_pi_command(
         fail(str(exc))
     problem = stability_problem(d.phase_margin_deg, d.gain_margin_db)
     if problem is not None and not allow_unstable:
-        fail(f"--bandwidth {bandwidth:g}: {problem} (kp = {d.kp:.4g} A/m, ki = {d.ki:.4g} "
-             f"A/(m s)); lower --bandwidth, or --allow-unstable to print it anyway")
+        fail(
+            f"--bandwidth {bandwidth:g}: {problem} (kp = {d.kp:.4g} A/m, ki = {d.ki:.4g} "
+            f"A/(m s)); lower --bandwidth, or --allow-unstable to print it anyway"
+        )
     if problem is None and d.phase_margin_deg < WARN_PHASE_MARGIN_DEG:
-        typer.echo(f"msmctl: warning: phase margin {d.phase_margin_deg:.1f} deg is below "
-                   f"{WARN_PHASE_MARGIN_DEG:g} deg: the loop is poorly damped", err=True)
+        typer.echo(
+            f"msmctl: warning: phase margin {d.phase_margin_deg:.1f} deg is below "
+            f"{WARN_PHASE_MARGIN_DEG:g} deg: the loop is poorly damped",
+            err=True,
+        )
     if json_:
         # inf gain margin (no phase crossover) is not JSON: write null
         doc = {k: (v if math.isfinite(v) else None) for k, v in d.as_dict().items()}

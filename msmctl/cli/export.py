@@ -12,10 +12,16 @@ import typer
 def export(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     out: Annotated[Path, typer.Option("--out", help="The file to write (.mat, .json, .h5).")],
-    set_: Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
-                                                   "(value parsed as YAML).")] = None,
-    fmt: Annotated[str | None, typer.Option("--format", help="mat (MATLAB v5), json or h5 "
-                                            "(default: from the suffix of --out).")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override: key.path=value (value parsed as YAML)."),
+    ] = None,
+    fmt: Annotated[
+        str | None,
+        typer.Option(
+            "--format", help="mat (MATLAB v5), json or h5 (default: from the suffix of --out)."
+        ),
+    ] = None,
 ) -> None:
     """Write every run's parameters (PI, F, K, model, limits, reference) for a target."""
     from msmctl.resources import resolve_spec_path

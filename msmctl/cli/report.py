@@ -11,10 +11,16 @@ from msmctl.cli._common import fail
 
 
 def report(
-    directory: Annotated[Path, typer.Argument(help="Directory of run files (searched "
-                                              "recursively).")],
-    format_: Annotated[str, typer.Option("--format", help="Tables printed on stdout: md, "
-                                         "csv or tex (tex also writes tables/*.tex).")] = "md",
+    directory: Annotated[
+        Path, typer.Argument(help="Directory of run files (searched recursively).")
+    ],
+    format_: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="Tables printed on stdout: md, csv or tex (tex also writes tables/*.tex).",
+        ),
+    ] = "md",
 ) -> None:
     """Write DIR/report.md, DIR/tables/*.csv and DIR/figures/*.png: the thesis's Tables
     5.1-5.4, a table per experiment, loops, time series, MSE vs K, densities and Bode
@@ -26,8 +32,7 @@ def report(
     start = time.perf_counter()
 
     def progress(text: str) -> None:  # stderr: stdout carries the tables
-        typer.echo(f"msmctl report: {text} ({time.perf_counter() - start:.0f} s elapsed)",
-                   err=True)
+        typer.echo(f"msmctl report: {text} ({time.perf_counter() - start:.0f} s elapsed)", err=True)
 
     try:
         rep = write_report(directory, format_, progress=progress)
@@ -38,5 +43,8 @@ def report(
         typer.echo(format_tables(shown, format_))
     for problem in rep.problems:
         typer.echo(f"msmctl: report: {problem}", err=True)
-    typer.echo(f"msmctl: report: {rep.n_runs} runs, {len(rep.table_files)} tables, "
-               f"{len(rep.figures)} figures -> {rep.report}", err=True)
+    typer.echo(
+        f"msmctl: report: {rep.n_runs} runs, {len(rep.table_files)} tables, "
+        f"{len(rep.figures)} figures -> {rep.report}",
+        err=True,
+    )

@@ -25,8 +25,14 @@ class _RichReporter:
             TimeElapsedColumn,
         )
 
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), console=console, transient=False)
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=False,
+        )
         self.task = None
         self.label = ""
 
@@ -66,8 +72,11 @@ def _table(execution, console) -> None:
         return r.timing.get(key) if key in dict(TIMING_COLUMNS) else r.metrics.get(key)
 
     columns = (*HEADLINE_METRICS, *TIMING_COLUMNS)
-    shown = [(k, h) for k, h in columns
-             if any(isinstance(value(r, k), float | int) for r in execution.runs)]
+    shown = [
+        (k, h)
+        for k, h in columns
+        if any(isinstance(value(r, k), float | int) for r in execution.runs)
+    ]
     table = Table(title="msmctl run")
     for col in ("run", "status", *(h for _, h in shown), "file"):
         table.add_column(col, overflow="fold")
@@ -76,37 +85,64 @@ def _table(execution, console) -> None:
         for key, _ in shown:
             v = value(r, key)
             cells.append(f"{v:.4g}" if isinstance(v, float | int) else "-")
-        table.add_row(r.label, r.status + (f" ({r.message})" if r.message else ""), *cells,
-                      r.file)
+        table.add_row(r.label, r.status + (f" ({r.message})" if r.message else ""), *cells, r.file)
     console.print(table)
-
 
 
 def run(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
-    set_: Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
-                                                   "(value parsed as YAML).")] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Output directory "
-                                             "(default results/<name>).")] = None,
-    json_: Annotated[bool, typer.Option("--json", help="Print one JSON document on "
-                                        "stdout.")] = False,
-    backend: Annotated[str, typer.Option("--backend", help="sim (numba simulation) or udp "
-                                         "(a real-time target over UDP).")] = "sim",
-    target: Annotated[str | None, typer.Option("--target", help="HOST:PORT of the target "
-                                               "(udp backend).")] = None,
-    link: Annotated[str, typer.Option(
-        "--link", help="udp: authenticated (every datagram carries a MAC) or dedicated-link "
-        "(telemetry without MAC, for an isolated link; the control plane stays "
-        "authenticated).")] = "authenticated",
-    start_timeout: Annotated[float, typer.Option(
-        "--start-timeout", min=0.1, max=600,
-        help="udp: seconds to wait for the target's WELCOME (a target still serving a host "
-        "that died answers BUSY until its heartbeat timeout).")] = 10.0,
-    key_file: Annotated[Path | None, typer.Option(
-        "--key-file", help="udp: the key shared with the target (default: "
-        "$MSMCTL_KEY_FILE or ~/.config/msmctl/target.key).")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Recompute runs whose result is "
-                                        "already stored in the output directory.")] = False,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override: key.path=value (value parsed as YAML)."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output directory (default results/<name>).")
+    ] = None,
+    json_: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document on stdout.")
+    ] = False,
+    backend: Annotated[
+        str,
+        typer.Option(
+            "--backend", help="sim (numba simulation) or udp (a real-time target over UDP)."
+        ),
+    ] = "sim",
+    target: Annotated[
+        str | None, typer.Option("--target", help="HOST:PORT of the target (udp backend).")
+    ] = None,
+    link: Annotated[
+        str,
+        typer.Option(
+            "--link",
+            help="udp: authenticated (every datagram carries a MAC) or dedicated-link "
+            "(telemetry without MAC, for an isolated link; the control plane stays "
+            "authenticated).",
+        ),
+    ] = "authenticated",
+    start_timeout: Annotated[
+        float,
+        typer.Option(
+            "--start-timeout",
+            min=0.1,
+            max=600,
+            help="udp: seconds to wait for the target's WELCOME (a target still serving a host "
+            "that died answers BUSY until its heartbeat timeout).",
+        ),
+    ] = 10.0,
+    key_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--key-file",
+            help="udp: the key shared with the target (default: "
+            "$MSMCTL_KEY_FILE or ~/.config/msmctl/target.key).",
+        ),
+    ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force", help="Recompute runs whose result is already stored in the output directory."
+        ),
+    ] = False,
 ) -> None:
     """Run an experiment spec and write one HDF5 run file per grid point."""
     from rich.console import Console
@@ -134,10 +170,20 @@ def run(
     err = Console(stderr=True)
     reporter = _RichReporter(err)
     with reporter.bar:
-        execution = execute(spec, set_ or [], out, reporter=reporter, runs=runs,
-                            backend=backend, target=target, profile=link,
-                            start_timeout=start_timeout, key_file=key_file, force=force,
-                            on_wait=lambda m: err.print(f"msmctl: {m}", markup=False))
+        execution = execute(
+            spec,
+            set_ or [],
+            out,
+            reporter=reporter,
+            runs=runs,
+            backend=backend,
+            target=target,
+            profile=link,
+            start_timeout=start_timeout,
+            key_file=key_file,
+            force=force,
+            on_wait=lambda m: err.print(f"msmctl: {m}", markup=False),
+        )
     if json_:
         typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
         _table(execution, err)

@@ -12,30 +12,64 @@ import typer
 
 from msmctl.cli._common import fail
 
-_Set = Annotated[list[str] | None, typer.Option("--set", help="Override: key.path=value "
-                                                "(value parsed as YAML).")]
-_Workers = Annotated[int | None, typer.Option("--workers", min=1, help="Local worker "
-                                              "processes (default: the number of cores).")]
-_Scheduler = Annotated[str | None, typer.Option(
-    "--scheduler", help="Dask scheduler address, e.g. tcp://host:8786 (default "
-    "$DASK_SCHEDULER_ADDRESS; neither: local pool).")]
-_Out = Annotated[Path | None, typer.Option("--out", help="Output directory (default "
-                                           "results/<name>).")]
+_Set = Annotated[
+    list[str] | None, typer.Option("--set", help="Override: key.path=value (value parsed as YAML).")
+]
+_Workers = Annotated[
+    int | None,
+    typer.Option("--workers", min=1, help="Local worker processes (default: the number of cores)."),
+]
+_Scheduler = Annotated[
+    str | None,
+    typer.Option(
+        "--scheduler",
+        help="Dask scheduler address, e.g. tcp://host:8786 (default "
+        "$DASK_SCHEDULER_ADDRESS; neither: local pool).",
+    ),
+]
+_Out = Annotated[
+    Path | None, typer.Option("--out", help="Output directory (default results/<name>).")
+]
 _Json = Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout.")]
-_Force = Annotated[bool, typer.Option("--force", help="Recompute runs whose result is "
-                                      "already stored in the output directory.")]
-_Backend = Annotated[str, typer.Option("--backend", help="sim (numba simulation, in "
-                                       "parallel) or udp (one target, one run at a time).")]
-_Target = Annotated[str | None, typer.Option("--target", help="HOST:PORT of the target "
-                                             "(udp backend).")]
-_KeyFile = Annotated[Path | None, typer.Option(
-    "--key-file", help="udp: the key shared with the target (default: $MSMCTL_KEY_FILE or "
-    "~/.config/msmctl/target.key).")]
-_Profile = Annotated[str | None, typer.Option(
-    "--link", help="udp: authenticated (default) or dedicated-link (telemetry without MAC).")]
-_StartTimeout = Annotated[float | None, typer.Option(
-    "--start-timeout", min=0.1, max=600, help="udp: seconds to wait for the target's "
-    "WELCOME (default 10).")]
+_Force = Annotated[
+    bool,
+    typer.Option(
+        "--force", help="Recompute runs whose result is already stored in the output directory."
+    ),
+]
+_Backend = Annotated[
+    str,
+    typer.Option(
+        "--backend",
+        help="sim (numba simulation, in parallel) or udp (one target, one run at a time).",
+    ),
+]
+_Target = Annotated[
+    str | None, typer.Option("--target", help="HOST:PORT of the target (udp backend).")
+]
+_KeyFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--key-file",
+        help="udp: the key shared with the target (default: $MSMCTL_KEY_FILE or "
+        "~/.config/msmctl/target.key).",
+    ),
+]
+_Profile = Annotated[
+    str | None,
+    typer.Option(
+        "--link", help="udp: authenticated (default) or dedicated-link (telemetry without MAC)."
+    ),
+]
+_StartTimeout = Annotated[
+    float | None,
+    typer.Option(
+        "--start-timeout",
+        min=0.1,
+        max=600,
+        help="udp: seconds to wait for the target's WELCOME (default 10).",
+    ),
+]
 
 
 def _link(backend: str, target, key_file, profile, start_timeout):
@@ -45,8 +79,7 @@ def _link(backend: str, target, key_file, profile, start_timeout):
     from msmctl.runner.execute import hardware_link
 
     if backend not in BACKENDS:
-        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}",
-                        key="--backend")
+        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}", key="--backend")
     if backend == "sim":
         return None
     return hardware_link(target, profile, start_timeout, key_file)
@@ -65,14 +98,20 @@ class _RichSweepReporter:
         )
 
         self.console = console
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                            MofNCompleteColumn(), TimeElapsedColumn(), console=console)
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+        )
         self.task = None
         self.failed = 0
 
     def begin(self, total: int, cached: int, tasks: int, where: str) -> None:
-        self.task = self.bar.add_task(f"sweep ({cached} cached, {tasks} tasks on {where})",
-                                      total=total)
+        self.task = self.bar.add_task(
+            f"sweep ({cached} cached, {tasks} tasks on {where})", total=total
+        )
 
     def finish(self, outcome) -> None:
         self.bar.advance(self.task)
@@ -84,27 +123,36 @@ class _RichSweepReporter:
         self.failed += 1
         if self.failed == 1:
             params = ", ".join(f"{k}={v}" for k, v in outcome.params.items()) or "no params"
-            self.console.print(f"msmctl: first failure: run {outcome.label} ({params}): "
-                               f"{outcome.message}", markup=False, highlight=False)
+            self.console.print(
+                f"msmctl: first failure: run {outcome.label} ({params}): {outcome.message}",
+                markup=False,
+                highlight=False,
+            )
 
 
 def _table(sweep, console, k_sweep: bool) -> None:
     from rich.table import Table
 
     table = Table(title="msmctl sweep")
-    cols = ["run", "status", "cached"] + (["K [A/(m s)]", "MSE [m^2]"] if k_sweep else []) \
-        + ["file"]
+    cols = (
+        ["run", "status", "cached"] + (["K [A/(m s)]", "MSE [m^2]"] if k_sweep else []) + ["file"]
+    )
     for col in cols:
         table.add_column(col, overflow="fold")
     from msmctl.runner.ksweep import K_KEY
 
     for r in sweep.runs:
-        row = [r.label, r.status + (f" ({r.message})" if r.message else ""),
-               "yes" if r.cached else "no"]
+        row = [
+            r.label,
+            r.status + (f" ({r.message})" if r.message else ""),
+            "yes" if r.cached else "no",
+        ]
         if k_sweep:
             mse = r.metrics.get("mse_m2")
-            row += [f"{r.params.get(K_KEY, float('nan')):.3g}",
-                    f"{mse:.4g}" if isinstance(mse, float) else "-"]
+            row += [
+                f"{r.params.get(K_KEY, float('nan')):.3g}",
+                f"{mse:.4g}" if isinstance(mse, float) else "-",
+            ]
         table.add_row(*row, r.file)
     console.print(table)
 
@@ -113,8 +161,16 @@ def _out_dir(runs, out: Path | None) -> Path:
     return out if out is not None else Path("results") / runs[0].spec.name
 
 
-def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool,
-             force: bool = False, link=None):
+def _execute(
+    runs,
+    out_dir: Path,
+    workers,
+    scheduler,
+    json_: bool,
+    k_sweep: bool,
+    force: bool = False,
+    link=None,
+):
     from rich.console import Console
 
     from msmctl.runner.pool import run_sweep
@@ -123,8 +179,15 @@ def _execute(runs, out_dir: Path, workers, scheduler, json_: bool, k_sweep: bool
     reporter = _RichSweepReporter(err)
     try:
         with reporter.bar:
-            sweep = run_sweep(runs, out_dir, workers=workers, scheduler=scheduler,
-                              reporter=reporter, use_cache=not force, link=link)
+            sweep = run_sweep(
+                runs,
+                out_dir,
+                workers=workers,
+                scheduler=scheduler,
+                reporter=reporter,
+                use_cache=not force,
+                link=link,
+            )
     except ValueError as exc:
         fail(str(exc))
     _table(sweep, err if json_ else Console(), k_sweep)
@@ -138,11 +201,13 @@ def _finish(sweep, doc: dict, json_: bool) -> None:
     if failed:
         typer.echo(f"msmctl: {len(failed)} of {len(sweep.runs)} runs failed", err=True)
     if sweep.interrupted:
-        typer.echo(f"msmctl: interrupted: {len(sweep.runs)} runs done; run the same command "
-                   "again to compute only the missing ones", err=True)
+        typer.echo(
+            f"msmctl: interrupted: {len(sweep.runs)} runs done; run the same command "
+            "again to compute only the missing ones",
+            err=True,
+        )
     if sweep.exit_code:
         raise typer.Exit(sweep.exit_code)
-
 
 
 def sweep(
@@ -174,17 +239,24 @@ def sweep(
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
-    result, _ = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=False,
-                         force=force, link=hw)
+    result, _ = _execute(
+        runs, out_dir, workers, scheduler, json_, k_sweep=False, force=force, link=hw
+    )
     _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs]}, json_)
 
 
-
 def sweep_k(
-    spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML) of a kind with a "
-                                         "feedforward controller.")],
-    k: Annotated[str, typer.Option("--k", help="Feedforward gains K (A/(m s)): a list "
-                                   "1e5,1e6,1e7 or log-spaced START:STOP:COUNT.")],
+    spec: Annotated[
+        Path, typer.Argument(help="Experiment spec (YAML) of a kind with a feedforward controller.")
+    ],
+    k: Annotated[
+        str,
+        typer.Option(
+            "--k",
+            help="Feedforward gains K (A/(m s)): a list "
+            "1e5,1e6,1e7 or log-spaced START:STOP:COUNT.",
+        ),
+    ],
     workers: _Workers = None,
     scheduler: _Scheduler = None,
     out: _Out = None,
@@ -214,8 +286,9 @@ def sweep_k(
     except ValueError as exc:  # SpecError included
         fail(exc.one_line() if isinstance(exc, SpecError) else str(exc))
     out_dir = _out_dir(runs, out)
-    result, err = _execute(runs, out_dir, workers, scheduler, json_, k_sweep=True,
-                           force=force, link=hw)
+    result, err = _execute(
+        runs, out_dir, workers, scheduler, json_, k_sweep=True, force=force, link=hw
+    )
     best = best_k(result.runs)
     files = {}
     if result.runs:
@@ -228,12 +301,22 @@ def sweep_k(
 
     console = err if json_ else None
     for b in best:
-        line = (f"best K for {_group_text(b['group'])}: "
-                + (f"{b['K']:.4g} A/(m s), MSE {b['mse_m2']:.4g} m^2"
-                   if b["K"] is not None else "none (no run has a finite MSE)"))
+        line = f"best K for {_group_text(b['group'])}: " + (
+            f"{b['K']:.4g} A/(m s), MSE {b['mse_m2']:.4g} m^2"
+            if b["K"] is not None
+            else "none (no run has a finite MSE)"
+        )
         if console is not None:
             console.print(line, markup=False, highlight=False)
         else:
             typer.echo(line)
-    _finish(result, {"out": str(out_dir), "runs": [r.to_json() for r in result.runs],
-                     "best_k": best, "files": files}, json_)
+    _finish(
+        result,
+        {
+            "out": str(out_dir),
+            "runs": [r.to_json() for r in result.runs],
+            "best_k": best,
+            "files": files,
+        },
+        json_,
+    )

@@ -21,22 +21,38 @@ def parse_bind(text: str) -> tuple[str, int]:
 def target(
     bind: str = typer.Option("127.0.0.1:0", help="Address to bind, HOST:PORT (0: ephemeral)."),
     plant: str = typer.Option(
-        "thesis", help="Plant the sim I/O simulates: 'thesis' (the staircase actuator, its "
+        "thesis",
+        help="Plant the sim I/O simulates: 'thesis' (the staircase actuator, its "
         "dynamics and the 8 um laser at 2 kHz) or a tracking, hysteresis or identification "
-        "spec file (its plant, bit for bit as --backend sim simulates it)."),
-    runs: int = typer.Option(None, min=1, help="Exit after this many runs (default: until "
-                             "Ctrl-C)."),
+        "spec file (its plant, bit for bit as --backend sim simulates it).",
+    ),
+    runs: int = typer.Option(
+        None, min=1, help="Exit after this many runs (default: until Ctrl-C)."
+    ),
     key_file: str = typer.Option(
-        None, "--key-file", help="The key shared with the host; created (owner-only) when "
-        "missing. Default: $MSMCTL_KEY_FILE or ~/.config/msmctl/target.key."),
+        None,
+        "--key-file",
+        help="The key shared with the host; created (owner-only) when "
+        "missing. Default: $MSMCTL_KEY_FILE or ~/.config/msmctl/target.key.",
+    ),
     log_dir: str = typer.Option(
-        None, "--log-dir", help="Where the target keeps run logs until the host has stored "
-        "them (default: ~/.local/state/msmctl/target-logs)."),
+        None,
+        "--log-dir",
+        help="Where the target keeps run logs until the host has stored "
+        "them (default: ~/.local/state/msmctl/target-logs).",
+    ),
     max_duration: float = typer.Option(
-        600.0, "--max-duration", min=0.001, max=3600.0,
-        help="Longest run the simulated plant holds noise for (s)."),
-    realtime: bool = typer.Option(True, "--rt/--no-rt", help="Ask for SCHED_FIFO and "
-                                  "mlockall for the loop thread (where permitted)."),
+        600.0,
+        "--max-duration",
+        min=0.001,
+        max=3600.0,
+        help="Longest run the simulated plant holds noise for (s).",
+    ),
+    realtime: bool = typer.Option(
+        True,
+        "--rt/--no-rt",
+        help="Ask for SCHED_FIFO and mlockall for the loop thread (where permitted).",
+    ),
 ) -> None:
     """Build msmtarget if needed and run it with the ``sim`` I/O until Ctrl-C.
 
@@ -66,9 +82,13 @@ def target(
         exe = binary("msmtarget")
     except (RuntimeError, OSError) as exc:  # no compiler, no headers: the machine's
         fail(str(exc), 1)
-    logs = Path(log_dir) if log_dir else Path(
-        os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "msmctl" / \
-        "target-logs"
+    logs = (
+        Path(log_dir)
+        if log_dir
+        else Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+        / "msmctl"
+        / "target-logs"
+    )
     work = logs.parent / f"{logs.name}-sim"  # the plant and config this command wrote
     try:
         logs.mkdir(parents=True, exist_ok=True)
@@ -76,11 +96,15 @@ def target(
         (work / "plant.bin").write_bytes(data)
         (work / "target.conf").write_text(
             f"io = sim\nbind = {bind}\nkey_file = {path}\nlog_dir = {logs}\n"
-            f"plant = {work / 'plant.bin'}\n")
+            f"plant = {work / 'plant.bin'}\n"
+        )
     except OSError as exc:
         fail(f"cannot write the target's files ({os_error_line(exc)})", 1)
-    typer.echo(f"msmctl target: {'created' if created else 'using'} key file {path} "
-               "(copy it to the host, owner-only)", err=True)
+    typer.echo(
+        f"msmctl target: {'created' if created else 'using'} key file {path} "
+        "(copy it to the host, owner-only)",
+        err=True,
+    )
     args = [str(exe), "--config", str(work / "target.conf")]
     if runs:
         args += ["--runs", str(runs)]

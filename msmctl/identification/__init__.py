@@ -20,7 +20,17 @@ from msmctl.identification.recursive import (
 from msmctl.identification.relays import RelayIndex, relay_groups, relay_states
 from msmctl.identification.rls import RecursiveNNLSIdentifier
 
-__all__ = ["FilteredPreisachIdentifier", "KPFit", "LinearPath", "PreisachNNLS",
-           "RecursiveNNLSIdentifier", "RecursivePreisachIdentifier", "RefinedPreisachNNLS",
-           "RelayIndex",
-           "filtered_relay_regressors", "refine_relays", "relay_groups", "relay_states"]
+__all__ = [
+    "FilteredPreisachIdentifier",
+    "KPFit",
+    "LinearPath",
+    "PreisachNNLS",
+    "RecursiveNNLSIdentifier",
+    "RecursivePreisachIdentifier",
+    "RefinedPreisachNNLS",
+    "RelayIndex",
+    "filtered_relay_regressors",
+    "refine_relays",
+    "relay_groups",
+    "relay_states",
+]

@@ -24,8 +24,9 @@ class _PreisachEstimatorBase:
         if offset is not None and not np.isfinite(offset):
             raise ValueError(f"offset: expected a finite number or None, got {offset!r}")
         self.offset = offset
-        self.true_weights = (None if true_weights is None
-                             else _as_1d("true_weights", true_weights, self.index_.n))
+        self.true_weights = (
+            None if true_weights is None else _as_1d("true_weights", true_weights, self.index_.n)
+        )
 
     @property
     def n_relays(self) -> int:
@@ -42,8 +43,13 @@ class _PreisachEstimatorBase:
         """The identified model as a :class:`~msmctl.blocks.hysteresis.Preisach` (scale 1,
         offset)."""
 
-        return Preisach(self.alpha.copy(), self.beta.copy(), self.weights_.copy(),
-                        scale=1.0, offset=float(self.offset_))
+        return Preisach(
+            self.alpha.copy(),
+            self.beta.copy(),
+            self.weights_.copy(),
+            scale=1.0,
+            offset=float(self.offset_),
+        )
 
 
 class OnlineIdentifier(_PreisachEstimatorBase):
@@ -74,8 +80,7 @@ class OnlineIdentifier(_PreisachEstimatorBase):
         """Run the kernel over ``(u, y)``; returns e(k) and the weight-error samples."""
         raise NotImplementedError  # pragma: no cover (abstract)
 
-    def fit(self, u, y, progress: Callable[[int, int], None] | None = None
-            ) -> OnlineIdentifier:
+    def fit(self, u, y, progress: Callable[[int, int], None] | None = None) -> OnlineIdentifier:
         """Identify from scratch on a record (``u`` in A, ``y`` in output units);
         ``progress(done, total)``, if given, hears of the one pass (1, 1)."""
         self._start()
@@ -116,8 +121,9 @@ class OfflineFit:
 
     samples_: tuple[np.ndarray, np.ndarray]
 
-    def fit(self, u, y, progress: Callable[[int, int], None] | None = None
-            ) -> OfflineFit:  # pragma: no cover (abstract)
+    def fit(
+        self, u, y, progress: Callable[[int, int], None] | None = None
+    ) -> OfflineFit:  # pragma: no cover (abstract)
         raise NotImplementedError
 
     def partial_fit(self, u, y) -> OfflineFit:
@@ -131,8 +137,11 @@ class OfflineFit:
 
 def summary(est: Any) -> dict[str, float]:
     """A few scalar facts about a fitted Preisach estimator (for run metrics)."""
-    out = {"n_relays": float(est.n_relays), "n_unswitched": float(est.n_unswitched_),
-           "offset": float(est.offset_)}
+    out = {
+        "n_relays": float(est.n_relays),
+        "n_unswitched": float(est.n_unswitched_),
+        "offset": float(est.offset_),
+    }
     if getattr(est, "weight_error_", None) is not None and est.weight_error_.size:
         out["weight_error_final"] = float(est.weight_error_[-1])
     return out

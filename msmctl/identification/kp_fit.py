@@ -44,8 +44,14 @@ class KPFit(OfflineFit):
         The record fitted (:meth:`partial_fit` adds to it).
     """
 
-    def __init__(self, start=None, path: LinearPath | None = None, step: int = 10,
-                 skip: int = 0, max_nfev: int = 200) -> None:
+    def __init__(
+        self,
+        start=None,
+        path: LinearPath | None = None,
+        step: int = 10,
+        skip: int = 0,
+        max_nfev: int = 200,
+    ) -> None:
         if path is not None and not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath or None")
         _whole("step", step, 1)
@@ -86,10 +92,9 @@ class KPFit(OfflineFit):
                 return np.full(y[sl].shape[0], 10.0)
 
         x_scale = np.where(np.abs(v0) > 0, np.abs(v0), scale)
-        res = least_squares(resid, v0, x_scale=x_scale, max_nfev=self.max_nfev,
-                            diff_step=1e-3)
+        res = least_squares(resid, v0, x_scale=x_scale, max_nfev=self.max_nfev, diff_step=1e-3)
         self.model_ = self._model(res.x)
-        self.cost_ = float(np.sqrt(np.mean(res.fun ** 2)) * scale)
+        self.cost_ = float(np.sqrt(np.mean(res.fun**2)) * scale)
         self.residual_rms_ = self.cost_
         self.nfev_ = int(res.nfev)
         if progress is not None:

@@ -25,10 +25,19 @@ from msmctl.signals import increasing_sine, random_sine, smoothed_random, time_v
 from msmctl.thesis import ACTUATOR_DELAY_S
 
 
-def measure(true_model: Any, u: np.ndarray, fs: float, *, dynamics: bool = False,
-            noise_std: float = 0.0, filter_hz: float | None = None, seed: int = 0,
-            delay_s: float = ACTUATOR_DELAY_S, g_tf: Any = None, quantisation: float = 0.0
-            ) -> dict[str, np.ndarray]:
+def measure(
+    true_model: Any,
+    u: np.ndarray,
+    fs: float,
+    *,
+    dynamics: bool = False,
+    noise_std: float = 0.0,
+    filter_hz: float | None = None,
+    seed: int = 0,
+    delay_s: float = ACTUATOR_DELAY_S,
+    g_tf: Any = None,
+    quantisation: float = 0.0,
+) -> dict[str, np.ndarray]:
     """Simulate the open-loop measurement of a hysteresis model.
 
     Every block starts at rest under the first sample.
@@ -100,8 +109,9 @@ def through_chain(model: Any, u: np.ndarray, fs: float, chain: dict[str, Any]) -
     return measure(model, u, fs, noise_std=0.0, **chain)["y"]
 
 
-def measured_validation(model: Any, u: np.ndarray, y: np.ndarray, fs: float,
-                        chain: dict[str, Any], start: int = 0) -> dict[str, float]:
+def measured_validation(
+    model: Any, u: np.ndarray, y: np.ndarray, fs: float, chain: dict[str, Any], start: int = 0
+) -> dict[str, float]:
     """Compare a model with a measurement: the model's output through the chain
     (:func:`through_chain`) against ``y``, from sample ``start`` on.
 
@@ -118,12 +128,18 @@ def measured_validation(model: Any, u: np.ndarray, y: np.ndarray, fs: float,
     err = y_path[start:] - y[start:]
     rmse = float(np.sqrt(np.mean(err**2)))
     p2p = float(np.ptp(y[start:]))
-    return {"val_rmse": rmse, "val_nrmse": rmse / p2p if p2p > 0 else float("nan"),
-            "val_max_abs": float(np.max(np.abs(err))), "val_p2p": p2p, "y_path": y_path}
+    return {
+        "val_rmse": rmse,
+        "val_nrmse": rmse / p2p if p2p > 0 else float("nan"),
+        "val_max_abs": float(np.max(np.abs(err))),
+        "val_p2p": p2p,
+        "y_path": y_path,
+    }
 
 
-def validation_input(u_exc: np.ndarray, fs: float, duration: float = 20.0,
-                     seed: int = 12345) -> np.ndarray:
+def validation_input(
+    u_exc: np.ndarray, fs: float, duration: float = 20.0, seed: int = 12345
+) -> np.ndarray:
     """A held-out input inside the excitation's range: a random-amplitude sine around the
     range's middle, then smoothed random levels (minor loops at many places).
 
@@ -150,9 +166,9 @@ def validation_input(u_exc: np.ndarray, fs: float, duration: float = 20.0,
     return np.clip(np.concatenate([np.full(int(fs * 0.1), lo), a, b]), lo, hi)
 
 
-
-def fig4_2_inputs(fs: float = 2000.0, duration: float = 30.0, seed: int = 0
-                  ) -> dict[str, np.ndarray]:
+def fig4_2_inputs(
+    fs: float = 2000.0, duration: float = 30.0, seed: int = 0
+) -> dict[str, np.ndarray]:
     """The three excitations of section 4.2 (1 Hz, 0..5 A).
 
     ``sine``: 2.5 - 2.5 cos(2 pi t), the whole range from the negative saturation;
@@ -166,13 +182,16 @@ def fig4_2_inputs(fs: float = 2000.0, duration: float = 30.0, seed: int = 0
     sine = 2.5 - 2.5 * np.cos(2 * np.pi * t)
     inc = increasing_sine(t, 0.25, 2.5, 1.0, 2.5, phase=-np.pi / 2)
     rnd = random_sine(t, 0.2, 2.4, 1.0, 2.5, np.random.default_rng(seed))
-    return {"sine": sine, "increasing": np.clip(inc, 0.0, 5.0),
-            "sine_then_random": np.concatenate([sine, rnd])}
+    return {
+        "sine": sine,
+        "increasing": np.clip(inc, 0.0, 5.0),
+        "sine_then_random": np.concatenate([sine, rnd]),
+    }
 
 
-
-def fig4_8_inputs(fs: float = 2000.0, seed: int = 0, rich_duration: float = 120.0
-                  ) -> dict[str, np.ndarray]:
+def fig4_8_inputs(
+    fs: float = 2000.0, seed: int = 0, rich_duration: float = 120.0
+) -> dict[str, np.ndarray]:
     """Excitations of section 4.3: the thesis's 0.1 Hz 0..5 A triangle (two periods) and a
     richer one (random levels, smoothed: reversals all over the Preisach plane)."""
 

@@ -13,8 +13,7 @@ from msmctl.identification.relays import _as_1d, _check_uy, _whole, relay_groups
 SOLVERS = ("direct", "qr")
 
 
-def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str
-          ) -> tuple[np.ndarray, float]:
+def _bvls(X: np.ndarray, lb: np.ndarray, ub: np.ndarray, solver: str) -> tuple[np.ndarray, float]:
     """``min ||A x - b||`` over ``lb <= x <= ub`` by BVLS, for ``X = [A, b]`` (Fortran
     order, overwritten by ``"qr"``). Returns ``(x, residual sum of squares)``."""
     from scipy.optimize import lsq_linear
@@ -83,8 +82,16 @@ class PreisachNNLS(OfflineFit, _PreisachEstimatorBase):
         RMS residual of the fit on the kept rows (units of ``y``).
     """
 
-    def __init__(self, alpha, beta, path: LinearPath | None = None, step: int = 10,
-                 skip: int = 0, merge: bool = True, solver: str = "direct") -> None:
+    def __init__(
+        self,
+        alpha,
+        beta,
+        path: LinearPath | None = None,
+        step: int = 10,
+        skip: int = 0,
+        merge: bool = True,
+        solver: str = "direct",
+    ) -> None:
         self._init_grid(alpha, beta, 0.0, None, None)
         self.merge = bool(merge)
         if solver not in SOLVERS:
@@ -203,11 +210,19 @@ class RefinedPreisachNNLS(PreisachNNLS):
         The first pass.
     """
 
-    def __init__(self, alpha, beta, path: LinearPath | None = None, step: int = 10,
-                 skip: int = 0, merge: bool = True, subdivisions: int = 8,
-                 fraction: float = 0.01, solver: str = "direct") -> None:
-        super().__init__(alpha, beta, path=path, step=step, skip=skip, merge=merge,
-                         solver=solver)
+    def __init__(
+        self,
+        alpha,
+        beta,
+        path: LinearPath | None = None,
+        step: int = 10,
+        skip: int = 0,
+        merge: bool = True,
+        subdivisions: int = 8,
+        fraction: float = 0.01,
+        solver: str = "direct",
+    ) -> None:
+        super().__init__(alpha, beta, path=path, step=step, skip=skip, merge=merge, solver=solver)
         _whole("subdivisions", subdivisions, 1)
         if not 0 <= fraction < 1:
             raise ValueError(f"fraction: expected 0 <= fraction < 1, got {fraction!r}")
@@ -220,22 +235,30 @@ class RefinedPreisachNNLS(PreisachNNLS):
         """Fit the coarse mesh, refine it around the weighted relays, fit again;
         ``progress(done, total)``, if given, hears of four stages (each fit's regressors and
         least squares): the fine fit takes most of the time."""
-        kw = {"path": self.path, "step": self.step, "skip": self.skip, "merge": self.merge,
-              "solver": self.solver}
+        kw = {
+            "path": self.path,
+            "step": self.step,
+            "skip": self.skip,
+            "merge": self.merge,
+            "solver": self.solver,
+        }
         coarse_progress = fine_progress = None
         if progress is not None:
+
             def coarse_progress(done: int, total: int) -> None:
                 progress(done, 2 * total)
 
             def fine_progress(done: int, total: int) -> None:
                 progress(total + done, 2 * total)
+
         alpha, beta = self._mesh
         self.coarse_ = PreisachNNLS(alpha, beta, **kw).fit(u, y, coarse_progress)
         thresholds = np.unique(np.concatenate([alpha, beta]))
         gaps = np.diff(thresholds)
         spacing = float(np.median(gaps[gaps > 1e-9])) if gaps.size else 1.0
-        a, b = refine_relays(alpha, beta, self.coarse_.weights_, spacing,
-                             self.subdivisions, self.fraction)
+        a, b = refine_relays(
+            alpha, beta, self.coarse_.weights_, spacing, self.subdivisions, self.fraction
+        )
         fine = PreisachNNLS(a, b, **kw).fit(u, y, fine_progress)
         self.samples_ = fine.samples_
         self._init_grid(a, b, 0.0, None, None)
@@ -245,8 +268,9 @@ class RefinedPreisachNNLS(PreisachNNLS):
         return self
 
 
-def refine_relays(alpha, beta, weights, spacing: float, subdivisions: int = 8,
-                  fraction: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+def refine_relays(
+    alpha, beta, weights, spacing: float, subdivisions: int = 8, fraction: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
     """A relay set refined around the relays that carry weight.
 
     Keeps every relay of ``(alpha, beta)`` and adds, around each relay whose weight exceeds

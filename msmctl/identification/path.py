@@ -125,8 +125,7 @@ FLUSH_BELOW = 1e-250
 
 
 @njit
-def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, step, flush,
-                               out):
+def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, step, flush, out):
     # every relay's state signal through the path, all columns in one pass over u. The path
     # filters gamma_i - gamma_i(0) from a zero state (so it starts at rest under the initial
     # states) and dc * gamma_i(0) is added back: out[r, i] = filtered state at sample r*step
@@ -196,9 +195,16 @@ def _filtered_relay_regressors(alpha, beta, state, A, B, C, D, dc, delay, u, ste
                 p = 0
 
 
-def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
-                              state=None, flush: float = FLUSH_BELOW,
-                              out: np.ndarray | None = None) -> np.ndarray:
+def filtered_relay_regressors(
+    alpha,
+    beta,
+    u,
+    path: LinearPath,
+    step: int = 1,
+    state=None,
+    flush: float = FLUSH_BELOW,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
     """Hammerstein regressors: each relay's state signal filtered through ``path``.
 
     The path starts at rest under the relay states of the first sample (a plant that has
@@ -250,10 +256,24 @@ def filtered_relay_regressors(alpha, beta, u, path: LinearPath, step: int = 1,
     if out is None:
         out = np.empty((rows, a.shape[0]))
     elif out.shape != (rows, a.shape[0]) or out.dtype != np.float64:
-        raise ValueError(f"out: expected float64 of shape {(rows, a.shape[0])}, got "
-                         f"{out.dtype} {out.shape}")
-    _filtered_relay_regressors(a, b, st, path.A, path.B, path.C, path.D, path.dc_gain(),
-                               path.delay, u, int(step), float(flush), out)
+        raise ValueError(
+            f"out: expected float64 of shape {(rows, a.shape[0])}, got {out.dtype} {out.shape}"
+        )
+    _filtered_relay_regressors(
+        a,
+        b,
+        st,
+        path.A,
+        path.B,
+        path.C,
+        path.D,
+        path.dc_gain(),
+        path.delay,
+        u,
+        int(step),
+        float(flush),
+        out,
+    )
     return out
 
 

@@ -43,13 +43,47 @@ from msmctl.identification.relays import _whole
 # online recursive identification (thesis section 4.1)
 # ---------------------------------------------------------------------------------------
 
+
 @njit
-def _ident_run(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx, sgn,
-               wold, u, y, w_true, werr_sq, e_out, werr_out, ever):
+def _ident_run(
+    alpha,
+    beta,
+    order_a,
+    a_sorted,
+    order_b,
+    b_sorted,
+    state,
+    w,
+    mem,
+    idx,
+    sgn,
+    wold,
+    u,
+    y,
+    w_true,
+    werr_sq,
+    e_out,
+    werr_out,
+    ever,
+):
     track = w_true.shape[0] > 0
     for k in range(u.shape[0]):
-        e = ident_step(alpha, beta, order_a, a_sorted, order_b, b_sorted, state, w, mem, idx,
-                       sgn, wold, u[k], y[k])
+        e = ident_step(
+            alpha,
+            beta,
+            order_a,
+            a_sorted,
+            order_b,
+            b_sorted,
+            state,
+            w,
+            mem,
+            idx,
+            sgn,
+            wold,
+            u[k],
+            y[k],
+        )
         e_out[k] = e
         for j in range(int(mem[M_NSW])):
             ever[idx[j]] = 1
@@ -125,8 +159,16 @@ class RecursivePreisachIdentifier(OnlineIdentifier):
     n_unswitched_ : int
     """
 
-    def __init__(self, alpha, beta, initial_weight: float = 1e-9, offset: float | None = None,
-                 gain: float = 1.0, offset_gain: float = 1e-3, true_weights=None) -> None:
+    def __init__(
+        self,
+        alpha,
+        beta,
+        initial_weight: float = 1e-9,
+        offset: float | None = None,
+        gain: float = 1.0,
+        offset_gain: float = 1e-3,
+        true_weights=None,
+    ) -> None:
         self._init_grid(alpha, beta, initial_weight, offset, true_weights)
         if not (0.0 < gain <= 2.0):
             raise ValueError(f"gain: expected 0 < gain <= 2, got {gain!r}")
@@ -159,8 +201,22 @@ class RecursivePreisachIdentifier(OnlineIdentifier):
         e = np.empty(u.shape[0])
         werr = np.empty(u.shape[0] if self.true_weights is not None else 0)
         wt = self.true_weights if self.true_weights is not None else np.zeros(0)
-        _ident_run(*self.index_.arrays(), self.state_, self.weights_, self.mem_, self._idx,
-                   self._sgn, self._wold, u, y, wt, self._werr_sq, e, werr, self._ever)
+        _ident_run(
+            *self.index_.arrays(),
+            self.state_,
+            self.weights_,
+            self.mem_,
+            self._idx,
+            self._sgn,
+            self._wold,
+            u,
+            y,
+            wt,
+            self._werr_sq,
+            e,
+            werr,
+            self._ever,
+        )
         return e, werr
 
     @property
@@ -173,10 +229,20 @@ class RecursivePreisachIdentifier(OnlineIdentifier):
         if not hasattr(self, "weights_"):
             self._start()
         a = self.index_
-        return {"alpha": a.alpha, "beta": a.beta, "order_a": a.order_a, "a_sorted": a.a_sorted,
-                "order_b": a.order_b, "b_sorted": a.b_sorted, "state": self.state_,
-                "w": self.weights_, "mem": self.mem_, "idx": self._idx, "sgn": self._sgn,
-                "wold": self._wold}
+        return {
+            "alpha": a.alpha,
+            "beta": a.beta,
+            "order_a": a.order_a,
+            "a_sorted": a.a_sorted,
+            "order_b": a.order_b,
+            "b_sorted": a.b_sorted,
+            "state": self.state_,
+            "w": self.weights_,
+            "mem": self.mem_,
+            "idx": self._idx,
+            "sgn": self._sgn,
+            "wold": self._wold,
+        }
 
 
 # ---------------------------------------------------------------------------------------
@@ -184,8 +250,25 @@ class RecursivePreisachIdentifier(OnlineIdentifier):
 # ---------------------------------------------------------------------------------------
 
 #: scalar memory layout of the filtered identifier
-(F_UPREV, F_YPREV, F_STARTED, F_K, F_HEAD, F_COUNT, F_GAIN, F_EPS, F_OFFSET, F_OFFGAIN,
- F_FIXOFF, F_SHAT, F_NTOUCH, F_DPOS, F_NSW, F_DC, F_SH0) = range(17)
+(
+    F_UPREV,
+    F_YPREV,
+    F_STARTED,
+    F_K,
+    F_HEAD,
+    F_COUNT,
+    F_GAIN,
+    F_EPS,
+    F_OFFSET,
+    F_OFFGAIN,
+    F_FIXOFF,
+    F_SHAT,
+    F_NTOUCH,
+    F_DPOS,
+    F_NSW,
+    F_DC,
+    F_SH0,
+) = range(17)
 FMEM_SIZE = 17
 
 
@@ -239,8 +322,20 @@ class FilteredPath(NamedTuple):
 @njit(inline="always")
 def _filtered_start(rel, path, mem, u, y):
     # the first sample: every relay's state from scratch, the path at rest under the model
-    switch_relays(rel.alpha, rel.beta, rel.order_a, rel.a_sorted, rel.order_b, rel.b_sorted,
-                  rel.state, u, u, True, rel.idx, rel.sgn)
+    switch_relays(
+        rel.alpha,
+        rel.beta,
+        rel.order_a,
+        rel.a_sorted,
+        rel.order_b,
+        rel.b_sorted,
+        rel.state,
+        u,
+        u,
+        True,
+        rel.idx,
+        rel.sgn,
+    )
     w, state, px, dbuf = rel.w, rel.state, path.px, path.dbuf
     sh = 0.0
     for i in range(w.shape[0]):
@@ -384,10 +479,23 @@ def ident_step_filtered(rel, ev, path, mem, u, y):
         _filtered_start(rel, path, mem, u, y)
         return 0.0
     k = int(mem[F_K])
-    n = switch_relays(rel.alpha, rel.beta, rel.order_a, rel.a_sorted, rel.order_b,
-                      rel.b_sorted, rel.state, mem[F_UPREV], u, False, rel.idx, rel.sgn)
-    head, count, sh = _filtered_events(rel, ev, n, k, int(mem[F_HEAD]), int(mem[F_COUNT]),
-                                       mem[F_SHAT])
+    n = switch_relays(
+        rel.alpha,
+        rel.beta,
+        rel.order_a,
+        rel.a_sorted,
+        rel.order_b,
+        rel.b_sorted,
+        rel.state,
+        mem[F_UPREV],
+        u,
+        False,
+        rel.idx,
+        rel.sgn,
+    )
+    head, count, sh = _filtered_events(
+        rel, ev, n, k, int(mem[F_HEAD]), int(mem[F_COUNT]), mem[F_SHAT]
+    )
     e, nt, sh = _filtered_correct(rel, ev, mem, k, head, count, sh, y)
     mem[F_SHAT] = sh
     yf = _filtered_level(path, mem, sh)
@@ -457,10 +565,20 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
         Record the weight error every this many samples (it costs O(L)).
     """
 
-    def __init__(self, alpha, beta, path: LinearPath, initial_weight: float = 1e-9,
-                 offset: float | None = None, gain: float = 0.5, eps: float = 1e-3,
-                 offset_gain: float = 1e-3, tol: float = 1e-7, true_weights=None,
-                 werr_every: int = 20) -> None:
+    def __init__(
+        self,
+        alpha,
+        beta,
+        path: LinearPath,
+        initial_weight: float = 1e-9,
+        offset: float | None = None,
+        gain: float = 0.5,
+        eps: float = 1e-3,
+        offset_gain: float = 1e-3,
+        tol: float = 1e-7,
+        true_weights=None,
+        werr_every: int = 20,
+    ) -> None:
         self._init_grid(alpha, beta, initial_weight, offset, true_weights)
         if not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath")
@@ -506,13 +624,14 @@ class FilteredPreisachIdentifier(OnlineIdentifier):
         nrec = (u.shape[0] + self.werr_every - 1) // self.werr_every if wt.size else 0
         werr = np.empty(nrec)
         p = self.path
-        rel = FilteredRelays(*self.index_.arrays(), self.state_, self.weights_, self._idx,
-                             self._sgn)
+        rel = FilteredRelays(
+            *self.index_.arrays(), self.state_, self.weights_, self._idx, self._sgn
+        )
         ev = FilteredEvents(self.g_, *self._ev, self._dphi, self._touched, self._tlist)
-        path = FilteredPath(p.A, p.B, p.C, p.D, self._px, self._pxn, self._pv, self._py,
-                            self._dbuf)
-        _ident_run_filtered(rel, ev, path, self.mem_, u, y, wt, e, werr, self.werr_every,
-                            self._ever)
+        path = FilteredPath(p.A, p.B, p.C, p.D, self._px, self._pxn, self._pv, self._py, self._dbuf)
+        _ident_run_filtered(
+            rel, ev, path, self.mem_, u, y, wt, e, werr, self.werr_every, self._ever
+        )
         return e, werr
 
     @property

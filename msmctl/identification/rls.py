@@ -164,17 +164,30 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         Rows in the current normal equations.
     """
 
-    def __init__(self, alpha, beta, path: LinearPath, initial_weight: float = 0.0,
-                 offset: float | None = None, step: int = 10, cd_steps: int = 2,
-                 ridge: float = 1.0, prefilter=None, tol: float = 1e-6,
-                 refine: int | None = None, refine_after: int = 60_000,
-                 refine_fraction: float = 0.01, event_capacity: int = 1 << 20,
-                 solve_every: int = 0, support_steps: int = 0, true_weights=None) -> None:
+    def __init__(
+        self,
+        alpha,
+        beta,
+        path: LinearPath,
+        initial_weight: float = 0.0,
+        offset: float | None = None,
+        step: int = 10,
+        cd_steps: int = 2,
+        ridge: float = 1.0,
+        prefilter=None,
+        tol: float = 1e-6,
+        refine: int | None = None,
+        refine_after: int = 60_000,
+        refine_fraction: float = 0.01,
+        event_capacity: int = 1 << 20,
+        solve_every: int = 0,
+        support_steps: int = 0,
+        true_weights=None,
+    ) -> None:
         self._init_grid(alpha, beta, initial_weight, offset, true_weights)
         self._coarse = (self.alpha.copy(), self.beta.copy())
         if offset is not None:
-            raise ValueError("offset: RecursiveNNLSIdentifier estimates the offset; "
-                             "expected None")
+            raise ValueError("offset: RecursiveNNLSIdentifier estimates the offset; expected None")
         if not isinstance(path, LinearPath):
             raise ValueError("path: expected a msmctl.identification.LinearPath")
         _whole("step", step, 1)
@@ -186,8 +199,9 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         if not (np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge: expected a finite number >= 0, got {ridge!r}")
         if not 0 <= refine_fraction < 1:
-            raise ValueError(f"refine_fraction: expected 0 <= fraction < 1, got "
-                             f"{refine_fraction!r}")
+            raise ValueError(
+                f"refine_fraction: expected 0 <= fraction < 1, got {refine_fraction!r}"
+            )
         if not (0 < tol < 1):
             raise ValueError(f"tol: expected 0 < tol < 1, got {tol!r}")
         self.path = path
@@ -196,12 +210,12 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self.ridge = float(ridge)
         if isinstance(prefilter, str):
             if prefilter != "sensor":
-                raise ValueError(f"prefilter: expected 'sensor', FIR coefficients or None, "
-                                 f"got {prefilter!r}")
+                raise ValueError(
+                    f"prefilter: expected 'sensor', FIR coefficients or None, got {prefilter!r}"
+                )
             # whiten the sensor noise (F's denominator), then sum each row's step samples
             prefilter = np.convolve(path.noise_whitener, np.ones(self.step))
-        self.prefilter = (np.ones(1) if prefilter is None
-                          else _as_1d("prefilter", prefilter).copy())
+        self.prefilter = np.ones(1) if prefilter is None else _as_1d("prefilter", prefilter).copy()
         self.tol = float(tol)
         self.refine = None if refine is None else int(refine)
         self.refine_after = int(refine_after)
@@ -231,8 +245,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         else:
             thr = np.unique(np.round(np.concatenate([self.alpha, self.beta]), 9))
             lo, hi, n = float(thr[0]), float(thr[-1]), thr.size
-            if n < 2 or not np.allclose(np.diff(thr), (hi - lo) / (n - 1), rtol=1e-6,
-                                        atol=1e-12):
+            if n < 2 or not np.allclose(np.diff(thr), (hi - lo) / (n - 1), rtol=1e-6, atol=1e-12):
                 raise ValueError("refine: expected a uniform mesh (Preisach.grid)")
             nf = (n - 1) * self.refine + 1
             self._tracked = RelayIndex(*grid_thresholds(nf, lo, hi))
@@ -266,8 +279,14 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
             self._table[ia, ib] = np.arange(ft.n)
         ia = np.rint((a - lo) / hf).astype(np.int64)
         ib = np.rint((b - lo) / hf).astype(np.int64)
-        ok = (ia >= 0) & (ia < nf) & (ib >= 0) & (ib < nf) & \
-            (np.abs(lo + ia * hf - a) < 0.25 * hf) & (np.abs(lo + ib * hf - b) < 0.25 * hf)
+        ok = (
+            (ia >= 0)
+            & (ia < nf)
+            & (ib >= 0)
+            & (ib < nf)
+            & (np.abs(lo + ia * hf - a) < 0.25 * hf)
+            & (np.abs(lo + ib * hf - b) < 0.25 * hf)
+        )
         out = np.full(a.shape[0], -1, dtype=np.int64)
         out[ok] = self._table[ia[ok], ib[ok]]
         return out
@@ -290,8 +309,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         self._theta = np.concatenate([theta0, [offset0]])
         self._prior = np.zeros(La)
         cap = int(min(self.event_capacity, La * self.C_.size))
-        self._ev = (np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64),
-                    np.zeros(cap))
+        self._ev = (np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(cap))
         self._delta = np.zeros(La)
         self._touched = np.zeros(La, dtype=np.int8)
         self._tlist = np.zeros(La, dtype=np.int64)
@@ -311,12 +329,14 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
     def _rebuild_support(self) -> None:
         # the lists of weighted relays (the coordinate steps' products run over them) and
         # of on-relays (the rows' and switches' products run over them)
-        for row, pos, slot, members in ((L_SUP, L_SPOS, R_NSUP, self._theta[:-1] > 0.0),
-                                        (L_ON, L_ONPOS, R_NON, self._s == 1.0)):
+        for row, pos, slot, members in (
+            (L_SUP, L_SPOS, R_NSUP, self._theta[:-1] > 0.0),
+            (L_ON, L_ONPOS, R_NON, self._s == 1.0),
+        ):
             idx = np.flatnonzero(members)
             self._lists[row, :] = -1
             self._lists[pos, :] = -1
-            self._lists[row, :idx.size] = idx
+            self._lists[row, : idx.size] = idx
             self._lists[pos, idx] = np.arange(idx.size)
             self.mem_[slot] = idx.size
 
@@ -324,8 +344,9 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
         theta = self._theta[:-1]
         coarse_a, coarse_b = self.alpha, self.beta
         lo, hf, nf = self._fine
-        a, b = refine_relays(coarse_a, coarse_b, 0.5 * theta, hf * self.refine,
-                             self.refine, self.refine_fraction)
+        a, b = refine_relays(
+            coarse_a, coarse_b, 0.5 * theta, hf * self.refine, self.refine, self.refine_fraction
+        )
         fi = self._fine_index(a, b)
         fi = np.unique(fi[fi >= 0])
         old = dict(zip(self._slots.tolist(), theta.tolist(), strict=True))
@@ -352,8 +373,10 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
             Samples without rows (default: the path's memory).
         """
         if self.refine is not None and not self.refined_:
-            raise ValueError("start_adapting: the online refinement has not happened yet "
-                             "(refine_after beyond the identification phase)")
+            raise ValueError(
+                "start_adapting: the online refinement has not happened yet "
+                "(refine_after beyond the identification phase)"
+            )
         m = self.mem_
         m[R_SKIP] = m[R_K] + (self.C_.size if skip is None else int(skip))
         self._pub = self._theta.copy()
@@ -426,7 +449,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
                 n = min(u.shape[0] - k, self.solve_every - k_abs % self.solve_every)
             else:
                 n = u.shape[0] - k
-            self._kernel_chunk(u[k:k + n], y[k:k + n], e[k:k + n])
+            self._kernel_chunk(u[k : k + n], y[k : k + n], e[k : k + n])
             k += n
             if self.solve_every and int(self.mem_[R_K]) % self.solve_every == 0:
                 self._support_solve()
@@ -434,17 +457,28 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
     def _kernel_chunk(self, u: np.ndarray, y: np.ndarray, e: np.ndarray) -> None:
         _rls_run(*self._kernel_arrays(), u, y, e)
 
-    def _kernel_arrays(self) -> tuple[RLSRelays, RLSEquations, RLSPath, RLSScratch,
-                                      np.ndarray]:
+    def _kernel_arrays(self) -> tuple[RLSRelays, RLSEquations, RLSPath, RLSScratch, np.ndarray]:
         # the arrays of rls_step, grouped as it takes them (shared, mutable)
         return (
-            RLSRelays(*self._tracked.arrays(), self._state_t, self._idx_t, self._sgn_t,
-                      self._slot_of),
-            RLSEquations(self._s, self._tau, self._ysnap, self._oncnt, self._ever_a, self._R,
-                         self._v, self._b, self._theta, self._prior),
+            RLSRelays(
+                *self._tracked.arrays(), self._state_t, self._idx_t, self._sgn_t, self._slot_of
+            ),
+            RLSEquations(
+                self._s,
+                self._tau,
+                self._ysnap,
+                self._oncnt,
+                self._ever_a,
+                self._R,
+                self._v,
+                self._b,
+                self._theta,
+                self._prior,
+            ),
             RLSPath(*self._ev, self.C_, self.prefilter, self._ybuf),
-            RLSScratch(self._delta, self._touched, self._tlist, self._lists, self._E,
-                       self._theta_pub),
+            RLSScratch(
+                self._delta, self._touched, self._tlist, self._lists, self._E, self._theta_pub
+            ),
             self.mem_,
         )
 
@@ -470,8 +504,7 @@ class RecursiveNNLSIdentifier(OnlineIdentifier):
 
     def _publish(self) -> None:
         # the estimator's public view: weights on the active relays, offset c
-        if self.index_.n != self.alpha.size or not np.array_equal(self.index_.alpha,
-                                                                   self.alpha):
+        if self.index_.n != self.alpha.size or not np.array_equal(self.index_.alpha, self.alpha):
             self.index_ = RelayIndex(self.alpha, self.beta)
         w = 0.5 * self._theta[:-1]
         self.weights_ = w

@@ -16,9 +16,33 @@ from msmctl._numba import njit
 from msmctl.identification.relays import switch_relays
 
 #: layout of the scalar memory ``mem`` of :func:`rls_step`
-(R_K, R_N, R_YCUM, R_HEAD, R_COUNT, R_STARTED, R_UPREV, R_CD, R_DC, R_RIDGE, R_STEP,
- R_SKIP, R_NCD, R_YPOS, R_STHETA, R_ELAST, R_SPUB, R_EPUB2, R_ECAND2, R_NGATE, R_NSUP,
- R_CDS, R_NCDS, R_NON, R_NOPEN) = range(25)
+(
+    R_K,
+    R_N,
+    R_YCUM,
+    R_HEAD,
+    R_COUNT,
+    R_STARTED,
+    R_UPREV,
+    R_CD,
+    R_DC,
+    R_RIDGE,
+    R_STEP,
+    R_SKIP,
+    R_NCD,
+    R_YPOS,
+    R_STHETA,
+    R_ELAST,
+    R_SPUB,
+    R_EPUB2,
+    R_ECAND2,
+    R_NGATE,
+    R_NSUP,
+    R_CDS,
+    R_NCDS,
+    R_NON,
+    R_NOPEN,
+) = range(25)
 RMEM_SIZE = 25
 #: rows of the integer lists of :func:`rls_step`: the weighted relays and their places,
 #: the on-relays and their places, the relays with switch events within the path's memory
@@ -96,8 +120,9 @@ def _drop_event(j, dc, R, v, theta, E, lists, mem):
 
 
 @njit(inline="always")
-def _coordinate(j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists, E, mem,
-                N, ycum, dc, ridge):
+def _coordinate(
+    j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists, E, mem, N, ycum, dc, ridge
+):
     # one projected coordinate step on theta_j (the offset when j == off); lists[L_SUP]
     # holds the relays with theta > 0, so the products with theta run over them only
     dc2 = dc * dc
@@ -217,8 +242,20 @@ class RLSScratch(NamedTuple):
 def _rls_start(rel, eq, path, sc, mem, u, y):
     # the first sample: every relay's state from scratch, the path at rest under y
     s, theta, lists = eq.s, eq.theta, sc.lists
-    switch_relays(rel.alpha, rel.beta, rel.order_a, rel.a_sorted, rel.order_b, rel.b_sorted,
-                  rel.state, u, u, True, rel.idx, rel.sgn)
+    switch_relays(
+        rel.alpha,
+        rel.beta,
+        rel.order_a,
+        rel.a_sorted,
+        rel.order_b,
+        rel.b_sorted,
+        rel.state,
+        u,
+        u,
+        True,
+        rel.idx,
+        rel.sgn,
+    )
     sth = 0.0
     for i in range(rel.state.shape[0]):
         sl = rel.slot_of[i]
@@ -242,8 +279,20 @@ def _rls_switch(rel, eq, path, sc, mem, u, k, N, ycum, dc, head, count):
     gate = theta_pub.shape[0] > 0
     cap = ev_slot.shape[0]
     idx, sgn = rel.idx, rel.sgn
-    n = switch_relays(rel.alpha, rel.beta, rel.order_a, rel.a_sorted, rel.order_b,
-                      rel.b_sorted, rel.state, mem[R_UPREV], u, False, idx, sgn)
+    n = switch_relays(
+        rel.alpha,
+        rel.beta,
+        rel.order_a,
+        rel.a_sorted,
+        rel.order_b,
+        rel.b_sorted,
+        rel.state,
+        mem[R_UPREV],
+        u,
+        False,
+        idx,
+        sgn,
+    )
     for j in range(n):
         sl = rel.slot_of[idx[j]]
         if sl < 0:
@@ -383,21 +432,78 @@ def _rls_descend(eq, sc, mem, N, ycum, dc):
         cd += 1
         if cd > La:
             cd = 0
-        _coordinate(j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists,
-                    E, mem, N, ycum, dc, ridge)
+        _coordinate(
+            j,
+            off,
+            s,
+            tau,
+            ysnap,
+            oncnt,
+            ever,
+            R,
+            v,
+            b,
+            theta,
+            prior,
+            lists,
+            E,
+            mem,
+            N,
+            ycum,
+            dc,
+            ridge,
+        )
     mem[R_CD] = cd
     cs = int(mem[R_CDS])
     for _ in range(int(mem[R_NCDS])):
         ns = int(mem[R_NSUP])
         if cs >= ns:
             cs = 0
-            _coordinate(off, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior,
-                        lists, E, mem, N, ycum, dc, ridge)
+            _coordinate(
+                off,
+                off,
+                s,
+                tau,
+                ysnap,
+                oncnt,
+                ever,
+                R,
+                v,
+                b,
+                theta,
+                prior,
+                lists,
+                E,
+                mem,
+                N,
+                ycum,
+                dc,
+                ridge,
+            )
             continue
         j = lists[L_SUP, cs]
         cs += 1
-        _coordinate(j, off, s, tau, ysnap, oncnt, ever, R, v, b, theta, prior, lists,
-                    E, mem, N, ycum, dc, ridge)
+        _coordinate(
+            j,
+            off,
+            s,
+            tau,
+            ysnap,
+            oncnt,
+            ever,
+            R,
+            v,
+            b,
+            theta,
+            prior,
+            lists,
+            E,
+            mem,
+            N,
+            ycum,
+            dc,
+            ridge,
+        )
     mem[R_CDS] = cs
 
 

@@ -23,9 +23,11 @@ EXPERIMENTS: dict[str, Callable[..., RunResult]] = {
 }
 #: experiment ``kind`` -> check(spec, shown) -> warnings: what can be known before the run
 #: (raises SpecError for what must not run)
-CHECKS: dict[str, Callable[..., list[str]]] = {"tracking": tracking.check,
-                                               "identification": identification.check,
-                                               "hysteresis": hysteresis.check}
+CHECKS: dict[str, Callable[..., list[str]]] = {
+    "tracking": tracking.check,
+    "identification": identification.check,
+    "hysteresis": hysteresis.check,
+}
 #: kinds that can run on the hardware (udp) backend
 HARDWARE_KINDS = ("hysteresis", "tracking", "identification")
 BACKENDS = ("sim", "udp")

@@ -55,8 +55,7 @@ def _check(controller, estimator, every: int) -> None:
     if (
         controller.ff is None
         or L != estimator.n_relays
-        or not np.array_equal(RelayParams(controller.mpf, controller.mpi).alpha,
-                              estimator.alpha)
+        or not np.array_equal(RelayParams(controller.mpf, controller.mpi).alpha, estimator.alpha)
     ):
         raise ValueError(
             "controller.ff.model: expected a relay-evaluated Preisach model "
@@ -197,8 +196,7 @@ def run_adaptive_rls(
             n0 = estimator.diff_error_.size
             estimator.partial_fit(u_w, y_w)
             e[b - every : b] = estimator.diff_error_[n0:]
-            decision = points.point(float(np.sum((r_w - y_w) ** 2)),
-                                    bool(r_w.max() > r_w.min()))
+            decision = points.point(float(np.sum((r_w - y_w) ** 2)), bool(r_w.max() > r_w.min()))
         if (b - delay) % every == 0 and decision:  # a point's application
             hand_over(controller, estimator)
             taken[b] = decision
@@ -213,8 +211,9 @@ def run_adaptive_rls(
 
 def _check_delay(delay: int, every: int) -> int:
     if int(delay) != delay or not 0 <= delay < every:
-        raise ValueError(f"delay: expected a whole number of samples in [0, every = "
-                         f"{every}), got {delay!r}")
+        raise ValueError(
+            f"delay: expected a whole number of samples in [0, every = {every}), got {delay!r}"
+        )
     return int(delay)
 
 
@@ -250,8 +249,17 @@ class TargetHandOvers:
     #: a gap in the telemetry older than this (s) is fetched from the log
     GAP_S = 0.003
 
-    def __init__(self, controller, estimator, n: int, every: int, gate: bool = True,
-                 margin: float = 0.0, verify: float | None = None, delay: int = 0) -> None:
+    def __init__(
+        self,
+        controller,
+        estimator,
+        n: int,
+        every: int,
+        gate: bool = True,
+        margin: float = 0.0,
+        verify: float | None = None,
+        delay: int = 0,
+    ) -> None:
         _check(controller, estimator, every)
         self.every, self.delay = int(every), _check_delay(delay, every)
         self.controller, self.estimator, self.n = controller, estimator, int(n)
@@ -294,7 +302,7 @@ class TargetHandOvers:
         while self._prefix < self.n and self._have[self._prefix]:
             self._prefix += 1
         if self._prefix < self.n and self._prefix < self._next_point:
-            later = np.flatnonzero(self._have[self._prefix:])
+            later = np.flatnonzero(self._have[self._prefix :])
             if later.size:  # a hole: samples after it arrived, it did not
                 now = time.monotonic()
                 if self._stalled_at is None:
@@ -313,22 +321,27 @@ class TargetHandOvers:
         upto = min(self._prefix, self._next_point)
         if upto > self._fed:
             n0 = est.diff_error_.size
-            est.partial_fit(self._u[self._fed:upto], self._y[self._fed:upto])
-            self.diff_error[self._fed:upto] = est.diff_error_[n0:]
+            est.partial_fit(self._u[self._fed : upto], self._y[self._fed : upto])
+            self.diff_error[self._fed : upto] = est.diff_error_[n0:]
             self._fed = upto
         if self._fed == self._next_point:
             b = self._next_point
-            r_w, y_w = self._r[b - self.every: b], self._y[b - self.every: b]
-            decision = self._points.point(float(np.sum((r_w - y_w) ** 2)),
-                                          bool(r_w.max() > r_w.min()))
+            r_w, y_w = self._r[b - self.every : b], self._y[b - self.every : b]
+            decision = self._points.point(
+                float(np.sum((r_w - y_w) ** 2)), bool(r_w.max() > r_w.min())
+            )
             at = b + self.delay
             if decision and at < self.n:
                 hand_over(self.controller, est)
                 mp = RelayParams(self.controller.mpf, self.controller.mpi)
                 o = mp.offset_index
                 self._swap_id += 1
-                send_swap(sess, self._swap_id, at,
-                          [(o, mp.params_f[o: o + 1]), (mp.weights_index, mp.weights)])
+                send_swap(
+                    sess,
+                    self._swap_id,
+                    at,
+                    [(o, mp.params_f[o : o + 1]), (mp.weights_index, mp.weights)],
+                )
                 self.swaps_ += 1
                 self.decided[at] = decision
             self._next_point += self.every

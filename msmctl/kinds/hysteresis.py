@@ -20,8 +20,9 @@ from msmctl.store import RunResult
 Progress = Callable[[int, int], None]
 
 
-def run_hysteresis(spec: Any, *, progress: Progress | None = None,
-                   link: Link | None = None) -> RunResult:
+def run_hysteresis(
+    spec: Any, *, progress: Progress | None = None, link: Link | None = None
+) -> RunResult:
     """Open-loop response of a hysteresis model to an input signal (thesis section 2.3).
 
     Signals: ``t`` (s), ``u`` (the input's units), ``y`` (the model's output units).
@@ -55,9 +56,15 @@ def run_hysteresis(spec: Any, *, progress: Progress | None = None,
         metrics["n_relays"] = int(np.size(relays))
     units = getattr(model, "output_units", "m")
     return RunResult(
-        signals={"t": (time_vector(fs, n)[:k], "s"), "u": (u[:k], spec.input.units),
-                 "y": (out.y, units)},
-        metrics=metrics, model=model, status=out.status, message=out.message,
+        signals={
+            "t": (time_vector(fs, n)[:k], "s"),
+            "u": (u[:k], spec.input.units),
+            "y": (out.y, units),
+        },
+        metrics=metrics,
+        model=model,
+        status=out.status,
+        message=out.message,
     )
 
 
@@ -66,8 +73,14 @@ def load_loop(spec: Any, shown: str | None = None) -> Log:
     read and checked as identification's recorded data is
     (:func:`msmctl.kinds.recorded.read_log`)."""
     m = spec.measurement
-    return read_log(m.from_, {"t": m.t, "u": m.u, "y": m.y}, spec.sim.fs, key="measurement",
-                    shown=shown, max_samples=spec.sim.n_samples)
+    return read_log(
+        m.from_,
+        {"t": m.t, "u": m.u, "y": m.y},
+        spec.sim.fs,
+        key="measurement",
+        shown=shown,
+        max_samples=spec.sim.n_samples,
+    )
 
 
 def check(spec: Any, shown: str) -> list[str]:
@@ -86,13 +99,18 @@ def recorded_loop(spec: Any, *, progress: Progress | None = None) -> RunResult:
     s = log.signals
     metrics: dict[str, Any] = loop_metrics(s["u"], s["y"], spec.sim.fs)
     m = spec.measurement
-    metrics.update(measurement_source=log.source, measurement_file=str(m.from_),
-                   measurement_sha256=m.sha256 or "", measurement_rate_hz=log.rate_hz,
-                   lost_samples=log.lost)
+    metrics.update(
+        measurement_source=log.source,
+        measurement_file=str(m.from_),
+        measurement_sha256=m.sha256 or "",
+        measurement_rate_hz=log.rate_hz,
+        lost_samples=log.lost,
+    )
     if progress is not None:
         progress(1, 1)
-    return RunResult(signals={"t": (s["t"], "s"), "u": (s["u"], "A"), "y": (s["y"], "m")},
-                     metrics=metrics)
+    return RunResult(
+        signals={"t": (s["t"], "s"), "u": (s["u"], "A"), "y": (s["y"], "m")}, metrics=metrics
+    )
 
 
 def loop_metrics(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, float | str]:
@@ -101,15 +119,25 @@ def loop_metrics(u: np.ndarray, y: np.ndarray, fs: float) -> dict[str, float | s
     k = int(y.size)
     metrics: dict[str, float | str] = {"n_samples": k, "duration_s": k / fs}
     if k:
-        metrics.update(u_min=float(u[:k].min()), u_max=float(u[:k].max()),
-                       y_min=float(y.min()), y_max=float(y.max()),
-                       y_pp=float(y.max() - y.min()), y_final=float(y[-1]))
+        metrics.update(
+            u_min=float(u[:k].min()),
+            u_max=float(u[:k].max()),
+            y_min=float(y.min()),
+            y_max=float(y.max()),
+            y_pp=float(y.max() - y.min()),
+            y_final=float(y[-1]),
+        )
     return metrics
 
 
-def open_loop_on_target(u: np.ndarray, fs: float, link: Link,
-                        limits: tuple[float, float] = RATED_CURRENT, *,
-                        progress: Progress | None = None) -> RunResult:
+def open_loop_on_target(
+    u: np.ndarray,
+    fs: float,
+    link: Link,
+    limits: tuple[float, float] = RATED_CURRENT,
+    *,
+    progress: Progress | None = None,
+) -> RunResult:
     """Drive msmtarget open loop with the current ``u`` (A), clamped to ``limits``, and
     record the readings.
 
@@ -121,17 +149,22 @@ def open_loop_on_target(u: np.ndarray, fs: float, link: Link,
     """
     ticks = np.append(u, u[-1]) if u.size else u
     blob = open_loop(ticks, fs=fs, u_lo=limits[0], u_hi=limits[1], **link.policy(fs))
-    run, target = run_on_link(link, blob,
-                              progress=progress)
+    run, target = run_on_link(link, blob, progress=progress)
     recs = run.records
     k = max(recs.size - 1, 0)
     y = np.ascontiguousarray(recs["y_meas"][1:], dtype=np.float64)
     u_applied = np.ascontiguousarray(recs["u"][:k], dtype=np.float64)
     signals = log_signals(recs[:k], fs, open_loop=True)
     keep = {"t": signals["t"], "u": (u_applied, "A"), "y": (y, "m")}
-    keep.update({name: signals[name] for name in ("tick_wake_latency", "tick_exec_time",
-                                                  "target_flags")})
+    keep.update(
+        {name: signals[name] for name in ("tick_wake_latency", "tick_exec_time", "target_flags")}
+    )
     metrics = loop_metrics(u_applied, y, fs)
     metrics.update(target_metrics(run, target))
-    return RunResult(signals=keep, metrics=metrics, status=run.status, message=run.message,
-                     after_store=run.discard)
+    return RunResult(
+        signals=keep,
+        metrics=metrics,
+        status=run.status,
+        message=run.message,
+        after_store=run.discard,
+    )

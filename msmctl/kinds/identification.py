@@ -56,8 +56,7 @@ from msmctl.store import RunResult
 Spec = IdentificationExperiment
 
 
-def run_identification_spec(spec: Spec, *, progress=None, link: Link | None = None
-                            ) -> RunResult:
+def run_identification_spec(spec: Spec, *, progress=None, link: Link | None = None) -> RunResult:
     """Run an ``identification`` spec (thesis ch. 4; Table 5.1 with a ``control`` phase).
 
     Three sources of the measurement, one identification (:func:`identify_measured`):
@@ -90,8 +89,10 @@ def run_identification_spec(spec: Spec, *, progress=None, link: Link | None = No
     """
     if spec.measurement is not None:
         if link is not None:
-            raise SpecError("a recorded measurement is identified on the host; run it "
-                            "without --backend udp", key="measurement")
+            raise SpecError(
+                "a recorded measurement is identified on the host; run it without --backend udp",
+                key="measurement",
+            )
         return run_recorded(spec, progress=progress)
     if link is not None:
         return run_on_target(spec, link, progress=progress)
@@ -133,12 +134,15 @@ def run_simulated(spec: Spec, *, progress=None) -> RunResult:
     units = getattr(true, "output_units", "m")
     ids = spec.identifier
     if spec.control is not None and ids.duration is None:
-        raise SpecError("a control phase needs the identification phase's length",
-                        key="identifier.duration")
+        raise SpecError(
+            "a control phase needs the identification phase's length", key="identifier.duration"
+        )
     if spec.control is not None and ids.duration >= spec.sim.duration:
-        raise SpecError(f"expected identifier.duration < sim.duration "
-                        f"({spec.sim.duration:g} s), got {ids.duration:g}",
-                        key="identifier.duration")
+        raise SpecError(
+            f"expected identifier.duration < sim.duration "
+            f"({spec.sim.duration:g} s), got {ids.duration:g}",
+            key="identifier.duration",
+        )
     lo, hi = current_limits(spec)
     u = np.clip(excitation_input(spec), lo, hi)
     chain = spec_chain(spec)
@@ -149,16 +153,29 @@ def run_simulated(spec: Spec, *, progress=None) -> RunResult:
         fit_steps[0] = total
         progress(done, total + tail)
 
-    res = identify(true, u, fs, ids, dynamics=chain["dynamics"],
-                   noise_std=float(spec.sensor.noise_std), filter_hz=chain["filter_hz"],
-                   seed=spec.seed + 7919, delay_s=chain["delay_s"],
-                   g_tf=chain["g_tf"], quantisation=float(spec.sensor.quantisation),
-                   progress=fit_progress if progress is not None else None)
+    res = identify(
+        true,
+        u,
+        fs,
+        ids,
+        dynamics=chain["dynamics"],
+        noise_std=float(spec.sensor.noise_std),
+        filter_hz=chain["filter_hz"],
+        seed=spec.seed + 7919,
+        delay_s=chain["delay_s"],
+        g_tf=chain["g_tf"],
+        quantisation=float(spec.sensor.quantisation),
+        progress=fit_progress if progress is not None else None,
+    )
     if progress is not None:
         progress(fit_steps[0], fit_steps[0] + tail)
     model = res["model"]
-    metrics: dict[str, Any] = {**_method_metrics(spec), "output_units": units,
-                               "excitation_s": u.size / fs, "val_reference": "true_model"}
+    metrics: dict[str, Any] = {
+        **_method_metrics(spec),
+        "output_units": units,
+        "excitation_s": u.size / fs,
+        "val_reference": "true_model",
+    }
     metrics.update(res["metrics"])
     u_val = validation_input(u, fs, spec.validation.duration, spec.validation.seed)
     metrics.update(validation_metrics(model, true, u_val, units))
@@ -174,11 +191,13 @@ def run_simulated(spec: Spec, *, progress=None) -> RunResult:
     if spec.control is not None:
         adaptive = getattr(ids, "adaptive", False)
         est = res["estimator"] if adaptive else None
-        if adaptive and not isinstance(est, (RecursivePreisachIdentifier,
-                                                 RecursiveNNLSIdentifier)):
-            raise SpecError("identifier.adaptive: the adaptive mode needs the plain recursive "
-                            "identifier (method recursive, plant.dynamics null, "
-                            "sensor.filter_hz null) or method rls", key="identifier.adaptive")
+        if adaptive and not isinstance(est, (RecursivePreisachIdentifier, RecursiveNNLSIdentifier)):
+            raise SpecError(
+                "identifier.adaptive: the adaptive mode needs the plain recursive "
+                "identifier (method recursive, plant.dynamics null, "
+                "sensor.filter_hz null) or method rls",
+                key="identifier.adaptive",
+            )
         ctrl = control_phase(spec, true, model, est, u.size)
         for name, (v, un) in ctrl["signals"].items():
             signals[f"ctrl_{name}"] = (v, un)
@@ -186,28 +205,34 @@ def run_simulated(spec: Spec, *, progress=None) -> RunResult:
         status, message = ctrl["status"], ctrl["message"]
         model = ctrl["model"]
         if adaptive:
-            metrics.update({f"final_{k}": v for k, v in
-                            validation_metrics(model, true, u_val, units).items()})
+            metrics.update(
+                {f"final_{k}": v for k, v in validation_metrics(model, true, u_val, units).items()}
+            )
     metrics["wall_time_s"] = time.perf_counter() - start
     if progress is not None:
         progress(1, 1)
-    return RunResult(signals=signals, metrics=metrics, model=model, status=status,
-                     message=message)
+    return RunResult(signals=signals, metrics=metrics, model=model, status=status, message=message)
 
 
-def _simulated_measured_validation(spec: Spec, true: Any, model: Any, u_val: np.ndarray,
-                                   chain: dict[str, Any], units: str) -> dict[str, float]:
+def _simulated_measured_validation(
+    spec: Spec, true: Any, model: Any, u_val: np.ndarray, chain: dict[str, Any], units: str
+) -> dict[str, float]:
     """``val_meas_rmse_m`` (``val_meas_rmse`` for a unit-scale model) and
     ``val_meas_nrmse``: the validation input measured on the simulated plant (noise drawn
     with the validation's seed) against the identified model through the same chain,
     the comparison a hardware or recorded run makes (without the true model)."""
-    meas = measure(true, u_val, spec.sim.fs, noise_std=float(spec.sensor.noise_std),
-                   seed=spec.validation.seed + 7919,
-                   quantisation=float(spec.sensor.quantisation), **chain)
+    meas = measure(
+        true,
+        u_val,
+        spec.sim.fs,
+        noise_std=float(spec.sensor.noise_std),
+        seed=spec.validation.seed + 7919,
+        quantisation=float(spec.sensor.quantisation),
+        **chain,
+    )
     v = measured_validation(model, u_val, meas["y"], spec.sim.fs, chain)
     name = "val_meas_rmse_m" if units == "m" else "val_meas_rmse"
     return {name: v["val_rmse"], "val_meas_nrmse": v["val_nrmse"]}
-
 
 
 # ---------------------------------------------------------------------------------------
@@ -215,10 +240,15 @@ def _simulated_measured_validation(spec: Spec, true: Any, model: Any, u_val: np.
 # ---------------------------------------------------------------------------------------
 
 
-def identify_from_data(spec: Spec, u: np.ndarray, y: np.ndarray,
-                       val: tuple[np.ndarray, np.ndarray] | None = None,
-                       *, t: np.ndarray | None = None, val_t: np.ndarray | None = None
-                       ) -> tuple[dict[str, tuple[np.ndarray, str]], dict[str, Any], Any]:
+def identify_from_data(
+    spec: Spec,
+    u: np.ndarray,
+    y: np.ndarray,
+    val: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    t: np.ndarray | None = None,
+    val_t: np.ndarray | None = None,
+) -> tuple[dict[str, tuple[np.ndarray, str]], dict[str, Any], Any]:
     """Identify a model from a measurement alone and validate it against measured data.
 
     The identification is :func:`identify_measured` through the spec's path (plant.dynamics
@@ -258,8 +288,12 @@ def identify_from_data(spec: Spec, u: np.ndarray, y: np.ndarray,
     chain = spec_chain(spec)
     res = identify_measured(u[:n_fit], y[:n_fit], fs, ids, path=spec_path(spec))
     model = res["model"]
-    metrics: dict[str, Any] = {**_method_metrics(spec), "output_units": "m",
-                               "excitation_s": n_fit / fs, "val_reference": "measurement"}
+    metrics: dict[str, Any] = {
+        **_method_metrics(spec),
+        "output_units": "m",
+        "excitation_s": n_fit / fs,
+        "val_reference": "measurement",
+    }
     metrics.update(res["metrics"])
     if val is None:
         v = measured_validation(model, u, y, fs, chain, start=n_fit)
@@ -271,18 +305,31 @@ def identify_from_data(spec: Spec, u: np.ndarray, y: np.ndarray,
         metrics["validation_s"] = val[0].size / fs
     fit = y_path[:n_fit] - y[:n_fit]
     metrics["fit_rmse_m"] = float(np.sqrt(np.mean(fit**2)))
-    metrics.update(val_rmse_m=v["val_rmse"], val_meas_rmse_m=v["val_rmse"],
-                   val_rmse=v["val_rmse"], val_nrmse=v["val_nrmse"],
-                   val_max_abs_m=v["val_max_abs"], val_p2p_m=v["val_p2p"])
+    metrics.update(
+        val_rmse_m=v["val_rmse"],
+        val_meas_rmse_m=v["val_rmse"],
+        val_rmse=v["val_rmse"],
+        val_nrmse=v["val_nrmse"],
+        val_max_abs_m=v["val_max_abs"],
+        val_p2p_m=v["val_p2p"],
+    )
     model.reset()
-    signals = {"t": (np.arange(u.size) / fs if t is None else t, "s"), "u": (u, "A"),
-               "y": (y, "m"), "y_model": (model.apply(u), "m"), "y_path": (y_path, "m")}
+    signals = {
+        "t": (np.arange(u.size) / fs if t is None else t, "s"),
+        "u": (u, "A"),
+        "y": (y, "m"),
+        "y_model": (model.apply(u), "m"),
+        "y_path": (y_path, "m"),
+    }
     if "diff_error" in res["signals"]:
         signals["diff_error"] = (res["signals"]["diff_error"], "m")
     if val is not None:
-        signals.update(val_t=(np.arange(val[0].size) / fs if val_t is None else val_t, "s"),
-                       val_u=(val[0], "A"), val_y=(val[1], "m"),
-                       val_y_path=(v["y_path"], "m"))
+        signals.update(
+            val_t=(np.arange(val[0].size) / fs if val_t is None else val_t, "s"),
+            val_u=(val[0], "A"),
+            val_y=(val[1], "m"),
+            val_y_path=(v["y_path"], "m"),
+        )
     return signals, metrics, model
 
 
@@ -292,10 +339,13 @@ def hold_out_samples(spec: Spec, n: int, shown: str | None = None) -> int:
     fs = spec.sim.fs
     n_val = int(round(spec.validation.duration * fs))
     if n - n_val < max(2, int(round(0.5 * fs))):
-        raise SpecError(f"expected a held-out validation shorter than the measurement "
-                        f"({n / fs:g} s) by at least 0.5 s, got {spec.validation.duration:g} "
-                        f"s (or validate on a second file: validation.from)", file=shown,
-                        key="validation.duration")
+        raise SpecError(
+            f"expected a held-out validation shorter than the measurement "
+            f"({n / fs:g} s) by at least 0.5 s, got {spec.validation.duration:g} "
+            f"s (or validate on a second file: validation.from)",
+            file=shown,
+            key="validation.duration",
+        )
     return n_val
 
 
@@ -309,13 +359,15 @@ def load_recorded(spec: Spec, shown: str | None = None) -> tuple[Recorded, Recor
     """
     m = spec.measurement
     cols = {"t": m.t, "u": m.u, "y": m.y}
-    rec = read_recorded(m.from_, cols, spec.sim.fs, key="measurement", shown=shown,
-                        max_samples=spec.sim.n_samples)
+    rec = read_recorded(
+        m.from_, cols, spec.sim.fs, key="measurement", shown=shown, max_samples=spec.sim.n_samples
+    )
     val = None
     v = spec.validation
     if v.from_ is not None:
-        val = read_recorded(v.from_, {"t": v.t, "u": v.u, "y": v.y}, spec.sim.fs,
-                            key="validation", shown=shown)
+        val = read_recorded(
+            v.from_, {"t": v.t, "u": v.u, "y": v.y}, spec.sim.fs, key="validation", shown=shown
+        )
     else:
         hold_out_samples(spec, rec.u.size, shown)
     return rec, val
@@ -348,11 +400,13 @@ def excitation_warning(u: np.ndarray) -> str | None:
     validation errors far apart)."""
     if u.size < 3 or inner_reversals(u) > 0:
         return None
-    return (f"the current turns back only at the ends of its range ({float(np.min(u)):g}.."
-            f"{float(np.max(u)):g} A): it traces the major loop alone, which does not fix "
-            f"how the weights spread over the Preisach plane, so the fit is one of many "
-            f"equally good ones; add reversals inside the range (e.g. a smoothed_random "
-            f"segment)")
+    return (
+        f"the current turns back only at the ends of its range ({float(np.min(u)):g}.."
+        f"{float(np.max(u)):g} A): it traces the major loop alone, which does not fix "
+        f"how the weights spread over the Preisach plane, so the fit is one of many "
+        f"equally good ones; add reversals inside the range (e.g. a smoothed_random "
+        f"segment)"
+    )
 
 
 def run_recorded(spec: Spec, *, progress=None) -> RunResult:
@@ -367,10 +421,19 @@ def run_recorded(spec: Spec, *, progress=None) -> RunResult:
     start = time.perf_counter()
     rec, val = load_recorded(spec)
     signals, metrics, model = identify_from_data(
-        spec, rec.u, rec.y, None if val is None else (val.u, val.y), t=rec.t,
-        val_t=None if val is None else val.t)
-    metrics.update(measurement_source=rec.source, measurement_samples=int(rec.u.size),
-                   measurement_rate_hz=rec.rate_hz, lost_samples=rec.lost)
+        spec,
+        rec.u,
+        rec.y,
+        None if val is None else (val.u, val.y),
+        t=rec.t,
+        val_t=None if val is None else val.t,
+    )
+    metrics.update(
+        measurement_source=rec.source,
+        measurement_samples=int(rec.u.size),
+        measurement_rate_hz=rec.rate_hz,
+        lost_samples=rec.lost,
+    )
     if val is not None:
         metrics["val_lost_samples"] = val.lost
     metrics["wall_time_s"] = time.perf_counter() - start
@@ -379,8 +442,9 @@ def run_recorded(spec: Spec, *, progress=None) -> RunResult:
     return RunResult(signals=signals, metrics=metrics, model=model)
 
 
-def record_on_target(u: np.ndarray, spec: Spec, link: Link, progress=None,
-                     phase: str = "excitation") -> dict[str, Any]:
+def record_on_target(
+    u: np.ndarray, spec: Spec, link: Link, progress=None, phase: str = "excitation"
+) -> dict[str, Any]:
     """Drive msmtarget with the current ``u`` (A) open loop and make its log a
     measurement: the sensor filter F applied on the host (as the simulated measurement
     applies it), and with ``plant.dynamics: null`` the readings moved one sample earlier
@@ -402,20 +466,27 @@ def record_on_target(u: np.ndarray, spec: Spec, link: Link, progress=None,
     run, target = run_on_link(link, blob, progress=progress)
     recs = run.records
     metrics = target_metrics(run, target)
-    out = {"u": np.ascontiguousarray(recs["u"], dtype=np.float64),
-           "y_meas": np.ascontiguousarray(recs["y_meas"], dtype=np.float64),
-           "t": np.arange(recs.size, dtype=np.float64) / fs, "metrics": metrics,
-           "status": run.status, "message": run.message,
-           "u_applied": np.ascontiguousarray(recs["u"], dtype=np.float64),
-           "h": np.ascontiguousarray(recs["h"], dtype=np.float64)}
+    out = {
+        "u": np.ascontiguousarray(recs["u"], dtype=np.float64),
+        "y_meas": np.ascontiguousarray(recs["y_meas"], dtype=np.float64),
+        "t": np.arange(recs.size, dtype=np.float64) / fs,
+        "metrics": metrics,
+        "status": run.status,
+        "message": run.message,
+        "u_applied": np.ascontiguousarray(recs["u"], dtype=np.float64),
+        "h": np.ascontiguousarray(recs["h"], dtype=np.float64),
+    }
     # the next phase needs the target free: the log is kept by the host from here on
     keep_phase(link, run, blob, phase)
     res = out
     if res["status"] != "completed":
         return out
     if out["y_meas"].size != u.size:
-        return {**out, "status": "failed", "message": f"the target sent "
-                f"{out['y_meas'].size} of {u.size} samples"}
+        return {
+            **out,
+            "status": "failed",
+            "message": f"the target sent {out['y_meas'].size} of {u.size} samples",
+        }
     try:
         y, lost, longest = fill_lost(out["y_meas"])
     except ValueError as exc:
@@ -434,8 +505,13 @@ def record_on_target(u: np.ndarray, spec: Spec, link: Link, progress=None,
     out["metrics"]["u_not_as_sent"] = int(np.count_nonzero(u_applied != u))
     if spec.plant.dynamics is None:
         y, u_applied = y[1:], u_applied[:-1]
-    return {**out, "y": y, "u": u_applied, "t": out["t"][: u_applied.size],
-            "h": out["h"][: u_applied.size]}
+    return {
+        **out,
+        "y": y,
+        "u": u_applied,
+        "t": out["t"][: u_applied.size],
+        "h": out["h"][: u_applied.size],
+    }
 
 
 def run_on_target(spec: Spec, link: Link, *, progress=None) -> RunResult:
@@ -459,8 +535,7 @@ def run_on_target(spec: Spec, link: Link, *, progress=None) -> RunResult:
     if exc["status"] != "completed":
         return _target_failure(exc, "excitation")
     # the intended excitation, as in simulation (what was applied may differ slightly)
-    u_val = validation_input(u, spec.sim.fs, spec.validation.duration,
-                             spec.validation.seed)
+    u_val = validation_input(u, spec.sim.fs, spec.validation.duration, spec.validation.seed)
     val = record_on_target(u_val, spec, link, phase="validation")
     if progress is not None:
         progress(2, 3)
@@ -468,9 +543,9 @@ def run_on_target(spec: Spec, link: Link, *, progress=None) -> RunResult:
         res = _target_failure(val, "validation")
         res.signals.update({f"exc_{k}": v for k, v in _raw_signals(exc).items()})
         return res
-    signals, metrics, model = identify_from_data(spec, exc["u"], exc["y"],
-                                                 (val["u"], val["y"]), t=exc["t"],
-                                                 val_t=val["t"])
+    signals, metrics, model = identify_from_data(
+        spec, exc["u"], exc["y"], (val["u"], val["y"]), t=exc["t"], val_t=val["t"]
+    )
     signals["y_meas"] = (exc["y_meas"], "m")
     signals["val_y_meas"] = (val["y_meas"], "m")
     truth = np.isfinite(exc["h"]).all() and np.isfinite(val["h"]).all()
@@ -479,9 +554,13 @@ def run_on_target(spec: Spec, link: Link, *, progress=None) -> RunResult:
         # simulation validates against the true model; the measured validation stays too
         signals["x_h"] = (exc["h"], "m")
         metrics["model_rmse_on_excitation"] = float(
-            np.sqrt(np.mean((signals["y_model"][0] - exc["h"]) ** 2)))
-        metrics.update(val_meas_nrmse=metrics["val_nrmse"], val_reference="true_model",
-                       **validate_output(model, val["u"], val["h"]))
+            np.sqrt(np.mean((signals["y_model"][0] - exc["h"]) ** 2))
+        )
+        metrics.update(
+            val_meas_nrmse=metrics["val_nrmse"],
+            val_reference="true_model",
+            **validate_output(model, val["u"], val["h"]),
+        )
     metrics.update(exc["metrics"])
     metrics.update({f"val_{k}": v for k, v in val["metrics"].items()})
     status, message = "completed", ""
@@ -491,19 +570,19 @@ def run_on_target(spec: Spec, link: Link, *, progress=None) -> RunResult:
         ctrl = control_on_target(spec, model, est, u.size, link)
         for name, (v, un) in ctrl["signals"].items():
             signals[f"ctrl_{name}"] = (v, un)
-        metrics.update({f"ctrl_{k}" if k.startswith("udp_") else k: v
-                        for k, v in ctrl["metrics"].items()})
+        metrics.update(
+            {f"ctrl_{k}" if k.startswith("udp_") else k: v for k, v in ctrl["metrics"].items()}
+        )
         status, message = ctrl["status"], ctrl["message"]
         model = ctrl["model"]
         if est is not None and truth:
-            metrics.update({f"final_{k}": v for k, v in
-                            validate_output(model, val["u"], val["h"]).items()})
+            metrics.update(
+                {f"final_{k}": v for k, v in validate_output(model, val["u"], val["h"]).items()}
+            )
     metrics["wall_time_s"] = time.perf_counter() - start
     if progress is not None:
         progress(1, 1)
-    return RunResult(signals=signals, metrics=metrics, model=model, status=status,
-                     message=message)
-
+    return RunResult(signals=signals, metrics=metrics, model=model, status=status, message=message)
 
 
 def _raw_signals(rec: dict[str, Any]) -> dict[str, tuple[np.ndarray, str]]:
@@ -516,5 +595,9 @@ def _target_failure(rec: dict[str, Any], what: str) -> RunResult:
     status = rec["status"] if rec["status"] != "completed" else "failed"
     if status not in ("failed", "interrupted", "diverged"):
         status = "failed"
-    return RunResult(signals=_raw_signals(rec), metrics=dict(rec["metrics"]), status=status,
-                     message=f"{what} run on the target: {rec['message'] or status}")
+    return RunResult(
+        signals=_raw_signals(rec),
+        metrics=dict(rec["metrics"]),
+        status=status,
+        message=f"{what} run on the target: {rec['message'] or status}",
+    )

@@ -36,12 +36,21 @@ def as_identifier(identifier: IdentifierSpec | str | dict[str, Any]) -> Identifi
     return _IDENTIFIER.validate_python(identifier)
 
 
-def identify(true_model: Any, excitation_u: np.ndarray, fs: float = 2000.0,
-             identifier: IdentifierSpec | str | dict[str, Any] = "recursive", *,
-             dynamics: bool = False, noise_std: float = 0.0,
-             filter_hz: float | None = None, seed: int = 0,
-             delay_s: float = ACTUATOR_DELAY_S, g_tf: Any = None, quantisation: float = 0.0,
-             progress: Progress | None = None) -> dict[str, Any]:
+def identify(
+    true_model: Any,
+    excitation_u: np.ndarray,
+    fs: float = 2000.0,
+    identifier: IdentifierSpec | str | dict[str, Any] = "recursive",
+    *,
+    dynamics: bool = False,
+    noise_std: float = 0.0,
+    filter_hz: float | None = None,
+    seed: int = 0,
+    delay_s: float = ACTUATOR_DELAY_S,
+    g_tf: Any = None,
+    quantisation: float = 0.0,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
     """Identify a hysteresis model from a simulated measurement of ``true_model``.
 
     Parameters
@@ -70,15 +79,32 @@ def identify(true_model: Any, excitation_u: np.ndarray, fs: float = 2000.0,
     """
     ident = as_identifier(identifier)
     u = np.ascontiguousarray(excitation_u, dtype=np.float64)
-    meas = measure(true_model, u, fs, dynamics=dynamics, noise_std=noise_std,
-                   filter_hz=filter_hz, seed=seed, delay_s=delay_s, g_tf=g_tf,
-                   quantisation=quantisation)
+    meas = measure(
+        true_model,
+        u,
+        fs,
+        dynamics=dynamics,
+        noise_std=noise_std,
+        filter_hz=filter_hz,
+        seed=seed,
+        delay_s=delay_s,
+        g_tf=g_tf,
+        quantisation=quantisation,
+    )
     path = make_path(fs, dynamics, filter_hz, delay_s, g_tf)
-    res = identify_measured(u, meas["y"], fs, ident, path=path,
-                            true_weights=_true_weights(true_model, ident), progress=progress)
+    res = identify_measured(
+        u,
+        meas["y"],
+        fs,
+        ident,
+        path=path,
+        true_weights=_true_weights(true_model, ident),
+        progress=progress,
+    )
     res["signals"] = {"u": u, "x_h": meas["x_h"], **res["signals"]}
     res["metrics"]["model_rmse_on_excitation"] = float(
-        np.sqrt(np.mean((res["signals"]["y_model"] - meas["x_h"])**2)))
+        np.sqrt(np.mean((res["signals"]["y_model"] - meas["x_h"]) ** 2))
+    )
     return res
 
 
@@ -86,8 +112,11 @@ def _true_weights(true_model: Any, identifier: IdentifierSpec) -> np.ndarray | N
     """The true model's weights (times its scale) where it is a Preisach model on the
     identifier's own mesh (for the weight-error history), else None."""
     mesh = getattr(identifier, "mesh", None)
-    if mesh is None or getattr(true_model, "alpha", None) is None \
-            or not hasattr(true_model, "weights"):
+    if (
+        mesh is None
+        or getattr(true_model, "alpha", None) is None
+        or not hasattr(true_model, "weights")
+    ):
         return None
     alpha, beta = mesh.thresholds()
     if np.array_equal(true_model.alpha, alpha) and np.array_equal(true_model.beta, beta):
@@ -95,10 +124,16 @@ def _true_weights(true_model: Any, identifier: IdentifierSpec) -> np.ndarray | N
     return None
 
 
-def identify_measured(u: np.ndarray, y: np.ndarray, fs: float,
-                      identifier: IdentifierSpec | str | dict[str, Any] = "recursive", *,
-                      path: LinearPath | None = None, true_weights: np.ndarray | None = None,
-                      progress: Progress | None = None) -> dict[str, Any]:
+def identify_measured(
+    u: np.ndarray,
+    y: np.ndarray,
+    fs: float,
+    identifier: IdentifierSpec | str | dict[str, Any] = "recursive",
+    *,
+    path: LinearPath | None = None,
+    true_weights: np.ndarray | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
     """Identify a hysteresis model from a measurement alone: current ``u`` (A) in,
     measurement ``y`` (m, or the model's units) out, through the known linear ``path``.
 
@@ -132,9 +167,9 @@ def identify_measured(u: np.ndarray, y: np.ndarray, fs: float,
     diff = getattr(est, "diff_error_", None)
     if diff is not None:
         signals["diff_error"] = diff
-        tail = diff[-max(1, int(fs)):]
+        tail = diff[-max(1, int(fs)) :]
         metrics["diff_error_rms_last_s"] = float(np.sqrt(np.mean(tail**2)))
-        head = diff[1: 1 + int(fs)]
+        head = diff[1 : 1 + int(fs)]
         metrics["diff_error_rms_first_s"] = float(np.sqrt(np.mean(head**2)))
     werr = getattr(est, "weight_error_", None)
     if werr is not None:
@@ -168,8 +203,12 @@ def spec_chain(spec: IdentificationExperiment) -> dict[str, Any]:
     keywords: ``dynamics``, ``filter_hz``, ``delay_s``, ``g_tf``."""
     dyn = spec.plant.dynamics
     g_tf, delay_s = dynamics_tf(dyn) if dyn is not None else (None, 0.0)
-    return {"dynamics": dyn is not None, "filter_hz": spec.sensor.filter_hz,
-            "delay_s": delay_s, "g_tf": g_tf}
+    return {
+        "dynamics": dyn is not None,
+        "filter_hz": spec.sensor.filter_hz,
+        "delay_s": delay_s,
+        "g_tf": g_tf,
+    }
 
 
 def spec_path(spec: IdentificationExperiment) -> LinearPath | None:
@@ -191,8 +230,15 @@ def excitation_input(spec: IdentificationExperiment) -> np.ndarray:
     the run's random stream ``1 + i``.
     """
     fs = spec.sim.fs
-    dur = spec.identifier.duration if spec.control is not None and \
-        spec.identifier.duration is not None else spec.sim.duration
+    dur = (
+        spec.identifier.duration
+        if spec.control is not None and spec.identifier.duration is not None
+        else spec.sim.duration
+    )
     n = int(round(dur * fs))
-    return np.concatenate([generate(seg, fs, n, seed=spec.seed, stream=1 + i)
-                           for i, seg in enumerate(spec.excitation)])
+    return np.concatenate(
+        [
+            generate(seg, fs, n, seed=spec.seed, stream=1 + i)
+            for i, seg in enumerate(spec.excitation)
+        ]
+    )

@@ -33,8 +33,14 @@ from msmctl.store import RunResult
 TRACKING_RUN_KINDS = ("tracking",)
 #: the stored name and unit of each column of a recorded tracking run (the position is
 #: stored as ``y_meas``, the measured position, as on the hardware backend)
-STORED = {"t": ("t", "s"), "r": ("r", "m"), "u": ("u", "A"), "y": ("y_meas", "m"),
-          "u_ff": ("u_ff", "A"), "u_fb": ("u_fb", "A")}
+STORED = {
+    "t": ("t", "s"),
+    "r": ("r", "m"),
+    "u": ("u", "A"),
+    "y": ("y_meas", "m"),
+    "u_ff": ("u_ff", "A"),
+    "u_fb": ("u_fb", "A"),
+}
 
 
 def log_columns(spec: Any) -> dict[str, str]:
@@ -58,17 +64,27 @@ def load_tracking_log(spec: Any, shown: str | None = None) -> Log:
         ``window``, and what is wrong.
     """
     m = spec.measurement
-    log = read_log(m.from_, log_columns(spec), spec.sim.fs, key="measurement", shown=shown,
-                   max_samples=spec.sim.n_samples, run_kinds=TRACKING_RUN_KINDS)
+    log = read_log(
+        m.from_,
+        log_columns(spec),
+        spec.sim.fs,
+        key="measurement",
+        shown=shown,
+        max_samples=spec.sim.n_samples,
+        run_kinds=TRACKING_RUN_KINDS,
+    )
     t = log.signals["t"]
     if spec.window is not None:
         t0, t1 = spec.window
         # as in simulation, a run of duration T has its last sample at T - 1/fs, and a
         # window may end at T
         if t0 < t[0] - 1e-12 or t1 > t[-1] + 1.0 / spec.sim.fs + 1e-12:
-            raise SpecError(f"{Path(m.from_).name}: the window [{t0:g}, {t1:g}] s is not "
-                            f"within the log's time [{t[0]:.6g}, {t[-1]:.6g}] s", key="window",
-                            file=shown or m.from_)
+            raise SpecError(
+                f"{Path(m.from_).name}: the window [{t0:g}, {t1:g}] s is not "
+                f"within the log's time [{t[0]:.6g}, {t[-1]:.6g}] s",
+                key="window",
+                file=shown or m.from_,
+            )
     return log
 
 
@@ -78,8 +94,10 @@ def check_tracking_log(spec: Any, shown: str) -> list[str]:
     log = load_tracking_log(spec, shown)
     n, want = log.signals["t"].size, spec.sim.n_samples
     if n < want:
-        return [f"{shown}: measurement: the log has {n} samples, sim.duration asks for "
-                f"{want}: the energy is over the {n} the log has"]
+        return [
+            f"{shown}: measurement: the log has {n} samples, sim.duration asks for "
+            f"{want}: the energy is over the {n} the log has"
+        ]
     return []
 
 
@@ -98,22 +116,29 @@ def run_tracking_log(spec: Any, *, progress=None) -> RunResult:
     fs = spec.sim.fs
     _, _, info = build_blocks(spec)
     metrics: dict[str, Any] = dict(info)
-    metrics.update(tracking_metrics(s["t"], s["r"], s["y"], s["u"], fs,
-                                    tuple(spec.window) if spec.window else None))
+    metrics.update(
+        tracking_metrics(
+            s["t"], s["r"], s["y"], s["u"], fs, tuple(spec.window) if spec.window else None
+        )
+    )
     r_spec = generate(spec.reference, fs, spec.sim.n_samples, seed=spec.seed, stream=1)
     k = min(r_spec.size, s["r"].size)
     m = spec.measurement
-    metrics.update(error_signal="y_meas", n_samples=int(s["t"].size),
-                   measurement_source=log.source, measurement_file=str(m.from_),
-                   measurement_sha256=m.sha256 or "",
-                   measurement_samples=int(s["t"].size), measurement_rate_hz=log.rate_hz,
-                   lost_samples=log.lost,
-                   reference_max_abs_diff_m=float(np.max(np.abs(r_spec[:k] - s["r"][:k]))))
+    metrics.update(
+        error_signal="y_meas",
+        n_samples=int(s["t"].size),
+        measurement_source=log.source,
+        measurement_file=str(m.from_),
+        measurement_sha256=m.sha256 or "",
+        measurement_samples=int(s["t"].size),
+        measurement_rate_hz=log.rate_hz,
+        lost_samples=log.lost,
+        reference_max_abs_diff_m=float(np.max(np.abs(r_spec[:k] - s["r"][:k]))),
+    )
     metrics["wall_time_s"] = time.perf_counter() - start
     message = ""
     if s["t"].size < spec.sim.n_samples:
-        message = (f"the log has {s['t'].size} samples, sim.duration asks for "
-                   f"{spec.sim.n_samples}")
+        message = f"the log has {s['t'].size} samples, sim.duration asks for {spec.sim.n_samples}"
     if progress is not None:
         progress(1, 1)
     signals = {STORED[c][0]: (v, STORED[c][1]) for c, v in s.items()}

@@ -39,13 +39,28 @@ MAT_HEADER_BYTES = 128
 #: the v5 element type of a zlib-compressed variable
 MI_COMPRESSED = 15
 #: numeric MATLAB classes a v7.3 dataset may have
-_NUMERIC_CLASSES = {"double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32",
-                    "int64", "uint64", "logical"}
+_NUMERIC_CLASSES = {
+    "double",
+    "single",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "logical",
+}
 #: what to save instead of an opaque object (one line, in every refusal)
-SAVE_AS = ('save the signals as "Structure with time" (or "Array") in the To Workspace, '
-           'To File or Scope block, or convert them in MATLAB before saving')
-_PATH = re.compile(r"^[A-Za-z]\w*(\(\d+\)|\(:,\d+\)|\(\d+,:\))?"
-                   r"(\.[A-Za-z]\w*(\(\d+\)|\(:,\d+\)|\(\d+,:\))?)*$")
+SAVE_AS = (
+    'save the signals as "Structure with time" (or "Array") in the To Workspace, '
+    "To File or Scope block, or convert them in MATLAB before saving"
+)
+_PATH = re.compile(
+    r"^[A-Za-z]\w*(\(\d+\)|\(:,\d+\)|\(\d+,:\))?"
+    r"(\.[A-Za-z]\w*(\(\d+\)|\(:,\d+\)|\(\d+,:\))?)*$"
+)
 _SEGMENT = re.compile(r"([A-Za-z]\w*)(?:\((\d+)\)|\(:,(\d+)\)|\((\d+),:\))?")
 
 
@@ -113,15 +128,19 @@ def check_v5_sizes(path: Path, budget: int) -> None:
                 pos += 8
                 continue
             if nbytes > size - pos - 8:
-                raise LogError(f"the variable at byte {pos} claims {nbytes} bytes, the file "
-                               f"has {size - pos - 8} after it (truncated, or not a MAT-file)")
+                raise LogError(
+                    f"the variable at byte {pos} claims {nbytes} bytes, the file "
+                    f"has {size - pos - 8} after it (truncated, or not a MAT-file)"
+                )
             if mtype == MI_COMPRESSED:
                 total += _inflated_size(fh, nbytes, budget - total, pos)
             else:
                 total += nbytes
             if total > budget:
-                raise LogError(f"the variables hold more than {budget} bytes, beyond what a "
-                               f"log of this run can need")
+                raise LogError(
+                    f"the variables hold more than {budget} bytes, beyond what a "
+                    f"log of this run can need"
+                )
             pos += 8 + nbytes + (0 if mtype == MI_COMPRESSED else (-nbytes) % 8)
 
 
@@ -141,15 +160,18 @@ def _inflated_size(fh, nbytes: int, room: int, pos: int) -> int:
                 data = d.decompress(d.unconsumed_tail, max(room - out, 0) + 1)
                 out += len(data)
             if out > room:
-                raise LogError(f"the compressed variable at byte {pos} inflates to more than "
-                               f"{room} bytes, beyond what a log of this run can need")
+                raise LogError(
+                    f"the compressed variable at byte {pos} inflates to more than "
+                    f"{room} bytes, beyond what a log of this run can need"
+                )
     except zlib.error as exc:
         raise LogError(f"the compressed variable at byte {pos} is corrupt ({exc})") from None
     return out
 
 
-def read_mat_signals(path: Path, columns: dict[str, str], budget: int,
-                     units: dict[str, str] | None = None) -> tuple[dict[str, np.ndarray], str]:
+def read_mat_signals(
+    path: Path, columns: dict[str, str], budget: int, units: dict[str, str] | None = None
+) -> tuple[dict[str, np.ndarray], str]:
     """The signals ``columns`` names (see the module docstring) as float64 vectors.
 
     Parameters
@@ -202,14 +224,19 @@ def read_mat_signals(path: Path, columns: dict[str, str], budget: int,
             raise LogError(missing_t or "no time", "t")
         first = others[0]
         for col in others[1:]:
-            if times[col].shape != times[first].shape or not np.array_equal(times[col],
-                                                                             times[first]):
-                raise LogError(f"{columns[col]!r} and {columns[first]!r} come with different "
-                               f"time vectors; name the time column t", "t")
+            if times[col].shape != times[first].shape or not np.array_equal(
+                times[col], times[first]
+            ):
+                raise LogError(
+                    f"{columns[col]!r} and {columns[first]!r} come with different "
+                    f"time vectors; name the time column t",
+                    "t",
+                )
         found["t"] = _Signal(times[first], None, "s")
     units = units or {}
-    return {col: _numeric(found[col], columns.get(col, "time"), col, units.get(col))
-            for col in found}, source
+    return {
+        col: _numeric(found[col], columns.get(col, "time"), col, units.get(col)) for col in found
+    }, source
 
 
 class _Missing(LogError):
@@ -225,8 +252,7 @@ def _load_v5(path: Path) -> dict[str, Any]:
         tree = scipy.io.loadmat(str(path), simplify_cells=True, chars_as_strings=True)
     except (ValueError, TypeError, OSError, NotImplementedError, struct.error) as exc:
         raise LogError(f"cannot read the MAT-file ({exc})") from None
-    return {k: v for k, v in tree.items() if k not in ("__header__", "__version__",
-                                                       "__globals__")}
+    return {k: v for k, v in tree.items() if k not in ("__header__", "__version__", "__globals__")}
 
 
 # ---------------------------------------------------------------------------- v7.3
@@ -242,10 +268,13 @@ def _load_v73(path: Path, budget: int) -> dict[str, Any]:
                 nonlocal claimed
                 if isinstance(obj, h5py.Dataset):
                     claimed += int(obj.size) * obj.dtype.itemsize
+
             f.visititems(add)
             if claimed > budget:
-                raise LogError(f"the datasets claim {claimed} bytes, beyond what a log of "
-                               f"this run can need ({budget} bytes)")
+                raise LogError(
+                    f"the datasets claim {claimed} bytes, beyond what a log of "
+                    f"this run can need ({budget} bytes)"
+                )
             return {k: _h5_node(f, f[k]) for k in f if not k.startswith("#")}
     except OSError as exc:
         raise LogError(f"cannot read the MAT-file v7.3 ({exc})") from None
@@ -268,12 +297,13 @@ def _h5_node(f, obj) -> Any:
         if cls and cls != "struct":
             return _Opaque(obj.name.lstrip("/"), cls)
         fields = {k: obj[k] for k in obj if not k.startswith("#")}
-        refs = [isinstance(v, h5py.Dataset) and v.dtype == h5py.ref_dtype
-                for v in fields.values()]
+        refs = [isinstance(v, h5py.Dataset) and v.dtype == h5py.ref_dtype for v in fields.values()]
         if fields and all(refs):  # a struct array: each field a column of references
             n = max(v.size for v in fields.values())
-            items = [{k: _h5_node(f, f[v[()].reshape(-1)[i]]) for k, v in fields.items()}
-                     for i in range(n)]
+            items = [
+                {k: _h5_node(f, f[v[()].reshape(-1)[i]]) for k, v in fields.items()}
+                for i in range(n)
+            ]
             return items[0] if n == 1 else items
         return {k: _h5_node(f, v) for k, v in fields.items()}
     if cls and cls not in _NUMERIC_CLASSES and cls not in ("char", "cell", "struct"):
@@ -299,9 +329,14 @@ def _opaque_info(value: Any) -> tuple[str, str] | None:
         return value.name, value.cls
     if isinstance(value, MatlabOpaque):
         rec = value.reshape(-1)[0]
-        return (rec["s0"].decode("latin1", "replace") if isinstance(rec["s0"], bytes)
-                else str(rec["s0"]), rec["s2"].decode("latin1", "replace")
-                if isinstance(rec["s2"], bytes) else str(rec["s2"]))
+        return (
+            rec["s0"].decode("latin1", "replace")
+            if isinstance(rec["s0"], bytes)
+            else str(rec["s0"]),
+            rec["s2"].decode("latin1", "replace")
+            if isinstance(rec["s2"], bytes)
+            else str(rec["s2"]),
+        )
     if isinstance(value, MatlabObject):
         return "", str(getattr(value, "classname", "object"))
     if isinstance(value, MatlabFunction):
@@ -311,8 +346,9 @@ def _opaque_info(value: Any) -> tuple[str, str] | None:
 
 def _refuse_opaque(name: str, cls: str, col: str):
     what = f"{name!r} is " if name else "it is "
-    raise LogError(f"{what}a MATLAB {cls} object, which cannot be read outside MATLAB; "
-                   f"{SAVE_AS}", col)
+    raise LogError(
+        f"{what}a MATLAB {cls} object, which cannot be read outside MATLAB; {SAVE_AS}", col
+    )
 
 
 def _resolve(tree: dict[str, Any], name: str, col: str) -> _Signal:
@@ -334,11 +370,15 @@ def _resolve(tree: dict[str, Any], name: str, col: str) -> _Signal:
     opaque = [i for i in opaque if i is not None]
     if opaque or "__function_workspace__" in tree:
         classes = sorted({c for _, c in opaque}) or ["MATLAB"]
-        raise _Missing(f"no variable or signal {name!r}; the file holds "
-                       f"{', '.join(classes)} objects, which cannot be read outside "
-                       f"MATLAB; {SAVE_AS}", col)
-    raise _Missing(f"no variable or signal {name!r} (the file has: "
-                   f"{', '.join(names[:12]) or 'nothing'})", col)
+        raise _Missing(
+            f"no variable or signal {name!r}; the file holds "
+            f"{', '.join(classes)} objects, which cannot be read outside "
+            f"MATLAB; {SAVE_AS}",
+            col,
+        )
+    raise _Missing(
+        f"no variable or signal {name!r} (the file has: {', '.join(names[:12]) or 'nothing'})", col
+    )
 
 
 def _walk(tree: dict[str, Any], name: str, col: str) -> _Signal:
@@ -366,15 +406,17 @@ def _walk(tree: dict[str, Any], name: str, col: str) -> _Signal:
             where = f"{where}({index})"
         elif column is not None or row is not None:
             node = _slice(node, column, row, where, col)
-            where = f"{where}{seg[len(field):]}"
+            where = f"{where}{seg[len(field) :]}"
     if isinstance(node, dict) and _is_timed(node):
         sig = node["signals"]
         sigs = sig if isinstance(sig, list) else [sig]
         if len(sigs) == 1 and np.asarray(sigs[0].get("values")).ndim <= 1:
             return _Signal(_as_array(sigs[0]["values"]), _as_array(node.get("time")), None)
-        raise LogError(f"{name!r} is a Structure with time of {len(sigs)} signal(s) or "
-                       f"several columns; name one: {name}.signals(k).values or its label",
-                       col)
+        raise LogError(
+            f"{name!r} is a Structure with time of {len(sigs)} signal(s) or "
+            f"several columns; name one: {name}.signals(k).values or its label",
+            col,
+        )
     if isinstance(node, dict) and "Data" in node and "Name" in node:  # a dSPACE signal
         return _Signal(_as_array(node["Data"]), None, _text(node.get("Unit")))
     return _Signal(node, time, None)
@@ -402,13 +444,17 @@ def _item(node: Any, index: int, where: str, col: str) -> Any:
 def _slice(node: Any, column: str | None, row: str | None, where: str, col: str):
     arr = np.asarray(node)
     if arr.dtype.kind not in "fiub" or arr.ndim != 2:
-        raise LogError(f"{where!r} is not a numeric matrix (shape {arr.shape}); cannot take "
-                       f"a {'column' if column else 'row'} of it", col)
+        raise LogError(
+            f"{where!r} is not a numeric matrix (shape {arr.shape}); cannot take "
+            f"a {'column' if column else 'row'} of it",
+            col,
+        )
     k = int(column or row)
     n = arr.shape[1] if column is not None else arr.shape[0]
     if not 1 <= k <= n:
-        raise LogError(f"{where!r} has {n} {'columns' if column else 'rows'}, asked for "
-                       f"number {k}", col)
+        raise LogError(
+            f"{where!r} has {n} {'columns' if column else 'rows'}, asked for number {k}", col
+        )
     return arr[:, k - 1] if column is not None else arr[k - 1, :]
 
 
@@ -425,8 +471,7 @@ def _as_array(value: Any) -> np.ndarray:
 
 
 def _dspace_records(tree: dict[str, Any]) -> list[dict]:
-    return [v for v in tree.values()
-            if isinstance(v, dict) and "X" in v and "Y" in v]
+    return [v for v in tree.values() if isinstance(v, dict) and "X" in v and "Y" in v]
 
 
 def _dspace_lookup(tree: dict[str, Any], name: str, col: str) -> _Signal | None:
@@ -440,19 +485,24 @@ def _dspace_lookup(tree: dict[str, Any], name: str, col: str) -> _Signal | None:
             bare = full.replace("{", "").replace("}", "")
             if full == name:
                 exact.append((rec, y))
-            elif bare == wanted or bare.endswith("/" + wanted) or (
-                    "/" not in wanted and bare.split("/")[-1] == wanted):
+            elif (
+                bare == wanted
+                or bare.endswith("/" + wanted)
+                or ("/" not in wanted and bare.split("/")[-1] == wanted)
+            ):
                 suffix.append((rec, y))
     hits = exact or suffix
     if not hits:
         return None
     if len(hits) > 1:
         names = ", ".join(repr(_text(y.get("Name"))) for _, y in hits[:6])
-        raise LogError(f"{name!r} matches {len(hits)} dSPACE signals ({names}); give more "
-                       f"of the name", col)
+        raise LogError(
+            f"{name!r} matches {len(hits)} dSPACE signals ({names}); give more of the name", col
+        )
     rec, y = hits[0]
-    return _Signal(_as_array(y.get("Data")), _dspace_time(rec, y, name, col),
-                   _text(y.get("Unit")) or None)
+    return _Signal(
+        _as_array(y.get("Data")), _dspace_time(rec, y, name, col), _text(y.get("Unit")) or None
+    )
 
 
 def _dspace_time(rec: dict, y: dict, name: str, col: str) -> np.ndarray:
@@ -469,8 +519,11 @@ def _dspace_time(rec: dict, y: dict, name: str, col: str) -> np.ndarray:
         return _as_array(same[0].get("Data"))
     if len(xs) == 1:
         return _as_array(xs[0].get("Data"))
-    raise LogError(f"{name!r}: cannot tell which of the {len(xs)} time rasters X belongs to "
-                   f"its raster {raster!r}", col)
+    raise LogError(
+        f"{name!r}: cannot tell which of the {len(xs)} time rasters X belongs to "
+        f"its raster {raster!r}",
+        col,
+    )
 
 
 def _label_lookup(tree: dict[str, Any], name: str, col: str) -> _Signal | None:
@@ -485,9 +538,11 @@ def _label_lookup(tree: dict[str, Any], name: str, col: str) -> _Signal | None:
     if not hits:
         return None
     if len(hits) > 1:
-        raise LogError(f"{len(hits)} signals are labelled {name!r} (in "
-                       f"{', '.join(h[0] for h in hits)}); name one as VAR.signals(k).values",
-                       col)
+        raise LogError(
+            f"{len(hits)} signals are labelled {name!r} (in "
+            f"{', '.join(h[0] for h in hits)}); name one as VAR.signals(k).values",
+            col,
+        )
     _, v, s = hits[0]
     return _Signal(_as_array(s.get("values")), _as_array(v.get("time")), None)
 
@@ -502,8 +557,10 @@ def _numeric(sig: _Signal, name: str, col: str, unit: str | None) -> np.ndarray:
         fields = ", ".join(list(value)[:8])
         raise LogError(f"{name!r} is a struct (fields {fields}), not a numeric vector", col)
     if isinstance(value, list):
-        raise LogError(f"{name!r} is a struct or cell array of {len(value)} elements, not a "
-                       f"numeric vector", col)
+        raise LogError(
+            f"{name!r} is a struct or cell array of {len(value)} elements, not a numeric vector",
+            col,
+        )
     if isinstance(value, str):
         raise LogError(f"{name!r} is text, not a numeric vector", col)
     arr = np.asarray(value)
@@ -511,8 +568,11 @@ def _numeric(sig: _Signal, name: str, col: str, unit: str | None) -> np.ndarray:
         raise LogError(f"{name!r} is not numeric (type {arr.dtype})", col)
     if arr.ndim > 1 and sum(d > 1 for d in arr.shape) > 1:
         dims = " x ".join(map(str, arr.shape))
-        raise LogError(f"{name!r} is a [{dims}] matrix where a vector belongs; name a column "
-                       f"as {name}(:,k) or a row as {name}(k,:)", col)
+        raise LogError(
+            f"{name!r} is a [{dims}] matrix where a vector belongs; name a column "
+            f"as {name}(:,k) or a row as {name}(k,:)",
+            col,
+        )
     if sig.unit and unit is not None and sig.unit != unit:
         raise LogError(f"{name!r} is in {sig.unit!r}, expected {unit!r}", col)
     return np.ascontiguousarray(arr.reshape(-1), dtype=np.float64)

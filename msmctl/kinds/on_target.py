@@ -29,13 +29,23 @@ from msmctl.store import RunResult
 
 #: signals of a log, in the simulation's names, and their units (closed loop)
 LOG_SIGNALS = ("r", "u", "u_ff", "u_fb", "x", "h", "y_meas", "y", "y_model")
-CLOSED_UNITS = {"r": "m", "u": "A", "u_ff": "A", "u_fb": "A", "x": "m", "h": "m",
-                "y_meas": "m", "y": "m", "y_model": "m"}
+CLOSED_UNITS = {
+    "r": "m",
+    "u": "A",
+    "u_ff": "A",
+    "u_fb": "A",
+    "x": "m",
+    "h": "m",
+    "y_meas": "m",
+    "y": "m",
+    "y_model": "m",
+}
 OPEN_UNITS = {**CLOSED_UNITS, "r": "A"}
 
 
-def log_signals(recs: np.ndarray, fs: float, open_loop: bool = False
-                ) -> dict[str, tuple[np.ndarray, str]]:
+def log_signals(
+    recs: np.ndarray, fs: float, open_loop: bool = False
+) -> dict[str, tuple[np.ndarray, str]]:
     """The log as run-file signals: ``t`` (s) and :data:`LOG_SIGNALS`, plus the target's
     per-tick diagnostics ``tick_wake_latency`` and ``tick_exec_time`` (s) and
     ``target_flags`` (bit 0 clamped by the rated range, 1 SWAP applied, 2 overrun, 3
@@ -55,8 +65,10 @@ def target_metrics(run: TargetRun, info: dict) -> dict[str, Any]:
     """The run's ``target_*`` metrics: its I/O, the overruns, clamps and swaps counted,
     and the wake-up latency and execution time percentiles (s)."""
     st = run.stats or {}
-    m: dict[str, Any] = {"target_io": str(info.get("io", "")),
-                         "target_log_lossless": int(run.lossless)}
+    m: dict[str, Any] = {
+        "target_io": str(info.get("io", "")),
+        "target_log_lossless": int(run.lossless),
+    }
     for key in ("overruns", "overruns_max_row", "clamps", "swaps", "swaps_late"):
         if key in st:
             m[f"target_{key}"] = int(st[key])
@@ -66,8 +78,9 @@ def target_metrics(run: TargetRun, info: dict) -> dict[str, Any]:
     return m
 
 
-def recovered_result(kept: TargetRun, blob: bytes, what: str = "recovered from the target"
-                     ) -> RunResult:
+def recovered_result(
+    kept: TargetRun, blob: bytes, what: str = "recovered from the target"
+) -> RunResult:
     """A log as a run result of its own: its raw signals, the status from how the target
     ended the run (a completed run stays completed: only its storing was cut short)."""
     s = decode_set(blob)
@@ -77,9 +90,12 @@ def recovered_result(kept: TargetRun, blob: bytes, what: str = "recovered from t
     else:  # another phase of the run (same fs): open loop has neither share of a current
         open_loop, total = not (np.any(recs["u_ff"]) or np.any(recs["u_fb"])), ""
     msg = f"{what}: {kept.message or kept.status}; {recs.size}{total} samples"
-    return RunResult(signals=log_signals(kept.records, float(s["fs"]), open_loop),
-                     metrics={"n_samples": int(kept.records.size), "recovered": 1},
-                     status=kept.status, message=msg)
+    return RunResult(
+        signals=log_signals(kept.records, float(s["fs"]), open_loop),
+        metrics={"n_samples": int(kept.records.size), "recovered": 1},
+        status=kept.status,
+        message=msg,
+    )
 
 
 def keep_phase(link: Link, run: TargetRun, blob: bytes, phase: str) -> None:
@@ -92,8 +108,15 @@ def keep_phase(link: Link, run: TargetRun, blob: bytes, phase: str) -> None:
     run.discard()
 
 
-def run_on_link(link: Link, blob: bytes, *, progress=None, on_records=None, work=None,
-                session: Session | None = None) -> tuple[TargetRun, dict]:
+def run_on_link(
+    link: Link,
+    blob: bytes,
+    *,
+    progress=None,
+    on_records=None,
+    work=None,
+    session: Session | None = None,
+) -> tuple[TargetRun, dict]:
     """Run one parameter set on the target behind ``link``; returns ``(run, target
     info)``. The session ends (BYE) when the log is fetched; the caller stores the run,
     then calls ``run.discard()``, which tells the target, in a session of its own, to
@@ -151,10 +174,13 @@ def _recover(link: Link, sess: Session, blob: bytes) -> None:
         raise TargetError(
             f"the target keeps the log of another run (set {info['set_hash'].hex()[:12]}, "
             f"{info['records']} samples) that was never stored: run the spec it belongs to "
-            "again, into the same --out, to store it")
+            "again, into the same --out, to store it"
+        )
     if link.on_recovered is None:
-        raise TargetError("the target keeps an unstored log of this run; only the msmctl "
-                          "runner can store it (msmctl run ... --backend udp)")
+        raise TargetError(
+            "the target keeps an unstored log of this run; only the msmctl "
+            "runner can store it (msmctl run ... --backend udp)"
+        )
     kept = fetch_kept(sess)
     if kept is None:
         return
@@ -163,5 +189,12 @@ def _recover(link: Link, sess: Session, blob: bytes) -> None:
     sess.target["pending"] = False
 
 
-__all__ = ["Link", "TargetError", "keep_phase", "log_signals", "recovered_result",
-           "run_on_link", "target_metrics"]
+__all__ = [
+    "Link",
+    "TargetError",
+    "keep_phase",
+    "log_signals",
+    "recovered_result",
+    "run_on_link",
+    "target_metrics",
+]

@@ -115,9 +115,16 @@ class Log:
     rate_hz: float = float("nan")
 
 
-def read_log(path: str, columns: dict[str, str], fs: float, *, key: str,
-             shown: str | None = None, max_samples: int | None = None,
-             run_kinds: tuple[str, ...] = RUN_KINDS) -> Log:
+def read_log(
+    path: str,
+    columns: dict[str, str],
+    fs: float,
+    *,
+    key: str,
+    shown: str | None = None,
+    max_samples: int | None = None,
+    run_kinds: tuple[str, ...] = RUN_KINDS,
+) -> Log:
     """Read and check a recorded run's signals: :func:`read_recorded` for any columns.
 
     Parameters
@@ -150,8 +157,9 @@ def read_log(path: str, columns: dict[str, str], fs: float, *, key: str,
     """
     name = Path(path).name
     try:
-        sig, source, lost_ok = _read_columns(Path(path), columns, run_kinds,
-                                             log_budget(max_samples))
+        sig, source, lost_ok = _read_columns(
+            Path(path), columns, run_kinds, log_budget(max_samples)
+        )
         lost = 0
         if lost_ok:
             sig["y"], lost, gap = fill_lost(sig["y"])
@@ -160,15 +168,21 @@ def read_log(path: str, columns: dict[str, str], fs: float, *, key: str,
         rate = _check_time(sig["t"], fs)
     except _Bad as bad:
         where = f"{key}.{bad.column}" if bad.column else f"{key}.from"
-        raise SpecError(f"{name}: {bad.message}", file=shown or str(path),
-                        key=where) from None
+        raise SpecError(f"{name}: {bad.message}", file=shown or str(path), key=where) from None
     if max_samples is not None and sig["t"].size > max_samples:
         sig = {c: v[:max_samples] for c, v in sig.items()}
     return Log(signals=sig, source=source, lost=lost, rate_hz=rate)
 
 
-def read_recorded(path: str, columns: dict[str, str], fs: float, *, key: str,
-                  shown: str | None = None, max_samples: int | None = None) -> Recorded:
+def read_recorded(
+    path: str,
+    columns: dict[str, str],
+    fs: float,
+    *,
+    key: str,
+    shown: str | None = None,
+    max_samples: int | None = None,
+) -> Recorded:
     """Read and check a recorded measurement.
 
     Parameters
@@ -199,12 +213,17 @@ def read_recorded(path: str, columns: dict[str, str], fs: float, *, key: str,
     cols = {"t": columns["t"], "u": columns["u"], "y": columns["y"]}
     log = read_log(path, cols, fs, key=key, shown=shown, max_samples=max_samples)
     s = log.signals
-    return Recorded(t=s["t"], u=s["u"], y=s["y"], source=log.source, lost=log.lost,
-                    rate_hz=log.rate_hz)
+    return Recorded(
+        t=s["t"], u=s["u"], y=s["y"], source=log.source, lost=log.lost, rate_hz=log.rate_hz
+    )
 
 
-def _read_columns(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...] = RUN_KINDS,
-                  budget: int = MIN_LOG_BYTES):
+def _read_columns(
+    path: Path,
+    columns: dict[str, str],
+    run_kinds: tuple[str, ...] = RUN_KINDS,
+    budget: int = MIN_LOG_BYTES,
+):
     """``(signals, source, lost_ok)`` of a file of any of the four kinds."""
     try:
         size = path.stat().st_size
@@ -213,19 +232,25 @@ def _read_columns(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...
     except OSError as exc:
         raise _Bad(f"cannot read the file ({exc.strerror or exc})") from None
     if size > budget:  # checked before anything is read
-        raise _Bad(f"the file is {size} bytes, beyond what a log of this run can need "
-                   f"({budget} bytes); cut it to the run, or lengthen sim.duration")
+        raise _Bad(
+            f"the file is {size} bytes, beyond what a log of this run can need "
+            f"({budget} bytes); cut it to the run, or lengthen sim.duration"
+        )
     version = mat_version(head)
     if version is not None:
         sig, source = read_mat_signals(path, columns, budget, UNITS)
         return _same_length(sig, columns), source, False
-    if head[:len(HDF5_MAGIC)] == HDF5_MAGIC:
+    if head[: len(HDF5_MAGIC)] == HDF5_MAGIC:
         return _read_hdf5(path, columns, run_kinds, budget)
     return _read_csv(path, columns), "csv", False
 
 
-def _read_hdf5(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...] = RUN_KINDS,
-               budget: int = MIN_LOG_BYTES):
+def _read_hdf5(
+    path: Path,
+    columns: dict[str, str],
+    run_kinds: tuple[str, ...] = RUN_KINDS,
+    budget: int = MIN_LOG_BYTES,
+):
     """An msmctl run file (its signals) or any HDF5 file (its datasets)."""
     import h5py
 
@@ -243,19 +268,25 @@ def _read_hdf5(path: Path, columns: dict[str, str], run_kinds: tuple[str, ...] =
             for col in columns:
                 ds = f.get(columns[col])
                 if not isinstance(ds, h5py.Dataset):
-                    raise _Bad(f"no dataset {columns[col]!r} for {_WHAT[col]} (the file has: "
-                               f"{_listing(names)})", col)
+                    raise _Bad(
+                        f"no dataset {columns[col]!r} for {_WHAT[col]} (the file has: "
+                        f"{_listing(names)})",
+                        col,
+                    )
                 stated = ds.attrs.get("units")
                 if isinstance(stated, bytes):
                     stated = stated.decode("utf-8", "replace")
                 if stated is not None and str(stated) != UNITS[col]:
-                    raise _Bad(f"dataset {columns[col]!r} is in {stated!r}, expected "
-                               f"{UNITS[col]!r}", col)
+                    raise _Bad(
+                        f"dataset {columns[col]!r} is in {stated!r}, expected {UNITS[col]!r}", col
+                    )
                 claimed = int(ds.size) * ds.dtype.itemsize
                 if claimed > budget:  # the shape is in the header: nothing read yet
-                    raise _Bad(f"dataset {columns[col]!r} claims shape {ds.shape} "
-                               f"({claimed} bytes), beyond what a log of this run can need",
-                               col)
+                    raise _Bad(
+                        f"dataset {columns[col]!r} claims shape {ds.shape} "
+                        f"({claimed} bytes), beyond what a log of this run can need",
+                        col,
+                    )
                 out[col] = _vector(ds[()], columns[col], col)
     except OSError as exc:
         raise _Bad(f"cannot read the HDF5 file ({exc})") from None
@@ -270,8 +301,11 @@ def _read_run_file(path: Path, columns: dict[str, str], run_kinds: tuple[str, ..
         raise _Bad(str(exc).removeprefix(f"{path}: ")) from None
     kind = str(rec.attrs.get("kind", ""))
     if kind not in run_kinds:
-        expected = ("a hysteresis or identification run (an open-loop measurement)"
-                    if tuple(run_kinds) == RUN_KINDS else f"a {' or '.join(run_kinds)} run")
+        expected = (
+            "a hysteresis or identification run (an open-loop measurement)"
+            if tuple(run_kinds) == RUN_KINDS
+            else f"a {' or '.join(run_kinds)} run"
+        )
         raise _Bad(f"an msmctl {kind or 'unknown'!s} run; expected {expected}")
     status = str(rec.attrs.get("status", ""))
     if status != "completed":
@@ -280,8 +314,11 @@ def _read_run_file(path: Path, columns: dict[str, str], run_kinds: tuple[str, ..
     for col in columns:
         name = columns[col]
         if name not in rec.signals:
-            raise _Bad(f"no signal {name!r} for {_WHAT[col]} (the run has: "
-                       f"{_listing(sorted(rec.signals))})", col)
+            raise _Bad(
+                f"no signal {name!r} for {_WHAT[col]} (the run has: "
+                f"{_listing(sorted(rec.signals))})",
+                col,
+            )
         units = rec.units.get(name, "")
         if units != UNITS[col]:
             raise _Bad(f"signal {name!r} is in {units!r}, expected {UNITS[col]!r}", col)
@@ -296,15 +333,21 @@ def _read_csv(path: Path, columns: dict[str, str]):
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
-        raise _Bad("neither an HDF5 file nor a UTF-8 CSV text file (nor a MAT-file of "
-                   "version 5, 7 or 7.3)") from None
+        raise _Bad(
+            "neither an HDF5 file nor a UTF-8 CSV text file (nor a MAT-file of version 5, 7 or 7.3)"
+        ) from None
     except OSError as exc:
         raise _Bad(f"cannot read the file ({exc.strerror or exc})") from None
-    lines = [(i + 1, line) for i, line in enumerate(text.splitlines())
-             if line.strip() and not line.lstrip().startswith("#")]
+    lines = [
+        (i + 1, line)
+        for i, line in enumerate(text.splitlines())
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
     if not lines:
-        raise _Bad("the file is empty; expected a header row naming the columns "
-                   f"({', '.join(columns.values())}) and data rows")
+        raise _Bad(
+            "the file is empty; expected a header row naming the columns "
+            f"({', '.join(columns.values())}) and data rows"
+        )
     header_no, header = lines[0]
     delim = next((d for d in (",", ";", "\t") if d in header), None)
     names = _split(header, delim)
@@ -313,8 +356,10 @@ def _read_csv(path: Path, columns: dict[str, str]):
     index = {}
     for col in columns:
         if columns[col] not in names:
-            raise _Bad(f"no column {columns[col]!r} for {_WHAT[col]} (the header has: "
-                       f"{_listing(names)})", col)
+            raise _Bad(
+                f"no column {columns[col]!r} for {_WHAT[col]} (the header has: {_listing(names)})",
+                col,
+            )
         index[col] = names.index(columns[col])
     if len(lines) < 2:
         raise _Bad("no data rows after the header")
@@ -327,8 +372,7 @@ def _read_csv(path: Path, columns: dict[str, str]):
             try:
                 data[row, j] = float(fields[index[col]])
             except ValueError:
-                raise _Bad(f"line {no}: {fields[index[col]]!r} is not a number",
-                           col) from None
+                raise _Bad(f"line {no}: {fields[index[col]]!r} is not a number", col) from None
     return {col: data[:, j].copy() for j, col in enumerate(columns)}
 
 
@@ -338,9 +382,14 @@ def _split(line: str, delim: str | None) -> list[str]:
     return [f.strip() for f in next(csv.reader(io.StringIO(line), delimiter=delim))]
 
 
-_WHAT = {"t": "time (s)", "u": "the current (A)", "y": "the position (m)",
-         "r": "the reference (m)", "u_ff": "the feedforward current (A)",
-         "u_fb": "the feedback current (A)"}
+_WHAT = {
+    "t": "time (s)",
+    "u": "the current (A)",
+    "y": "the position (m)",
+    "r": "the reference (m)",
+    "u_ff": "the feedforward current (A)",
+    "u_fb": "the feedback current (A)",
+}
 
 
 def _listing(names: list[str], limit: int = 12) -> str:
@@ -360,16 +409,19 @@ def _dataset_names(f) -> list[str]:
 def _vector(values, name: str, col: str) -> np.ndarray:
     arr = np.asarray(values)
     if arr.ndim != 1 or arr.dtype.kind not in "fiu":
-        raise _Bad(f"{name!r} is not a 1-D numeric column (shape {arr.shape}, "
-                   f"type {arr.dtype})", col)
+        raise _Bad(
+            f"{name!r} is not a 1-D numeric column (shape {arr.shape}, type {arr.dtype})", col
+        )
     return arr.astype(np.float64)
 
 
 def _same_length(arrays: dict[str, np.ndarray], columns: dict[str, str]):
     sizes = [a.size for a in arrays.values()]
     if len(set(sizes)) != 1:
-        raise _Bad("columns of different lengths: " + ", ".join(
-            f"{columns.get(c, c)} {a.size}" for c, a in arrays.items()))
+        raise _Bad(
+            "columns of different lengths: "
+            + ", ".join(f"{columns.get(c, c)} {a.size}" for c, a in arrays.items())
+        )
     if sizes[0] == 0:
         raise _Bad("the columns are empty; expected data")
     return arrays
@@ -380,8 +432,11 @@ def _check_finite(arrays: dict[str, np.ndarray], columns: dict[str, str]) -> Non
         bad = ~np.isfinite(arr)
         if bad.any():
             i = int(np.argmax(bad))
-            raise _Bad(f"column {columns[col]!r} has {int(bad.sum())} missing or non-finite "
-                       f"value(s), the first at sample {i}", col)
+            raise _Bad(
+                f"column {columns[col]!r} has {int(bad.sum())} missing or non-finite "
+                f"value(s), the first at sample {i}",
+                col,
+            )
 
 
 def _check_time(t: np.ndarray, fs: float) -> float:
@@ -391,20 +446,29 @@ def _check_time(t: np.ndarray, fs: float) -> float:
     dt = np.diff(t)
     if not np.all(dt > 0):
         i = int(np.argmax(dt <= 0))
-        raise _Bad(f"time is not strictly increasing at sample {i + 1} "
-                   f"(t = {t[i]:.9g} s, then {t[i + 1]:.9g} s)", "t")
+        raise _Bad(
+            f"time is not strictly increasing at sample {i + 1} "
+            f"(t = {t[i]:.9g} s, then {t[i + 1]:.9g} s)",
+            "t",
+        )
     step = (t[-1] - t[0]) / (t.size - 1)
     dev = np.abs(dt - step)
     if dev.max() > STEP_TOLERANCE * step:
         i = int(np.argmax(dev))
-        raise _Bad(f"non-uniform time: the step after sample {i} is {dt[i]:.6g} s, the mean "
-                   f"step {step:.6g} s (expected every step within "
-                   f"{STEP_TOLERANCE:.0%} of it)", "t")
+        raise _Bad(
+            f"non-uniform time: the step after sample {i} is {dt[i]:.6g} s, the mean "
+            f"step {step:.6g} s (expected every step within "
+            f"{STEP_TOLERANCE:.0%} of it)",
+            "t",
+        )
     rate = 1.0 / step
     if abs(rate - fs) > RATE_TOLERANCE * fs:
-        raise _Bad(f"sampled at {rate:.6g} Hz, sim.fs is {fs:g} Hz; set sim.fs to the file's "
-                   f"rate (msmctl does not resample: interpolation would change the dynamics "
-                   f"and noise the identification's path models)", "t")
+        raise _Bad(
+            f"sampled at {rate:.6g} Hz, sim.fs is {fs:g} Hz; set sim.fs to the file's "
+            f"rate (msmctl does not resample: interpolation would change the dynamics "
+            f"and noise the identification's path models)",
+            "t",
+        )
     return rate
 
 
@@ -449,11 +513,13 @@ def fill_lost(y: np.ndarray) -> tuple[np.ndarray, int, int]:
 
 def _check_lost(n: int, lost: int, longest: int, fs: float) -> None:
     if longest > max(1, int(round(MAX_GAP_S * fs))):
-        raise _Bad(f"{longest} consecutive readings lost ({longest / fs * 1e3:.3g} ms); at "
-                   f"most {MAX_GAP_S * 1e3:g} ms are interpolated", "y")
+        raise _Bad(
+            f"{longest} consecutive readings lost ({longest / fs * 1e3:.3g} ms); at "
+            f"most {MAX_GAP_S * 1e3:g} ms are interpolated",
+            "y",
+        )
     if lost > MAX_LOST_FRACTION * n:
-        raise _Bad(f"{lost} of {n} readings lost; expected at most "
-                   f"{MAX_LOST_FRACTION:.0%}", "y")
+        raise _Bad(f"{lost} of {n} readings lost; expected at most {MAX_LOST_FRACTION:.0%}", "y")
 
 
 def lost_problem(n: int, lost: int, longest: int, fs: float) -> str | None:

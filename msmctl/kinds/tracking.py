@@ -48,8 +48,9 @@ def next_chunk(samples: int, seconds: float) -> int:
     return max(FIRST_CHUNK, min(samples * 16, int(samples * PROGRESS_S / seconds)))
 
 
-def run_tracking(spec: Any, *, progress=None, link: Link | None = None,
-                 shown: str | None = None) -> RunResult:
+def run_tracking(
+    spec: Any, *, progress=None, link: Link | None = None, shown: str | None = None
+) -> RunResult:
     """Run a tracking spec on the simulation backend, or on hardware through ``link``;
     a spec with a recorded ``measurement`` is read from its log instead
     (:func:`msmctl.kinds.logged.run_tracking_log`)."""
@@ -63,8 +64,11 @@ def run_tracking(spec: Any, *, progress=None, link: Link | None = None,
     if link is not None:
         return _run_on_target(spec, r, controller, info, link, progress)
 
-    noise = controller.sensor.noise(n, seed=spec.seed + 7919) \
-        if controller.sensor.noise_std > 0 else np.zeros(n)
+    noise = (
+        controller.sensor.noise(n, seed=spec.seed + 7919)
+        if controller.sensor.noise_std > 0
+        else np.zeros(n)
+    )
     q = float(spec.sensor.quantisation)
     # load (or compile) the kernel variant first, timed apart as load_s; reset after
     t0 = time.perf_counter()
@@ -83,8 +87,9 @@ def run_tracking(spec: Any, *, progress=None, link: Link | None = None,
         while done < n:
             stop = min(done + chunk, n)
             t0 = time.perf_counter()
-            _, k = run_closed_loop(plant, controller, r[done:stop], noise[done:stop], q,
-                                   out=out, offset=done)
+            _, k = run_closed_loop(
+                plant, controller, r[done:stop], noise[done:stop], q, out=out, offset=done
+            )
             dt = time.perf_counter() - t0
             kernel_s += dt
             if k < stop - done:
@@ -102,18 +107,36 @@ def run_tracking(spec: Any, *, progress=None, link: Link | None = None,
     signals["r"] = r[:done]
     signals["t"] = np.arange(done) / fs
     metrics: dict[str, Any] = dict(info)
-    metrics.update(tracking_metrics(signals["t"], signals["r"], signals["x"], signals["u"], fs,
-                                    tuple(spec.window) if spec.window else None))
-    metrics.update(error_signal="x", n_samples=int(done),
-                   realtime_factor=done / fs / kernel_s if kernel_s > 0 else float("nan"))
+    metrics.update(
+        tracking_metrics(
+            signals["t"],
+            signals["r"],
+            signals["x"],
+            signals["u"],
+            fs,
+            tuple(spec.window) if spec.window else None,
+        )
+    )
+    metrics.update(
+        error_signal="x",
+        n_samples=int(done),
+        realtime_factor=done / fs / kernel_s if kernel_s > 0 else float("nan"),
+    )
     if info.get("ff_beyond_stability_limit"):
-        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
-                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
+        note = (
+            f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
+            f"stability limit {info['ff_stability_limit']:g}: expect oscillation"
+        )
         message = f"{message}; {note}" if message else note
     model = controller.ff.model if controller.ff is not None else None
-    return RunResult(signals={k: (v, SIGNAL_UNITS[k]) for k, v in signals.items()},
-                     metrics=metrics, model=model, status=status, message=message,
-                     timing={"kernel_s": kernel_s, "load_s": load_s})
+    return RunResult(
+        signals={k: (v, SIGNAL_UNITS[k]) for k, v in signals.items()},
+        metrics=metrics,
+        model=model,
+        status=status,
+        message=message,
+        timing={"kernel_s": kernel_s, "load_s": load_s},
+    )
 
 
 def _run_on_target(spec, r, controller, info, link: Link, progress=None) -> RunResult:
@@ -132,19 +155,33 @@ def _run_on_target(spec, r, controller, info, link: Link, progress=None) -> RunR
     sig = {k: v for k, (v, _) in signals.items()}
     error = "x" if run.records.size and np.isfinite(sig["x"]).all() else "y_meas"
     metrics: dict[str, Any] = dict(info)
-    metrics.update(tracking_metrics(sig["t"], sig["r"], sig[error], sig["u"], fs,
-                                    tuple(spec.window) if spec.window else None))
+    metrics.update(
+        tracking_metrics(
+            sig["t"],
+            sig["r"],
+            sig[error],
+            sig["u"],
+            fs,
+            tuple(spec.window) if spec.window else None,
+        )
+    )
     metrics.update(error_signal=error, n_samples=int(run.records.size))
     metrics.update(target_metrics(run, target))
     message = run.message
     if info.get("ff_beyond_stability_limit"):
-        note = (f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
-                f"stability limit {info['ff_stability_limit']:g}: expect oscillation")
+        note = (
+            f"feedforward loop gain K*h*s = {info['ff_loop_gain']:.3g} is beyond the "
+            f"stability limit {info['ff_stability_limit']:g}: expect oscillation"
+        )
         message = f"{message}; {note}" if message else note
-    return RunResult(signals=signals, metrics=metrics,
-                     model=controller.ff.model if controller.ff else None,
-                     status=run.status, message=message,
-                     after_store=run.discard)
+    return RunResult(
+        signals=signals,
+        metrics=metrics,
+        model=controller.ff.model if controller.ff else None,
+        status=run.status,
+        message=message,
+        after_store=run.discard,
+    )
 
 
 def check(spec: Any, shown: str) -> list[str]:
@@ -169,12 +206,17 @@ def check(spec: Any, shown: str) -> list[str]:
             _, pm, gm = margins(kp, ki, spec)
         problem = stability_problem(pm, gm)
         if problem is not None and not ctl.allow_unstable:
-            raise SpecError(f"{problem} (kp = {kp:.4g} A/m, ki = {ki:.4g} A/(m s)); set "
-                            f"controller.allow_unstable: true to run it anyway", file=shown,
-                            key="controller.pi")
+            raise SpecError(
+                f"{problem} (kp = {kp:.4g} A/m, ki = {ki:.4g} A/(m s)); set "
+                f"controller.allow_unstable: true to run it anyway",
+                file=shown,
+                key="controller.pi",
+            )
         if problem is None and pm < WARN_PHASE_MARGIN_DEG:
-            warnings.append(f"{shown}: controller.pi: phase margin {pm:.1f} deg is below "
-                            f"{WARN_PHASE_MARGIN_DEG:g} deg: the loop is poorly damped")
+            warnings.append(
+                f"{shown}: controller.pi: phase margin {pm:.1f} deg is below "
+                f"{WARN_PHASE_MARGIN_DEG:g} deg: the loop is poorly damped"
+            )
     if not spec.allow_beyond_stroke:
         lo, hi = spec.plant.current_limits
         if spec.plant.hysteresis is not None:
@@ -184,12 +226,14 @@ def check(spec: Any, shown: str) -> list[str]:
             dc = num[-1] / den[-1] if den[-1] else float("inf")
             y_lo, y_hi = sorted((dc * lo, dc * hi))
         margin = 0.1 * (y_hi - y_lo)
-        r = generate(spec.reference, spec.sim.fs, spec.sim.n_samples, seed=spec.seed,
-                     stream=1)
+        r = generate(spec.reference, spec.sim.fs, spec.sim.n_samples, seed=spec.seed, stream=1)
         r_lo, r_hi = float(np.min(r)), float(np.max(r))
         if r_lo < y_lo - margin or r_hi > y_hi + margin:
-            raise SpecError(f"the reference spans [{r_lo:.4g}, {r_hi:.4g}] m, beyond the "
-                            f"plant's stroke [{y_lo:.4g}, {y_hi:.4g}] m; set "
-                            f"allow_beyond_stroke: true to run it anyway", file=shown,
-                            key="reference")
+            raise SpecError(
+                f"the reference spans [{r_lo:.4g}, {r_hi:.4g}] m, beyond the "
+                f"plant's stroke [{y_lo:.4g}, {y_hi:.4g}] m; set "
+                f"allow_beyond_stroke: true to run it anyway",
+                file=shown,
+                key="reference",
+            )
     return warnings

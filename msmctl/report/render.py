@@ -69,8 +69,10 @@ def _feed(h: Any, value: Any) -> None:
         st = value.path.stat()
         # the file by name and identity: a moved results folder keeps its figures, a run
         # written again (new size or time) draws them again
-        h.update(f"run:{value.path.parent.name}/{value.path.name}:{st.st_size}:"
-                 f"{st.st_mtime_ns};".encode())
+        h.update(
+            f"run:{value.path.parent.name}/{value.path.name}:{st.st_size}:"
+            f"{st.st_mtime_ns};".encode()
+        )
     elif isinstance(value, Path):
         h.update(f"path:{value.name};".encode())
     elif isinstance(value, dict):
@@ -136,8 +138,9 @@ class Rendered:
     kept: int
 
 
-def render(tasks: Sequence[FigureTask], workers: int | None = None,
-           problems: list[str] | None = None) -> Rendered:
+def render(
+    tasks: Sequence[FigureTask], workers: int | None = None, problems: list[str] | None = None
+) -> Rendered:
     """Draw the figures whose PNG is missing or holds another inputs' hash.
 
     Parameters
@@ -174,9 +177,18 @@ def render(tasks: Sequence[FigureTask], workers: int | None = None,
         first = sorted(todo, key=lambda i: -tasks[i].cost)  # stable: the report's order
         try:
             with ProcessPoolExecutor(max_workers=n, mp_context=_context()) as pool:
-                done = dict(zip(first, pool.map(_draw, [tasks[i] for i in first],
-                                                [digests[i] for i in first], chunksize=1),
-                                strict=True))
+                done = dict(
+                    zip(
+                        first,
+                        pool.map(
+                            _draw,
+                            [tasks[i] for i in first],
+                            [digests[i] for i in first],
+                            chunksize=1,
+                        ),
+                        strict=True,
+                    )
+                )
             results = [done[i] for i in todo]
         except (BrokenProcessPool, OSError) as exc:  # e.g. a worker killed: draw here
             problems.append(f"figures: worker processes failed ({exc}); drawn in one")

@@ -92,8 +92,11 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
     problems: list[str] = []
     if not root.is_dir():
         return [], [f"{root}: not a directory"]
-    paths = sorted(p for p in root.rglob("*.h5")
-                   if not any(part.startswith(".") for part in p.relative_to(root).parts))
+    paths = sorted(
+        p
+        for p in root.rglob("*.h5")
+        if not any(part.startswith(".") for part in p.relative_to(root).parts)
+    )
     runs: list[Run] = []
     for path in paths:
         try:
@@ -109,12 +112,21 @@ def collect_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
             problems.append(f"{path}: damaged or not a run file (params: {exc})")
             continue
         cls, arrays = (model[0], (model[1], model[2])) if model is not None else (None, None)
-        runs.append(Run(path=path, name=str(attrs.get("name") or config.get("name", "")),
-                        kind=str(attrs.get("kind") or config.get("kind", "")),
-                        status=str(attrs.get("status")), params=params, metrics=metrics,
-                        config=config, signals=LazySignals(path, units),
-                        model_class=cls, model_arrays=arrays,
-                        backend=str(attrs.get("backend", "sim"))))
+        runs.append(
+            Run(
+                path=path,
+                name=str(attrs.get("name") or config.get("name", "")),
+                kind=str(attrs.get("kind") or config.get("kind", "")),
+                status=str(attrs.get("status")),
+                params=params,
+                metrics=metrics,
+                config=config,
+                signals=LazySignals(path, units),
+                model_class=cls,
+                model_arrays=arrays,
+                backend=str(attrs.get("backend", "sim")),
+            )
+        )
     if not paths:
         problems.append(f"{root}: no run files (*.h5) found")
     elif not runs:
@@ -152,8 +164,9 @@ def reference_text(run: Run) -> str:
     ref = _get(run.config, "reference", "control.reference")
     if not isinstance(ref, dict):
         return "-"
-    kind = {"sine": "Sinusoidal", "ramp": "Slope", "step": "Step",
-            "multi_step": "Steps"}.get(str(ref.get("type")), str(ref.get("type")))
+    kind = {"sine": "Sinusoidal", "ramp": "Slope", "step": "Step", "multi_step": "Steps"}.get(
+        str(ref.get("type")), str(ref.get("type"))
+    )
     peak = _nominal_peak(ref)
     if peak is None and "r" in run.signals and run.signals["r"][0].size:
         peak = float(np.max(run.signals["r"][0]))
@@ -207,11 +220,13 @@ def config_variants(runs: Sequence[Run]) -> dict[Path, str]:
     for group in by_name.values():
         flat = {r.path: {**_flatten(r.config), "backend": r.backend} for r in group}
         keys = sorted({k for f in flat.values() for k in f})
-        differ = [k for k in keys if len({f.get(k) for f in flat.values()}) > 1
-                  and not k.startswith(_IGNORED_KEYS)]
+        differ = [
+            k
+            for k in keys
+            if len({f.get(k) for f in flat.values()}) > 1 and not k.startswith(_IGNORED_KEYS)
+        ]
         for r in group:
-            mine = [k for k in differ if not any(k == p or k.startswith(p + ".")
-                                                 for p in r.params)]
+            mine = [k for k in differ if not any(k == p or k.startswith(p + ".") for p in r.params)]
             out[r.path] = ", ".join(f"{k}={_short(flat[r.path].get(k))}" for k in mine)
     return out
 
@@ -243,8 +258,16 @@ def _k_outcomes(runs: Sequence[Run]):
             continue
         params = {key: v for key, v in r.params.items() if not key.endswith("feedforward.K")}
         params[K_KEY] = k
-        out.append(RunOutcome(file=str(r.path), status=r.status, params=params,
-                                metrics=r.metrics, config_hash="", label=r.path.stem))
+        out.append(
+            RunOutcome(
+                file=str(r.path),
+                status=r.status,
+                params=params,
+                metrics=r.metrics,
+                config_hash="",
+                label=r.path.stem,
+            )
+        )
     return out
 
 

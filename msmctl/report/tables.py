@@ -16,30 +16,76 @@ from msmctl.spec import grid_label
 FORMATS = ("md", "csv", "tex")
 
 
-TECHNIQUES = {"feedback": "Feedback", "feedforward": "Feedforward",
-              "both": "Feedback + Feedforward"}
+TECHNIQUES = {
+    "feedback": "Feedback",
+    "feedforward": "Feedforward",
+    "both": "Feedback + Feedforward",
+}
 
 
 #: metric-name suffix -> units shown in table headers
-_SUFFIX_UNITS = (("_A2s", "A^2 s"), ("_m2", "m^2"), ("_rad_s", "rad/s"), ("_deg", "deg"),
-                 ("_db", "dB"), ("_Hz", "Hz"), ("_m", "m"), ("_s", "s"), ("_A", "A"))
+_SUFFIX_UNITS = (
+    ("_A2s", "A^2 s"),
+    ("_m2", "m^2"),
+    ("_rad_s", "rad/s"),
+    ("_deg", "deg"),
+    ("_db", "dB"),
+    ("_Hz", "Hz"),
+    ("_m", "m"),
+    ("_s", "s"),
+    ("_A", "A"),
+)
 
 
 #: units of metrics whose name carries none (or whose suffix means something else, as in
 #: ``diff_error_rms_first_s``: over the first second); "model units" is the run's
 #: ``output_units`` (m, or 1 for a unit-scale model)
 _METRIC_UNITS = {
-    "ff_K": "A/(m s)", "pi_kp": "A/m", "pi_ki": "A/(m s)", "ff_max_slope": "m/A",
-    "u_min": "A", "u_max": "A",
-    **dict.fromkeys(("ff_loop_gain", "ff_stability_limit", "ff_beyond_stability_limit",
-                     "ff_substeps", "realtime_factor", "n_samples", "window_samples",
-                     "n_relays", "n_relays_coarse", "n_unswitched", "val_nrmse",
-                     "final_val_nrmse", "mesh_n", "kp_nfev"), "1"),
-    **dict.fromkeys(("diff_error_rms_first_s", "diff_error_rms_last_s", "val_rmse",
-                     "val_max_abs", "val_p2p", "final_val_rmse", "final_val_max_abs",
-                     "final_val_p2p", "fit_residual_rms", "model_rmse_on_excitation",
-                     "weight_error_final", "y_final", "y_max", "y_min", "y_pp"),
-                    "model units"),
+    "ff_K": "A/(m s)",
+    "pi_kp": "A/m",
+    "pi_ki": "A/(m s)",
+    "ff_max_slope": "m/A",
+    "u_min": "A",
+    "u_max": "A",
+    **dict.fromkeys(
+        (
+            "ff_loop_gain",
+            "ff_stability_limit",
+            "ff_beyond_stability_limit",
+            "ff_substeps",
+            "realtime_factor",
+            "n_samples",
+            "window_samples",
+            "n_relays",
+            "n_relays_coarse",
+            "n_unswitched",
+            "val_nrmse",
+            "final_val_nrmse",
+            "mesh_n",
+            "kp_nfev",
+        ),
+        "1",
+    ),
+    **dict.fromkeys(
+        (
+            "diff_error_rms_first_s",
+            "diff_error_rms_last_s",
+            "val_rmse",
+            "val_max_abs",
+            "val_p2p",
+            "final_val_rmse",
+            "final_val_max_abs",
+            "final_val_p2p",
+            "fit_residual_rms",
+            "model_rmse_on_excitation",
+            "weight_error_final",
+            "y_final",
+            "y_max",
+            "y_min",
+            "y_pp",
+        ),
+        "model units",
+    ),
 }
 
 
@@ -62,23 +108,41 @@ class Table:
 
     def to_md(self) -> str:
         """Markdown table with its title."""
-        lines = [f"**{self.title}**", "", "| " + " | ".join(self.header) + " |",
-                 "|" + "|".join("---" for _ in self.header) + "|"]
-        lines += ["| " + " | ".join(_cell(v).replace("|", "\\|") for v in row) + " |"
-                  for row in self.rows]
+        lines = [
+            f"**{self.title}**",
+            "",
+            "| " + " | ".join(self.header) + " |",
+            "|" + "|".join("---" for _ in self.header) + "|",
+        ]
+        lines += [
+            "| " + " | ".join(_cell(v).replace("|", "\\|") for v in row) + " |" for row in self.rows
+        ]
         return "\n".join(lines) + "\n"
 
     def to_tex(self) -> str:
         """LaTeX ``table`` with a ``tabular`` and a caption."""
+
         def esc(text: str) -> str:
             return re.sub(r"([_&%#$])", r"\\\1", text).replace("^2", "$^2$")
 
         cols = "l" * len(self.header)
         body = [" & ".join(esc(_cell(v)) for v in row) + r" \\" for row in self.rows]
-        return "\n".join([r"\begin{table}[h]", r"\centering", rf"\begin{{tabular}}{{{cols}}}",
-                          r"\hline", " & ".join(esc(h) for h in self.header) + r" \\",
-                          r"\hline", *body, r"\hline", r"\end{tabular}",
-                          rf"\caption{{{esc(self.title)}}}", r"\end{table}", ""])
+        return "\n".join(
+            [
+                r"\begin{table}[h]",
+                r"\centering",
+                rf"\begin{{tabular}}{{{cols}}}",
+                r"\hline",
+                " & ".join(esc(h) for h in self.header) + r" \\",
+                r"\hline",
+                *body,
+                r"\hline",
+                r"\end{tabular}",
+                rf"\caption{{{esc(self.title)}}}",
+                r"\end{table}",
+                "",
+            ]
+        )
 
 
 def _cell(value: Any, csv_: bool = False) -> str:
@@ -117,14 +181,30 @@ def experiment_tables(runs: Sequence[Run]) -> list[Table]:
         # runs of one experiment with different resolved configs: a column says how
         differ = any(variants.get(r.path) for r in group)
         group = sorted(group, key=lambda r: (variants.get(r.path, ""), r.path.name))
-        rows = [[r.path.name, r.status,
-                 *([variants.get(r.path) or "-"] if differ else []),
-                 *(r.params.get(k, "") for k in params),
-                 *(r.metrics.get(k, "") for k in metrics)] for r in group]
-        tables.append(Table(f"runs_{_safe(name)}", f"Experiment {name}: every run",
-                            ["run file", "status",
-                             *(["config that differs"] if differ else []), *params,
-                             *map(metric_header, metrics)], rows))
+        rows = [
+            [
+                r.path.name,
+                r.status,
+                *([variants.get(r.path) or "-"] if differ else []),
+                *(r.params.get(k, "") for k in params),
+                *(r.metrics.get(k, "") for k in metrics),
+            ]
+            for r in group
+        ]
+        tables.append(
+            Table(
+                f"runs_{_safe(name)}",
+                f"Experiment {name}: every run",
+                [
+                    "run file",
+                    "status",
+                    *(["config that differs"] if differ else []),
+                    *params,
+                    *map(metric_header, metrics),
+                ],
+                rows,
+            )
+        )
     return tables
 
 
@@ -150,8 +230,7 @@ def _adaptive_model(r: Run) -> str:
     """Which of :data:`ADAPTIVE_MODELS` a run of the adaptive actuator spec tracked with."""
     if _get(r.config, "identifier.adaptive"):
         return "adaptive"
-    return "online" if _get(r.config, "identifier.method") in ("rls", "recursive") \
-        else "offline"
+    return "online" if _get(r.config, "identifier.method") in ("rls", "recursive") else "offline"
 
 
 def adaptive_tables(runs: Sequence[Run]) -> list[Table]:
@@ -175,25 +254,40 @@ def adaptive_tables(runs: Sequence[Run]) -> list[Table]:
     for (backend, name), by_ref in sorted(groups.items()):
         rows = []
         for ref, models in by_ref.items():
-            rmse = {m: float(models[m].metrics["rmse_m"]) if m in models else None
-                    for m in ADAPTIVE_MODELS}
+            rmse = {
+                m: float(models[m].metrics["rmse_m"]) if m in models else None
+                for m in ADAPTIVE_MODELS
+            }
             diff = pct = verdict = None
             if rmse["adaptive"] is not None and rmse["online"] is not None:
                 diff = rmse["adaptive"] - rmse["online"]
                 pct = 100.0 * diff / rmse["online"] if rmse["online"] > 0 else None
                 verdict = "no worse" if diff <= 0 else "worse"
             ad = models.get("adaptive")
-            taken = None if ad is None or "adapt_offers" not in ad.metrics else \
-                f"{int(ad.metrics['adapt_accepted'])}/{int(ad.metrics['adapt_offers'])}"
-            rows.append([ref, *(rmse[m] for m in ADAPTIVE_MODELS), diff, pct, verdict,
-                         taken])
+            taken = (
+                None
+                if ad is None or "adapt_offers" not in ad.metrics
+                else f"{int(ad.metrics['adapt_accepted'])}/{int(ad.metrics['adapt_offers'])}"
+            )
+            rows.append([ref, *(rmse[m] for m in ADAPTIVE_MODELS), diff, pct, verdict, taken])
         what = "true displacement" if backend == "sim" else "laser reading"
-        tables.append(Table(
-            f"adaptive_{_safe(name)}_{backend}",
-            f"Adaptive compensation of the actuator ({name}, {backend}): tracking RMSE "
-            f"against the {what}, per reference and model; adaptive - online < 0 means "
-            f"adapting helped",
-            ["reference", "offline rmse [m]", "online rmse [m]", "adaptive rmse [m]",
-             "adaptive - online [m]", "adaptive - online [%]", "adaptive vs online",
-             "hand-overs taken"], rows))
+        tables.append(
+            Table(
+                f"adaptive_{_safe(name)}_{backend}",
+                f"Adaptive compensation of the actuator ({name}, {backend}): tracking RMSE "
+                f"against the {what}, per reference and model; adaptive - online < 0 means "
+                f"adapting helped",
+                [
+                    "reference",
+                    "offline rmse [m]",
+                    "online rmse [m]",
+                    "adaptive rmse [m]",
+                    "adaptive - online [m]",
+                    "adaptive - online [%]",
+                    "adaptive vs online",
+                    "hand-overs taken",
+                ],
+                rows,
+            )
+        )
     return tables

@@ -154,8 +154,9 @@ def evaluate(check: dict[str, Any], values: dict[Key, float]) -> tuple[bool | No
         if lo is None or hi is None:
             return None, f"{ref}: a technique is not measured"
         margin = float(check.get("margin", 1.0))
-        return hi > margin * lo, (f"{ref}: {TECHNIQUES[check['higher']]} / "
-                                  f"{TECHNIQUES[check['lower']]} = {hi / lo:.3g}")
+        return hi > margin * lo, (
+            f"{ref}: {TECHNIQUES[check['higher']]} / {TECHNIQUES[check['lower']]} = {hi / lo:.3g}"
+        )
     if kind in ("ratio_above", "ratio_below", "ratio_within"):
         parts, holds = [], True
         for ref in refs:
@@ -170,8 +171,9 @@ def evaluate(check: dict[str, Any], values: dict[Key, float]) -> tuple[bool | No
             else:
                 holds = holds and abs(q - 1.0) <= check["tolerance"]
             parts.append(f"{ref}: {q - 1.0:+.1%}")
-        return holds, f"{TECHNIQUES[check['num']]} vs {TECHNIQUES[check['den']]}: " + \
-            ", ".join(parts)
+        return holds, f"{TECHNIQUES[check['num']]} vs {TECHNIQUES[check['den']]}: " + ", ".join(
+            parts
+        )
     raise ValueError(f"thesis values: unknown check type {kind!r}")
 
 
@@ -215,13 +217,19 @@ def experiment_labels(runs: Sequence[Run]) -> dict[Path, str]:
         # a key that is a grid axis of any run keys the table's rows, whichever file
         # gives it as a plain value (a recorded spec is one set of a grid, written out)
         grid = {k for r in group for k in r.params}
-        flat = {r.path: {k: v for k, v in _flatten(r.config).items()
-                         if not _under(k, SOURCE_KEYS) and not _under(k, grid)}
-                for r in group}
+        flat = {
+            r.path: {
+                k: v
+                for k, v in _flatten(r.config).items()
+                if not _under(k, SOURCE_KEYS) and not _under(k, grid)
+            }
+            for r in group
+        }
         keys = sorted({k for f in flat.values() for k in f})
         differ = [k for k in keys if len({f.get(k) for f in flat.values()}) > 1]
-        text = {r.path: ", ".join(f"{k}={_short(flat[r.path].get(k))}" for k in differ)
-                for r in group}
+        text = {
+            r.path: ", ".join(f"{k}={_short(flat[r.path].get(k))}" for k in differ) for r in group
+        }
         names: dict[str, set[str]] = {}
         for r in group:
             names.setdefault(text[r.path], set()).add(r.name)
@@ -242,8 +250,9 @@ def _groups(runs: Sequence[Run], table: str) -> dict[str, list[Run]]:
         label = labels[r.path]
         if table == "table5_1":  # the identifier's two settings are two series
             adaptive = bool(_get(r.config, "identifier.adaptive"))
-            label += ", identifier adaptive during control" if adaptive else \
-                ", identified then fixed"
+            label += (
+                ", identifier adaptive during control" if adaptive else ", identified then fixed"
+            )
         out.setdefault(label, []).append(r)
     return out
 
@@ -270,22 +279,41 @@ def _file_cell(r: Run) -> str:
 
 def _recorded_notes(runs: Sequence[Run]) -> list[str]:
     """One line per recorded run: its run file, its log's path and the log's full sha256."""
-    return [f"recorded run `{r.path.name}`: log `{r.metrics.get('measurement_file')}`, "
-            f"sha256 `{r.metrics.get('measurement_sha256') or '?'}`"
-            for r in sorted(runs, key=lambda r: r.path.name)
-            if r.backend == "recorded" and r.metrics.get("measurement_file")]
+    return [
+        f"recorded run `{r.path.name}`: log `{r.metrics.get('measurement_file')}`, "
+        f"sha256 `{r.metrics.get('measurement_sha256') or '?'}`"
+        for r in sorted(runs, key=lambda r: r.path.name)
+        if r.backend == "recorded" and r.metrics.get("measurement_file")
+    ]
 
 
-def _thesis_verdicts(name: str, spec: dict[str, Any], label: str, source: str,
-                     group: Sequence[Run], values: dict[Key, float],
-                     thesis_si: dict[Key, float]) -> list[Verdict]:
+def _thesis_verdicts(
+    name: str,
+    spec: dict[str, Any],
+    label: str,
+    source: str,
+    group: Sequence[Run],
+    values: dict[Key, float],
+    thesis_si: dict[Key, float],
+) -> list[Verdict]:
     out = []
     for c in spec.get("conclusions", []):
         holds, detail = evaluate(c["check"], values)
         t_holds, _ = evaluate(c["check"], thesis_si)
         shown = f"{label} ({source} runs)" if source else label
-        out.append(Verdict(name, c["id"], c["text"], shown, _mark(holds), t_holds, detail,
-                           source, tuple(r.path for r in group)))
+        out.append(
+            Verdict(
+                name,
+                c["id"],
+                c["text"],
+                shown,
+                _mark(holds),
+                t_holds,
+                detail,
+                source,
+                tuple(r.path for r in group),
+            )
+        )
     return out
 
 
@@ -300,21 +328,30 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
     factor = float(spec["si_factor"])
     si, stated = spec["si_units"], spec["stated_units"]
     metric = spec["metric"]
-    thesis_rows = {thesis_key({"technique": spec.get("mode", "feedforward"), **e}):
-                   float(e["value"]) for e in spec["rows"]}
+    thesis_rows = {
+        thesis_key({"technique": spec.get("mode", "feedforward"), **e}): float(e["value"])
+        for e in spec["rows"]
+    }
     thesis_si = {k: v * factor for k, v in thesis_rows.items()}
     by_k = spec.get("key") == "K"
     groups = _groups(runs, name)
     sources = run_sources([r for g in groups.values() for r in g])
     multi = len(sources) > 1
-    header = (["Technique", "K (thesis) [as printed]", "K (msmctl) [A/(m s)]"] if by_k
-              else ["Technique", "Reference signal"])
-    header += ["msmctl runs (experiment [config that differs])", "duration [s]",
-               "window [s]", f"thesis [{stated}, as printed]", f"thesis read as [{si}]"]
+    header = (
+        ["Technique", "K (thesis) [as printed]", "K (msmctl) [A/(m s)]"]
+        if by_k
+        else ["Technique", "Reference signal"]
+    )
+    header += [
+        "msmctl runs (experiment [config that differs])",
+        "duration [s]",
+        "window [s]",
+        f"thesis [{stated}, as printed]",
+        f"thesis read as [{si}]",
+    ]
     if multi:
         for src in sources:
-            header += [f"msmctl {src} [{si}]", f"msmctl {src} / thesis [1]",
-                       f"{src} run file"]
+            header += [f"msmctl {src} [{si}]", f"msmctl {src} / thesis [1]", f"{src} run file"]
     else:
         header += [f"msmctl [{si}]", "msmctl / thesis [1]", "run file"]
     rows: list[list[Any]] = []
@@ -329,8 +366,14 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
             v = r.metrics.get(metric)
             if key is None:
                 continue
-            match = next((k for k in thesis_rows if k[0] == key[0] and (
-                _same_k(k[1], key[1]) if by_k else k[1] == key[1])), None)
+            match = next(
+                (
+                    k
+                    for k in thesis_rows
+                    if k[0] == key[0] and (_same_k(k[1], key[1]) if by_k else k[1] == key[1])
+                ),
+                None,
+            )
             key = match or key
             if isinstance(v, int | float):
                 values[r.backend][key] = float(v)
@@ -343,17 +386,29 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
             row = [TECHNIQUES.get(key[0], key[0])]
             row += [_k_text(key[1]), run_k(r)] if by_k else [key[1]]
             order.append((label, _order(key, thesis_rows)))
-            row += [label, _get(r.config, "sim.duration"),
-                    _window(r), _fmt(thesis_rows.get(key)), _fmt(t_si), _fmt(v), _fmt(ratio),
-                    _file_cell(r)]
+            row += [
+                label,
+                _get(r.config, "sim.duration"),
+                _window(r),
+                _fmt(thesis_rows.get(key)),
+                _fmt(t_si),
+                _fmt(v),
+                _fmt(ratio),
+                _file_cell(r),
+            ]
             rows.append(row)
         for key, by_src in cells.items():  # several sources: one row, a column each
             first = next(by_src[s] for s in sources if s in by_src)
             t_si = thesis_si.get(key)
             row = [TECHNIQUES.get(key[0], key[0])]
             row += [_k_text(key[1]), run_k(first)] if by_k else [key[1]]
-            row += [label, _get(first.config, "sim.duration"), _window(first),
-                    _fmt(thesis_rows.get(key)), _fmt(t_si)]
+            row += [
+                label,
+                _get(first.config, "sim.duration"),
+                _window(first),
+                _fmt(thesis_rows.get(key)),
+                _fmt(t_si),
+            ]
             for src in sources:
                 r = by_src.get(src)
                 v = r.metrics.get(metric) if r is not None else None
@@ -364,25 +419,46 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
         for src in sources:
             mine = [r for r in group if r.backend == src]
             if mine:
-                verdicts += _thesis_verdicts(name, spec, label, src if multi else "", mine,
-                                             values[src], thesis_si)
+                verdicts += _thesis_verdicts(
+                    name, spec, label, src if multi else "", mine, values[src], thesis_si
+                )
     # thesis rows no run stands for: shown, so the thesis column is whole
     for key, value in thesis_rows.items():
         if key not in keys_seen:
             row = [TECHNIQUES.get(key[0], key[0])]
             row += [_k_text(key[1]), None] if by_k else [key[1]]
             order.append(("~", _order(key, thesis_rows)))
-            rows.append(row + ["(no run)", None, None, value, thesis_si[key]]
-                        + ["-", "-", ""] * (len(sources) if multi else 1))
+            rows.append(
+                row
+                + ["(no run)", None, None, value, thesis_si[key]]
+                + ["-", "-", ""] * (len(sources) if multi else 1)
+            )
     rows = [row for _, row in sorted(zip(order, rows, strict=True), key=lambda p: p[0])]
     if not groups:
         for c in spec.get("conclusions", []):
             t_holds, _ = evaluate(c["check"], thesis_si)
-            verdicts.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED,
-                                    t_holds, f"no runs named {name}*"))
+            verdicts.append(
+                Verdict(
+                    name,
+                    c["id"],
+                    c["text"],
+                    "(no runs)",
+                    NOT_MEASURED,
+                    t_holds,
+                    f"no runs named {name}*",
+                )
+            )
     notes = _recorded_notes([r for g in groups.values() for r in g])
-    return Comparison(Table(name, spec["title"] + f" (thesis {stated} read as {si}: "
-                            f"{spec['reading']})", header, rows), verdicts, notes)
+    return Comparison(
+        Table(
+            name,
+            spec["title"] + f" (thesis {stated} read as {si}: {spec['reading']})",
+            header,
+            rows,
+        ),
+        verdicts,
+        notes,
+    )
 
 
 def _k_text(k: Any) -> Any:
@@ -437,7 +513,7 @@ def transfer_periods(run: Run) -> float | None:
     count = (y.size - delay) // per if per > 0 else 0
     if count < 3 or abs(per - period * fs) > 1e-6:
         return None
-    p = np.asarray(y[delay: delay + count * per], dtype=float).reshape(count, per)
+    p = np.asarray(y[delay : delay + count * per], dtype=float).reshape(count, per)
     tol = 1e-9 * max(float(np.ptp(y)), 1e-300)
     same = np.all(np.abs(np.diff(p, axis=0)) <= tol, axis=1)  # period k == period k + 1
     k = count - 1
@@ -470,25 +546,49 @@ def figure_verdicts(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> lis
     for r in mine:
         label = (labels[r.path], r.backend if multi else "")
         v = run_metric(r, spec["metric"])
-        key = ("run", grid_label(r.params)) if spec.get("key") == "run" else \
-            (run_mode(r) or "", reference_text(r))
+        key = (
+            ("run", grid_label(r.params))
+            if spec.get("key") == "run"
+            else (run_mode(r) or "", reference_text(r))
+        )
         paths.setdefault(label, []).append(r.path)
         if isinstance(v, int | float):
             groups.setdefault(label, {})[key] = float(v)
     for c in spec.get("conclusions", []):
         if not groups:
-            out.append(Verdict(name, c["id"], c["text"], "(no runs)", NOT_MEASURED, None,
-                               f"no runs named {spec['experiment']}"))
+            out.append(
+                Verdict(
+                    name,
+                    c["id"],
+                    c["text"],
+                    "(no runs)",
+                    NOT_MEASURED,
+                    None,
+                    f"no runs named {spec['experiment']}",
+                )
+            )
         for (label, source), values in groups.items():
             holds, detail = evaluate(c["check"], values)
             shown = f"{label} ({source} runs)" if source else label
-            out.append(Verdict(name, c["id"], c["text"], shown, _mark(holds), None, detail,
-                               source, tuple(paths[(label, source)])))
+            out.append(
+                Verdict(
+                    name,
+                    c["id"],
+                    c["text"],
+                    shown,
+                    _mark(holds),
+                    None,
+                    detail,
+                    source,
+                    tuple(paths[(label, source)]),
+                )
+            )
     return out
 
 
-def thesis_comparisons(runs: Sequence[Run], values: dict[str, Any] | None = None
-                       ) -> tuple[list[Comparison], list[Verdict]]:
+def thesis_comparisons(
+    runs: Sequence[Run], values: dict[str, Any] | None = None
+) -> tuple[list[Comparison], list[Verdict]]:
     """Every thesis table beside the runs, and the figure conclusions.
 
     Parameters
@@ -508,8 +608,11 @@ def thesis_comparisons(runs: Sequence[Run], values: dict[str, Any] | None = None
     """
     values = load_values() if values is None else values
     comps = [compare_table(name, spec, runs) for name, spec in values["tables"].items()]
-    figs = [v for name, spec in values.get("figures", {}).items()
-            for v in figure_verdicts(name, spec, runs)]
+    figs = [
+        v
+        for name, spec in values.get("figures", {}).items()
+        for v in figure_verdicts(name, spec, runs)
+    ]
     return comps, figs
 
 
@@ -517,11 +620,16 @@ def verdict_lines(verdicts: Sequence[Verdict]) -> list[str]:
     """Markdown bullet lines, one per verdict."""
     lines = []
     for v in verdicts:
-        thesis = "" if v.thesis_holds is None else (
-            " (holds on the thesis's numbers)" if v.thesis_holds else
-            " (does NOT hold on the thesis's own numbers as read)")
-        lines.append(f"- **{v.mark}** -- thesis: {v.text}{thesis}; msmctl, {v.group}: "
-                     f"{v.detail}")
+        thesis = (
+            ""
+            if v.thesis_holds is None
+            else (
+                " (holds on the thesis's numbers)"
+                if v.thesis_holds
+                else " (does NOT hold on the thesis's own numbers as read)"
+            )
+        )
+        lines.append(f"- **{v.mark}** -- thesis: {v.text}{thesis}; msmctl, {v.group}: {v.detail}")
     return lines
 
 
@@ -573,19 +681,21 @@ def _run_facts(r: Run) -> str:
     half = slice((u.size // 2) if u is not None else 0, None)
     ufb, uff = _sig(r, "u_fb"), _sig(r, "u_ff", "ctrl_u_ff")
     if ufb is not None and run_mode(r) != "feedforward":
-        facts.append(f"PI current mean {np.mean(ufb[half]):.3g} A, std {np.std(ufb[half]):.3g} A"
-                     " (second half)")
+        facts.append(
+            f"PI current mean {np.mean(ufb[half]):.3g} A, std {np.std(ufb[half]):.3g} A"
+            " (second half)"
+        )
     if uff is not None and run_mode(r) != "feedback":
-        facts.append(f"feedforward current mean {np.mean(uff[half]):.3g} A, std "
-                     f"{np.std(uff[half]):.3g} A")
+        facts.append(
+            f"feedforward current mean {np.mean(uff[half]):.3g} A, std {np.std(uff[half]):.3g} A"
+        )
     gain = r.metrics.get("ff_loop_gain")
     if isinstance(gain, int | float) and run_mode(r) != "feedback":
         facts.append(f"feedforward loop gain K h s = {gain:.3g}")
     return "; ".join(facts)
 
 
-def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, Any]
-                     ) -> list[str]:
+def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, Any]) -> list[str]:
     """The measurements behind a not-reproduced verdict: the facts of each run the
     conclusion's check reads (same experiment group), plus the data file's context note."""
     spec = values["tables"].get(verdict.table) or values.get("figures", {}).get(verdict.table)
@@ -604,8 +714,9 @@ def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, An
                 continue
         elif not verdict.group.startswith(labels[r.path]):
             continue
-        if verdict.table == "table5_1" and (("adaptive during" in verdict.group) !=
-                                            bool(_get(r.config, "identifier.adaptive"))):
+        if verdict.table == "table5_1" and (
+            ("adaptive during" in verdict.group) != bool(_get(r.config, "identifier.adaptive"))
+        ):
             continue
         if refs and reference_text(r) not in refs:
             continue
@@ -616,8 +727,11 @@ def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, An
             lines.append(f"  - {grid_label(r.params)}: {_run_facts(r)}")
             continue
         what = TECHNIQUES.get(run_mode(r) or "", "")
-        what += f", K = {k / float(spec.get('k_factor', 1.0)):.0e}" if k and \
-            spec.get("key") == "K" else ""
+        what += (
+            f", K = {k / float(spec.get('k_factor', 1.0)):.0e}"
+            if k and spec.get("key") == "K"
+            else ""
+        )
         what += f", {reference_text(r)}" if spec.get("key") != "K" else ""
         lines.append(f"  - {what}: {_run_facts(r)}")
     if conclusion.get("context"):
@@ -625,14 +739,21 @@ def measured_reasons(verdict: Verdict, runs: Sequence[Run], values: dict[str, An
     return lines
 
 
-def differences_section(comparisons: Sequence[Comparison], figure_marks: Sequence[Verdict],
-                        runs: Sequence[Run], values: dict[str, Any] | None = None
-                        ) -> list[str]:
+def differences_section(
+    comparisons: Sequence[Comparison],
+    figure_marks: Sequence[Verdict],
+    runs: Sequence[Run],
+    values: dict[str, Any] | None = None,
+) -> list[str]:
     """Markdown lines: every not-reproduced conclusion, with its measured reasons."""
     values = load_values() if values is None else values
-    lines = ["## Differences from the thesis", "",
-             "Every thesis conclusion the runs do not reproduce, with what the runs measured "
-             "(window = the run's MSE window; second half = the run's last half).", ""]
+    lines = [
+        "## Differences from the thesis",
+        "",
+        "Every thesis conclusion the runs do not reproduce, with what the runs measured "
+        "(window = the run's MSE window; second half = the run's last half).",
+        "",
+    ]
     missing = [v for c in comparisons for v in c.verdicts] + list(figure_marks)
     bad = [v for v in missing if v.mark == NOT_REPRODUCED]
     shown: set[tuple[str, ...]] = set()
@@ -647,6 +768,9 @@ def differences_section(comparisons: Sequence[Comparison], figure_marks: Sequenc
         lines.append("- none among the conclusions measured")
     unmeasured = [v for v in missing if v.mark == NOT_MEASURED]
     if unmeasured:
-        lines += ["", "Not measured (no runs for them in this directory): "
-                  + "; ".join(f"{v.table} {v.id}" for v in unmeasured)]
+        lines += [
+            "",
+            "Not measured (no runs for them in this directory): "
+            + "; ".join(f"{v.table} {v.id}" for v in unmeasured),
+        ]
     return lines + [""]

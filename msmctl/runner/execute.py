@@ -65,15 +65,22 @@ class RunOutcome:
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (non-finite metrics become strings)."""
+
         def clean(v: Any) -> Any:
             if isinstance(v, float) and not np.isfinite(v):
                 return str(v)
             return v
 
-        return {"file": self.file, "status": self.status, "params": self.params,
-                "metrics": {k: clean(v) for k, v in self.metrics.items()},
-                "config_hash": self.config_hash, "message": self.message,
-                "cached": self.cached, "timing": {k: clean(v) for k, v in self.timing.items()}}
+        return {
+            "file": self.file,
+            "status": self.status,
+            "params": self.params,
+            "metrics": {k: clean(v) for k, v in self.metrics.items()},
+            "config_hash": self.config_hash,
+            "message": self.message,
+            "cached": self.cached,
+            "timing": {k: clean(v) for k, v in self.timing.items()},
+        }
 
 
 @dataclass
@@ -91,12 +98,12 @@ class Execution:
         return 1 if any(r.status == "failed" for r in self.runs) else 0
 
 
-def prepare(spec_path: str | Path, sets: Iterable[str] = (), backend: str = "sim"
-            ) -> list[RunConfig]:
+def prepare(
+    spec_path: str | Path, sets: Iterable[str] = (), backend: str = "sim"
+) -> list[RunConfig]:
     """Load, expand and validate a spec and build its models; raises :class:`SpecError`."""
     if backend not in BACKENDS:
-        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}",
-                        key="--backend")
+        raise SpecError(f"unknown backend {backend!r}; expected one of {BACKENDS}", key="--backend")
     return check_runs(load_runs(spec_path, sets), str(spec_path), backend)
 
 
@@ -127,20 +134,26 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
     for run in runs:
         started = time.perf_counter()
         if backend != "sim" and getattr(run.spec, "measurement", None) is not None:
-            raise SpecError("a recorded measurement is identified on the host; run it "
-                            "without --backend", file=shown, key="measurement")
+            raise SpecError(
+                "a recorded measurement is identified on the host; run it without --backend",
+                file=shown,
+                key="measurement",
+            )
         if backend != "sim" and run.spec.kind not in HARDWARE_KINDS:
-            raise SpecError(f"kind {run.spec.kind!r} runs on the simulation backend only "
-                            f"(hardware: {', '.join(HARDWARE_KINDS)})", file=shown,
-                            key="kind")
+            raise SpecError(
+                f"kind {run.spec.kind!r} runs on the simulation backend only "
+                f"(hardware: {', '.join(HARDWARE_KINDS)})",
+                file=shown,
+                key="kind",
+            )
         plant = getattr(run.spec, "plant", None)
         if plant is not None and hasattr(plant, "current_limits"):
             # safety: no spec may ask for more than the actuator's rated current
-            check_current_limits(*plant.current_limits, file=shown,
-                                 key="plant.current_limits")
+            check_current_limits(*plant.current_limits, file=shown, key="plant.current_limits")
         if run.spec.kind not in EXPERIMENTS:
-            raise SpecError(f"no experiment function for kind {run.spec.kind!r}",
-                            file=shown, key="kind")
+            raise SpecError(
+                f"no experiment function for kind {run.spec.kind!r}", file=shown, key="kind"
+            )
         preflight(run, shown)
         _check_memory(run, shown)
         check = CHECKS.get(run.spec.kind)
@@ -152,8 +165,9 @@ def check_runs(runs: list[RunConfig], shown: str, backend: str = "sim") -> list[
                         print(f"msmctl: warning: {note}", file=sys.stderr)
             except SpecError as exc:
                 if run.params and exc.file:
-                    raise SpecError(f"{exc.message} (grid point {run.label})", file=exc.file,
-                                    key=exc.key) from None
+                    raise SpecError(
+                        f"{exc.message} (grid point {run.label})", file=exc.file, key=exc.key
+                    ) from None
                 raise
         run.check_s = time.perf_counter() - started
     return runs
@@ -176,9 +190,13 @@ def _check_memory(run: RunConfig, shown: str) -> None:
         need += (n * segments // (ident.step or 10)) * L * 8
     free = _available_memory()
     if free is not None and need > free:
-        raise SpecError(f"the run needs about {need / 2**30:.3g} GiB of memory, the machine "
-                        f"has {free / 2**30:.3g} GiB available; expected a shorter "
-                        f"sim.duration or lower sim.fs", file=shown, key="sim")
+        raise SpecError(
+            f"the run needs about {need / 2**30:.3g} GiB of memory, the machine "
+            f"has {free / 2**30:.3g} GiB available; expected a shorter "
+            f"sim.duration or lower sim.fs",
+            file=shown,
+            key="sim",
+        )
 
 
 def _available_memory() -> int | None:
@@ -193,9 +211,12 @@ def _available_memory() -> int | None:
     return None
 
 
-def hardware_link(target: str | None, profile: str | None = None,
-                  start_timeout: float | None = None,
-                  key_file: str | os.PathLike | None = None):
+def hardware_link(
+    target: str | None,
+    profile: str | None = None,
+    start_timeout: float | None = None,
+    key_file: str | os.PathLike | None = None,
+):
     """The :class:`msmctl.backends.udp.Link` of the ``udp`` backend (defaults where
     None): ``profile`` is ``authenticated`` or ``dedicated-link``, ``start_timeout`` the
     seconds to wait for the target's WELCOME."""
@@ -230,12 +251,23 @@ def run_file_path(run: RunConfig, out_dir: Path, backend: str = "sim") -> Path:
     return out_dir / f"{run.label}{tag}-{run.config_hash[:8]}.h5"
 
 
-def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | None = None,
-            *, reporter: Reporter | None = None, runs: list[RunConfig] | None = None,
-            backend: str = "sim", target: str | None = None,
-            profile: str | None = None, start_timeout: float | None = None,
-            key_file: str | os.PathLike | None = None, force: bool = False,
-            lock: bool = True, on_wait=None, link=None) -> Execution:
+def execute(
+    spec_path: str | Path,
+    sets: Iterable[str] = (),
+    out: str | Path | None = None,
+    *,
+    reporter: Reporter | None = None,
+    runs: list[RunConfig] | None = None,
+    backend: str = "sim",
+    target: str | None = None,
+    profile: str | None = None,
+    start_timeout: float | None = None,
+    key_file: str | os.PathLike | None = None,
+    force: bool = False,
+    lock: bool = True,
+    on_wait=None,
+    link=None,
+) -> Execution:
     """Run every grid point of a spec and write one run file each.
 
     Parameters
@@ -295,8 +327,18 @@ def execute(spec_path: str | Path, sets: Iterable[str] = (), out: str | Path | N
         ran = False  # a run has driven the target in this call: settle before the next
         for index, (run, out_dir) in enumerate(zip(runs, dirs, strict=True)):
             settle = run.spec.hardware.settle_s if hw and ran else 0.0
-            outcome = _execute_one(run, out_dir, index, len(runs), reporter, hw, force,
-                                   indexes[out_dir], backend, settle)
+            outcome = _execute_one(
+                run,
+                out_dir,
+                index,
+                len(runs),
+                reporter,
+                hw,
+                force,
+                indexes[out_dir],
+                backend,
+                settle,
+            )
             ran = ran or not outcome.cached
             if not outcome.cached:  # a later grid point may be the same config
                 indexes[out_dir].setdefault(run.config_hash[:8], []).append(Path(outcome.file))
@@ -314,10 +356,18 @@ RECORDED = "recorded"
 INTERRUPTED_NOTE = "(Ctrl-C came while the file was written; the file is complete)"
 
 
-def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
-                 reporter: Reporter | None, hw: dict, force: bool,
-                 files: dict[str, list[Path]] | None = None, backend: str = "sim",
-                 settle_s: float = 0.0) -> RunOutcome:
+def _execute_one(
+    run: RunConfig,
+    out_dir: Path,
+    index: int,
+    count: int,
+    reporter: Reporter | None,
+    hw: dict,
+    force: bool,
+    files: dict[str, list[Path]] | None = None,
+    backend: str = "sim",
+    settle_s: float = 0.0,
+) -> RunOutcome:
     """Run one grid point (or take it from its stored file) and store it; on hardware,
     wait ``settle_s`` first (the target is idle: the coil at 0 A)."""
     started = time.perf_counter()
@@ -334,21 +384,33 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
         if reporter is not None:
             reporter.finish(hit)
         return hit
-    store = dict(config_text=run.yaml_text, config_hash=run.config_hash, seed=spec.seed,
-                 schema_version=spec.schema_version, kind=spec.kind, name=spec.name,
-                 params=run.params, overrides=run.overrides, backend=backend)
+    store = dict(
+        config_text=run.yaml_text,
+        config_hash=run.config_hash,
+        seed=spec.seed,
+        schema_version=spec.schema_version,
+        kind=spec.kind,
+        name=spec.name,
+        params=run.params,
+        overrides=run.overrides,
+        backend=backend,
+    )
     phases: list[Path] = []  # the phases of this run stored on their own until it is
     if hw:  # a log the target kept from an earlier attempt of this run is stored first
-        hw = {"link": dataclasses.replace(
-            hw["link"], run_tag=int(run.config_hash[:14], 16),
-            on_recovered=lambda r: _store_recovered(r, path, store),
-            on_phase=lambda r, name: phases.append(
-                _store_recovered(r, path, store, phase=name, quiet=True)))}
+        hw = {
+            "link": dataclasses.replace(
+                hw["link"],
+                run_tag=int(run.config_hash[:14], 16),
+                on_recovered=lambda r: _store_recovered(r, path, store),
+                on_phase=lambda r, name: phases.append(
+                    _store_recovered(r, path, store, phase=name, quiet=True)
+                ),
+            )
+        }
     try:
         if settle_s > 0:
             time.sleep(settle_s)
-        res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None,
-                                     **hw)
+        res = EXPERIMENTS[spec.kind](spec, progress=reporter.progress if reporter else None, **hw)
     except KeyboardInterrupt:
         res = RunResult(status="interrupted", message="interrupted before any sample ran")
     except (MemoryError, SpecError):
@@ -365,21 +427,31 @@ def _execute_one(run: RunConfig, out_dir: Path, index: int, count: int,
     except KeyboardInterrupt:  # delivered right after the write, which finished
         message = f"{message}; {INTERRUPTED_NOTE}" if message else INTERRUPTED_NOTE
     except OSError as exc:
-        raise EnvironmentProblem(f"cannot write the run file {path} "
-                                 f"({exc.strerror or exc}); the runs before it are "
-                                 f"stored") from None
+        raise EnvironmentProblem(
+            f"cannot write the run file {path} "
+            f"({exc.strerror or exc}); the runs before it are "
+            f"stored"
+        ) from None
     timing = dict(res.timing)
     timing["wall_s"] = run.check_s + time.perf_counter() - started
-    outcome = RunOutcome(file=str(path), status=res.status, params=run.params,
-                         metrics=dict(res.metrics), config_hash=run.config_hash,
-                         label=run.label, message=message, timing=timing)
+    outcome = RunOutcome(
+        file=str(path),
+        status=res.status,
+        params=run.params,
+        metrics=dict(res.metrics),
+        config_hash=run.config_hash,
+        label=run.label,
+        message=message,
+        timing=timing,
+    )
     if reporter is not None:
         reporter.finish(outcome)
     return outcome
 
 
-def _store_recovered(res: RunResult, path: Path, store: dict, phase: str = "",
-                     quiet: bool = False) -> Path:
+def _store_recovered(
+    res: RunResult, path: Path, store: dict, phase: str = "", quiet: bool = False
+) -> Path:
     """Write a run the target kept from an earlier attempt (or one ``phase`` of this run)
     to ``recovered/`` beside ``path``, under the time it was stored (never over another
     file); returns its path."""
@@ -394,18 +466,24 @@ def _store_recovered(res: RunResult, path: Path, store: dict, phase: str = "",
             dest = path.parent / "recovered" / f"{path.stem}{tag}-{stamp}-{n}.h5"
         write_run(dest, res, **store)
     except OSError as exc:
-        raise EnvironmentProblem(f"cannot write the recovered run file {dest} "
-                                 f"({exc.strerror or exc}); the target keeps its log"
-                                 ) from None
+        raise EnvironmentProblem(
+            f"cannot write the recovered run file {dest} "
+            f"({exc.strerror or exc}); the target keeps its log"
+        ) from None
     if not quiet:
-        print(f"msmctl: stored the target's kept log of an earlier attempt ({res.message}) "
-              f"as {dest}", file=sys.stderr)
+        print(
+            f"msmctl: stored the target's kept log of an earlier attempt ({res.message}) as {dest}",
+            file=sys.stderr,
+        )
     return dest
 
 
-def cached_outcome(run: RunConfig, out_dir: str | os.PathLike,
-                   index: dict[str, list[Path]] | None = None, backend: str = "sim"
-                   ) -> RunOutcome | None:
+def cached_outcome(
+    run: RunConfig,
+    out_dir: str | os.PathLike,
+    index: dict[str, list[Path]] | None = None,
+    backend: str = "sim",
+) -> RunOutcome | None:
     """The outcome of a run already stored in ``out_dir`` from ``backend`` (see
     :func:`msmctl.store.find_run`; ``index``: :func:`msmctl.store.run_index` of
     ``out_dir``, read once by the caller)."""
@@ -416,8 +494,14 @@ def cached_outcome(run: RunConfig, out_dir: str | os.PathLike,
         rec = read_run(path, load_model=False)
     except ValueError:
         return None
-    return RunOutcome(file=str(path), status=rec.status, params=run.params,
-                      metrics=dict(rec.metrics), config_hash=run.config_hash,
-                      label=run.label, message=str(rec.attrs.get("message", "")),
-                      cached=True, timing={k: float(rec.attrs[k]) for k in TIMING_ATTRS
-                                           if k in rec.attrs})
+    return RunOutcome(
+        file=str(path),
+        status=rec.status,
+        params=run.params,
+        metrics=dict(rec.metrics),
+        config_hash=run.config_hash,
+        label=run.label,
+        message=str(rec.attrs.get("message", "")),
+        cached=True,
+        timing={k: float(rec.attrs[k]) for k in TIMING_ATTRS if k in rec.attrs},
+    )

@@ -52,8 +52,12 @@ VARIABLES: tuple[tuple[str, str, str, str], ...] = (
     ("config", "char", "", "the resolved spec (YAML): add a measurement to it for the log"),
     ("kind", "char", "", "tracking, hysteresis or identification"),
     ("config_hash", "char [1 x 64]", "", "sha256 of the resolved spec (msmctl's run identity)"),
-    ("set_sha256", "char [1 x 64]", "",
-     "sha256 of the msmtarget parameter set of this run (default run policy)"),
+    (
+        "set_sha256",
+        "char [1 x 64]",
+        "",
+        "sha256 of the msmtarget parameter set of this run (default run policy)",
+    ),
     ("mode", "char", "", "feedback, feedforward, both, or open (open-loop kinds)"),
     ("mode_code", "[1 x 1]", "1", "the set's mode: 0 open, 1 feedback, 2 feedforward, 3 both"),
     ("fs", "[1 x 1]", "Hz", "sampling rate"),
@@ -88,8 +92,12 @@ VARIABLES: tuple[tuple[str, str, str, str], ...] = (
     ("ff.loop_gain", "[1 x 1]", "1", "tracking: K h s_max (NaN without feedforward)"),
     ("ff.stability_limit", "[1 x 1]", "1", "tracking: the discrete stability limit of K h s"),
     ("model.type", "char", "", "tracking: preisach, piecewise, kp or none"),
-    ("model.mkind", "[1 x 1]", "1", "tracking: the set's model kind (-1 none, 0 relays, 1 fast, "
-     "2 piecewise, 3 KP)"),
+    (
+        "model.mkind",
+        "[1 x 1]",
+        "1",
+        "tracking: the set's model kind (-1 none, 0 relays, 1 fast, 2 piecewise, 3 KP)",
+    ),
     ("model.output_units", "char", "", "tracking: the model's output units (m, or 1: unit scale)"),
     ("model.alpha", "[L x 1]", "A", "tracking, Preisach/KP: up thresholds"),
     ("model.beta", "[L x 1]", "A", "tracking, Preisach/KP: down thresholds"),
@@ -136,8 +144,12 @@ def _scalar(v) -> np.ndarray:
 
 def _timed(t: np.ndarray, v: np.ndarray, name: str) -> dict[str, Any]:
     """The samples as a From Workspace matrix and a Structure with time."""
-    return {"t": _col(t), name: _col(v), f"t{name}": np.column_stack([t, v]),
-            "sim": {"time": _col(t), "signals": {"values": _col(v), "dimensions": _scalar(1)}}}
+    return {
+        "t": _col(t),
+        name: _col(v),
+        f"t{name}": np.column_stack([t, v]),
+        "sim": {"time": _col(t), "signals": {"values": _col(v), "dimensions": _scalar(1)}},
+    }
 
 
 def _discrete_tf(f) -> tuple[np.ndarray, np.ndarray]:
@@ -147,46 +159,85 @@ def _discrete_tf(f) -> tuple[np.ndarray, np.ndarray]:
         return _row([f.D]), _row([1.0])
     from scipy.signal import ss2tf
 
-    num, den = ss2tf(f.A[:n, :n], f.B[:n].reshape(n, 1), f.C[:n].reshape(1, n),
-                     np.array([[f.D]]))
+    num, den = ss2tf(f.A[:n, :n], f.B[:n].reshape(n, 1), f.C[:n].reshape(1, n), np.array([[f.D]]))
     return _row(num[0]), _row(den)
 
 
 def _model_struct(controller) -> dict[str, Any]:
     """The feedforward model's parameters (by type) and the set's kernel arrays."""
     if not controller.use_ff:
-        return {"type": "none", "mkind": _scalar(controller.mkind), "output_units": "",
-                "mpf": _col([]), "mpi": _col([]), "msf": _col([]), "msi": _col([])}
+        return {
+            "type": "none",
+            "mkind": _scalar(controller.mkind),
+            "output_units": "",
+            "mpf": _col([]),
+            "mpi": _col([]),
+            "msf": _col([]),
+            "msi": _col([]),
+        }
     model = controller.ff.model
-    out: dict[str, Any] = {"mkind": _scalar(controller.mkind),
-                           "output_units": getattr(model, "output_units", "m")}
+    out: dict[str, Any] = {
+        "mkind": _scalar(controller.mkind),
+        "output_units": getattr(model, "output_units", "m"),
+    }
     name = type(model).__name__
     if name == "Preisach":
-        out.update(type="preisach", alpha=_col(model.alpha), beta=_col(model.beta),
-                   weights=_col(model.weights), offset=_scalar(model.offset),
-                   scale=_scalar(model.scale), state0=_col(model.state))
+        out.update(
+            type="preisach",
+            alpha=_col(model.alpha),
+            beta=_col(model.beta),
+            weights=_col(model.weights),
+            offset=_scalar(model.offset),
+            scale=_scalar(model.scale),
+            state0=_col(model.state),
+        )
     elif name == "KP":
-        out.update(type="kp", alpha=_col(model.alpha), beta=_col(model.beta),
-                   weights=_col(model.weights), widths=_col(model.widths),
-                   offset=_scalar(model.offset))
+        out.update(
+            type="kp",
+            alpha=_col(model.alpha),
+            beta=_col(model.beta),
+            weights=_col(model.weights),
+            widths=_col(model.widths),
+            offset=_scalar(model.offset),
+        )
     elif name == "PiecewiseActuator":
-        out.update(type="piecewise", rise_u=_col(model.rise_u), rise_y=_col(model.rise_y),
-                   fall_u=_col(model.fall_u), fall_y=_col(model.fall_y))
+        out.update(
+            type="piecewise",
+            rise_u=_col(model.rise_u),
+            rise_y=_col(model.rise_y),
+            fall_u=_col(model.fall_u),
+            fall_y=_col(model.fall_y),
+        )
     else:  # a model msmctl has no parameter names for: its kernel arrays say it all
         out["type"] = name.lower()
-    out.update(mpf=_col(controller.mpf), mpi=_col(controller.mpi), msf=_col(controller.msf),
-               msi=_col(controller.msi))
+    out.update(
+        mpf=_col(controller.mpf),
+        mpi=_col(controller.mpi),
+        msf=_col(controller.msf),
+        msi=_col(controller.msi),
+    )
     return out
 
 
-def _head(run: RunConfig, blob: bytes, mode: str, fs: float, n: int, lo: float,
-          hi: float) -> dict[str, Any]:
-    return {"name": run.spec.name, "label": run.label, "config": run.yaml_text,
-            "kind": run.spec.kind,
-            "config_hash": run.config_hash, "set_sha256": set_hash(blob).hex(),
-            "mode": mode, "mode_code": _scalar(MODES[mode]), "fs": _scalar(fs),
-            "Ts": _scalar(1.0 / fs), "n_samples": _scalar(n), "u_lo": _scalar(lo),
-            "u_hi": _scalar(hi), "current_limits": _row([lo, hi])}
+def _head(
+    run: RunConfig, blob: bytes, mode: str, fs: float, n: int, lo: float, hi: float
+) -> dict[str, Any]:
+    return {
+        "name": run.spec.name,
+        "label": run.label,
+        "config": run.yaml_text,
+        "kind": run.spec.kind,
+        "config_hash": run.config_hash,
+        "set_sha256": set_hash(blob).hex(),
+        "mode": mode,
+        "mode_code": _scalar(MODES[mode]),
+        "fs": _scalar(fs),
+        "Ts": _scalar(1.0 / fs),
+        "n_samples": _scalar(n),
+        "u_lo": _scalar(lo),
+        "u_hi": _scalar(hi),
+        "current_limits": _row([lo, hi]),
+    }
 
 
 def tracking_parameters(run: RunConfig, shown: str | None = None) -> dict[str, Any]:
@@ -201,24 +252,52 @@ def tracking_parameters(run: RunConfig, shown: str | None = None) -> dict[str, A
     out = _head(run, blob, c.mode, c.fs, n, c.u_lo, c.u_hi)
     kp, ki = (c.pi.kp, c.pi.ki) if c.use_fb else (0.0, 0.0)
     Ts = 1.0 / c.fs  # the loop's Ts (controller_core's), not the PI object's own
-    out["pi"] = {"enabled": _scalar(c.use_fb), "kp": _scalar(kp), "ki": _scalar(ki),
-                 "Ts": _scalar(Ts), "ki_Ts": _scalar(ki * Ts), "num": _row([kp, ki * Ts - kp]),
-                 "den": _row([1.0, -1.0]), "integ0": _scalar(c.pi_state[0])}
+    out["pi"] = {
+        "enabled": _scalar(c.use_fb),
+        "kp": _scalar(kp),
+        "ki": _scalar(ki),
+        "Ts": _scalar(Ts),
+        "ki_Ts": _scalar(ki * Ts),
+        "num": _row([kp, ki * Ts - kp]),
+        "den": _row([1.0, -1.0]),
+        "integ0": _scalar(c.pi_state[0]),
+    }
     f = c.sensor.filter
     num, den = _discrete_tf(f)
     fhz = spec.sensor.filter_hz
-    out["F"] = {"A": np.array(f.A, dtype=np.float64), "B": _col(f.B), "C": _row(f.C),
-                "D": _scalar(f.D), "x0": _col(c.fx), "order": _scalar(f.order), "num": num,
-                "den": den, "filter_hz": _scalar(np.nan if fhz is None else fhz)}
+    out["F"] = {
+        "A": np.array(f.A, dtype=np.float64),
+        "B": _col(f.B),
+        "C": _row(f.C),
+        "D": _scalar(f.D),
+        "x0": _col(c.fx),
+        "order": _scalar(f.order),
+        "num": num,
+        "den": den,
+        "filter_hz": _scalar(np.nan if fhz is None else fhz),
+    }
     if c.use_ff:
         ff = c.ff
-        out["ff"] = {"enabled": _scalar(1), "K": _scalar(ff.K), "substeps": _scalar(ff.substeps),
-                     "h": _scalar(ff.h), "loop_gain": _scalar(info["ff_loop_gain"])}
+        out["ff"] = {
+            "enabled": _scalar(1),
+            "K": _scalar(ff.K),
+            "substeps": _scalar(ff.substeps),
+            "h": _scalar(ff.h),
+            "loop_gain": _scalar(info["ff_loop_gain"]),
+        }
     else:
-        out["ff"] = {"enabled": _scalar(0), "K": _scalar(0.0), "substeps": _scalar(1),
-                     "h": _scalar(Ts), "loop_gain": _scalar(np.nan)}
-    out["ff"].update(z0=_scalar(c.ff_state[0]), y0=_scalar(c.ff_state[1]),
-                     stability_limit=_scalar(STABILITY_LIMIT))
+        out["ff"] = {
+            "enabled": _scalar(0),
+            "K": _scalar(0.0),
+            "substeps": _scalar(1),
+            "h": _scalar(Ts),
+            "loop_gain": _scalar(np.nan),
+        }
+    out["ff"].update(
+        z0=_scalar(c.ff_state[0]),
+        y0=_scalar(c.ff_state[1]),
+        stability_limit=_scalar(STABILITY_LIMIT),
+    )
     out["model"] = _model_struct(c)
     out["ref"] = _timed(time_vector(fs, n), r, "r")
     return out
@@ -230,17 +309,22 @@ def open_loop_parameters(run: RunConfig, shown: str | None = None) -> dict[str, 
     spec = run.spec
     fs = spec.sim.fs
     if getattr(spec, "measurement", None) is not None:
-        raise SpecError("a recorded run has nothing for a target to run", file=shown,
-                        key="measurement")
+        raise SpecError(
+            "a recorded run has nothing for a target to run", file=shown, key="measurement"
+        )
     if spec.kind == "hysteresis":
         if spec.input.units != "A":
-            raise SpecError(f"a target commands a current: expected units 'A', got "
-                            f"{spec.input.units!r}", file=shown, key="input.units")
+            raise SpecError(
+                f"a target commands a current: expected units 'A', got {spec.input.units!r}",
+                file=shown,
+                key="input.units",
+            )
         lo, hi = RATED_CURRENT
         u = generate(spec.input, fs, spec.sim.n_samples, seed=spec.seed, stream=1)
     else:
-        lo, hi = check_current_limits(*spec.plant.current_limits, file=shown,
-                                      key="plant.current_limits")
+        lo, hi = check_current_limits(
+            *spec.plant.current_limits, file=shown, key="plant.current_limits"
+        )
         u = excitation_input(spec)
     u = np.clip(u, lo, hi)  # what the target applies: the set's limits clamp every command
     blob = open_loop(u, fs=fs, u_lo=lo, u_hi=hi)
@@ -249,8 +333,7 @@ def open_loop_parameters(run: RunConfig, shown: str | None = None) -> dict[str, 
     return out
 
 
-def export_parameters(runs: list[RunConfig], shown: str | None = None
-                      ) -> list[dict[str, Any]]:
+def export_parameters(runs: list[RunConfig], shown: str | None = None) -> list[dict[str, Any]]:
     """The variables of every run (see :data:`VARIABLES`), in grid order.
 
     Raises
@@ -262,8 +345,9 @@ def export_parameters(runs: list[RunConfig], shown: str | None = None
     for run in runs:
         if run.spec.kind == "tracking":
             if getattr(run.spec, "measurement", None) is not None:
-                raise SpecError("a recorded run has nothing for a target to run",
-                                file=shown, key="measurement")
+                raise SpecError(
+                    "a recorded run has nothing for a target to run", file=shown, key="measurement"
+                )
             out.append(tracking_parameters(run, shown))
         else:
             out.append(open_loop_parameters(run, shown))
@@ -289,9 +373,13 @@ def _with_units(node: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _file_info(runs: list[dict[str, Any]], spec: str) -> dict[str, Any]:
-    return {"format": "msmctl-export", "version": _scalar(EXPORT_VERSION), "spec": spec,
-            "n_runs": _scalar(len(runs)),
-            "runs": "\n".join(f"run{i + 1} {r['label']}" for i, r in enumerate(runs))}
+    return {
+        "format": "msmctl-export",
+        "version": _scalar(EXPORT_VERSION),
+        "spec": spec,
+        "n_runs": _scalar(len(runs)),
+        "runs": "\n".join(f"run{i + 1} {r['label']}" for i, r in enumerate(runs)),
+    }
 
 
 def _jsonable(node: Any) -> Any:
@@ -312,13 +400,13 @@ def _write_mat(path: Path, runs: list[dict[str, Any]], info: dict[str, Any]) -> 
 
     data = {f"run{i + 1}": _with_units(r) for i, r in enumerate(runs)}
     data["export"] = info
-    scipy.io.savemat(str(path), data, format="5", oned_as="column", long_field_names=True,
-                     do_compression=True)
+    scipy.io.savemat(
+        str(path), data, format="5", oned_as="column", long_field_names=True, do_compression=True
+    )
 
 
 def _write_json(path: Path, runs: list[dict[str, Any]], info: dict[str, Any]) -> None:
-    doc = {"export": _jsonable(info),
-           "runs": [_jsonable(_with_units(r)) for r in runs]}
+    doc = {"export": _jsonable(info), "runs": [_jsonable(_with_units(r)) for r in runs]}
     path.write_text(json.dumps(doc, allow_nan=False, indent=1) + "\n", encoding="utf-8")
 
 
@@ -356,15 +444,20 @@ def export_format(fmt: str | None, out: Path) -> str:
     by_suffix = SUFFIXES.get(out.suffix.lower())
     if fmt is None:
         if by_suffix is None:
-            raise SpecError(f"{out.name}: cannot tell the format from the suffix; give "
-                            f"--format {'|'.join(FORMATS)}", key="--format")
+            raise SpecError(
+                f"{out.name}: cannot tell the format from the suffix; give "
+                f"--format {'|'.join(FORMATS)}",
+                key="--format",
+            )
         return by_suffix
     if fmt not in FORMATS:
-        raise SpecError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}",
-                        key="--format")
+        raise SpecError(
+            f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}", key="--format"
+        )
     if by_suffix is not None and by_suffix != fmt:
-        raise SpecError(f"{out.name}: the suffix says {by_suffix}, --format says {fmt}",
-                        key="--out")
+        raise SpecError(
+            f"{out.name}: the suffix says {by_suffix}, --format says {fmt}", key="--out"
+        )
     return fmt
 
 
@@ -398,8 +491,13 @@ def write_export(runs: list[dict[str, Any]], out: Path, fmt: str, spec: str = ""
     return out
 
 
-def export_spec(spec_path: str | os.PathLike, sets: list[str] | tuple[str, ...] = (), *,
-                out: str | os.PathLike, fmt: str | None = None) -> Path:
+def export_spec(
+    spec_path: str | os.PathLike,
+    sets: list[str] | tuple[str, ...] = (),
+    *,
+    out: str | os.PathLike,
+    fmt: str | None = None,
+) -> Path:
     """``msmctl export``: load and check a spec, build every run's variables, write them.
 
     Parameters

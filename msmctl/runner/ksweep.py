@@ -41,8 +41,11 @@ def parse_k(text: str) -> list[float]:
     text = str(text).strip()
     if ":" in text:
         parts = text.split(":")
-        if len(parts) != 3 or not all(re.fullmatch(_NUMBER, p.strip()) for p in parts[:2]) \
-                or not parts[2].strip().isdigit():
+        if (
+            len(parts) != 3
+            or not all(re.fullmatch(_NUMBER, p.strip()) for p in parts[:2])
+            or not parts[2].strip().isdigit()
+        ):
             raise ValueError(f"--k {text!r}: expected START:STOP:COUNT, e.g. 1e2:1e7:11")
         start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
         if not (start > 0 and stop > 0 and math.isfinite(start) and math.isfinite(stop)):
@@ -57,8 +60,10 @@ def parse_k(text: str) -> list[float]:
         return [float(f"{v:.12g}") for v in values]
     items = [p.strip() for p in text.split(",")]
     if not items or not all(re.fullmatch(_NUMBER, p) for p in items):
-        raise ValueError(f"--k {text!r}: expected a comma-separated list of numbers "
-                         f"(1e5,1e6,1e7) or START:STOP:COUNT (1e2:1e7:11)")
+        raise ValueError(
+            f"--k {text!r}: expected a comma-separated list of numbers "
+            f"(1e5,1e6,1e7) or START:STOP:COUNT (1e2:1e7:11)"
+        )
     values = [float(p) for p in items]
     if not all(v > 0 and math.isfinite(v) for v in values):
         raise ValueError(f"--k {text!r}: expected positive gains (A/(m s))")
@@ -67,8 +72,12 @@ def parse_k(text: str) -> list[float]:
     return values
 
 
-def plan_k_sweep(spec_path: str | os.PathLike, k_values: Sequence[float],
-                 sets: Iterable[str] = (), backend: str = "sim") -> list[RunConfig]:
+def plan_k_sweep(
+    spec_path: str | os.PathLike,
+    k_values: Sequence[float],
+    sets: Iterable[str] = (),
+    backend: str = "sim",
+) -> list[RunConfig]:
     """The runs of a spec's grid crossed with ``controller.feedforward.K`` in ``k_values``.
 
     The spec's own grid axes come first, K last; a K axis already in the spec's grid is
@@ -90,13 +99,17 @@ def plan_k_sweep(spec_path: str | os.PathLike, k_values: Sequence[float],
     base = expand(data, shown, sets)  # validates the spec without the K axis
     ctrl = getattr(base[0].spec, "controller", None)
     if ctrl is None or not hasattr(getattr(ctrl, "feedforward", None), "K"):
-        raise SpecError(f"kind {base[0].spec.kind!r} has no {K_KEY}; sweep-k needs a kind "
-                        f"with a feedforward controller (e.g. tracking)", file=shown,
-                        key="kind")
+        raise SpecError(
+            f"kind {base[0].spec.kind!r} has no {K_KEY}; sweep-k needs a kind "
+            f"with a feedforward controller (e.g. tracking)",
+            file=shown,
+            key="kind",
+        )
     grid = data.get("grid") or {}
     if not isinstance(grid, dict):
-        raise SpecError("expected a mapping of dotted keys to lists of values", file=shown,
-                        key="grid")
+        raise SpecError(
+            "expected a mapping of dotted keys to lists of values", file=shown, key="grid"
+        )
     grid = {k: v for k, v in grid.items() if k != K_KEY}
     grid[K_KEY] = [float(k) for k in k_values]
     runs = expand({**data, "grid": grid}, shown, sets)
@@ -122,11 +135,15 @@ def best_k(outcomes: Iterable[RunOutcome], metric: str = "mse_m2") -> list[dict[
         value = r.metrics.get(metric)
         group = {k: v for k, v in r.params.items() if k != K_KEY}
         key = repr(sorted((k, repr(v)) for k, v in group.items()))
-        entry = groups.setdefault(key, {"group": group, "K": None, metric: None,
-                                        "n_runs": 0, "file": None})
+        entry = groups.setdefault(
+            key, {"group": group, "K": None, metric: None, "n_runs": 0, "file": None}
+        )
         entry["n_runs"] += 1
-        if isinstance(value, int | float) and math.isfinite(value) and \
-                (entry[metric] is None or value < entry[metric]):
+        if (
+            isinstance(value, int | float)
+            and math.isfinite(value)
+            and (entry[metric] is None or value < entry[metric])
+        ):
             entry.update({"K": float(r.params[K_KEY]), metric: float(value), "file": r.file})
     return list(groups.values())
 
@@ -136,8 +153,9 @@ def _group_text(group: dict[str, Any]) -> str:
     return ", ".join(f"{k}={_label_value(v)}" for k, v in group.items()) or "all runs"
 
 
-def write_best_k(best: list[dict[str, Any]], out_dir: str | os.PathLike,
-                 metric: str = "mse_m2") -> tuple[Path, Path]:
+def write_best_k(
+    best: list[dict[str, Any]], out_dir: str | os.PathLike, metric: str = "mse_m2"
+) -> tuple[Path, Path]:
     """Write ``best_k.json`` and ``best_k.csv`` (units in the headers) into ``out_dir``."""
     import csv
     import json
@@ -150,8 +168,9 @@ def write_best_k(best: list[dict[str, Any]], out_dir: str | os.PathLike,
     keys = sorted({k for b in best for k in b["group"]})
     rows = [[*keys, "K [A/(m s)]", f"{metric} [m^2]", "runs", "file"]]
     for b in best:
-        rows.append([*(b["group"].get(k, "") for k in keys), b["K"], b[metric], b["n_runs"],
-                     b["file"]])
+        rows.append(
+            [*(b["group"].get(k, "") for k in keys), b["K"], b[metric], b["n_runs"], b["file"]]
+        )
     with atomic_path(cpath) as tmp, tmp.open("w", newline="") as fh:
         csv.writer(fh).writerows(rows)
     return jpath, cpath

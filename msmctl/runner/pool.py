@@ -101,7 +101,7 @@ def chunk_runs(runs: Sequence[RunConfig], workers: int) -> list[list[RunConfig]]
     by_size = max(1, math.ceil(TASK_MIN_SAMPLES / mean))
     by_balance = max(1, len(runs) // (TASKS_PER_WORKER * workers))
     size = min(by_size, by_balance)
-    return [list(runs[i:i + size]) for i in range(0, len(runs), size)]
+    return [list(runs[i : i + size]) for i in range(0, len(runs), size)]
 
 
 def _worker_init(parent: int) -> None:
@@ -131,8 +131,9 @@ def _worker_init(parent: int) -> None:
     threading.Thread(target=_watch, daemon=True, name="msmctl-parent-watchdog").start()
 
 
-def run_task(chunk: list[RunConfig], out_dir: str, link=None, force: bool = False
-             ) -> list[RunOutcome]:
+def run_task(
+    chunk: list[RunConfig], out_dir: str, link=None, force: bool = False
+) -> list[RunOutcome]:
     """Worker side of one task: run and store every run of ``chunk`` in order (on the
     hardware ``link`` when given; ``force``: even those already stored).
 
@@ -140,8 +141,7 @@ def run_task(chunk: list[RunConfig], out_dir: str, link=None, force: bool = Fals
     ``msmctl run`` writes.
     """
     # the parent sweep holds the directory's lock
-    return execute("", out=Path(out_dir), runs=chunk, lock=False, link=link,
-                   force=force).runs
+    return execute("", out=Path(out_dir), runs=chunk, lock=False, link=link, force=force).runs
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
@@ -155,8 +155,7 @@ def scheduler_address(scheduler: str | None) -> str | None:
     """
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
     if address is not None and not re.fullmatch(r"(tcp|tls|inproc|ucx|ws|wss)://\S+", address):
-        raise ValueError(f"--scheduler {address!r}: expected an address like "
-                         f"tcp://host:8786")
+        raise ValueError(f"--scheduler {address!r}: expected an address like tcp://host:8786")
     if address is not None:
         _require_dask(from_env=not scheduler)
     return address
@@ -169,16 +168,24 @@ def _require_dask(from_env: bool) -> None:
         import distributed  # noqa: F401
     except ImportError:
         if from_env:
-            raise ValueError(f"${SCHEDULER_ENV} is set, but a Dask scheduler needs Dask: "
-                             "pip install 'msmctl[dask]' (or unset it for the local "
-                             "pool)") from None
+            raise ValueError(
+                f"${SCHEDULER_ENV} is set, but a Dask scheduler needs Dask: "
+                "pip install 'msmctl[dask]' (or unset it for the local "
+                "pool)"
+            ) from None
         raise ValueError("--scheduler needs Dask: pip install 'msmctl[dask]'") from None
 
 
-def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
-              workers: int | None = None, scheduler: str | None = None,
-              reporter: SweepReporter | None = None, use_cache: bool = True,
-              link=None) -> Sweep:
+def run_sweep(
+    runs: Sequence[RunConfig],
+    out_dir: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    reporter: SweepReporter | None = None,
+    use_cache: bool = True,
+    link=None,
+) -> Sweep:
     """Execute runs in parallel and store one run file each in ``out_dir``.
 
     Parameters
@@ -212,20 +219,30 @@ def run_sweep(runs: Sequence[RunConfig], out_dir: str | os.PathLike, *,
     address = scheduler_address(scheduler)
     if link is not None:
         if address is not None:
-            raise ValueError("--scheduler: a hardware sweep runs from this host against its "
-                             "one target; leave out --scheduler (and $DASK_SCHEDULER_ADDRESS)")
+            raise ValueError(
+                "--scheduler: a hardware sweep runs from this host against its "
+                "one target; leave out --scheduler (and $DASK_SCHEDULER_ADDRESS)"
+            )
         if workers is not None and int(workers) > 1:
-            raise ValueError(f"--workers {workers}: a hardware sweep runs one run at a time "
-                             "(the target drives one coil); use --workers 1 or leave it out")
+            raise ValueError(
+                f"--workers {workers}: a hardware sweep runs one run at a time "
+                "(the target drives one coil); use --workers 1 or leave it out"
+            )
         workers = 1
     out = prepare_output_dir(Path(out_dir).resolve())
     with OutputLock(out, on_wait=getattr(reporter, "wait", None)):
         return _sweep_locked(runs, out, workers, address, reporter, use_cache, link)
 
 
-def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
-                  address: str | None, reporter: SweepReporter | None,
-                  use_cache: bool, link=None) -> Sweep:
+def _sweep_locked(
+    runs: Sequence[RunConfig],
+    out: Path,
+    workers: int | None,
+    address: str | None,
+    reporter: SweepReporter | None,
+    use_cache: bool,
+    link=None,
+) -> Sweep:
     """:func:`run_sweep` once it holds the output directory's lock."""
     done: dict[int, RunOutcome] = {}
     todo: list[int] = []
@@ -246,8 +263,13 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
         chunks = chunk_runs(pending, n_workers if address is None else max(1, n_workers))
     sweep = Sweep()
     if reporter is not None:
-        where = f"target {link.target}" if link is not None else \
-            f"dask {address}" if address else f"{n_workers} local workers"
+        where = (
+            f"target {link.target}"
+            if link is not None
+            else f"dask {address}"
+            if address
+            else f"{n_workers} local workers"
+        )
         reporter.begin(len(runs), len(done), len(chunks), where)
         for i in sorted(done):
             reporter.finish(done[i])
@@ -255,12 +277,15 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
     def collect(chunk: list[RunConfig], result: list[RunOutcome] | BaseException) -> None:
         for j, run in enumerate(chunk):
             if isinstance(result, BaseException):
-                outcome = RunOutcome(file=str(run_file_path(run, out, backend)),
-                                     status="failed",
-                                       params=run.params, metrics={},
-                                       config_hash=run.config_hash, label=run.label,
-                                       message=f"task failed: {type(result).__name__}: "
-                                               f"{result}")
+                outcome = RunOutcome(
+                    file=str(run_file_path(run, out, backend)),
+                    status="failed",
+                    params=run.params,
+                    metrics={},
+                    config_hash=run.config_hash,
+                    label=run.label,
+                    message=f"task failed: {type(result).__name__}: {result}",
+                )
             elif j < len(result):
                 outcome = result[j]
             else:
@@ -276,8 +301,7 @@ def _sweep_locked(runs: Sequence[RunConfig], out: Path, workers: int | None,
             if address is None and n_workers == 1:
                 _run_inline(chunks, str(out), collect, link, not use_cache)
             elif address is None:
-                _run_local(chunks, str(out), min(n_workers, len(chunks)), collect,
-                           not use_cache)
+                _run_local(chunks, str(out), min(n_workers, len(chunks)), collect, not use_cache)
             else:
                 _run_dask(chunks, str(out), address, collect, not use_cache)
         except KeyboardInterrupt:
@@ -312,8 +336,9 @@ def _run_local(chunks, out: str, workers: int, collect, force: bool = False) -> 
     saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
     os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
     try:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                   initializer=_worker_init, initargs=(os.getpid(),))
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+        )
         _run_local_pool(pool, chunks, out, collect, force)
     finally:
         for k, v in saved.items():
@@ -357,11 +382,13 @@ def _run_dask(chunks, out: str, address: str, collect, force: bool = False) -> N
     try:
         client = Client(address, timeout="20s")
     except (OSError, TimeoutError) as exc:
-        raise ValueError(f"--scheduler {address}: cannot connect to the Dask scheduler "
-                         f"({exc})") from None
+        raise ValueError(
+            f"--scheduler {address}: cannot connect to the Dask scheduler ({exc})"
+        ) from None
     try:
-        futures = client.map(run_chunk, chunks, [out] * len(chunks), [force] * len(chunks),
-                             pure=False)
+        futures = client.map(
+            run_chunk, chunks, [out] * len(chunks), [force] * len(chunks), pure=False
+        )
         chunk_of = {fut.key: chunk for fut, chunk in zip(futures, chunks, strict=True)}
         try:
             for fut in as_completed(futures):
@@ -377,5 +404,3 @@ def _run_dask(chunks, out: str, address: str, collect, force: bool = False) -> N
 
 
 # --------------------------------------------------------------------------- best K
-
-

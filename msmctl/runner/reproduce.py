@@ -44,9 +44,13 @@ def thesis_specs(backend: str = "sim") -> list[Path]:
 def _line(outcome) -> str:
     m = outcome.metrics
     parts = []
-    for key, fmt in (("rmse_m", "RMSE {:.3g} m"), ("energy_A2s", "E {:.4g} A^2 s"),
-                     ("val_nrmse", "val NRMSE {:.3g}"), ("val_rmse_m", "val RMSE {:.3g} m"),
-                     ("y_pp", "y p-p {:.4g}")):
+    for key, fmt in (
+        ("rmse_m", "RMSE {:.3g} m"),
+        ("energy_A2s", "E {:.4g} A^2 s"),
+        ("val_nrmse", "val NRMSE {:.3g}"),
+        ("val_rmse_m", "val RMSE {:.3g} m"),
+        ("y_pp", "y p-p {:.4g}"),
+    ):
         if isinstance(m.get(key), float | int):
             parts.append(fmt.format(m[key]))
     cached = " (cached)" if getattr(outcome, "cached", False) else ""
@@ -54,14 +58,24 @@ def _line(outcome) -> str:
 
 
 def _progress(text: str, start: float) -> None:
-    print(f"msmctl reproduce: {text} ({time.perf_counter() - start:.0f} s elapsed)",
-          file=sys.stderr, flush=True)
+    print(
+        f"msmctl reproduce: {text} ({time.perf_counter() - start:.0f} s elapsed)",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
-def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "results",
-         workers: int | None = None, *, backend: str = "sim", target: str | None = None,
-         key_file: str | os.PathLike | None = None, sets: Sequence[str] = (),
-         only: str | None = None) -> int:
+def main(
+    specs: list[Path] | tuple | None = None,
+    results: str | os.PathLike = "results",
+    workers: int | None = None,
+    *,
+    backend: str = "sim",
+    target: str | None = None,
+    key_file: str | os.PathLike | None = None,
+    sets: Sequence[str] = (),
+    only: str | None = None,
+) -> int:
     """Run each spec, then the report.
 
     Parameters
@@ -92,8 +106,10 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
         specs = [s for s in specs if fnmatch.fnmatch(Path(s).stem, only)]
     if not specs:  # e.g. a wheel built without its data
         where = THESIS_DIR if backend == "sim" else HARDWARE_DIR
-        print(f"msmctl: error: no thesis specs in {where}"
-              + (f" match {only!r}" if only else ""), file=sys.stderr)
+        print(
+            f"msmctl: error: no thesis specs in {where}" + (f" match {only!r}" if only else ""),
+            file=sys.stderr,
+        )
         return 2
     prepared = []
     link = None
@@ -110,15 +126,22 @@ def main(specs: list[Path] | tuple | None = None, results: str | os.PathLike = "
     total, done = sum(len(runs) for _, runs in prepared), 0
     for spec, runs in prepared:
         # progress on stderr (stdout keeps the results): runs done of total, spec, elapsed
-        _progress(f"[{done}/{total} runs] {resources.shown_path(spec)}: {len(runs)} runs "
-                  f"starting", start)
+        _progress(
+            f"[{done}/{total} runs] {resources.shown_path(spec)}: {len(runs)} runs starting", start
+        )
         t0 = time.perf_counter()
         with _target(spec, backend, link) as spec_link:
-            sweep = run_sweep(runs, results / runs[0].spec.name,
-                              workers=None if spec_link else workers, link=spec_link)
+            sweep = run_sweep(
+                runs,
+                results / runs[0].spec.name,
+                workers=None if spec_link else workers,
+                link=spec_link,
+            )
         # experiments/thesis/x.yaml, in a checkout and in an installed package alike
-        print(f"{resources.shown_path(spec)}: {len(sweep.runs)} runs in "
-              f"{time.perf_counter() - t0:.1f} s ({sweep.n_cached} cached)")
+        print(
+            f"{resources.shown_path(spec)}: {len(sweep.runs)} runs in "
+            f"{time.perf_counter() - t0:.1f} s ({sweep.n_cached} cached)"
+        )
         for outcome in sweep.runs:
             print(_line(outcome))
         worst = max(worst, sweep.exit_code)

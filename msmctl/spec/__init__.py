@@ -17,5 +17,15 @@ from msmctl.spec.compose import (
 from msmctl.spec.messages import validate_spec
 from msmctl.spec.yaml import parse_yaml, read_yaml
 
-__all__ = ["RunConfig", "config_hash", "configs_dir", "expand", "grid_label",
-           "load_runs", "load_runs_from_text", "parse_yaml", "read_yaml", "validate_spec"]
+__all__ = [
+    "RunConfig",
+    "config_hash",
+    "configs_dir",
+    "expand",
+    "grid_label",
+    "load_runs",
+    "load_runs_from_text",
+    "parse_yaml",
+    "read_yaml",
+    "validate_spec",
+]

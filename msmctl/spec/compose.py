@@ -52,8 +52,11 @@ def _find_include(name: Any, base_dir: Path, shown: str, key: str) -> Path:
         candidate = (root / name).resolve()
         if candidate.is_file():
             return candidate
-    raise SpecError(f"included file {name!r} not found next to the spec or in "
-                    f"{configs_dir()}", file=shown, key=key)
+    raise SpecError(
+        f"included file {name!r} not found next to the spec or in {configs_dir()}",
+        file=shown,
+        key=key,
+    )
 
 
 def file_sha256(path: Path) -> str:
@@ -76,13 +79,17 @@ def _stored_file(block: dict, base_dir: Path, shown: str, key: str) -> dict:
     try:
         digest = file_sha256(path)
     except OSError as exc:
-        raise SpecError(f"cannot read {path}: {exc.strerror or exc}", file=shown,
-                        key=where) from None
+        raise SpecError(
+            f"cannot read {path}: {exc.strerror or exc}", file=shown, key=where
+        ) from None
     stored = block.get("sha256")
     if stored is not None and stored != digest:
-        raise SpecError(f"{path} has changed since this config was stored (sha256 "
-                        f"{str(stored)[:12]}..., now {digest[:12]}...)", file=shown,
-                        key=_join(key, "sha256"))
+        raise SpecError(
+            f"{path} has changed since this config was stored (sha256 "
+            f"{str(stored)[:12]}..., now {digest[:12]}...)",
+            file=shown,
+            key=_join(key, "sha256"),
+        )
     return {**block, "from": str(path), "sha256": digest}
 
 
@@ -102,8 +109,11 @@ def compose(data: Any, base_dir: Path, shown: str, key: str = "", _stack: tuple 
         return [compose(v, base_dir, shown, _join(key, i), _stack) for i, v in enumerate(data)]
     if not isinstance(data, dict):
         return data
-    own = {k: compose(v, base_dir, shown, _join(key, k), _stack)
-           for k, v in data.items() if k != "include"}
+    own = {
+        k: compose(v, base_dir, shown, _join(key, k), _stack)
+        for k, v in data.items()
+        if k != "include"
+    }
     if "from" in own and "include" not in data:
         return _stored_file(own, base_dir, shown, key)
     if "include" not in data:
@@ -129,16 +139,18 @@ def set_path(data: dict, path: str, value: Any, shown: str, origin: str) -> None
     way; the key's existence is checked later, by validation."""
     parts = path.split(".")
     if not path or any(not p for p in parts):
-        raise SpecError(f"{origin}: expected a dotted key path like sim.fs", file=shown,
-                        key=path or "<empty>")
+        raise SpecError(
+            f"{origin}: expected a dotted key path like sim.fs", file=shown, key=path or "<empty>"
+        )
     node: Any = data
     for i, part in enumerate(parts):
         last = i == len(parts) - 1
         here = ".".join(parts[: i + 1])
         if isinstance(node, list):
             if not part.isdigit() or int(part) >= len(node):
-                raise SpecError(f"{origin}: expected a list index below {len(node)}",
-                                file=shown, key=here)
+                raise SpecError(
+                    f"{origin}: expected a list index below {len(node)}", file=shown, key=here
+                )
             if last:
                 node[int(part)] = value
             else:
@@ -152,8 +164,9 @@ def set_path(data: dict, path: str, value: Any, shown: str, origin: str) -> None
                 node = node[part]
         else:
             prev = ".".join(parts[:i])
-            raise SpecError(f"{origin}: {prev} holds {type(node).__name__}, not a mapping",
-                            file=shown, key=here)
+            raise SpecError(
+                f"{origin}: {prev} holds {type(node).__name__}, not a mapping", file=shown, key=here
+            )
 
 
 def parse_override(text: str, shown: str) -> tuple[str, Any]:
@@ -165,8 +178,9 @@ def parse_override(text: str, shown: str) -> tuple[str, Any]:
     try:
         value = load_yaml(raw) if raw.strip() else None
     except yaml.YAMLError:
-        raise SpecError(f"--set: cannot parse the value {raw!r} as YAML", file=shown,
-                        key=key) from None
+        raise SpecError(
+            f"--set: cannot parse the value {raw!r} as YAML", file=shown, key=key
+        ) from None
     return key, value
 
 
@@ -202,8 +216,9 @@ class RunConfig:
 
 def config_hash(resolved: dict) -> str:
     """Stable hash of a resolved config: sha256 of JSON with sorted keys, no spaces."""
-    text = json.dumps(resolved, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
-                      allow_nan=False)
+    text = json.dumps(
+        resolved, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False
+    )
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
@@ -211,8 +226,13 @@ def _label_value(value: Any) -> str:
     if isinstance(value, list):  # e.g. a list of excitation segments
         return "+".join(_label_value(v) for v in value) or "none"
     if isinstance(value, dict):
-        return str(value.get("label") or value.get("type") or value.get("kind")
-                   or value.get("method") or "block")
+        return str(
+            value.get("label")
+            or value.get("type")
+            or value.get("kind")
+            or value.get("method")
+            or "block"
+        )
     if isinstance(value, float):
         return f"{value:g}"
     return str(value)
@@ -253,14 +273,16 @@ def load_runs(path: str | os.PathLike, sets: Iterable[str] = ()) -> list[RunConf
     if data is None:
         raise SpecError("the file is empty; expected a mapping of keys", file=shown)
     if not isinstance(data, dict):
-        raise SpecError(f"expected a mapping of keys at the top level, got "
-                        f"{type(data).__name__}", file=shown)
+        raise SpecError(
+            f"expected a mapping of keys at the top level, got {type(data).__name__}", file=shown
+        )
     data = compose(data, path.resolve().parent, shown)
     return expand(data, shown, sets)
 
 
-def load_runs_from_text(text: str, shown: str = "<config>", sets: Iterable[str] = (),
-                        base_dir: str | os.PathLike = ".") -> list[RunConfig]:
+def load_runs_from_text(
+    text: str, shown: str = "<config>", sets: Iterable[str] = (), base_dir: str | os.PathLike = "."
+) -> list[RunConfig]:
     """Like :func:`load_runs`, for YAML text (e.g. the ``config`` stored in a run file)."""
     data = parse_yaml(text, shown)
     if not isinstance(data, dict):
@@ -283,8 +305,9 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
     if grid is None:
         grid = {}
     if not isinstance(grid, dict):
-        raise SpecError("expected a mapping of dotted keys to lists of values", file=shown,
-                        key="grid")
+        raise SpecError(
+            "expected a mapping of dotted keys to lists of values", file=shown, key="grid"
+        )
     # a --set of a grid axis fixes that key: the axis is dropped, the set value stays
     for key in origin:
         grid.pop(key, None)
@@ -294,16 +317,19 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
             raise SpecError("this key cannot be a grid axis", file=shown, key=f"grid.{key}")
         values = grid[key]
         if not isinstance(values, list) or not values:
-            raise SpecError("expected a non-empty list of values", file=shown,
-                            key=f"grid.{key}")
+            raise SpecError("expected a non-empty list of values", file=shown, key=f"grid.{key}")
     size = math.prod(len(grid[k]) for k in keys)  # before building: 10^8 points is 10 GB
     if size > MAX_GRID_POINTS:
-        raise SpecError(f"the grid has {size:.4g} points; expected at most "
-                        f"{MAX_GRID_POINTS}", file=shown, key="grid")
+        raise SpecError(
+            f"the grid has {size:.4g} points; expected at most {MAX_GRID_POINTS}",
+            file=shown,
+            key="grid",
+        )
     # a --set inside a grid axis (identifier.adapt_delay under the axis identifier) is
     # set again on every point: the axis's value would replace it silently otherwise
-    inside = [(key, value) for key, value in parsed
-              if any(key.startswith(axis + ".") for axis in keys)]
+    inside = [
+        (key, value) for key, value in parsed if any(key.startswith(axis + ".") for axis in keys)
+    ]
     points = list(itertools.product(*(grid[k] for k in keys))) if keys else [()]
     runs = []
     for point in points:
@@ -316,6 +342,5 @@ def expand(data: dict, shown: str, sets: Iterable[str] = ()) -> list[RunConfig]:
         for key, value in inside:
             set_path(item, key, json.loads(json.dumps(value)), shown, "--set")
         spec = validate_spec(item, shown, origin=notes)
-        runs.append(RunConfig(spec=spec, params=params, label=grid_label(params),
-                              overrides=sets))
+        runs.append(RunConfig(spec=spec, params=params, label=grid_label(params), overrides=sets))
     return runs

@@ -55,9 +55,19 @@ class MeshSpec(Block):
 #: the dumped layout of every identifier (run identity): key -> value where a method has
 #: no such setting, in the order the keys are dumped
 LAYOUT: dict[str, Any] = {
-    "method": None, "label": None, "mesh": None, "initial_weight": None, "gain": None,
-    "eps": None, "offset_gain": None, "step": None, "refine": None, "refine_fraction": None,
-    "through_path": True, "duration": None, "adaptive": False,
+    "method": None,
+    "label": None,
+    "mesh": None,
+    "initial_weight": None,
+    "gain": None,
+    "eps": None,
+    "offset_gain": None,
+    "step": None,
+    "refine": None,
+    "refine_fraction": None,
+    "through_path": True,
+    "duration": None,
+    "adaptive": False,
 }
 
 
@@ -93,8 +103,11 @@ class IdentifierBase(Block):
         is what a stored config of this method holds (see the module docstring)."""
         if isinstance(data, dict):
             own = cls.model_fields
-            data = {k: v for k, v in data.items()
-                    if k in own or k not in LAYOUT or not _is_layout_default(k, v)}
+            data = {
+                k: v
+                for k, v in data.items()
+                if k in own or k not in LAYOUT or not _is_layout_default(k, v)
+            }
         return data
 
     @model_serializer(mode="wrap")
@@ -106,8 +119,11 @@ class IdentifierBase(Block):
 
     def _options(self) -> dict[str, Any]:
         """The estimator keywords of the settings that are set (others: its defaults)."""
-        return {kw: getattr(self, key) for key, kw in self._SETTINGS.items()
-                if getattr(self, key) is not None}
+        return {
+            kw: getattr(self, key)
+            for key, kw in self._SETTINGS.items()
+            if getattr(self, key) is not None
+        }
 
     def build(self, path: LinearPath | None, fs: float, *, true_weights: Any = None) -> Any:
         """The method's estimator, unfitted.
@@ -149,8 +165,7 @@ class RecursiveSpec(IdentifierBase, _MeshMixin):
     offset_gain: NonNegFloat | None = None
     adaptive: bool = False
 
-    _SETTINGS = {"initial_weight": "initial_weight", "gain": "gain",
-                 "offset_gain": "offset_gain"}
+    _SETTINGS = {"initial_weight": "initial_weight", "gain": "gain", "offset_gain": "offset_gain"}
 
     def build(self, path: LinearPath | None, fs: float, *, true_weights: Any = None) -> Any:
         from msmctl.identification import (
@@ -164,8 +179,7 @@ class RecursiveSpec(IdentifierBase, _MeshMixin):
             return RecursivePreisachIdentifier(alpha, beta, true_weights=true_weights, **opts)
         if self.eps is not None:
             opts["eps"] = self.eps
-        return FilteredPreisachIdentifier(alpha, beta, path, true_weights=true_weights,
-                                          **opts)
+        return FilteredPreisachIdentifier(alpha, beta, path, true_weights=true_weights, **opts)
 
 
 class RecursiveUnfilteredSpec(IdentifierBase, _MeshMixin):
@@ -183,8 +197,9 @@ class RecursiveUnfilteredSpec(IdentifierBase, _MeshMixin):
         from msmctl.identification import RecursivePreisachIdentifier
 
         alpha, beta = self.mesh.thresholds()
-        return RecursivePreisachIdentifier(alpha, beta, true_weights=true_weights,
-                                           **self._options())
+        return RecursivePreisachIdentifier(
+            alpha, beta, true_weights=true_weights, **self._options()
+        )
 
 
 class NNLSSpec(IdentifierBase, _MeshMixin):
@@ -210,8 +225,11 @@ class NNLSSpec(IdentifierBase, _MeshMixin):
         from msmctl.identification import PreisachNNLS, RefinedPreisachNNLS
 
         alpha, beta = self.mesh.thresholds()
-        kw = {"path": path if self.through_path else None,
-              "step": 10 if self.step is None else self.step, "skip": 0}
+        kw = {
+            "path": path if self.through_path else None,
+            "step": 10 if self.step is None else self.step,
+            "skip": 0,
+        }
         if not self.refine:
             return PreisachNNLS(alpha, beta, **kw)
         if self.refine_fraction is not None:
@@ -231,8 +249,9 @@ class KPIdentifierSpec(IdentifierBase):
     def build(self, path: LinearPath | None, fs: float, *, true_weights: Any = None) -> Any:
         from msmctl.identification import KPFit
 
-        return KPFit(path=path if self.through_path else None,
-                     step=10 if self.step is None else self.step)
+        return KPFit(
+            path=path if self.through_path else None, step=10 if self.step is None else self.step
+        )
 
 
 class RLSSpec(IdentifierBase, _MeshMixin):
@@ -267,11 +286,27 @@ class RLSSpec(IdentifierBase, _MeshMixin):
     prefilter: Literal["sensor"] | None = None
     support_steps: Annotated[int, Field(ge=0, le=1000)] | None = None
 
-    _LATER_KEYS = ("cd_steps", "ridge", "refine_after", "adapt_every", "adapt_gate",
-                   "adapt_verify", "prefilter", "support_steps", "adapt_delay")
-    _SETTINGS = {"initial_weight": "initial_weight", "step": "step", "refine": "refine",
-                 "refine_fraction": "refine_fraction", "cd_steps": "cd_steps",
-                 "ridge": "ridge", "prefilter": "prefilter", "support_steps": "support_steps"}
+    _LATER_KEYS = (
+        "cd_steps",
+        "ridge",
+        "refine_after",
+        "adapt_every",
+        "adapt_gate",
+        "adapt_verify",
+        "prefilter",
+        "support_steps",
+        "adapt_delay",
+    )
+    _SETTINGS = {
+        "initial_weight": "initial_weight",
+        "step": "step",
+        "refine": "refine",
+        "refine_fraction": "refine_fraction",
+        "cd_steps": "cd_steps",
+        "ridge": "ridge",
+        "prefilter": "prefilter",
+        "support_steps": "support_steps",
+    }
 
     @model_validator(mode="after")
     def _consistent(self) -> RLSSpec:
@@ -280,8 +315,10 @@ class RLSSpec(IdentifierBase, _MeshMixin):
                 raise ValueError(f"{key}: only with refine (the mesh's subdivisions)")
         every = 1.0 if self.adapt_every is None else self.adapt_every
         if self.adapt_delay is not None and not self.adapt_delay < every:
-            raise ValueError(f"adapt_delay: expected less than adapt_every ({every:g} s), "
-                             f"got {self.adapt_delay:g}")
+            raise ValueError(
+                f"adapt_delay: expected less than adapt_every ({every:g} s), "
+                f"got {self.adapt_delay:g}"
+            )
         return self
 
     def build(self, path: LinearPath | None, fs: float, *, true_weights: Any = None) -> Any:
@@ -291,8 +328,9 @@ class RLSSpec(IdentifierBase, _MeshMixin):
         opts = self._options()
         if self.refine_after is not None:  # s -> samples
             opts["refine_after"] = max(1, int(round(float(self.refine_after) * fs)))
-        return RecursiveNNLSIdentifier(alpha, beta, LinearPath() if path is None else path,
-                                       true_weights=true_weights, **opts)
+        return RecursiveNNLSIdentifier(
+            alpha, beta, LinearPath() if path is None else path, true_weights=true_weights, **opts
+        )
 
 
 def _method_tag(value: Any) -> str | None:

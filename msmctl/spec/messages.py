@@ -14,6 +14,7 @@ from msmctl.spec.schema import SPEC_ADAPTER
 def _join(key: str, part: Any) -> str:
     return f"{key}.{part}" if key else str(part)
 
+
 _MESSAGES = {
     "missing": "required key is missing",
     "extra_forbidden": "unknown key",
@@ -49,18 +50,28 @@ def _error_path(loc: Sequence[Any], data: Any) -> str:
 
 
 _EXPECTED = {
-    "int_parsing": "expected an integer", "int_type": "expected an integer",
-    "int_from_float": "expected an integer", "float_parsing": "expected a number",
-    "float_type": "expected a number", "string_type": "expected a string",
-    "bool_parsing": "expected true or false", "bool_type": "expected true or false",
-    "list_type": "expected a list", "tuple_type": "expected a list",
-    "dict_type": "expected a mapping", "model_type": "expected a mapping",
+    "int_parsing": "expected an integer",
+    "int_type": "expected an integer",
+    "int_from_float": "expected an integer",
+    "float_parsing": "expected a number",
+    "float_type": "expected a number",
+    "string_type": "expected a string",
+    "bool_parsing": "expected true or false",
+    "bool_type": "expected true or false",
+    "list_type": "expected a list",
+    "tuple_type": "expected a list",
+    "dict_type": "expected a mapping",
+    "model_type": "expected a mapping",
     "model_attributes_type": "expected a mapping",
 }
 
 
-_BOUNDS = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="),
-           "less_than": ("lt", "<"), "less_than_equal": ("le", "<=")}
+_BOUNDS = {
+    "greater_than": ("gt", ">"),
+    "greater_than_equal": ("ge", ">="),
+    "less_than": ("lt", "<"),
+    "less_than_equal": ("le", "<="),
+}
 
 
 def _describe(err: dict) -> str:
@@ -88,21 +99,36 @@ def _describe(err: dict) -> str:
         msg = err["msg"]
         for prefix in ("Value error, ", "Assertion failed, "):
             if msg.startswith(prefix):
-                msg = msg[len(prefix):]
+                msg = msg[len(prefix) :]
         if msg.startswith("Input should be "):
-            msg = "expected " + msg[len("Input should be "):]
-    if kind not in ("missing", "extra_forbidden", "value_error", "union_tag_not_found") and \
-            "input" in err and not isinstance(err["input"], dict | list):
+            msg = "expected " + msg[len("Input should be ") :]
+    if (
+        kind not in ("missing", "extra_forbidden", "value_error", "union_tag_not_found")
+        and "input" in err
+        and not isinstance(err["input"], dict | list)
+    ):
         msg += f" (got {err['input']!r})"
     return msg
 
 
 def _union_first(errors: list[dict]) -> list[dict]:
     """Prefer errors that are not the noise of trying every member of a plain union."""
-    return sorted(errors, key=lambda e: (e["type"] in ("float_type", "int_type", "none_required",
-                                                       "string_type", "list_type",
-                                                       "literal_error", "dict_type"),
-                                         len(e["loc"])))
+    return sorted(
+        errors,
+        key=lambda e: (
+            e["type"]
+            in (
+                "float_type",
+                "int_type",
+                "none_required",
+                "string_type",
+                "list_type",
+                "literal_error",
+                "dict_type",
+            ),
+            len(e["loc"]),
+        ),
+    )
 
 
 def validate_spec(data: Any, shown: str, *, origin: dict[str, str] | None = None) -> Any:
@@ -112,8 +138,9 @@ def validate_spec(data: Any, shown: str, *, origin: dict[str, str] | None = None
     located at or below them.
     """
     if not isinstance(data, dict):
-        raise SpecError(f"expected a mapping of keys at the top level, got "
-                        f"{type(data).__name__}", file=shown)
+        raise SpecError(
+            f"expected a mapping of keys at the top level, got {type(data).__name__}", file=shown
+        )
     try:
         return SPEC_ADAPTER.validate_python(data)
     except ValidationError as exc:

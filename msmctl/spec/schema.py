@@ -48,17 +48,20 @@ UNITS = ("A", "m", "1")
 def _check_window(window: Pair | None, t0: float, t1: float, name: str) -> None:
     """A window must lie inside the part of the run it measures."""
     if window is not None and not (t0 - 1e-9 <= window[0] and window[1] <= t1 + 1e-9):
-        raise ValueError(f"{name}: expected a window inside the run's [{t0:g}, {t1:g}] s, "
-                         f"got {list(window)}")
+        raise ValueError(
+            f"{name}: expected a window inside the run's [{t0:g}, {t1:g}] s, got {list(window)}"
+        )
 
 
 def _check_delay(delay: float, fs: float, name: str) -> None:
     """The delay line holds whole samples: refuse a delay that is not one."""
     samples = delay * fs
     if abs(samples - round(samples)) > 1e-6:
-        raise ValueError(f"{name}: expected a whole number of samples at sim.fs = {fs:g} Hz "
-                         f"(a multiple of {1 / fs:g} s), got {delay:g} s = {samples:g} "
-                         f"samples")
+        raise ValueError(
+            f"{name}: expected a whole number of samples at sim.fs = {fs:g} Hz "
+            f"(a multiple of {1 / fs:g} s), got {delay:g} s = {samples:g} "
+            f"samples"
+        )
 
 
 def _check_pair(pair: Pair | None, name: str) -> None:
@@ -125,19 +128,24 @@ class PreisachSpec(Block):
         if explicit:
             if len(explicit) != 3:
                 missing = sorted({"alpha", "beta", "weights"} - set(explicit))
-                raise ValueError(f"an explicit relay set needs alpha, beta and weights; "
-                                 f"missing {', '.join(missing)}")
+                raise ValueError(
+                    f"an explicit relay set needs alpha, beta and weights; "
+                    f"missing {', '.join(missing)}"
+                )
             if not len(self.alpha) == len(self.beta) == len(self.weights) >= 1:
-                raise ValueError("alpha, beta and weights: expected non-empty lists of equal "
-                                 "length")
+                raise ValueError(
+                    "alpha, beta and weights: expected non-empty lists of equal length"
+                )
             if any(b > a for a, b in zip(self.alpha, self.beta, strict=True)):
                 raise ValueError("beta: expected beta <= alpha for every relay")
         else:
             if not self.lo < self.hi:
                 raise ValueError(f"lo, hi: expected lo < hi, got lo={self.lo}, hi={self.hi}")
             if isinstance(self.density, list) and len(self.density) != self.n_relays:
-                raise ValueError(f"density: expected {self.n_relays} weights for n={self.n}, "
-                                 f"got {len(self.density)}")
+                raise ValueError(
+                    f"density: expected {self.n_relays} weights for n={self.n}, "
+                    f"got {len(self.density)}"
+                )
         for name in ("weights", "density"):
             values = getattr(self, name)
             if isinstance(values, list) and any(w < 0 for w in values):
@@ -179,8 +187,9 @@ class KPSpec(Block):
     @model_validator(mode="after")
     def _consistent(self) -> KPSpec:
         if not len(self.alpha) == len(self.beta) == len(self.weights) == len(self.widths) >= 1:
-            raise ValueError("alpha, beta, weights, widths: expected non-empty lists of equal "
-                             "length")
+            raise ValueError(
+                "alpha, beta, weights, widths: expected non-empty lists of equal length"
+            )
         if any(b > a for a, b in zip(self.alpha, self.beta, strict=True)):
             raise ValueError("beta: expected beta <= alpha for every operator")
         return self
@@ -414,8 +423,9 @@ class DynamicsSpec(Block):
     @model_validator(mode="after")
     def _proper(self) -> DynamicsSpec:
         if len(self.num) > len(self.den):
-            raise ValueError("num: improper transfer function (more numerator coefficients "
-                             "than denominator)")
+            raise ValueError(
+                "num: improper transfer function (more numerator coefficients than denominator)"
+            )
         if self.den[0] == 0:
             raise ValueError("den: the leading coefficient must not be 0")
         return self
@@ -550,8 +560,10 @@ class HysteresisExperiment(ExperimentBase):
         if self.measurement is None:
             for key in ("model", "input"):
                 if getattr(self, key) is None:
-                    raise ValueError(f"{key}: required key is missing (or give a recorded "
-                                     f"measurement: {{from: FILE}})")
+                    raise ValueError(
+                        f"{key}: required key is missing (or give a recorded "
+                        f"measurement: {{from: FILE}})"
+                    )
         return self
 
 
@@ -584,8 +596,10 @@ class TrackingExperiment(ExperimentBase):
     def _check(self) -> TrackingExperiment:
         _check_pair(self.window, "window")
         if self.reference.units != "m":
-            raise ValueError("reference.units: a tracking reference is a displacement, "
-                             f"expected 'm', got {self.reference.units!r}")
+            raise ValueError(
+                "reference.units: a tracking reference is a displacement, "
+                f"expected 'm', got {self.reference.units!r}"
+            )
         _check_window(self.window, 0.0, self.sim.duration, "window")
         _check_delay(self.plant.dynamics.delay, self.sim.fs, "plant.dynamics.delay")
         return self
@@ -694,21 +708,32 @@ class IdentificationExperiment(ExperimentBase):
         if self.control is not None:
             ident = self.identifier.duration
             if ident is None:
-                raise ValueError("identifier.duration: a control phase needs the "
-                                 "identification phase's length (s)")
+                raise ValueError(
+                    "identifier.duration: a control phase needs the "
+                    "identification phase's length (s)"
+                )
             if ident >= self.sim.duration:
-                raise ValueError(f"identifier.duration: expected < sim.duration "
-                                 f"({self.sim.duration:g} s), got {ident:g}")
+                raise ValueError(
+                    f"identifier.duration: expected < sim.duration "
+                    f"({self.sim.duration:g} s), got {ident:g}"
+                )
             _check_pair(self.control.window, "control.window")
             _check_window(self.control.window, ident, self.sim.duration, "control.window")
             if self.control.reference.units != "m":
-                raise ValueError("control.reference.units: a tracking reference is a "
-                                 f"displacement, expected 'm', got "
-                                 f"{self.control.reference.units!r}")
-        if getattr(self.identifier, "eps", None) is not None and \
-                self.plant.dynamics is None and self.sensor.filter_hz is None:
-            raise ValueError("identifier.eps: regularises the identifier through a path; "
-                             "expected plant.dynamics or sensor.filter_hz (or no eps)")
+                raise ValueError(
+                    "control.reference.units: a tracking reference is a "
+                    f"displacement, expected 'm', got "
+                    f"{self.control.reference.units!r}"
+                )
+        if (
+            getattr(self.identifier, "eps", None) is not None
+            and self.plant.dynamics is None
+            and self.sensor.filter_hz is None
+        ):
+            raise ValueError(
+                "identifier.eps: regularises the identifier through a path; "
+                "expected plant.dynamics or sensor.filter_hz (or no eps)"
+            )
         return self
 
     def _check_sources(self) -> None:
@@ -717,17 +742,23 @@ class IdentificationExperiment(ExperimentBase):
         if self.measurement is None:
             for key in ("model", "excitation"):
                 if getattr(self, key) is None:
-                    raise ValueError(f"{key}: required key is missing (or give a recorded "
-                                     f"measurement: {{from: FILE}})")
+                    raise ValueError(
+                        f"{key}: required key is missing (or give a recorded "
+                        f"measurement: {{from: FILE}})"
+                    )
             if self.validation.from_ is not None:
-                raise ValueError("validation.from: a recorded validation needs a recorded "
-                                 "measurement (measurement: {from: FILE}); a simulated "
-                                 "run validates against its true model")
+                raise ValueError(
+                    "validation.from: a recorded validation needs a recorded "
+                    "measurement (measurement: {from: FILE}); a simulated "
+                    "run validates against its true model"
+                )
             return
         for key in ("model", "excitation", "control"):
             if getattr(self, key) is not None:
-                raise ValueError(f"{key}: not with a recorded measurement (measurement.from "
-                                 f"holds the data; there is no simulated plant)")
+                raise ValueError(
+                    f"{key}: not with a recorded measurement (measurement.from "
+                    f"holds the data; there is no simulated plant)"
+                )
 
 
 # Add new kinds here (and their functions to msmctl.runner.execute.EXPERIMENTS).

@@ -28,11 +28,14 @@ class _Loader(yaml.SafeLoader):
     """
 
 
-_FLOAT_12 = re.compile(r"""^(?:
+_FLOAT_12 = re.compile(
+    r"""^(?:
     [-+]?(?:[0-9][0-9_]*)?\.[0-9_]*(?:[eE][-+]?[0-9]+)?
   | [-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
   | [-+]?\.(?:inf|Inf|INF)
-  | \.(?:nan|NaN|NAN))$""", re.X)
+  | \.(?:nan|NaN|NAN))$""",
+    re.X,
+)
 
 _Loader.yaml_implicit_resolvers = {
     first: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:float"]
@@ -52,8 +55,11 @@ def _refuse_duplicate_keys(node: yaml.MappingNode) -> None:
         if key in seen:
             mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
-                None, None, f"key {key!r} appears twice in one mapping (first at line "
-                f"{seen[key].line + 1})", mark)
+                None,
+                None,
+                f"key {key!r} appears twice in one mapping (first at line {seen[key].line + 1})",
+                mark,
+            )
         seen[key] = key_node.start_mark
 
 

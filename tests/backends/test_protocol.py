@@ -24,12 +24,15 @@ HS = p.Codec(KEY)
 u32 = st.integers(0, 2**32 - 1)
 
 
-@given(kind=st.sampled_from(sorted(p.KIND_NAMES)), session=u32, seq=u32,
-       payload=st.binary(max_size=300))
+@given(
+    kind=st.sampled_from(sorted(p.KIND_NAMES)),
+    session=u32,
+    seq=u32,
+    payload=st.binary(max_size=300),
+)
 def test_round_trip_of_every_kind(kind, session, seq, payload):
     plain = kind == p.TELEMETRY_PLAIN
-    msg = SESSION.decode(SESSION.encode(kind, session, seq, payload, mac=not plain),
-                         plain_ok=plain)
+    msg = SESSION.decode(SESSION.encode(kind, session, seq, payload, mac=not plain), plain_ok=plain)
     assert msg == p.Message(kind, session, seq, payload)
 
 
@@ -94,8 +97,8 @@ def test_decode_accepts_any_bytes_like(view):
 
 def test_payloads_decode_as_documented():
     welcome = struct.pack("<BBHIQQ", p.OK, 0, 0, 7, HN, TN) + struct.pack(
-        "<ddddQQddII32sQII", 0.0, 5.0, 1.0, 2e4, 100, 1 << 20, 0.05, 10.0, 0, 1, b"h" * 32,
-        42, 3, 0)
+        "<ddddQQddII32sQII", 0.0, 5.0, 1.0, 2e4, 100, 1 << 20, 0.05, 10.0, 0, 1, b"h" * 32, 42, 3, 0
+    )
     w = p.decode_welcome(welcome)
     assert (w.session, w.host_nonce, w.target_nonce) == (7, HN, TN)
     assert w.target["rated_hi"] == 5.0 and w.target["pending"]

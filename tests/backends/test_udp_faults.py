@@ -41,9 +41,22 @@ def spec(tmp_path):
 
 
 def _run_in_child(spec, tp, out) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "msmctl", "run", str(spec),
-                             *target_args(tp), "--out", str(out), "--json"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "msmctl",
+            "run",
+            str(spec),
+            *target_args(tp),
+            "--out",
+            str(out),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for(tp, text: str, count: int = 1, timeout: float = 120.0) -> None:
@@ -62,7 +75,8 @@ def _main_file(out):
 
 
 def test_a_killed_host_leaves_0_a_and_the_next_run_stores_its_samples_first(
-        spec, tmp_path, local_target):
+    spec, tmp_path, local_target
+):
     tp = local_target(spec)
     out = tmp_path / "out"
     host = _run_in_child(spec, tp, out)
@@ -74,8 +88,7 @@ def test_a_killed_host_leaves_0_a_and_the_next_run_stores_its_samples_first(
     host.wait(10)
     _wait_for(tp, "run end", timeout=5.0)  # heartbeat timeout 0.5 s, then the ramp
     assert "HOST_LOST" in tp.stderr()
-    res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--out", str(out),
-                                   "--json"])
+    res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--out", str(out), "--json"])
     assert res.exit_code == 0, res.output
     assert "stored the target's kept log" in res.stderr
     (kept,) = (out / "recovered").glob("*.h5")
@@ -98,7 +111,8 @@ def test_a_killed_host_leaves_0_a_and_the_next_run_stores_its_samples_first(
 
 
 def test_a_killed_target_leaves_the_samples_telemetry_brought_as_failed(
-        spec, tmp_path, local_target):
+    spec, tmp_path, local_target
+):
     tp = local_target(spec)
     out = tmp_path / "out"
     host = _run_in_child(spec, tp, out)
@@ -118,7 +132,8 @@ def test_a_killed_target_leaves_the_samples_telemetry_brought_as_failed(
 
 
 def test_ctrl_c_stops_the_run_at_0_a_and_stores_every_sample_as_interrupted(
-        spec, tmp_path, local_target):
+    spec, tmp_path, local_target
+):
     tp = local_target(spec)
     out = tmp_path / "out"
     host = _run_in_child(spec, tp, out)
@@ -137,11 +152,11 @@ def test_ctrl_c_stops_the_run_at_0_a_and_stores_every_sample_as_interrupted(
 
 
 def test_a_full_disk_keeps_the_log_on_the_target_until_there_is_space(
-        spec, tmp_path, local_target, monkeypatch):
+    spec, tmp_path, local_target, monkeypatch
+):
     tp = local_target(spec, sets=["sim.duration=1.0"])
     out = tmp_path / "out"
-    args = ["run", str(spec), "--set", "sim.duration=1.0", *target_args(tp), "--out",
-            str(out)]
+    args = ["run", str(spec), "--set", "sim.duration=1.0", *target_args(tp), "--out", str(out)]
 
     def no_space(sig):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -171,15 +186,22 @@ def _sets(spec):
     from msmctl.build import build_blocks
     from msmctl.spec import load_runs
 
-    (run,) = load_runs(spec, ["controller.mode=both", "sim.duration=0.2",
-                              "controller.feedforward.model={type: preisach, n: 35, lo: 0.001, "
-                              "hi: 4.99, density: random}"])
+    (run,) = load_runs(
+        spec,
+        [
+            "controller.mode=both",
+            "sim.duration=0.2",
+            "controller.feedforward.model={type: preisach, n: 35, lo: 0.001, "
+            "hi: 4.99, density: random}",
+        ],
+    )
     _, controller, _ = build_blocks(run.spec)
     controller.reset()
     good = from_controller(controller, np.full(400, 1e-4), **Link("x:1").policy(FS))
     d = decode_set(good)
-    fields = {k: d[k] for k in d if k not in ("version", "total_bytes", "ref", "mpf", "mpi",
-                                              "msf", "msi")}
+    fields = {
+        k: d[k] for k in d if k not in ("version", "total_bytes", "ref", "mpf", "mpi", "msf", "msi")
+    }
     arrays = [d[k].copy() for k in ("ref", "mpf", "mpi", "msf", "msi")]
 
     def with_(**change):
@@ -202,7 +224,8 @@ def _sets(spec):
 
 
 def test_invalid_parameter_sets_are_refused_with_a_reason_and_the_target_serves_on(
-        spec, local_target):
+    spec, local_target
+):
     import hashlib
 
     from msmctl.backends import protocol as proto
@@ -246,8 +269,7 @@ validation: {duration: 2.0, seed: 11}
 """
 
 
-def test_a_host_killed_between_phases_leaves_the_measured_phase_on_disk(tmp_path,
-                                                                      local_target):
+def test_a_host_killed_between_phases_leaves_the_measured_phase_on_disk(tmp_path, local_target):
     spec = write_yaml(tmp_path / "ident.yaml", IDENT)
     tp = local_target(spec)
     out = tmp_path / "out"
@@ -264,8 +286,7 @@ def test_a_host_killed_between_phases_leaves_the_measured_phase_on_disk(tmp_path
     _wait_for(tp, "run end", count=2, timeout=5.0)
     # the next run stores the killed validation run first, then measures anew; the
     # phases of a run stored whole are not left behind
-    res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--out", str(out),
-                                   "--json"])
+    res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--out", str(out), "--json"])
     assert res.exit_code == 0, res.output
     assert _main_file(out).status == "completed"
     left = sorted(p.name for p in (out / "recovered").glob("*.h5"))
@@ -273,7 +294,8 @@ def test_a_host_killed_between_phases_leaves_the_measured_phase_on_disk(tmp_path
 
 
 def test_the_overrun_policy_disarms_a_stalled_target_at_0_a_and_keeps_every_sample(
-        spec, tmp_path, local_target):
+    spec, tmp_path, local_target
+):
     """A target stalled for 150 ms (SIGSTOP) has missed 300 deadlines in a row; 50 ms of
     them (the default policy) disarm the run: 0 A at once, the log kept, the run failed."""
     import os

@@ -24,8 +24,9 @@ from msmctl.build import plant_file_for_spec
 from msmctl.runner.execute import execute, prepare
 from msmctl.store import read_run
 
-pytestmark = pytest.mark.skipif(missing_toolchain() is not None,
-                                reason=f"msmtarget cannot be built: {missing_toolchain()}")
+pytestmark = pytest.mark.skipif(
+    missing_toolchain() is not None, reason=f"msmtarget cannot be built: {missing_toolchain()}"
+)
 
 #: metrics that time the machine, not the run, and ``n_relays``: the size of the spec's
 #: model, which the simulation evaluates and a rig does not (it measures its actuator)
@@ -45,18 +46,19 @@ def run_both(spec: str, sets: list[str], tmp_path, select: str | None = None):
     execute(spec, sets, tmp_path / "sim", runs=sim_runs, backend="sim", lock=False)
     with LocalTarget(plant_file_for_spec(spec, sets=sets), sanitized=True) as tp:
         link = Link(tp.address, str(tp.key_file), overrun_max_row_s=0.0)
-        done = execute(spec, sets, tmp_path / "udp", runs=udp_runs, backend="udp", link=link,
-                       lock=False)
+        done = execute(
+            spec, sets, tmp_path / "udp", runs=udp_runs, backend="udp", link=link, lock=False
+        )
         err = tp.stderr()
     assert tp.proc.returncode == 0, err[-2000:]
     assert "runtime error" not in err and "AddressSanitizer" not in err, err[-2000:]
-    assert [o.status for o in done.runs] == ["completed"] * len(udp_runs), \
-        [o.message for o in done.runs]
+    assert [o.status for o in done.runs] == ["completed"] * len(udp_runs), [
+        o.message for o in done.runs
+    ]
     pairs = []
     for o in done.runs:
         udp = read_run(o.file, load_model=False)
-        sim = read_run(next((tmp_path / "sim").glob(f"*-{o.config_hash[:8]}.h5")),
-                       load_model=False)
+        sim = read_run(next((tmp_path / "sim").glob(f"*-{o.config_hash[:8]}.h5")), load_model=False)
         pairs.append((sim, udp))
     return pairs
 
@@ -66,19 +68,25 @@ def assert_same(sim, udp) -> None:
     a, b = _arrays(sim), _arrays(udp)
     missing = sorted(set(a) - set(b))
     assert not missing, f"signals missing from the udp run: {missing}"
-    differ = [k for k in a if a[k].shape != b[k].shape
-              or not np.array_equal(a[k], b[k], equal_nan=True)]
+    differ = [
+        k for k in a if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k], equal_nan=True)
+    ]
     assert not differ, f"signals differ: {differ}"
-    bad = {k: (v, udp.metrics.get(k)) for k, v in sim.metrics.items()
-           if k not in TIMING and udp.metrics.get(k) != v
-           and not (isinstance(v, float) and np.isnan(v) and np.isnan(udp.metrics.get(k)))}
+    bad = {
+        k: (v, udp.metrics.get(k))
+        for k, v in sim.metrics.items()
+        if k not in TIMING
+        and udp.metrics.get(k) != v
+        and not (isinstance(v, float) and np.isnan(v) and np.isnan(udp.metrics.get(k)))
+    }
     assert not bad, f"metrics differ: {bad}"
 
 
 def test_table_5_3_six_runs_are_the_simulation_bit_for_bit(tmp_path):
     # shortened to 1 s (the issue's 2 s: the same loop, half the wall time of the suite)
-    pairs = run_both(f"{THESIS}/table5_3_tracking.yaml",
-                     ["sim.duration=1", "window=[0.5, 1.0]"], tmp_path)
+    pairs = run_both(
+        f"{THESIS}/table5_3_tracking.yaml", ["sim.duration=1", "window=[0.5, 1.0]"], tmp_path
+    )
     assert len(pairs) == 6
     for sim, udp in pairs:
         assert_same(sim, udp)
@@ -88,13 +96,19 @@ def test_table_5_3_six_runs_are_the_simulation_bit_for_bit(tmp_path):
 
 
 def test_a_hysteresis_spec_measures_the_models_loop_bit_for_bit(tmp_path):
-    (sim, udp), = run_both(f"{THESIS}/fig2_9_hysteresis.yaml", ["sim.duration=2"], tmp_path,
-                           select="input=sine")
+    ((sim, udp),) = run_both(
+        f"{THESIS}/fig2_9_hysteresis.yaml", ["sim.duration=2"], tmp_path, select="input=sine"
+    )
     assert_same(sim, udp)
 
 
-SHORT = ["sim.duration=3", "identifier.duration=1.5", "validation.duration=0.5",
-         "sensor.noise_std=0", "control.window=[2.5, 3.0]"]
+SHORT = [
+    "sim.duration=3",
+    "identifier.duration=1.5",
+    "validation.duration=0.5",
+    "sensor.noise_std=0",
+    "control.window=[2.5, 3.0]",
+]
 
 
 def _adaptive_spec(tmp_path) -> str:
@@ -113,8 +127,9 @@ def _adaptive_spec(tmp_path) -> str:
 def test_identification_with_a_control_phase_is_the_simulation_bit_for_bit(label, tmp_path):
     """nnls (offline), rls (online) and the adaptive rls run with SWAPs 10 ms after their
     points: excitation, validation and the control phase, each a run on the target."""
-    (sim, udp), = run_both(_adaptive_spec(tmp_path), SHORT, tmp_path,
-                           select=f"identifier={label}_reference=sine0.22mm")
+    ((sim, udp),) = run_both(
+        _adaptive_spec(tmp_path), SHORT, tmp_path, select=f"identifier={label}_reference=sine0.22mm"
+    )
     assert_same(sim, udp)
     a, b = read_run(sim.path).model, read_run(udp.path).model
     assert np.array_equal(a.weights, b.weights) and a.offset == b.offset
@@ -127,7 +142,7 @@ def test_identification_with_a_control_phase_is_the_simulation_bit_for_bit(label
 def test_a_noisy_excitation_is_measured_bit_for_bit(tmp_path):
     spec = f"{THESIS}/fig4_8_online.yaml"
     sets = ["sim.duration=2", "validation.duration=1"]
-    (sim, udp), = run_both(spec, sets, tmp_path)
+    ((sim, udp),) = run_both(spec, sets, tmp_path)
     a, b = _arrays(sim), _arrays(udp)
     for name in ("u", "x_h", "y", "y_model", "diff_error"):  # the identification phase
         assert np.array_equal(a[name], b[name]), name

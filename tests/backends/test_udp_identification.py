@@ -50,8 +50,6 @@ window: [1.0, 3.0]
 """
 
 
-
-
 def _run(spec, *args, code=0):
     res = CliRunner().invoke(app, ["run", str(spec), "--json", *map(str, args)])
     assert code is None or res.exit_code == code, res.output
@@ -77,8 +75,7 @@ def identified(tmp_path_factory):
     return root, sim, hw
 
 
-def test_identification_on_the_target_then_tracking_with_the_stored_model(identified,
-                                                                         local_target):
+def test_identification_on_the_target_then_tracking_with_the_stored_model(identified, local_target):
     root, sim, hw = identified
     assert hw["status"] == "completed", hw["message"]
     m = hw["metrics"]
@@ -104,19 +101,22 @@ def test_identification_on_the_target_then_tracking_with_the_stored_model(identi
     assert thw["metrics"]["rmse_m"] == tsim["metrics"]["rmse_m"]
 
 
-@pytest.mark.parametrize("method,extra", [
-    ("recursive", ", gain: 0.05, eps: 10.0"),
-    ("nnls", ""),
-    ("nnls", ", refine: 4, label: nnls_refined"),
-    ("kp", ""),
-])
-def test_every_method_identifies_from_the_hardware_measurement(identified, method, extra,
-                                                                tmp_path):
+@pytest.mark.parametrize(
+    "method,extra",
+    [
+        ("recursive", ", gain: 0.05, eps: 10.0"),
+        ("nnls", ""),
+        ("nnls", ", refine: 4, label: nnls_refined"),
+        ("kp", ""),
+    ],
+)
+def test_every_method_identifies_from_the_hardware_measurement(identified, method, extra, tmp_path):
     root, _, hw = identified
     assert hw["status"] == "completed", hw["message"]
     spec = tmp_path / "again.yaml"
     mesh = "" if method == "kp" else ", mesh: {n: 12}"  # KP has no mesh
-    spec.write_text(textwrap.dedent(f"""\
+    spec.write_text(
+        textwrap.dedent(f"""\
         name: again
         kind: identification
         sim: {{fs: 2000.0, duration: 10.0}}
@@ -124,14 +124,13 @@ def test_every_method_identifies_from_the_hardware_measurement(identified, metho
           dynamics: {{num: [45.57], den: [1.0, 737.9, 5.439e5], delay: 0.002}}
         sensor: {{filter_hz: 10.0}}
         identifier: {{method: {method}{mesh}{extra}}}
-        measurement: {{from: {hw['file']}}}
+        measurement: {{from: {hw["file"]}}}
         validation: {{duration: 1.5}}
-    """))
+    """)
+    )
     run = _run(spec, "--out", tmp_path / "out")
     assert run["status"] == "completed", run["message"]
     m = run["metrics"]
     assert m["measurement_source"] == "run:identification"
     assert m["val_reference"] == "measurement" and np.isfinite(m["val_rmse_m"])
     assert read_run(run["file"]).model is not None
-
-

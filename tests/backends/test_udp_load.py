@@ -43,14 +43,30 @@ def burners(n: int):
 
 
 def _run(spec, tp, out, stop_host_s: float = 0.0):
-    proc = subprocess.Popen([sys.executable, "-m", "msmctl", "run", str(spec),
-                             *target_args(tp), "--out", str(out), "--json"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "msmctl",
+            "run",
+            str(spec),
+            *target_args(tp),
+            "--out",
+            str(out),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     if stop_host_s:
         starts = tp.stderr().count("run start")
         end = time.monotonic() + 120.0
-        while tp.stderr().count("run start") == starts and time.monotonic() < end \
-                and proc.poll() is None:
+        while (
+            tp.stderr().count("run start") == starts
+            and time.monotonic() < end
+            and proc.poll() is None
+        ):
             time.sleep(0.01)
         time.sleep(0.7)
         proc.send_signal(signal.SIGSTOP)

@@ -24,10 +24,24 @@ def test_reproduce_on_a_local_target_writes_hardware_runs_and_the_report(tmp_pat
     if missing_toolchain():
         pytest.skip(f"msmtarget cannot be built here: {missing_toolchain()}")
     out = tmp_path / "results"
-    res = CliRunner().invoke(app, [
-        "reproduce", "--backend", "udp", "--only", "table5_4*", "--out", str(out),
-        "--set", "sim.duration=0.3", "--set", "window=[0.1,0.3]",
-        "--set", "hardware.settle_s=0.05"])
+    res = CliRunner().invoke(
+        app,
+        [
+            "reproduce",
+            "--backend",
+            "udp",
+            "--only",
+            "table5_4*",
+            "--out",
+            str(out),
+            "--set",
+            "sim.duration=0.3",
+            "--set",
+            "window=[0.1,0.3]",
+            "--set",
+            "hardware.settle_s=0.05",
+        ],
+    )
     assert res.exit_code == 0, res.output
     files = sorted((out / "table5_4_energy_hw").glob("*-udp-*.h5"))
     assert len(files) == 10
@@ -38,5 +52,5 @@ def test_reproduce_on_a_local_target_writes_hardware_runs_and_the_report(tmp_pat
     assert {r.metrics["error_signal"] for r in recs} == {"x"}
     assert {r.metrics["target_io"] for r in recs} == {"sim"}
     report = (out / "report.md").read_text()
-    table = report[report.index("Table 5.4"):]
+    table = report[report.index("Table 5.4") :]
     assert "table5_4_energy_hw" in table  # the hardware rows in the thesis's table

@@ -49,14 +49,17 @@ def _files(out):
 
 
 def test_a_hardware_k_sweep_resumes_after_a_kill_and_keeps_the_killed_runs_samples(
-        spec, tmp_path, local_target):
+    spec, tmp_path, local_target
+):
     tp = local_target(spec)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "msmctl", *_sweep_args(spec, tp, out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "msmctl", *_sweep_args(spec, tp, out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     t_end = time.monotonic() + 180.0  # a fresh machine compiles the loop first
-    while tp.stderr().count("run start") < 2 and time.monotonic() < t_end \
-            and proc.poll() is None:
+    while tp.stderr().count("run start") < 2 and time.monotonic() < t_end and proc.poll() is None:
         time.sleep(0.02)
     time.sleep(0.3)  # into the second run
     proc.kill()
@@ -84,14 +87,18 @@ def test_a_hardware_k_sweep_resumes_after_a_kill_and_keeps_the_killed_runs_sampl
 def test_hardware_sweeps_refuse_parallel_workers_and_dask(spec, tmp_path):
     create_key(tmp_path / "k")
     hw = ["--backend", "udp", "--target", "127.0.0.1:9", "--key-file", str(tmp_path / "k")]
-    for extra, needle in ((["--workers", "2"], "one run at a time"),
-                          (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler")):
-        res = CliRunner().invoke(app, ["sweep-k", str(spec), "--k", KS, *hw, *extra,
-                                       "--out", str(tmp_path / "o")])
+    for extra, needle in (
+        (["--workers", "2"], "one run at a time"),
+        (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler"),
+    ):
+        res = CliRunner().invoke(
+            app, ["sweep-k", str(spec), "--k", KS, *hw, *extra, "--out", str(tmp_path / "o")]
+        )
         assert res.exit_code == 2, res.output
         assert needle in res.stderr and len(res.stderr.strip().splitlines()) == 1
-    res = CliRunner().invoke(app, ["sweep", str(spec), "--backend", "udp", "--out",
-                                   str(tmp_path / "o")])
+    res = CliRunner().invoke(
+        app, ["sweep", str(spec), "--backend", "udp", "--out", str(tmp_path / "o")]
+    )
     assert res.exit_code == 2 and "--target" in res.stderr
     assert not list((tmp_path / "o").glob("*.h5"))
 
@@ -100,7 +107,14 @@ def test_resume_takes_a_stored_run_only_from_its_own_backend(spec, tmp_path):
     (run,) = load_runs(spec)
     result = RunResult(signals={"t": (np.zeros(1), "s")}, metrics={}, status="completed")
     path = tmp_path / f"{run.label}-{run.config_hash[:8]}.h5"
-    write_run(path, result, config_text=run.yaml_text, config_hash=run.config_hash,
-              seed=0, schema_version=1, backend="sim")
+    write_run(
+        path,
+        result,
+        config_text=run.yaml_text,
+        config_hash=run.config_hash,
+        seed=0,
+        schema_version=1,
+        backend="sim",
+    )
     assert cached_outcome(run, tmp_path, backend="sim") is not None
     assert cached_outcome(run, tmp_path, backend="udp") is None

@@ -33,8 +33,9 @@ def spec(tmp_path):
 
 def test_a_tracking_spec_runs_unchanged_on_the_target(spec, tmp_path, local_target):
     tp = local_target(spec)
-    res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--out",
-                                   str(tmp_path / "o"), "--json"])
+    res = CliRunner().invoke(
+        app, ["run", str(spec), *target_args(tp), "--out", str(tmp_path / "o"), "--json"]
+    )
     assert res.exit_code == 0, res.output
     (run,) = json.loads(res.stdout)["runs"]
     assert run["status"] == "completed" and "-udp-" in run["file"]
@@ -45,7 +46,8 @@ def test_a_tracking_spec_runs_unchanged_on_the_target(spec, tmp_path, local_targ
     assert t.size == 2000 and np.all((u >= 0.0) & (u <= 5.0))
     sel = (t >= 0.5 - 1e-12) & (t <= 1.0 + 1e-12)
     assert np.sqrt(np.mean((r[sel] - x[sel]) ** 2)) == pytest.approx(
-        rec.metrics["rmse_m"], rel=1e-12)
+        rec.metrics["rmse_m"], rel=1e-12
+    )
     assert rec.metrics["error_signal"] == "x" and rec.metrics["target_io"] == "sim"
     assert rec.metrics["target_log_lossless"] == 1
     assert 0 < rec.metrics["target_wake_p50_s"] <= rec.metrics["target_wake_max_s"]
@@ -54,23 +56,43 @@ def test_a_tracking_spec_runs_unchanged_on_the_target(spec, tmp_path, local_targ
 def test_no_target_gives_a_failed_run_not_a_traceback(spec, tmp_path):
     create_key(tmp_path / "k")
     # nothing listens on this loopback port: HELLO is never answered
-    res = CliRunner().invoke(app, ["run", str(spec), "--backend", "udp", "--target",
-                                   "127.0.0.1:9", "--start-timeout", "0.5", "--out",
-                                   str(tmp_path), "--json", "--key-file", str(tmp_path / "k")])
+    res = CliRunner().invoke(
+        app,
+        [
+            "run",
+            str(spec),
+            "--backend",
+            "udp",
+            "--target",
+            "127.0.0.1:9",
+            "--start-timeout",
+            "0.5",
+            "--out",
+            str(tmp_path),
+            "--json",
+            "--key-file",
+            str(tmp_path / "k"),
+        ],
+    )
     assert res.exit_code == 1
     (run,) = json.loads(res.stdout)["runs"]
     assert run["status"] == "failed" and "no answer to HELLO" in run["message"]
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["--backend", "udp"], "--target"),
-    (["--backend", "udp", "--target", "nowhere"], "HOST:PORT"),
-    (["--backend", "udp", "--target", "127.0.0.1:9", "--key-file", "/nonexistent/k"],
-     "no key file"),
-    (["--backend", "udp", "--target", "127.0.0.1:9", "--link", "radio"], "--link"),
-    (["--backend", "tcp"], "backend"),
-    (["--set", "plant.current_limits=[0, 6]"], "rated range"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--backend", "udp"], "--target"),
+        (["--backend", "udp", "--target", "nowhere"], "HOST:PORT"),
+        (
+            ["--backend", "udp", "--target", "127.0.0.1:9", "--key-file", "/nonexistent/k"],
+            "no key file",
+        ),
+        (["--backend", "udp", "--target", "127.0.0.1:9", "--link", "radio"], "--link"),
+        (["--backend", "tcp"], "backend"),
+        (["--set", "plant.current_limits=[0, 6]"], "rated range"),
+    ],
+)
 def test_bad_hardware_arguments_and_unsafe_limits_are_refused(spec, tmp_path, args, needle):
     res = CliRunner().invoke(app, ["run", str(spec), "--out", str(tmp_path), *args])
     assert res.exit_code == 2, res.output
@@ -82,8 +104,19 @@ def test_the_dedicated_link_profile_runs_the_same_record(spec, tmp_path, local_t
     tp = local_target(spec)
     files = []
     for profile in ("authenticated", "dedicated-link"):
-        res = CliRunner().invoke(app, ["run", str(spec), *target_args(tp), "--link", profile,
-                                       "--out", str(tmp_path / profile), "--json"])
+        res = CliRunner().invoke(
+            app,
+            [
+                "run",
+                str(spec),
+                *target_args(tp),
+                "--link",
+                profile,
+                "--out",
+                str(tmp_path / profile),
+                "--json",
+            ],
+        )
         assert res.exit_code == 0, res.output
         files.append(json.loads(res.stdout)["runs"][0]["file"])
     a, b = (read_run(f).signals for f in files)

@@ -63,22 +63,25 @@ def _naive_ff(alpha, beta, w, scale, offset, K, substeps, r, lo=0.0, hi=5.0):
 @pytest.mark.parametrize("substeps", [1, 4])
 def test_feedforward_equals_the_plain_python_loop(substeps):
     grid = Preisach.grid(5, 0.001, 4.99, density="random", seed=4)
-    model = Preisach(grid.alpha, grid.beta, grid.weights, scale=2.2e-4, offset=2.2e-4,
-                     evaluator="relay")
+    model = Preisach(
+        grid.alpha, grid.beta, grid.weights, scale=2.2e-4, offset=2.2e-4, evaluator="relay"
+    )
     r = _reference(int(2.0 * FS)) * 1.8  # 0..0.4 mm: crosses most relays
-    r[int(1.2 * FS):] = 1.0e-4            # a step down: a reversal inside the loop
+    r[int(1.2 * FS) :] = 1.0e-4  # a step down: a reversal inside the loop
     K = 4e6
     sig = _ff_loop(model, K, substeps, r)
-    ref = _naive_ff(grid.alpha, grid.beta, np.asarray(grid.weights), 2.2e-4, 2.2e-4, K,
-                    substeps, r)
+    ref = _naive_ff(grid.alpha, grid.beta, np.asarray(grid.weights), 2.2e-4, 2.2e-4, K, substeps, r)
     np.testing.assert_allclose(sig["u_ff"], ref, rtol=0, atol=1e-12)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "K"), [("staircase", 8e6), ("preisach", 1e6)])
 def test_substeps_keep_the_model_on_the_applied_current(name, K):
-    model = (PiecewiseActuator() if name == "staircase" else
-             Preisach.grid(35, 0.001, 4.99, density="gaussian", scale=1.1e-4, offset=1.1e-4))
+    model = (
+        PiecewiseActuator()
+        if name == "staircase"
+        else Preisach.grid(35, 0.001, 4.99, density="gaussian", scale=1.1e-4, offset=1.1e-4)
+    )
     r = _reference()
     sig = _ff_loop(model, K, 4, r)
     # independent of the loop: the same model driven by the currents the plant received

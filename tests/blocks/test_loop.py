@@ -177,8 +177,9 @@ def test_substeps_stabilise_a_high_gain():
 def _host_blocks(mode: str = "both", evaluator: str = "auto"):
     """Plant and controller as the UDP target and host run them (staircase plant, a
     12-level random Preisach feedforward, the thesis's PI)."""
-    model = Preisach.grid(n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4,
-                          evaluator=evaluator)
+    model = Preisach.grid(
+        n=12, density="random", seed=0, scale=1.1e-4, offset=1.1e-4, evaluator=evaluator
+    )
     plant = Plant(PiecewiseActuator(), actuator_tf(normalised=True), ACTUATOR_DELAY_S, FS)
     ff = Feedforward(model, 1e6, FS)
     ctrl = Controller(mode, Sensor(fs=FS), DiscretePI(11279.0, 306138.0, FS), ff, FS)
@@ -206,8 +207,10 @@ def test_kernel_equals_the_host_and_target_step_functions_sample_by_sample():
     assert x.tobytes() == sig["x"].tobytes() and u.tobytes() == sig["u"].tobytes()
 
 
-@pytest.mark.parametrize("mode,evaluator", [("both", "fast"), ("both", "relay"),
-                                            ("feedback", "fast"), ("feedforward", "relay")])
+@pytest.mark.parametrize(
+    "mode,evaluator",
+    [("both", "fast"), ("both", "relay"), ("feedback", "fast"), ("feedforward", "relay")],
+)
 def test_the_hosts_split_step_is_the_kernels_sample_bit_for_bit(mode, evaluator):
     # the UDP host computes the feedforward ahead (prepare, after the last command) and the
     # rest once the reading is in (finish): the same arithmetic as the one-call step
@@ -239,7 +242,7 @@ def test_the_hosts_split_step_is_the_kernels_sample_bit_for_bit(mode, evaluator)
 def test_variants_normalise_what_a_mode_leaves_out():
     from msmctl.blocks.loop import variant_key
 
-    assert variant_key(True, False, False, -1, 1, 4, 4) == variant_key(True, False, False, -1,
-                                                                       3, 1, 4)
-    assert variant_key(True, True, False, 2, 1, 1, 4) != variant_key(True, True, False, 2, 1,
-                                                                     2, 4)
+    assert variant_key(True, False, False, -1, 1, 4, 4) == variant_key(
+        True, False, False, -1, 3, 1, 4
+    )
+    assert variant_key(True, True, False, 2, 1, 1, 4) != variant_key(True, True, False, 2, 1, 2, 4)

@@ -166,16 +166,25 @@ def test_discrete_lti_rejects_bad_input():
 
 
 @pytest.mark.parametrize(
-    ("delay", "fs", "n"), [(0.002, 2000.0, 4), (0.0, 2000.0, 0), (0.003, 2000.0, 6),
-                           (0.002, 10000.0, 20), (1e-3, 1e3, 1)]
+    ("delay", "fs", "n"),
+    [
+        (0.002, 2000.0, 4),
+        (0.0, 2000.0, 0),
+        (0.003, 2000.0, 6),
+        (0.002, 10000.0, 20),
+        (1e-3, 1e3, 1),
+    ],
 )
 def test_delay_samples_whole(delay, fs, n):
     assert delay_samples(delay, fs) == n
 
 
 def test_delay_samples_refuses_fractions_with_clear_message():
-    with pytest.raises(SpecError, match=r"delay 0.0013 s is not a whole number of samples "
-                                        r"at fs = 2000 Hz") as exc:
+    with pytest.raises(
+        SpecError,
+        match=r"delay 0.0013 s is not a whole number of samples "
+        r"at fs = 2000 Hz",
+    ) as exc:
         delay_samples(0.0013, 2000.0, key="plant.dynamics.delay")
     assert exc.value.key == "plant.dynamics.delay"
     assert "plant.dynamics.delay" in str(exc.value)

@@ -108,9 +108,13 @@ def test_infeasible_design_is_refused_with_reason():
 
 @pytest.mark.parametrize(
     ("kwargs", "key"),
-    [({"bandwidth": 0.0}, "bandwidth"), ({"bandwidth": float("nan")}, "bandwidth"),
-     ({"phase_margin_deg": -5.0}, "phase_margin_deg"),
-     ({"phase_margin_deg": 200.0}, "phase_margin_deg"), ({"delay": -1e-3}, "delay")],
+    [
+        ({"bandwidth": 0.0}, "bandwidth"),
+        ({"bandwidth": float("nan")}, "bandwidth"),
+        ({"phase_margin_deg": -5.0}, "phase_margin_deg"),
+        ({"phase_margin_deg": 200.0}, "phase_margin_deg"),
+        ({"delay": -1e-3}, "delay"),
+    ],
 )
 def test_bad_arguments_name_themselves(kwargs, key):
     with pytest.raises(ValueError, match=key):
@@ -170,8 +174,9 @@ def simulate_loop(design, r, aw_limits=(0.0, 5.0), limits=(0.0, 5.0)):
     for k in range(n):
         x[k] = lti_output(g.C, 0.0, xg, 0.0)
         y[k] = lti_step(f.A, f.B, f.C, f.D, xf, x[k])
-        u_fb = pi_step(design.kp, design.ki, 1.0 / FS, aw_limits[0], aw_limits[1], st,
-                       r[k] - y[k], 0.0)
+        u_fb = pi_step(
+            design.kp, design.ki, 1.0 / FS, aw_limits[0], aw_limits[1], st, r[k] - y[k], 0.0
+        )
         u[k] = saturate(u_fb, limits[0], limits[1])
         integ[k] = st[0]
         lti_update(g.A, g.B, xg, delay_step(buf, pos, u[k]))

@@ -84,9 +84,14 @@ def test_measure_state_carries_over():
 
 @pytest.mark.parametrize(
     ("kwargs", "key"),
-    [({"fs": 0.0}, "fs"), ({"noise_std": -1.0}, "noise_std"),
-     ({"quantisation": float("nan")}, "quantisation"), ({"filter_hz": 0.0}, "filter_hz"),
-     ({"filter_hz": 1500.0}, "filter_hz"), ({"filter_method": "foh"}, "method")],
+    [
+        ({"fs": 0.0}, "fs"),
+        ({"noise_std": -1.0}, "noise_std"),
+        ({"quantisation": float("nan")}, "quantisation"),
+        ({"filter_hz": 0.0}, "filter_hz"),
+        ({"filter_hz": 1500.0}, "filter_hz"),
+        ({"filter_method": "foh"}, "method"),
+    ],
 )
 def test_bad_parameters_name_the_argument(kwargs, key):
     with pytest.raises(ValueError, match=key):

@@ -50,7 +50,8 @@ def test_plant_file_whole_spec_other_keys_ignored(tmp_path):
     # no filter, no delay: R(j w_a) = exp(j (phi_m - pi)) / G(j w_a), computed by hand
     s = 1j * 31.4
     r = complex(math.cos(math.radians(-80)), math.sin(math.radians(-80))) * (
-        (s * s + 737.9 * s + 5.439e5) / 45.57)
+        (s * s + 737.9 * s + 5.439e5) / 45.57
+    )
     assert doc["kp"] == pytest.approx(r.real, rel=1e-9)
     assert doc["ki"] == pytest.approx(-31.4 * r.imag, rel=1e-9)
 

@@ -24,8 +24,7 @@ def _run_json(cli, spec, out, *extra):
     return json.loads(res.stdout)  # exactly one JSON document on stdout
 
 
-def test_run_writes_a_file_whose_output_equals_the_model_applied_directly(cli, tiny_spec,
-                                                                          tmp_path):
+def test_run_writes_a_file_whose_output_equals_the_model_applied_directly(cli, tiny_spec, tmp_path):
     doc = _run_json(cli, tiny_spec, tmp_path / "out")
     (run,) = doc["runs"]
     assert run["status"] == "completed" and run["params"] == {}
@@ -33,8 +32,9 @@ def test_run_writes_a_file_whose_output_equals_the_model_applied_directly(cli, t
     t, u, y = (rec.signals[k] for k in ("t", "u", "y"))
     assert rec.units["t"] == "s" and rec.units["u"] == "A"
     assert t.size == u.size == y.size == 400
-    np.testing.assert_allclose(u, np.clip(2.5 + 2.5 * np.sin(2 * np.pi * 10 * t - np.pi / 2),
-                                          0, 5), atol=1e-12)
+    np.testing.assert_allclose(
+        u, np.clip(2.5 + 2.5 * np.sin(2 * np.pi * 10 * t - np.pi / 2), 0, 5), atol=1e-12
+    )
     model = Preisach.grid(n=5, density="random", seed=3)  # seed: the spec's seed
     assert np.array_equal(y, model.apply(u))
     assert np.array_equal(rec.model.weights, model.weights)
@@ -45,9 +45,17 @@ def test_run_writes_a_file_whose_output_equals_the_model_applied_directly(cli, t
 
 
 def test_stored_config_reproduces_the_signals_bit_for_bit(cli, tmp_path):
-    spec = {**TINY_SPEC, "input": {"type": "random_sine", "amplitude_min": 0.5,
-                                   "amplitude_max": 2.5, "offset": 2.5, "frequency": 20.0},
-            "grid": {"model.n": [4, 6]}}
+    spec = {
+        **TINY_SPEC,
+        "input": {
+            "type": "random_sine",
+            "amplitude_min": 0.5,
+            "amplitude_max": 2.5,
+            "offset": 2.5,
+            "frequency": 20.0,
+        },
+        "grid": {"model.n": [4, 6]},
+    }
     first = _run_json(cli, write_yaml(tmp_path / "s.yaml", spec), tmp_path / "a")["runs"]
     for run in first:
         rec = read_run(run["file"])
@@ -60,8 +68,15 @@ def test_stored_config_reproduces_the_signals_bit_for_bit(cli, tmp_path):
 
 
 def test_grid_json_has_params_and_set_overrides(cli, tiny_spec, tmp_path):
-    doc = _run_json(cli, tiny_spec, tmp_path / "o", "--set", "grid={model.n: [2, 3]}",
-                    "--set", "sim.duration=0.05")
+    doc = _run_json(
+        cli,
+        tiny_spec,
+        tmp_path / "o",
+        "--set",
+        "grid={model.n: [2, 3]}",
+        "--set",
+        "sim.duration=0.05",
+    )
     assert [r["params"] for r in doc["runs"]] == [{"model.n": 2}, {"model.n": 3}]
     assert [r["metrics"]["n_relays"] for r in doc["runs"]] == [3, 6]
     assert all(r["metrics"]["n_samples"] == 100 for r in doc["runs"])
@@ -89,8 +104,9 @@ def test_model_from_a_stored_run_reproduces_its_output(cli, tiny_spec, tmp_path)
     (first,) = _run_json(cli, tiny_spec, tmp_path / "a")["runs"]
     spec = {**TINY_SPEC, "model": {"from": first["file"]}}
     (second,) = _run_json(cli, write_yaml(tmp_path / "from.yaml", spec), tmp_path / "b")["runs"]
-    assert np.array_equal(read_run(first["file"]).signals["y"],
-                          read_run(second["file"]).signals["y"])
+    assert np.array_equal(
+        read_run(first["file"]).signals["y"], read_run(second["file"]).signals["y"]
+    )
     missing = write_yaml(tmp_path / "m.yaml", {**TINY_SPEC, "model": {"from": "nope.h5"}})
     res = cli("run", missing, "--out", tmp_path / "c")
     assert res.exit_code == 2 and "m.yaml: model.from: " in res.stderr and "nope.h5" in res.stderr
@@ -140,21 +156,50 @@ BAD_CASES = {
     "yaml-syntax": ("name: x\nsim: {duration: 1\nkind: hysteresis\n", [], "line 3, column"),
     "unknown-key": ({**TINY_SPEC, "colour": "red"}, [], "colour: unknown key"),
     "wrong-type": ({**TINY_SPEC, "seed": "abc"}, [], "seed: expected an integer"),
-    "missing-key": ({k: v for k, v in TINY_SPEC.items() if k != "model"}, [],
-                    "model: required key is missing"),
-    "fs-zero": ({**TINY_SPEC, "sim": {"fs": 0, "duration": 1}}, [], "sim.fs: expected a "
-                "number > 0"),
-    "duration-negative": ({**TINY_SPEC, "sim": {"duration": -1}}, [], "sim.duration: expected"
-                          " a number > 0"),
-    "set-unknown-key": (TINY_SPEC, ["--set", "sim.rate=3"], "sim.rate: unknown key (set by "
-                        "--set sim.rate)"),
-    "grid-unknown-key": ({**TINY_SPEC, "grid": {"model.size": [1, 2]}}, [],
-                         "model.size: unknown key (grid key model.size=1)"),
-    "grid-bad-point": ({**TINY_SPEC, "grid": {"sim.fs": [1000, -1]}}, [],
-                       "sim.fs: expected a number > 0.0 (got -1) (grid key sim.fs=-1)"),
-    "model-rejects": ({**TINY_SPEC, "model": {"type": "kp", "alpha": [1.0], "beta": [0.5],
-                                              "weights": [1.0], "widths": [0.9]}}, [],
-                      "model: beta: need beta + width <= alpha"),
+    "missing-key": (
+        {k: v for k, v in TINY_SPEC.items() if k != "model"},
+        [],
+        "model: required key is missing",
+    ),
+    "fs-zero": (
+        {**TINY_SPEC, "sim": {"fs": 0, "duration": 1}},
+        [],
+        "sim.fs: expected a number > 0",
+    ),
+    "duration-negative": (
+        {**TINY_SPEC, "sim": {"duration": -1}},
+        [],
+        "sim.duration: expected a number > 0",
+    ),
+    "set-unknown-key": (
+        TINY_SPEC,
+        ["--set", "sim.rate=3"],
+        "sim.rate: unknown key (set by --set sim.rate)",
+    ),
+    "grid-unknown-key": (
+        {**TINY_SPEC, "grid": {"model.size": [1, 2]}},
+        [],
+        "model.size: unknown key (grid key model.size=1)",
+    ),
+    "grid-bad-point": (
+        {**TINY_SPEC, "grid": {"sim.fs": [1000, -1]}},
+        [],
+        "sim.fs: expected a number > 0.0 (got -1) (grid key sim.fs=-1)",
+    ),
+    "model-rejects": (
+        {
+            **TINY_SPEC,
+            "model": {
+                "type": "kp",
+                "alpha": [1.0],
+                "beta": [0.5],
+                "weights": [1.0],
+                "widths": [0.9],
+            },
+        },
+        [],
+        "model: beta: need beta + width <= alpha",
+    ),
 }
 
 
@@ -169,8 +214,11 @@ def test_bad_input_gives_one_line_exit_2_and_no_files(cli, tmp_path, case):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"msmctl: error: {spec}: ")
     assert expected in lines[0]
-    assert "Traceback" not in res.stderr and res.exception is None or \
-        isinstance(res.exception, SystemExit)
+    assert (
+        "Traceback" not in res.stderr
+        and res.exception is None
+        or isinstance(res.exception, SystemExit)
+    )
     assert not out.exists()
 
 
@@ -205,10 +253,34 @@ def _paths(node, prefix=()):
 
 
 SPEC_PATHS = list(_paths(TINY_SPEC))
-JUNK = st.sampled_from([None, True, -1, 0, 0.5, 3, 50, 1e300, -1e300, math.nan, "x", "laser",
-                        "random", [], {}, [1, 2], [0.0, 5.0], {"type": "sine"},
-                        {"include": "nope.yaml"}, {"include": "signals/sine_0_5A.yaml"},
-                        "preisach", "kp", "piecewise", "gaussian"])
+JUNK = st.sampled_from(
+    [
+        None,
+        True,
+        -1,
+        0,
+        0.5,
+        3,
+        50,
+        1e300,
+        -1e300,
+        math.nan,
+        "x",
+        "laser",
+        "random",
+        [],
+        {},
+        [1, 2],
+        [0.0, 5.0],
+        {"type": "sine"},
+        {"include": "nope.yaml"},
+        {"include": "signals/sine_0_5A.yaml"},
+        "preisach",
+        "kp",
+        "piecewise",
+        "gaussian",
+    ]
+)
 
 
 @st.composite
@@ -236,8 +308,9 @@ def mutated_specs(draw):
     return text
 
 
-@settings(max_examples=60, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(text=mutated_specs())
 def test_random_mutations_never_give_a_traceback(cli, tmp_path, text):
     spec = tmp_path / "m.yaml"
@@ -251,5 +324,4 @@ def test_random_mutations_never_give_a_traceback(cli, tmp_path, text):
         assert res.stderr.startswith("msmctl: error: ")
         assert set((tmp_path / "out").glob("*.h5")) == before, "a run file was written"
     else:
-        assert all(r["status"] in ("completed", "diverged")
-                   for r in json.loads(res.stdout)["runs"])
+        assert all(r["status"] in ("completed", "diverged") for r in json.loads(res.stdout)["runs"])

@@ -46,8 +46,13 @@ def test_range_scan_switching_matches_naive_relays():
     rng = np.random.default_rng(0)
     a, b = grid_thresholds(7, 0.001, 4.99)
     # exact thresholds, repeats and continuous values
-    u = np.concatenate([rng.uniform(-0.5, 5.5, 300), rng.choice(np.concatenate([a, b]), 300),
-                        np.repeat(rng.uniform(0, 5, 50), 3)])
+    u = np.concatenate(
+        [
+            rng.uniform(-0.5, 5.5, 300),
+            rng.choice(np.concatenate([a, b]), 300),
+            np.repeat(rng.uniform(0, 5, 50), 3),
+        ]
+    )
     rng.shuffle(u)
     ref = naive_relays(a, b, u)
     idx = RelayIndex(a, b)
@@ -151,8 +156,9 @@ def test_hammerstein_regressors_equal_filtering_the_model_output(small):
     np.testing.assert_allclose(phi5, phi[::5], rtol=0, atol=1e-13)
     # and the simulated measurement chain agrees with the identifier's path
     m = Preisach(model.alpha, model.beta, w)
-    np.testing.assert_allclose(measure(m, u, FS, dynamics=True, filter_hz=10.0)["y"], phi @ w,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        measure(m, u, FS, dynamics=True, filter_hz=10.0)["y"], phi @ w, rtol=0, atol=1e-12
+    )
 
 
 def test_linear_path_validation():
@@ -171,8 +177,9 @@ def test_filtered_identifier_converges_in_amplitude_where_naive_does_not(small):
     u = np.concatenate([u, smoothed_random(time_vector(FS, 20000), 0, 5, 0.2, 3.0, FS, rng)])
     meas = measure(model, u, FS, dynamics=True, filter_hz=10.0)
     path = make_path(FS, dynamics=True, filter_hz=10.0)
-    good = FilteredPreisachIdentifier(model.alpha, model.beta, path, gain=0.5,
-                                      true_weights=model.weights).fit(u, meas["y"])
+    good = FilteredPreisachIdentifier(
+        model.alpha, model.beta, path, gain=0.5, true_weights=model.weights
+    ).fit(u, meas["y"])
     naive = RecursivePreisachIdentifier(model.alpha, model.beta).fit(u, meas["y"])
     u_val = smoothed_random(time_vector(FS, 10000), 0, 5, 0.3, 2.0, FS, rng)
     v_good = validate(good.to_model(), model, u_val)
@@ -200,14 +207,24 @@ def test_identified_model_reloads_bit_identical(small):
 
 
 def test_kp_fit_recovers_a_known_kp_model():
-    true = KP(np.array([2.5, 4.2]), np.array([0.8, 2.9]), np.array([4e-5, 6e-5]),
-              np.array([0.3, 0.2]), offset=1e-4)
+    true = KP(
+        np.array([2.5, 4.2]),
+        np.array([0.8, 2.9]),
+        np.array([4e-5, 6e-5]),
+        np.array([0.3, 0.2]),
+        offset=1e-4,
+    )
     t = np.arange(6000) / FS
     u = 2.5 - 2.5 * np.cos(2 * np.pi * 1.0 * t) * np.linspace(1.0, 0.6, t.size)
     true.reset()
     y = true.apply(u)
-    start = KP(np.array([2.4, 4.1]), np.array([0.9, 3.0]), np.array([3e-5, 7e-5]),
-               np.array([0.25, 0.25]), offset=1e-4)
+    start = KP(
+        np.array([2.4, 4.1]),
+        np.array([0.9, 3.0]),
+        np.array([3e-5, 7e-5]),
+        np.array([0.25, 0.25]),
+        offset=1e-4,
+    )
     fit = KPFit(start=start, step=5, max_nfev=300).fit(u, y)
     assert fit.cost_ < 1e-7
     np.testing.assert_allclose(fit.model_.alpha, true.alpha, atol=1e-3)
@@ -215,9 +232,11 @@ def test_kp_fit_recovers_a_known_kp_model():
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"alpha": [1.0, 0.0], "beta": [0.0, 1.0]}, "alpha >= beta"),
-     ({"alpha": [1.0], "beta": [0.0, 0.5]}, "beta"),
-     ({"alpha": [1.0], "beta": [0.0], "gain": 0.0}, "gain")],
+    [
+        ({"alpha": [1.0, 0.0], "beta": [0.0, 1.0]}, "alpha >= beta"),
+        ({"alpha": [1.0], "beta": [0.0, 0.5]}, "beta"),
+        ({"alpha": [1.0], "beta": [0.0], "gain": 0.0}, "gain"),
+    ],
 )
 def test_bad_settings_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -312,8 +331,10 @@ def test_nnls_qr_reduction_solves_the_same_problem(small):
     u = np.clip(np.cumsum(rng.normal(0, 0.05, 6000)) + 2.5, 0, 5)
     path = make_path(FS, dynamics=True, filter_hz=10.0)
     y = measure(model, u, FS, dynamics=True, filter_hz=10.0, noise_std=1e-3, seed=2)["y"]
-    fits = [PreisachNNLS(model.alpha, model.beta, path=path, step=5, solver=s).fit(u, y)
-            for s in ("qr", "direct")]
+    fits = [
+        PreisachNNLS(model.alpha, model.beta, path=path, step=5, solver=s).fit(u, y)
+        for s in ("qr", "direct")
+    ]
     np.testing.assert_allclose(fits[0].weights_, fits[1].weights_, rtol=0, atol=1e-9)
     assert fits[0].offset_ == pytest.approx(fits[1].offset_, abs=1e-9)
     assert fits[0].residual_rms_ == pytest.approx(fits[1].residual_rms_, rel=1e-9)
@@ -338,9 +359,19 @@ def test_refined_nnls_reports_its_four_stages_and_fits_the_same():
     assert heard == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert np.array_equal(quiet.weights_, told.weights_)
     # the run: the Fig. 4.8 refined fit (shortened) reports them before validation
-    run = next(iter(load_runs(resolve_spec_path("experiments/thesis/fig4_8_actuator.yaml"), [
-        "sim.duration=4", "validation.duration=1", "identifier.mesh.n=6",
-        "grid={identifier: [{method: nnls, refine: 2, step: 20, mesh: {n: 6}}]}"])))
+    run = next(
+        iter(
+            load_runs(
+                resolve_spec_path("experiments/thesis/fig4_8_actuator.yaml"),
+                [
+                    "sim.duration=4",
+                    "validation.duration=1",
+                    "identifier.mesh.n=6",
+                    "grid={identifier: [{method: nnls, refine: 2, step: 20, mesh: {n: 6}}]}",
+                ],
+            )
+        )
+    )
     seen: list[tuple[int, int]] = []
     EXPERIMENTS[run.spec.kind](run.spec, progress=lambda d, n: seen.append((d, n)))
     assert seen == [(1, 5), (2, 5), (3, 5), (4, 5), (4, 5), (1, 1)]

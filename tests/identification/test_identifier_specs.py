@@ -24,8 +24,21 @@ ADAPTER = TypeAdapter(IdentifierSpec)
 FS = 2000.0
 
 #: the keys the single identifier spec of schema version 1 dumped, in order
-LEGACY_KEYS = ["method", "label", "mesh", "initial_weight", "gain", "eps", "offset_gain",
-               "step", "refine", "refine_fraction", "through_path", "duration", "adaptive"]
+LEGACY_KEYS = [
+    "method",
+    "label",
+    "mesh",
+    "initial_weight",
+    "gain",
+    "eps",
+    "offset_gain",
+    "step",
+    "refine",
+    "refine_fraction",
+    "through_path",
+    "duration",
+    "adaptive",
+]
 
 
 def test_every_method_dumps_the_legacy_layout_and_reads_it_back():
@@ -39,8 +52,9 @@ def test_every_method_dumps_the_legacy_layout_and_reads_it_back():
 
 
 def test_a_later_key_is_dumped_only_away_from_its_default():
-    spec = ADAPTER.validate_python({"method": "rls", "cd_steps": 2, "adaptive": True,
-                                    "adapt_every": 0.5})
+    spec = ADAPTER.validate_python(
+        {"method": "rls", "cd_steps": 2, "adaptive": True, "adapt_every": 0.5}
+    )
     dump = spec.model_dump(mode="json")
     assert list(dump) == LEGACY_KEYS + ["cd_steps", "adapt_every"]
     assert dump["cd_steps"] == 2 and "adapt_gate" not in dump
@@ -50,14 +64,17 @@ def test_left_out_method_is_recursive():
     assert ADAPTER.validate_python({}).method == "recursive"
 
 
-@pytest.mark.parametrize("data, key", [
-    ({"method": "nnls", "gain": 0.5}, "gain"),
-    ({"method": "kp", "mesh": {"n": 5}}, "mesh"),
-    ({"method": "recursive", "step": 10}, "step"),
-    ({"method": "recursive_unfiltered", "eps": 1.0}, "eps"),
-    ({"method": "rls", "through_path": False}, "through_path"),
-    ({"method": "nnls", "adaptive": True}, "adaptive"),
-])
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"method": "nnls", "gain": 0.5}, "gain"),
+        ({"method": "kp", "mesh": {"n": 5}}, "mesh"),
+        ({"method": "recursive", "step": 10}, "step"),
+        ({"method": "recursive_unfiltered", "eps": 1.0}, "eps"),
+        ({"method": "rls", "through_path": False}, "through_path"),
+        ({"method": "nnls", "adaptive": True}, "adaptive"),
+    ],
+)
 def test_a_setting_the_method_does_not_take_is_refused(data, key):
     with pytest.raises(ValidationError) as exc:
         ADAPTER.validate_python(data)
@@ -73,15 +90,18 @@ def test_a_layout_key_away_from_its_default_is_still_refused():
         ADAPTER.validate_python({"method": "nnls", "adaptive": True})
 
 
-@pytest.mark.parametrize("data, path, cls", [
-    ({"method": "recursive"}, None, RecursivePreisachIdentifier),
-    ({"method": "recursive", "eps": 2.0}, LinearPath(), FilteredPreisachIdentifier),
-    ({"method": "recursive_unfiltered"}, LinearPath(), RecursivePreisachIdentifier),
-    ({"method": "nnls"}, None, PreisachNNLS),
-    ({"method": "nnls", "refine": 2}, None, RefinedPreisachNNLS),
-    ({"method": "kp"}, None, KPFit),
-    ({"method": "rls", "refine": 2, "refine_after": 0.5}, None, RecursiveNNLSIdentifier),
-])
+@pytest.mark.parametrize(
+    "data, path, cls",
+    [
+        ({"method": "recursive"}, None, RecursivePreisachIdentifier),
+        ({"method": "recursive", "eps": 2.0}, LinearPath(), FilteredPreisachIdentifier),
+        ({"method": "recursive_unfiltered"}, LinearPath(), RecursivePreisachIdentifier),
+        ({"method": "nnls"}, None, PreisachNNLS),
+        ({"method": "nnls", "refine": 2}, None, RefinedPreisachNNLS),
+        ({"method": "kp"}, None, KPFit),
+        ({"method": "rls", "refine": 2, "refine_after": 0.5}, None, RecursiveNNLSIdentifier),
+    ],
+)
 def test_build_makes_the_methods_estimator_with_its_settings(data, path, cls):
     mesh = {} if data["method"] == "kp" else {"mesh": {"n": 6}}
     est = ADAPTER.validate_python({**mesh, **data}).build(path, FS)
@@ -106,8 +126,9 @@ def _record(n: int = 4000) -> tuple[np.ndarray, np.ndarray]:
 def test_every_estimator_has_fit_partial_fit_and_to_model(method):
     u, y = _record()
     extra = {"max_nfev": 5} if method == "kp" else {}
-    est = ADAPTER.validate_python({"method": method, "mesh": {"n": 6}}
-                                  if method != "kp" else {"method": "kp"}).build(None, FS)
+    est = ADAPTER.validate_python(
+        {"method": method, "mesh": {"n": 6}} if method != "kp" else {"method": "kp"}
+    ).build(None, FS)
     for key, value in extra.items():
         setattr(est, key, value)
     calls = []
@@ -122,12 +143,12 @@ def test_every_estimator_has_fit_partial_fit_and_to_model(method):
 
 def test_offline_partial_fit_is_the_fit_on_the_joined_record():
     u, y = _record()
-    for make in (lambda: ADAPTER.validate_python({"method": "nnls", "mesh": {"n": 6}}),
-                 lambda: ADAPTER.validate_python({"method": "nnls", "mesh": {"n": 6},
-                                                  "refine": 2})):
+    for make in (
+        lambda: ADAPTER.validate_python({"method": "nnls", "mesh": {"n": 6}}),
+        lambda: ADAPTER.validate_python({"method": "nnls", "mesh": {"n": 6}, "refine": 2}),
+    ):
         whole = make().build(None, FS).fit(u, y)
-        parts = make().build(None, FS).fit(u[:1500], y[:1500]).partial_fit(u[1500:],
-                                                                          y[1500:])
+        parts = make().build(None, FS).fit(u[:1500], y[:1500]).partial_fit(u[1500:], y[1500:])
         np.testing.assert_array_equal(parts.weights_, whole.weights_)
         np.testing.assert_array_equal(parts.alpha, whole.alpha)
         assert parts.offset_ == whole.offset_

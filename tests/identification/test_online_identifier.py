@@ -39,7 +39,7 @@ def test_normal_equations_match_the_explicit_regression():
 def _fir_from_rest(a, x):
     """FIR ``a`` along axis 0 of ``x``, the signal resting at its first row before."""
     pad = np.concatenate([np.repeat(x[:1], a.size - 1, axis=0), x])
-    return sum(a[m] * pad[a.size - 1 - m: pad.shape[0] - m] for m in range(a.size))
+    return sum(a[m] * pad[a.size - 1 - m : pad.shape[0] - m] for m in range(a.size))
 
 
 def test_whitened_normal_equations_match_the_explicit_regression():
@@ -52,14 +52,16 @@ def test_whitened_normal_equations_match_the_explicit_regression():
     y = rng.normal(0, 1, u.size)
     path = make_path(fs, True, 10.0)
     assert path.noise_whitener.size == 3  # F is second order
-    est = RecursiveNNLSIdentifier(a, b, path, step=5, cd_steps=0, tol=1e-14,
-                                  prefilter="sensor").fit(u, y)
+    est = RecursiveNNLSIdentifier(
+        a, b, path, step=5, cd_steps=0, tol=1e-14, prefilter="sensor"
+    ).fit(u, y)
     pre = np.convolve(path.noise_whitener, np.ones(5))
     np.testing.assert_array_equal(est.prefilter, pre)
     R, rhs = est.normal_equations()
     phi = 0.5 * (filtered_relay_regressors(a, b, u, path) + path.dc_gain())
-    X = np.column_stack([_fir_from_rest(pre, phi),
-                         np.full(u.size, pre.sum() * path.dc_gain())])[::5]
+    X = np.column_stack([_fir_from_rest(pre, phi), np.full(u.size, pre.sum() * path.dc_gain())])[
+        ::5
+    ]
     yw = _fir_from_rest(pre, y)[::5]
     assert np.allclose(R, X.T @ X, rtol=1e-8, atol=1e-9 * np.abs(R).max())
     assert np.allclose(rhs, X.T @ yw, rtol=1e-8, atol=1e-9 * np.abs(rhs).max())
@@ -92,8 +94,16 @@ def test_hidden_gaussian_n50_on_n35_mesh(refine):
     fs = 2000.0
     true = Preisach.grid(50, 0.001, 4.99, density="gaussian")
     u = fig4_8_inputs(fs, 3, 30.0)["rich"]
-    res = identify(true, u, fs, {"method": "rls", "mesh": {"n": 35}, "refine": refine},
-                   dynamics=True, noise_std=8e-6, filter_hz=10.0, seed=11)
+    res = identify(
+        true,
+        u,
+        fs,
+        {"method": "rls", "mesh": {"n": 35}, "refine": refine},
+        dynamics=True,
+        noise_std=8e-6,
+        filter_hz=10.0,
+        seed=11,
+    )
     m = validate(res["model"], true, validation_input(u, fs, 20.0))
     assert m["val_nrmse"] < 0.02
 

@@ -36,8 +36,9 @@ REDUCED = {
 }
 
 
-def reduced_spec(tmp_path: Path, reference: int = 0, step_at: float | None = None,
-                 **identifier) -> Path:
+def reduced_spec(
+    tmp_path: Path, reference: int = 0, step_at: float | None = None, **identifier
+) -> Path:
     """The spec reduced, its grid cut to the adaptive model on one reference (the grid's
     ``reference``-th: 0 the 0.22 mm sine, 2 the 0.2 mm step, its edge at ``step_at`` s)."""
     data = yaml.safe_load(SPEC.read_text())
@@ -56,8 +57,7 @@ def reduced_spec(tmp_path: Path, reference: int = 0, step_at: float | None = Non
     return out
 
 
-def _adaptive_run(tmp_path: Path, reference: int = 0, step_at: float | None = None,
-                  **identifier):
+def _adaptive_run(tmp_path: Path, reference: int = 0, step_at: float | None = None, **identifier):
     (run,) = load_runs(reduced_spec(tmp_path, reference, step_at, **identifier))
     return run.spec
 
@@ -116,11 +116,12 @@ class _StandInSession:
         return _Reply()
 
     def fetch(self, n, timeout=0.0, first=0):
-        return self.log[first:first + n].copy()
+        return self.log[first : first + n].copy()
 
 
-def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), seed: int = 0,
-               most: int | None = None):
+def _host_loop(
+    spec, true, model, estimator, n: int, lost=frozenset(), seed: int = 0, most: int | None = None
+):
     """The host's side against a stand-in target: the kernel runs in telemetry batches of
     1..delay (or ``most``) samples (random, ``seed``), a staged SWAP is applied at its
     sample, and the
@@ -130,8 +131,9 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), seed: int
     controller.ff.model = cp.relay_copy(model)
     controller.reset()
     every, gate_on, verify, delay = cp.adapt_settings(spec)
-    host = TargetHandOvers(controller, estimator, r.size, every, gate_on, verify=verify,
-                           delay=delay)
+    host = TargetHandOvers(
+        controller, estimator, r.size, every, gate_on, verify=verify, delay=delay
+    )
     host.GAP_S = 0.0
     target = copy.deepcopy(controller)  # the parameter set: after the first hand-over
     noise = controller.sensor.noise(r.size, seed=spec.seed + 104729)
@@ -144,11 +146,14 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), seed: int
     while k < r.size:
         for item in [s for s in staged if s[0] <= k]:
             for index, values in item[1]:
-                target.mpf[index:index + values.size] = values
+                target.mpf[index : index + values.size] = values
             late += int(item[0] != k)
             staged.remove(item)
-        c = min(r.size, k + int(rng.integers(1, (most or max(delay, 1)) + 1)),
-                min([s[0] for s in staged if s[0] > k], default=r.size))
+        c = min(
+            r.size,
+            k + int(rng.integers(1, (most or max(delay, 1)) + 1)),
+            min([s[0] for s in staged if s[0] > k], default=r.size),
+        )
         sig, d = run_closed_loop(plant, target, r[k:c], noise[k:c], q)
         assert d == c - k
         parts.append(sig)
@@ -164,10 +169,12 @@ def _host_loop(spec, true, model, estimator, n: int, lost=frozenset(), seed: int
     return controller, r, every, run
 
 
-@pytest.mark.parametrize("gate,delay,seed", [(True, 0.004, 0), (False, 0.004, 1),
-                                            (True, 0.01, 2), (False, 0.01, 3)])
+@pytest.mark.parametrize(
+    "gate,delay,seed", [(True, 0.004, 0), (False, 0.004, 1), (True, 0.01, 2), (False, 0.01, 3)]
+)
 def test_the_host_side_of_an_adaptive_target_run_is_the_simulation_bit_for_bit(
-        gate, delay, seed, tmp_path):
+    gate, delay, seed, tmp_path
+):
     spec = _adaptive_run(tmp_path, adapt_gate=gate, adapt_delay=delay)
     model, kernel, sim_est, on_host, controller, r, every, run = _sim_and_host(spec, seed)
     gate_on = cp.adapt_settings(spec)[1]
@@ -202,8 +209,7 @@ def test_the_host_holds_where_the_simulation_holds_on_a_step(tmp_path):
     # the 0.2 mm step, its edge in the control run (2.5-4 s): no hand-over while the
     # reference is held, an offer at the point after the edge; the host tells held from
     # moved windows as the simulation does, bit for bit
-    spec = _adaptive_run(tmp_path, reference=2, step_at=3.02, adapt_gate=False,
-                         adapt_delay=0.004)
+    spec = _adaptive_run(tmp_path, reference=2, step_at=3.02, adapt_gate=False, adapt_delay=0.004)
     assert spec.control.reference.type == "step"
     _, kernel, sim_est, on_host, controller, r, every, run = _sim_and_host(spec)
     np.testing.assert_array_equal(run["u"], kernel["signals"]["u"][0])
@@ -216,8 +222,9 @@ def test_the_host_holds_where_the_simulation_holds_on_a_step(tmp_path):
 
 
 def test_a_point_on_the_last_sample_is_taken_as_in_simulation(tmp_path):
-    (run,) = load_runs(reduced_spec(tmp_path, adapt_gate=False, adapt_delay=0.004),
-                       ["sim.duration=4.0005"])
+    (run,) = load_runs(
+        reduced_spec(tmp_path, adapt_gate=False, adapt_delay=0.004), ["sim.duration=4.0005"]
+    )
     _, kernel, sim_est, on_host, _, r, every, out = _sim_and_host(run.spec)
     assert (r.size - 1) % every == 0  # a point on the last sample
     np.testing.assert_array_equal(out["u"], kernel["signals"]["u"][0])
@@ -234,8 +241,9 @@ def test_lost_telemetry_is_fetched_and_no_point_is_skipped(tmp_path):
     # a lost batch is seen as a hole when the next arrives: batches of at most half the
     # delay leave the fetch time before the SWAP is due
     d = cp.adapt_settings(spec)[3]
-    _, r, every, run = _host_loop(spec, true, est.to_model(), est, u.size,
-                                  lost=set(range(3, 1000, 7)), most=d // 2)
+    _, r, every, run = _host_loop(
+        spec, true, est.to_model(), est, u.size, lost=set(range(3, 1000, 7)), most=d // 2
+    )
     assert est.offers_ == sim_est.offers_ == r.size // every - (r.size % every == 0)
     assert run["late"] == 0
     np.testing.assert_array_equal(run["u"], kernel["signals"]["u"][0])
@@ -307,7 +315,7 @@ def test_a_delayed_hand_over_changes_the_loop_only_from_its_point_plus_the_delay
     every, _, _, d = cp.adapt_settings(spec)
     assert d == 20
     (u0, offers0), (u1, offers1) = runs[None], runs[0.01]
-    np.testing.assert_array_equal(u0[: every], u1[: every])
+    np.testing.assert_array_equal(u0[:every], u1[:every])
     assert not np.array_equal(u0[every : every + d], u1[every : every + d])
     assert offers0 == offers1
 
@@ -323,5 +331,7 @@ def test_a_delay_that_rounds_to_a_whole_window_is_refused_before_the_run(tmp_pat
     spec = _adaptive_run(tmp_path, adapt_delay=0.0009, adapt_every=0.001)
     with pytest.raises(SpecError) as err:
         ident.check(spec, "spec.yaml")
-    assert str(err.value) == ("spec.yaml: identifier.adapt_delay: expected fewer samples "
-                              "than adapt_every (2 at 2000 Hz), got 2")
+    assert str(err.value) == (
+        "spec.yaml: identifier.adapt_delay: expected fewer samples "
+        "than adapt_every (2 at 2000 Hz), got 2"
+    )

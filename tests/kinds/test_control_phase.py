@@ -23,19 +23,29 @@ FS = 2000.0
 KP, KI = 2.0e3, 2.0e6  # A/m and A/(m s): a plain, stable PI on a 0.22 mm staircase
 
 SPEC = {
-    "schema_version": 1, "name": "ctrl_modes", "kind": "identification", "seed": 3,
+    "schema_version": 1,
+    "name": "ctrl_modes",
+    "kind": "identification",
+    "seed": 3,
     "sim": {"fs": FS, "duration": 4.0},
-    "model": {"type": "preisach", "n": 5, "density": "gaussian", "scale": 1.1e-4,
-              "offset": 1.1e-4},
+    "model": {"type": "preisach", "n": 5, "density": "gaussian", "scale": 1.1e-4, "offset": 1.1e-4},
     "plant": {"dynamics": None},
     "sensor": {"noise_std": 0.0, "filter_hz": None},
     "identifier": {"method": "recursive", "mesh": {"n": 5}, "duration": 2.0},
-    "excitation": [{"type": "smoothed_random", "low": 0.0, "high": 5.0, "hold": 0.1,
-                    "cutoff_hz": 8.0}],
-    "control": {"controller": {"mode": "feedback", "pi": {"kp": KP, "ki": KI}},
-                "reference": {"type": "sine", "units": "m", "amplitude": 8e-5,
-                              "offset": 1.1e-4, "frequency": 1.0},
-                "window": [3.0, 4.0]},
+    "excitation": [
+        {"type": "smoothed_random", "low": 0.0, "high": 5.0, "hold": 0.1, "cutoff_hz": 8.0}
+    ],
+    "control": {
+        "controller": {"mode": "feedback", "pi": {"kp": KP, "ki": KI}},
+        "reference": {
+            "type": "sine",
+            "units": "m",
+            "amplitude": 8e-5,
+            "offset": 1.1e-4,
+            "frequency": 1.0,
+        },
+        "window": [3.0, 4.0],
+    },
     "validation": {"duration": 2.0},
 }
 
@@ -66,8 +76,13 @@ def test_feedback_control_phase_runs_and_equals_a_plain_pi_loop(tmp_path):
     # measured 3.1e-10 on this 5x5 staircase)
     assert res.metrics["mse_m2"] < 0.3 * 0.5 * 8e-5**2
     # the stored model is the identified one (mode feedforward stores the same weights)
-    ff = {**SPEC, "control": {**SPEC["control"],
-                              "controller": {"mode": "feedforward", "feedforward": {"K": 1e6}}}}
+    ff = {
+        **SPEC,
+        "control": {
+            **SPEC["control"],
+            "controller": {"mode": "feedforward", "feedforward": {"K": 1e6}},
+        },
+    }
     res_ff = run_identification_spec(_spec(tmp_path, ff))
     np.testing.assert_array_equal(res.model.weights, res_ff.model.weights)
 

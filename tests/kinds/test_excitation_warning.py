@@ -51,12 +51,14 @@ def test_a_decaying_sine_counts_the_extrema_inside_the_margin():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=300),
-       st.floats(0.0, 0.2), st.floats(1e-3, 0.1))
+@given(
+    st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=300),
+    st.floats(0.0, 0.2),
+    st.floats(1e-3, 0.1),
+)
 def test_inner_reversals_equals_the_sample_by_sample_count(steps, margin, dead_band):
     u = np.cumsum(steps)
-    assert inner_reversals(u, margin, dead_band) == naive_inner_reversals(u, margin,
-                                                                          dead_band)
+    assert inner_reversals(u, margin, dead_band) == naive_inner_reversals(u, margin, dead_band)
 
 
 SPEC = """\

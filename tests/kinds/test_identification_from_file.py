@@ -57,11 +57,13 @@ def identifier(method: str) -> str:
     return "{method: kp}" if method == "kp" else f"{{method: {method}, mesh: {{n: 12}}}}"
 
 
-def file_spec(measurement: str, validation: str | None = "val.csv", method: str = "nnls",
-              extra: str = "") -> str:
+def file_spec(
+    measurement: str, validation: str | None = "val.csv", method: str = "nnls", extra: str = ""
+) -> str:
     """An identification spec reading ``measurement`` (relative to the spec's folder)."""
     val = f"{{from: {validation}}}" if validation else "{duration: 1.0}"
-    return textwrap.dedent(f"""\
+    return (
+        textwrap.dedent(f"""\
         name: from-file
         kind: identification
         sim: {{fs: {FS}, duration: 100.0}}
@@ -70,12 +72,20 @@ def file_spec(measurement: str, validation: str | None = "val.csv", method: str 
         identifier: {identifier(method)}
         measurement: {measurement}
         validation: {val}
-    """) + extra
+    """)
+        + extra
+    )
 
 
 def write_csv(path, t, u, y, names=("t", "u", "y"), fmt="%.17g", delimiter=","):
-    np.savetxt(path, np.column_stack([t, u, y]), delimiter=delimiter,
-               header=delimiter.join(names), comments="", fmt=fmt)
+    np.savetxt(
+        path,
+        np.column_stack([t, u, y]),
+        delimiter=delimiter,
+        header=delimiter.join(names),
+        comments="",
+        fmt=fmt,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +95,9 @@ def data(tmp_path_factory):
     (root / "sim.yaml").write_text(SIM)
     runs = {}
     for method in ("nnls", "kp", "recursive"):
-        (rec,) = msmctl.run_spec(root / "sim.yaml", [f"identifier={identifier(method)}"],
-                                 out=root / "sim")
+        (rec,) = msmctl.run_spec(
+            root / "sim.yaml", [f"identifier={identifier(method)}"], out=root / "sim"
+        )
         assert rec.status == "completed", rec.attrs["message"]
         runs[method] = rec
     s = runs["nnls"].signals
@@ -94,8 +105,17 @@ def data(tmp_path_factory):
     # the validation the simulated run made: its input, measured with its noise seed
     u_val = validation_input(s["u"], FS, VAL["duration"], VAL["seed"])
     g, d = dynamics_tf(DynamicsSpec(**DYN))
-    y_val = measure(PiecewiseActuator(), u_val, FS, dynamics=True, noise_std=8e-6,
-                    filter_hz=10.0, seed=VAL["seed"] + 7919, delay_s=d, g_tf=g)["y"]
+    y_val = measure(
+        PiecewiseActuator(),
+        u_val,
+        FS,
+        dynamics=True,
+        noise_std=8e-6,
+        filter_hz=10.0,
+        seed=VAL["seed"] + 7919,
+        delay_s=d,
+        g_tf=g,
+    )["y"]
     write_csv(root / "val.csv", np.arange(u_val.size) / FS, u_val, y_val)
     return root, runs
 
@@ -115,8 +135,9 @@ def test_csv_round_trip_gives_the_same_model(data, method):
     for name, a in sim.model_arrays[0].items():
         np.testing.assert_array_equal(rec.model_arrays[0][name], a, err_msg=name)
     # attributes (scale, offset, ...; NaN where unset) as JSON, where NaN equals NaN
-    assert json.dumps(rec.model_arrays[1], sort_keys=True, default=str) == \
-        json.dumps(sim.model_arrays[1], sort_keys=True, default=str)
+    assert json.dumps(rec.model_arrays[1], sort_keys=True, default=str) == json.dumps(
+        sim.model_arrays[1], sort_keys=True, default=str
+    )
     m = rec.metrics
     assert m["val_reference"] == "measurement" and sim.metrics["val_reference"] == "true_model"
     # the same model through the same chain against the same validation measurement
@@ -135,18 +156,25 @@ def test_run_file_and_plain_hdf5_give_the_same_model(data):
     with h5py.File(root / "log.h5", "w") as f:
         f["log/time"], f["log/i"], f["log/x"] = s["t"], s["u"], s["y"]
         f["log/i"].attrs["units"] = "A"
-    rec = identify_from(root, file_spec("{from: log.h5, t: log/time, u: log/i, y: log/x}"),
-                        "h5.yaml")
+    rec = identify_from(
+        root, file_spec("{from: log.h5, t: log/time, u: log/i, y: log/x}"), "h5.yaml"
+    )
     np.testing.assert_array_equal(rec.model.weights, sim.model.weights)
 
 
 def test_nine_digit_csv_with_named_columns_gives_nearly_the_same_model(data):
     root, runs = data
     s = runs["nnls"].signals
-    write_csv(root / "logger.csv", s["t"], s["u"], s["y"], names=("time", "I", "pos"),
-              fmt="%.9g", delimiter=";")
-    rec = identify_from(root, file_spec("{from: logger.csv, t: time, u: I, y: pos}"),
-                        "logger.yaml")
+    write_csv(
+        root / "logger.csv",
+        s["t"],
+        s["u"],
+        s["y"],
+        names=("time", "I", "pos"),
+        fmt="%.9g",
+        delimiter=";",
+    )
+    rec = identify_from(root, file_spec("{from: logger.csv, t: time, u: I, y: pos}"), "logger.yaml")
     # rounded data move the weights of relays that switch together under a triangle (the
     # NNLS is ill-conditioned in them), not the model's output: compare what it predicts
     sim = runs["nnls"]
@@ -164,13 +192,15 @@ def test_held_out_tail_validates_and_the_model_is_reusable(data):
     assert m["val_reference"] == "measurement" and 0 < m["val_rmse_m"] < 5e-5
     assert "val_u" not in rec.signals and rec.signals["y_path"].size == 6000
     # {from: run.h5}: the identified model drives a hysteresis spec
-    (root / "h.yaml").write_text(textwrap.dedent(f"""\
+    (root / "h.yaml").write_text(
+        textwrap.dedent(f"""\
         name: h
         kind: hysteresis
         sim: {{fs: {FS}, duration: 0.5}}
         model: {{from: {rec.path}}}
         input: {{type: sine, amplitude: 2.5, offset: 2.5, frequency: 2.0}}
-    """))
+    """)
+    )
     (h,) = msmctl.run_spec(root / "h.yaml", out=root / "h")
     assert h.status == "completed" and h.metrics["y_pp"] > 1e-4
 
@@ -195,10 +225,22 @@ def load_runs_from(text):
 
 # --------------------------------------------------------------------------- refusals
 def _tracking_run_file(path):
-    write_run(path, RunResult(signals={"t": (np.arange(10) / FS, "s"),
-                                       "u": (np.zeros(10), "A"), "y": (np.zeros(10), "m")}),
-              config_text="kind: tracking\n", config_hash="0" * 64, seed=0,
-              schema_version=1, kind="tracking", name="trk")
+    write_run(
+        path,
+        RunResult(
+            signals={
+                "t": (np.arange(10) / FS, "s"),
+                "u": (np.zeros(10), "A"),
+                "y": (np.zeros(10), "m"),
+            }
+        ),
+        config_text="kind: tracking\n",
+        config_hash="0" * 64,
+        seed=0,
+        schema_version=1,
+        kind="tracking",
+        name="trk",
+    )
 
 
 def _bad_files(root):
@@ -265,10 +307,13 @@ def test_bad_recorded_data_is_refused_with_one_line(data, case, tmp_path):
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*.h5"))
 
 
-@pytest.mark.parametrize("extra,key", [
-    ("model: {type: piecewise}\n", "model"),
-    ("excitation: [{type: sine, amplitude: 1, frequency: 1}]\n", "excitation"),
-])
+@pytest.mark.parametrize(
+    "extra,key",
+    [
+        ("model: {type: piecewise}\n", "model"),
+        ("excitation: [{type: sine, amplitude: 1, frequency: 1}]\n", "excitation"),
+    ],
+)
 def test_a_measurement_replaces_model_and_excitation(data, extra, key):
     root, _ = data
     with pytest.raises(SpecError, match=f"{key}: not with a recorded measurement"):
@@ -285,8 +330,19 @@ def test_validation_file_needs_a_measurement(data):
 def test_a_measurement_is_not_run_on_the_udp_backend(data):
     root, _ = data
     (root / "udp.yaml").write_text(file_spec("{from: meas.csv}"))
-    res = CliRunner().invoke(app, ["run", str(root / "udp.yaml"), "--backend", "udp",
-                                   "--target", "127.0.0.1:9", "--out", str(root / "u")])
+    res = CliRunner().invoke(
+        app,
+        [
+            "run",
+            str(root / "udp.yaml"),
+            "--backend",
+            "udp",
+            "--target",
+            "127.0.0.1:9",
+            "--out",
+            str(root / "u"),
+        ],
+    )
     assert res.exit_code == 2 and "measurement" in res.stderr
 
 

@@ -24,17 +24,33 @@ FS = 2000.0
 
 #: a tiny identification spec: 5x5 random Preisach, a 4 s sine then 4 s of random levels
 IDENT = {
-    "schema_version": 1, "name": "tiny_ident", "kind": "identification", "seed": 2,
+    "schema_version": 1,
+    "name": "tiny_ident",
+    "kind": "identification",
+    "seed": 2,
     "sim": {"fs": FS, "duration": 4.0},
     "model": {"type": "preisach", "n": 5, "density": "random"},
     "plant": {"dynamics": None},
     "sensor": {"noise_std": 0.0, "filter_hz": None},
     "identifier": {"method": "recursive", "mesh": {"n": 5}},
-    "excitation": [{"type": "sine", "amplitude": 2.5, "offset": 2.5, "frequency": 2.0,
-                    "phase": -1.5707963267948966},
-                   # levels beyond the range (clipped) reach the extreme thresholds often
-                   {"type": "smoothed_random", "low": -0.5, "high": 5.5, "hold": 0.005,
-                    "cutoff_hz": 500.0, "clip": [0.0, 5.0]}],
+    "excitation": [
+        {
+            "type": "sine",
+            "amplitude": 2.5,
+            "offset": 2.5,
+            "frequency": 2.0,
+            "phase": -1.5707963267948966,
+        },
+        # levels beyond the range (clipped) reach the extreme thresholds often
+        {
+            "type": "smoothed_random",
+            "low": -0.5,
+            "high": 5.5,
+            "hold": 0.005,
+            "cutoff_hz": 500.0,
+            "clip": [0.0, 5.0],
+        },
+    ],
     "validation": {"duration": 2.0},
 }
 
@@ -53,17 +69,19 @@ def test_run_identifies_a_known_model_on_the_same_mesh(tmp_path):
     n = int(8.0 * FS)  # two segments of sim.duration
     units = {k: u for k, (_v, u) in res.signals.items()}
     assert units["t"] == "s" and units["u"] == "A" and units["y_model"] == "1"
-    assert all(res.signals[k][0].size == n for k in ("t", "u", "x_h", "y", "y_model",
-                                                      "diff_error"))
+    assert all(res.signals[k][0].size == n for k in ("t", "u", "x_h", "y", "y_model", "diff_error"))
     true = Preisach.grid(5, density="random", seed=2)
     np.testing.assert_allclose(res.model.weights, true.weights, atol=3e-4)
 
 
 def test_filtered_noisy_path_reports_metres_and_refuses_settings_of_other_methods(tmp_path):
-    data = {**IDENT, "model": {"type": "preisach", "n": 5, "density": "random",
-                               "scale": 1e-4, "offset": 1e-4},
-            "plant": {"dynamics": {}}, "sensor": {"noise_std": 1e-7, "filter_hz": 10.0},
-            "identifier": {"method": "nnls", "mesh": {"n": 5}, "step": 5}}
+    data = {
+        **IDENT,
+        "model": {"type": "preisach", "n": 5, "density": "random", "scale": 1e-4, "offset": 1e-4},
+        "plant": {"dynamics": {}},
+        "sensor": {"noise_std": 1e-7, "filter_hz": 10.0},
+        "identifier": {"method": "nnls", "mesh": {"n": 5}, "step": 5},
+    }
     with pytest.raises(SpecError, match=r"identifier\.gain: unknown key"):
         _spec(tmp_path, {**data, "identifier": {**data["identifier"], "gain": 0.5}})
     res = run_identification_spec(_spec(tmp_path, data))
@@ -74,23 +92,36 @@ def test_filtered_noisy_path_reports_metres_and_refuses_settings_of_other_method
 
 
 def test_stored_identified_model_feeds_a_tracking_spec(cli, tmp_path):
-    data = {**IDENT, "model": {"type": "preisach", "n": 5, "density": "random",
-                               "scale": 1e-4, "offset": 1e-4}}
+    data = {
+        **IDENT,
+        "model": {"type": "preisach", "n": 5, "density": "random", "scale": 1e-4, "offset": 1e-4},
+    }
     out = cli("run", write_yaml(tmp_path / "id.yaml", data), "--out", tmp_path / "a", "--json")
     assert out.exit_code == 0, out.stderr
     (run,) = json.loads(out.stdout)["runs"]
     rec = read_run(run["file"])
     assert isinstance(rec.model, Preisach) and rec.metrics["val_rmse_m"] < 1e-9
-    track = {"schema_version": 1, "name": "tr", "kind": "tracking", "seed": 1,
-             "sim": {"fs": FS, "duration": 1.0},
-             "plant": {"hysteresis": data["model"]},
-             "sensor": {"noise_std": 0.0},
-             "controller": {"mode": "feedforward",
-                            "feedforward": {"K": 1e6, "model": {"from": run["file"]}}},
-             "reference": {"type": "sine", "units": "m", "amplitude": 5e-5, "offset": 1e-4,
-                           "frequency": 1.0}}
-    out = cli("run", write_yaml(tmp_path / "tr.yaml", track), "--out", tmp_path / "b",
-              "--json")
+    track = {
+        "schema_version": 1,
+        "name": "tr",
+        "kind": "tracking",
+        "seed": 1,
+        "sim": {"fs": FS, "duration": 1.0},
+        "plant": {"hysteresis": data["model"]},
+        "sensor": {"noise_std": 0.0},
+        "controller": {
+            "mode": "feedforward",
+            "feedforward": {"K": 1e6, "model": {"from": run["file"]}},
+        },
+        "reference": {
+            "type": "sine",
+            "units": "m",
+            "amplitude": 5e-5,
+            "offset": 1e-4,
+            "frequency": 1.0,
+        },
+    }
+    out = cli("run", write_yaml(tmp_path / "tr.yaml", track), "--out", tmp_path / "b", "--json")
     assert out.exit_code == 0, out.stderr
     (tr,) = json.loads(out.stdout)["runs"]
     assert tr["status"] == "completed"
@@ -100,23 +131,32 @@ def test_stored_identified_model_feeds_a_tracking_spec(cli, tmp_path):
     # bit: on a 5x5 staircase the feedforward limit-cycles between steps, and a 1e-8 m
     # model difference shifts the cycle's phase)
     del track["controller"]["feedforward"]["model"]
-    out = cli("run", write_yaml(tmp_path / "own.yaml", track), "--out", tmp_path / "c",
-              "--json")
+    out = cli("run", write_yaml(tmp_path / "own.yaml", track), "--out", tmp_path / "c", "--json")
     (own,) = json.loads(out.stdout)["runs"]
     assert 0.5 < tr["metrics"]["rmse_m"] / own["metrics"]["rmse_m"] < 2.0
     assert tr["metrics"]["rmse_m"] < 5e-5  # vs the reference's 1e-4 m amplitude
 
 
-CONTROL = {**IDENT, "sim": {"fs": FS, "duration": 6.0},
-           "model": {"type": "preisach", "n": 5, "density": "gaussian", "scale": 1.1e-4,
-                     "offset": 1.1e-4},
-           "identifier": {"method": "recursive", "mesh": {"n": 5}, "duration": 3.0},
-           "excitation": [{"type": "smoothed_random", "low": 0.0, "high": 5.0, "hold": 0.1,
-                           "cutoff_hz": 8.0}],
-           "control": {"controller": {"mode": "feedforward", "feedforward": {"K": 1e6}},
-                       "reference": {"type": "sine", "units": "m", "amplitude": 1e-4,
-                                     "offset": 1.1e-4, "frequency": 1.0},
-                       "window": [4.0, 6.0]}}
+CONTROL = {
+    **IDENT,
+    "sim": {"fs": FS, "duration": 6.0},
+    "model": {"type": "preisach", "n": 5, "density": "gaussian", "scale": 1.1e-4, "offset": 1.1e-4},
+    "identifier": {"method": "recursive", "mesh": {"n": 5}, "duration": 3.0},
+    "excitation": [
+        {"type": "smoothed_random", "low": 0.0, "high": 5.0, "hold": 0.1, "cutoff_hz": 8.0}
+    ],
+    "control": {
+        "controller": {"mode": "feedforward", "feedforward": {"K": 1e6}},
+        "reference": {
+            "type": "sine",
+            "units": "m",
+            "amplitude": 1e-4,
+            "offset": 1.1e-4,
+            "frequency": 1.0,
+        },
+        "window": [4.0, 6.0],
+    },
+}
 
 
 def test_control_phase_tracks_with_the_identified_model(tmp_path):
@@ -138,8 +178,11 @@ def test_adaptive_and_fixed_runs_need_valid_settings(tmp_path):
     bad = {**CONTROL, "identifier": {"method": "recursive", "mesh": {"n": 5}}}
     with pytest.raises(SpecError, match="duration"):
         run_identification_spec(_spec(tmp_path, bad))
-    bad = {**CONTROL, "identifier": {**CONTROL["identifier"], "adaptive": True},
-           "sensor": {"noise_std": 0.0, "filter_hz": 10.0}}
+    bad = {
+        **CONTROL,
+        "identifier": {**CONTROL["identifier"], "adaptive": True},
+        "sensor": {"noise_std": 0.0, "filter_hz": 10.0},
+    }
     with pytest.raises(SpecError, match="adaptive"):
         run_identification_spec(_spec(tmp_path, bad))
 
@@ -151,8 +194,18 @@ def _loop_blocks(model, K=1e6):
     from msmctl.build import hysteresis_only_plant as _hysteresis_only_plant
 
     plant = _hysteresis_only_plant(model, FS)
-    ff = Feedforward(Preisach(model.alpha, model.beta, model.weights, scale=1.0,
-                              offset=model.offset, evaluator="relay"), K, FS)
+    ff = Feedforward(
+        Preisach(
+            model.alpha,
+            model.beta,
+            model.weights,
+            scale=1.0,
+            offset=model.offset,
+            evaluator="relay",
+        ),
+        K,
+        FS,
+    )
     return plant, Controller("feedforward", Sensor(FS, filter_hz=None), None, ff, FS)
 
 
@@ -188,12 +241,11 @@ def test_adaptive_loop_learns_the_weights_it_feeds_forward():
     plant, ctl = _loop_blocks(true, K=1e6)
     ctl.ff.model = wrong
     ctl.reset()
-    est = RecursivePreisachIdentifier(true.alpha, true.beta, initial_weight=1e-4 / 15,
-                                      offset=1e-4)
+    est = RecursivePreisachIdentifier(true.alpha, true.beta, initial_weight=1e-4 / 15, offset=1e-4)
     sig, n = run_closed_loop(plant, ctl, r, np.zeros(r.size), identifier=est)
     assert n == r.size
     L = true.alpha.size
-    w = ctl.mpf[2 + 2 * L: 2 + 3 * L]
+    w = ctl.mpf[2 + 2 * L : 2 + 3 * L]
     np.testing.assert_array_equal(w, est.weights_)  # one array, seen by both
     err0 = np.abs(wrong.weights - true.weights).sum()
     assert np.abs(w - true.weights).sum() < 0.5 * err0

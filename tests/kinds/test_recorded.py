@@ -39,8 +39,16 @@ def _struct_with_time(path, s):
     sig = np.zeros((1, 3), dtype=[("values", "O"), ("dimensions", "O"), ("label", "O")])
     for k, name in enumerate(("r", "u", "y")):
         sig[0, k] = (s[name].reshape(-1, 1), 1.0, name)
-    scipy.io.savemat(path, {"logsout_swt": {"time": s["t"].reshape(-1, 1), "signals": sig,
-                                            "blockName": "model/To Workspace"}})
+    scipy.io.savemat(
+        path,
+        {
+            "logsout_swt": {
+                "time": s["t"].reshape(-1, 1),
+                "signals": sig,
+                "blockName": "model/To Workspace",
+            }
+        },
+    )
     return {}  # t, r, u, y: the labels, the time from the structure
 
 
@@ -48,8 +56,12 @@ def _array_columns(path, s):
     """Scope "Array": time in the first column."""
     data = np.column_stack([s["t"], s["r"], s["u"], s["y"]])
     scipy.io.savemat(path, {"ScopeData": data})
-    return {"t": "ScopeData(:,1)", "r": "ScopeData(:,2)", "u": "ScopeData(:,3)",
-            "y": "ScopeData(:,4)"}
+    return {
+        "t": "ScopeData(:,1)",
+        "r": "ScopeData(:,2)",
+        "u": "ScopeData(:,3)",
+        "y": "ScopeData(:,4)",
+    }
 
 
 def _array_rows(path, s):
@@ -62,14 +74,21 @@ def _dspace(path, s):
     """A ControlDesk recording exported to MAT: X(k) time rasters, Y(i) signals."""
     x = np.zeros((1, 1), dtype=[(f, "O") for f in ("Name", "Type", "Data", "Unit", "Raster")])
     x[0, 0] = ("Time", "Time", s["t"].reshape(1, -1), "s", "Periodic Task 1")
-    names = {"r": "Model Root/reference/{r}", "u": "Model Root/coil/{u_cmd}",
-             "y": "Model Root/laser/{y_meas}"}
+    names = {
+        "r": "Model Root/reference/{r}",
+        "u": "Model Root/coil/{u_cmd}",
+        "y": "Model Root/laser/{y_meas}",
+    }
     y = np.zeros((1, 4), dtype=[(f, "O") for f in ("Name", "Type", "Data", "Unit", "Raster")])
     for k, col in enumerate(("r", "u", "y")):
-        y[0, k] = (names[col], "Value", s[col].reshape(1, -1), "m" if col != "u" else "A",
-                   "Periodic Task 1")
-    y[0, 3] = ("Model Root/laser/{y_raw}", "Value", s["y"].reshape(1, -1), "m",
-               "Periodic Task 1")
+        y[0, k] = (
+            names[col],
+            "Value",
+            s[col].reshape(1, -1),
+            "m" if col != "u" else "A",
+            "Periodic Task 1",
+        )
+    y[0, 3] = ("Model Root/laser/{y_raw}", "Value", s["y"].reshape(1, -1), "m", "Periodic Task 1")
     scipy.io.savemat(path, {"rec1": {"X": x, "Y": y, "Description": "recorded"}})
     # by full name, and by a unique suffix (braces ignored)
     return {"r": "Model Root/reference/{r}", "u": "u_cmd", "y": "laser/y_meas"}
@@ -99,8 +118,10 @@ def _v73(path, s):
 
 
 def _csv(path, s):
-    rows = "\n".join(",".join(repr(float(v)) for v in row) for row in
-                     zip(s["t"], s["r"], s["u"], s["y"], strict=True))
+    rows = "\n".join(
+        ",".join(repr(float(v)) for v in row)
+        for row in zip(s["t"], s["r"], s["u"], s["y"], strict=True)
+    )
     path.write_text("# logged by a rig\ntime,ref,current,pos\n" + rows + "\n")
     return {"t": "time", "r": "ref", "u": "current", "y": "pos"}
 
@@ -112,9 +133,16 @@ def _hdf5(path, s):
     return {c: f"log/{c}" for c in ("t", "r", "u", "y")}
 
 
-LAYOUTS = {"mat-plain.mat": _v5_plain, "mat-swt.mat": _struct_with_time,
-           "mat-array.mat": _array_columns, "mat-tofile.mat": _array_rows,
-           "dspace.mat": _dspace, "v73.mat": _v73, "log.csv": _csv, "log.h5": _hdf5}
+LAYOUTS = {
+    "mat-plain.mat": _v5_plain,
+    "mat-swt.mat": _struct_with_time,
+    "mat-array.mat": _array_columns,
+    "mat-tofile.mat": _array_rows,
+    "dspace.mat": _dspace,
+    "v73.mat": _v73,
+    "log.csv": _csv,
+    "log.h5": _hdf5,
+}
 
 
 # --------------------------------------------------------------------------- round trip
@@ -162,8 +190,7 @@ def test_recorded_tracking_metrics_equal_the_simulated_runs(simulated, layout):
         assert np.array_equal(res.signals["y_meas"][0], log["y"])
 
 
-def test_recorded_run_through_the_cli_writes_a_run_file_with_its_source(cli, simulated,
-                                                                        tmp_path):
+def test_recorded_run_through_the_cli_writes_a_run_file_with_its_source(cli, simulated, tmp_path):
     tmp, exported, runs = simulated
     run, sim_metrics, log = runs[-1]
     path = tmp_path / "rig.mat"
@@ -195,7 +222,7 @@ def test_recorded_hysteresis_loop_is_the_files(tmp_path):
     name: loop
     kind: hysteresis
     sim: {{fs: 2000.0, duration: 0.2}}
-    measurement: {{from: {tmp_path / 'loop.mat'}}}
+    measurement: {{from: {tmp_path / "loop.mat"}}}
     """
     (run,) = load_runs_from_text(text.replace("\n    ", "\n"), "loop.yaml")
     res = EXPERIMENTS["hysteresis"](run.spec)
@@ -208,8 +235,9 @@ def test_identification_reads_mat_logs(tmp_path):
     t = np.arange(100) / 2000.0
     u, y = np.linspace(0, 5, 100), np.linspace(0, 1e-4, 100)
     scipy.io.savemat(tmp_path / "m.mat", {"t": t, "u": u, "y": y})
-    rec = read_recorded(str(tmp_path / "m.mat"), {"t": "t", "u": "u", "y": "y"}, 2000.0,
-                        key="measurement")
+    rec = read_recorded(
+        str(tmp_path / "m.mat"), {"t": "t", "u": "u", "y": "y"}, 2000.0, key="measurement"
+    )
     assert rec.source == "mat" and np.array_equal(rec.u, u) and np.array_equal(rec.y, y)
 
 
@@ -224,8 +252,9 @@ def _read(path, cols=None):
     from msmctl.kinds.recorded import read_log
 
     cols = {"t": "t", "r": "r", "u": "u", "y": "y", **(cols or {})}
-    return read_log(str(path), cols, 2000.0, key="measurement", max_samples=200,
-                    run_kinds=("tracking",))
+    return read_log(
+        str(path), cols, 2000.0, key="measurement", max_samples=200, run_kinds=("tracking",)
+    )
 
 
 def _opaque_mat(path):
@@ -238,14 +267,33 @@ def _opaque_mat(path):
     def i8(s):
         return el(1, s.encode())
 
-    arr = el(14, el(6, struct.pack("<II", 13, 0)) + el(5, struct.pack("<ii", 2, 1)) + i8("")
-             + el(6, np.array([3707764736, 2], "<u4").tobytes()))
-    body = el(6, struct.pack("<II", 17, 0)) + i8("logsout") + i8("MCOS") \
-        + i8("Simulink.SimulationData.Dataset") + arr
-    fw = el(14, el(6, struct.pack("<II", 9, 0)) + el(5, struct.pack("<ii", 1, 8)) + i8("")
-            + el(2, bytes(8)))
-    head = b"MATLAB 5.0 MAT-file, Platform: GLNXA64".ljust(116, b" ") + b"\0" * 8 \
-        + struct.pack("<H", 0x0100) + b"IM"
+    arr = el(
+        14,
+        el(6, struct.pack("<II", 13, 0))
+        + el(5, struct.pack("<ii", 2, 1))
+        + i8("")
+        + el(6, np.array([3707764736, 2], "<u4").tobytes()),
+    )
+    body = (
+        el(6, struct.pack("<II", 17, 0))
+        + i8("logsout")
+        + i8("MCOS")
+        + i8("Simulink.SimulationData.Dataset")
+        + arr
+    )
+    fw = el(
+        14,
+        el(6, struct.pack("<II", 9, 0))
+        + el(5, struct.pack("<ii", 1, 8))
+        + i8("")
+        + el(2, bytes(8)),
+    )
+    head = (
+        b"MATLAB 5.0 MAT-file, Platform: GLNXA64".ljust(116, b" ")
+        + b"\0" * 8
+        + struct.pack("<H", 0x0100)
+        + b"IM"
+    )
     path.write_bytes(head + el(14, body) + fw)
 
 
@@ -256,12 +304,12 @@ def _bad_cases(tmp_path):
     scipy.io.savemat(p, {"t": s["t"], "r": s["r"], "u": s["u"]})
     cases.append((p, {}, "measurement.y", "no variable or signal 'y'"))
     p = tmp_path / "matrix.mat"
-    scipy.io.savemat(p, {"t": s["t"], "r": s["r"], "u": s["u"],
-                         "y": np.column_stack([s["y"], s["y"]])})
+    scipy.io.savemat(
+        p, {"t": s["t"], "r": s["r"], "u": s["u"], "y": np.column_stack([s["y"], s["y"]])}
+    )
     cases.append((p, {}, "measurement.y", "matrix where a vector belongs"))
     p = tmp_path / "struct.mat"
-    scipy.io.savemat(p, {"t": s["t"], "r": s["r"], "u": {"a": s["u"], "b": 1.0},
-                         "y": s["y"]})
+    scipy.io.savemat(p, {"t": s["t"], "r": s["r"], "u": {"a": s["u"], "b": 1.0}, "y": s["y"]})
     cases.append((p, {}, "measurement.u", "is a struct"))
     p = tmp_path / "nonuniform.mat"
     t = s["t"].copy()
@@ -279,9 +327,16 @@ def _bad_cases(tmp_path):
     p = tmp_path / "opaque.mat"
     _opaque_mat(p)
     # named, or not: either way the line says what to save instead
-    cases.append((p, {"t": "logsout"}, "measurement.t", "'logsout' is a MATLAB "
-                  'Simulink.SimulationData.Dataset object, which cannot be read outside '
-                  'MATLAB; save the signals as "Structure with time"'))
+    cases.append(
+        (
+            p,
+            {"t": "logsout"},
+            "measurement.t",
+            "'logsout' is a MATLAB "
+            "Simulink.SimulationData.Dataset object, which cannot be read outside "
+            'MATLAB; save the signals as "Structure with time"',
+        )
+    )
     cases.append((p, {}, "measurement.r", 'save the signals as "Structure with time"'))
     p = tmp_path / "claims.mat"  # a header, then a variable claiming 2 GB
     scipy.io.savemat(p, {"t": s["t"]})
@@ -304,8 +359,7 @@ def _bad_cases(tmp_path):
     with h5py.File(p, "w", userblock_size=512) as f:
         f.create_dataset("y", shape=(1, 10**10), dtype="f8", chunks=(1, 4096))
     with open(p, "r+b") as fh:
-        fh.write(b"MATLAB 7.3 MAT-file".ljust(116) + b"\0" * 8 + struct.pack("<H", 0x0200)
-                 + b"IM")
+        fh.write(b"MATLAB 7.3 MAT-file".ljust(116) + b"\0" * 8 + struct.pack("<H", 0x0200) + b"IM")
     cases.append((p, {}, "measurement.from", "the datasets claim 80000000000 bytes"))
     return cases
 

@@ -20,22 +20,39 @@ from msmctl.store import read_run
 
 
 def tracking(name: str, grid: dict) -> dict:
-    return {"schema_version": 1, "name": name, "kind": "tracking", "seed": 0,
-            "sim": {"fs": 2000.0, "duration": 1.0}, "window": [0.5, 1.0],
-            "reference": {"include": "references/sine_0_1mm.yaml"}, "grid": grid}
+    return {
+        "schema_version": 1,
+        "name": name,
+        "kind": "tracking",
+        "seed": 0,
+        "sim": {"fs": 2000.0, "duration": 1.0},
+        "window": [0.5, 1.0],
+        "reference": {"include": "references/sine_0_1mm.yaml"},
+        "grid": grid,
+    }
 
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     root = tmp_path_factory.mktemp("results")
     specs = {
-        "table5_2_tuning": tracking("table5_2_tuning", {
-            "controller.mode": ["feedforward", "both"],
-            "controller.feedforward.K": [1e6, 3e6, 1e7]}),
-        "table5_3_tracking": tracking("table5_3_tracking", {
-            "controller.mode": ["feedback", "feedforward", "both"],
-            "reference": [{"include": "references/sine_0_22mm.yaml"},
-                          {"include": "references/sine_0_1mm.yaml"}]}),
+        "table5_2_tuning": tracking(
+            "table5_2_tuning",
+            {
+                "controller.mode": ["feedforward", "both"],
+                "controller.feedforward.K": [1e6, 3e6, 1e7],
+            },
+        ),
+        "table5_3_tracking": tracking(
+            "table5_3_tracking",
+            {
+                "controller.mode": ["feedback", "feedforward", "both"],
+                "reference": [
+                    {"include": "references/sine_0_22mm.yaml"},
+                    {"include": "references/sine_0_1mm.yaml"},
+                ],
+            },
+        ),
         "tiny": {**TINY_SPEC, "grid": {"model.n": [4, 6]}},
     }
     for name, data in specs.items():
@@ -68,8 +85,12 @@ def test_thesis_tables_equal_the_run_files(results, cli):
         rec = runs52[row[fcol]]
         assert float(row[col]) == rec.metrics["mse_m2"]  # the exact stored value (repr)
         assert float(row[2]) == rec.params["controller.feedforward.K"]
-        assert row[0] == {"feedforward": "Feedforward",
-                          "both": "Feedback + Feedforward"}[rec.params["controller.mode"]]
+        assert (
+            row[0]
+            == {"feedforward": "Feedforward", "both": "Feedback + Feedforward"}[
+                rec.params["controller.mode"]
+            ]
+        )
         if row[0] != "Feedforward":
             ks.append(rec.params["controller.feedforward.K"])
     assert ks == sorted(ks)  # in the thesis's order: 1e6, 3e6, 1e7
@@ -77,8 +98,11 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     col, fcol = t53[0].index("msmctl [m^2]"), t53[0].index("run file")
     rows = [row for row in t53[1:] if row[fcol]]
     assert len(rows) == 6
-    techniques = {"feedback": "Feedback", "feedforward": "Feedforward",
-                  "both": "Feedback + Feedforward"}
+    techniques = {
+        "feedback": "Feedback",
+        "feedforward": "Feedforward",
+        "both": "Feedback + Feedforward",
+    }
     for row in rows:
         tech, ref, mse, name = row[0], row[1], row[col], row[fcol]
         rec = files[name]
@@ -91,16 +115,18 @@ def test_thesis_tables_equal_the_run_files(results, cli):
     assert "Table 5.1" in report and "no runs named table5_1" in report
     assert "msmctl [m^2]" in result.stdout  # thesis tables on stdout
     # progress on stderr: runs read, tables, figures, each with the elapsed time
-    assert re.search(r"msmctl report: \d+ run files read; tables \(\d+ s elapsed\)",
-                     result.stderr)
+    assert re.search(r"msmctl report: \d+ run files read; tables \(\d+ s elapsed\)", result.stderr)
     assert re.search(r"msmctl report: \d+ figures written", result.stderr)
     generic = read_csv(results / "tables" / "runs_tiny.csv")
     assert "model.n" in generic[0] and "y_pp [model units]" in generic[0]
     for row in generic[1:]:
         rec = files[row[0]]
-        assert math.isclose(float(row[generic[0].index("y_pp [model units]")]),
-                            rec.metrics["y_pp"],
-                            rel_tol=0, abs_tol=0)
+        assert math.isclose(
+            float(row[generic[0].index("y_pp [model units]")]),
+            rec.metrics["y_pp"],
+            rel_tol=0,
+            abs_tol=0,
+        )
     figs = {p.name for p in (results / "figures").glob("*.png")}
     assert "loops_tiny.png" in figs and "mse_vs_k_table5_2_tuning.png" in figs
     assert "bode_loop_1.png" in figs and "bode_feedforward_sensitivity.png" in figs
@@ -150,14 +176,27 @@ def test_empty_directory_and_missing_directory(tmp_path, cli):
 
 
 #: a small identification run: loops, differential error and true vs identified density
-IDENT = {"schema_version": 1, "name": "tiny_ident", "kind": "identification", "seed": 2,
-         "sim": {"fs": 2000.0, "duration": 0.5},
-         "model": {"type": "preisach", "n": 5, "density": "random"},
-         "plant": {"dynamics": None}, "sensor": {"noise_std": 0.0, "filter_hz": None},
-         "identifier": {"method": "recursive", "mesh": {"n": 5}},
-         "excitation": [{"type": "sine", "amplitude": 2.5, "offset": 2.5, "frequency": 4.0,
-                         "phase": -1.5707963267948966}],
-         "validation": {"duration": 0.25}}
+IDENT = {
+    "schema_version": 1,
+    "name": "tiny_ident",
+    "kind": "identification",
+    "seed": 2,
+    "sim": {"fs": 2000.0, "duration": 0.5},
+    "model": {"type": "preisach", "n": 5, "density": "random"},
+    "plant": {"dynamics": None},
+    "sensor": {"noise_std": 0.0, "filter_hz": None},
+    "identifier": {"method": "recursive", "mesh": {"n": 5}},
+    "excitation": [
+        {
+            "type": "sine",
+            "amplitude": 2.5,
+            "offset": 2.5,
+            "frequency": 4.0,
+            "phase": -1.5707963267948966,
+        }
+    ],
+    "validation": {"duration": 0.25},
+}
 
 #: run in a fresh interpreter: the caller's backend is "svg" and pyplot is not loaded
 #: (``matplotlib.get_backend()`` before ``use`` would itself import pyplot to resolve the
@@ -188,8 +227,13 @@ def test_report_keeps_the_callers_backend_and_makes_no_pyplot_figure(results, tm
         shutil.copy2(h5, dest)
     ex = execute(write_yaml(tmp_path / "ident.yaml", IDENT), out=root / "tiny_ident")
     assert all(r.status == "completed" for r in ex.runs)
-    proc = subprocess.run([sys.executable, "-c", REPORT_SCRIPT, str(root)],
-                          capture_output=True, text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-c", REPORT_SCRIPT, str(root)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["before"] == ["svg", False]
@@ -197,9 +241,16 @@ def test_report_keeps_the_callers_backend_and_makes_no_pyplot_figure(results, tm
     assert out["pyplot_figures"] == []  # pyplot's global figure state never touched
     assert out["problems"] == []
     names = {p.split("/")[-1] for p in out["figures"]}
-    for prefix in ("loops_tiny", "tracking_table5_3", "mse_vs_k_table5_2", "bode_loop_1",
-                   "density_tiny", "ident_loops_tiny_ident", "ident_diff_error_tiny_ident",
-                   "ident_density_tiny_ident"):
+    for prefix in (
+        "loops_tiny",
+        "tracking_table5_3",
+        "mse_vs_k_table5_2",
+        "bode_loop_1",
+        "density_tiny",
+        "ident_loops_tiny_ident",
+        "ident_diff_error_tiny_ident",
+        "ident_density_tiny_ident",
+    ):
         assert any(n.startswith(prefix) for n in names), prefix
     fdir = root / "figures"
     written = sorted(p.relative_to(fdir).as_posix() for p in fdir.rglob("*") if p.is_file())

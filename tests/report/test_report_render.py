@@ -19,10 +19,16 @@ from msmctl.report.tables import experiment_tables
 from msmctl.report.thesis import thesis_comparisons
 from msmctl.runner.execute import execute
 
-TRACKING = {"schema_version": 1, "name": "table5_3_tracking", "kind": "tracking", "seed": 0,
-            "sim": {"fs": 2000.0, "duration": 4.0}, "window": [2.0, 4.0],
-            "reference": {"include": "references/sine_0_1mm.yaml"},
-            "grid": {"controller.mode": ["both"]}}
+TRACKING = {
+    "schema_version": 1,
+    "name": "table5_3_tracking",
+    "kind": "tracking",
+    "seed": 0,
+    "sim": {"fs": 2000.0, "duration": 4.0},
+    "window": [2.0, 4.0],
+    "reference": {"include": "references/sine_0_1mm.yaml"},
+    "grid": {"controller.mode": ["both"]},
+}
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +53,9 @@ def test_thin_keeps_each_buckets_extremes_and_leaves_short_or_unordered_lines():
     last = -(-t.size // size) - 1
     for b in (0, 17, last):  # every bucket's extremes are among the kept samples
         block = slice(b * size, (b + 1) * size)
-        assert {y[block].min(), y[block].max()} <= set(yt[(xt >= t[block][0])
-                                                          & (xt <= t[block][-1])])
+        assert {y[block].min(), y[block].max()} <= set(
+            yt[(xt >= t[block][0]) & (xt <= t[block][-1])]
+        )
     assert thin(fig, t[:5000], y[:5000])[0].size == 5000
     u = np.sin(t)  # a loop, y against u: not a time axis, kept whole
     assert thin(fig, u, y)[0].size == t.size
@@ -67,8 +74,11 @@ def test_tables_read_no_signal(results):
 
 def _tasks(results, fdir):
     """The figures but the Bode plots' (the slow ones, and they read no signal)."""
-    return [t for t in figure_tasks(collect_runs(results)[0], fdir)
-            if not t.path.name.startswith("bode_loop")]
+    return [
+        t
+        for t in figure_tasks(collect_runs(results)[0], fdir)
+        if not t.path.name.startswith("bode_loop")
+    ]
 
 
 def test_figures_are_drawn_again_only_when_their_runs_change(results, tmp_path):
@@ -99,6 +109,7 @@ def test_parallel_figures_are_the_serial_bytes(results, tmp_path):
         rendered = render(tasks, workers=workers)
         assert rendered.drawn == len(rendered.figures) >= 4
         out[workers] = {p.relative_to(fdir): p.read_bytes() for p in rendered.figures}
-        assert {png_text(t.path, INPUTS_KEY) for t in tasks if t.path.exists()} == \
-            {inputs_hash(t) for t in tasks if t.path.exists()}
+        assert {png_text(t.path, INPUTS_KEY) for t in tasks if t.path.exists()} == {
+            inputs_hash(t) for t in tasks if t.path.exists()
+        }
     assert out[1] == out[2]

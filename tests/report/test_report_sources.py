@@ -55,20 +55,27 @@ def results(tmp_path_factory):
 @pytest.mark.slow
 def test_table_has_a_column_per_source_equal_to_the_run_files(results):
     header, rows = read_csv(results / "tables" / "table5_3.csv")
-    for name in ("msmctl sim [m^2]", "msmctl recorded [m^2]", "thesis read as [m^2]",
-                 "sim run file", "recorded run file"):
+    for name in (
+        "msmctl sim [m^2]",
+        "msmctl recorded [m^2]",
+        "thesis read as [m^2]",
+        "sim run file",
+        "recorded run file",
+    ):
         assert name in header, name
-    sim, rec, thesis = (header.index(h) for h in (
-        "msmctl sim [m^2]", "msmctl recorded [m^2]", "thesis read as [m^2]"))
+    sim, rec, thesis = (
+        header.index(h)
+        for h in ("msmctl sim [m^2]", "msmctl recorded [m^2]", "thesis read as [m^2]")
+    )
     sfile, rfile = header.index("sim run file"), header.index("recorded run file")
     sims = {p.name: read_run(p, load_model=False) for p in (results / "sim").glob("*.h5")}
-    recs = {p.name: read_run(p, load_model=False)
-            for p in (results / "recorded").glob("*.h5")}
+    recs = {p.name: read_run(p, load_model=False) for p in (results / "recorded").glob("*.h5")}
     assert len(sims) == len(recs) == 6
     assert {r.attrs["backend"] for r in recs.values()} == {"recorded"}
     spec = load_values()["tables"]["table5_3"]
-    thesis_si = {(e["technique"], e["reference"]): e["value"] * spec["si_factor"]
-                 for e in spec["rows"]}
+    thesis_si = {
+        (e["technique"], e["reference"]): e["value"] * spec["si_factor"] for e in spec["rows"]
+    }
     measured = [row for row in rows if row[sfile]]
     assert len(measured) == 6  # one row per (technique, reference): sim and recorded side by side
     for row in measured:
@@ -83,8 +90,11 @@ def test_table_has_a_column_per_source_equal_to_the_run_files(results):
         assert float(row[rec]) == r.metrics["mse_m2"]
         assert float(row[rec]) == pytest.approx(float(row[sim]), rel=1e-12, abs=0)
         assert r.config["controller"]["mode"] == s.params["controller.mode"]
-        tech = {"Feedback": "feedback", "Feedforward": "feedforward",
-                "Feedback + Feedforward": "both"}[row[0]]
+        tech = {
+            "Feedback": "feedback",
+            "Feedforward": "feedforward",
+            "Feedback + Feedforward": "both",
+        }[row[0]]
         assert tech == s.params["controller.mode"]
         assert float(row[thesis]) == pytest.approx(thesis_si[(tech, row[1])], rel=1e-12)
 
@@ -92,13 +102,15 @@ def test_table_has_a_column_per_source_equal_to_the_run_files(results):
 @pytest.mark.slow
 def test_conclusions_are_marked_per_source_and_logs_named_in_full(results):
     report = (results / "report.md").read_text()
-    section = report[report.index("**Table 5.3"):report.index("**Table 5.4")]
+    section = report[report.index("**Table 5.3") : report.index("**Table 5.4")]
     ids = load_values()["tables"]["table5_3"]["conclusions"]
     marks = {}
     for line in section.splitlines():
-        m = re.match(r"- \*\*(reproduced|NOT reproduced|not measured)\*\* -- thesis: (.*?)"
-                     r"(?: \(holds| \(does NOT).*msmctl, table5_3_tracking \((\w+) runs\):",
-                     line)
+        m = re.match(
+            r"- \*\*(reproduced|NOT reproduced|not measured)\*\* -- thesis: (.*?)"
+            r"(?: \(holds| \(does NOT).*msmctl, table5_3_tracking \((\w+) runs\):",
+            line,
+        )
         if m:
             marks[(m[2], m[3])] = m[1]
     for c in ids:

@@ -22,9 +22,11 @@ from msmctl.runner.export import UNITS, VARIABLES, export_spec
 from msmctl.signals import generate
 from msmctl.spec import load_runs
 
-TRACKING_SPECS = sorted(str(p.relative_to(ROOT)) for p in
-                        (ROOT / "experiments" / "thesis").rglob("*.yaml")
-                        if "kind: tracking" in p.read_text())
+TRACKING_SPECS = sorted(
+    str(p.relative_to(ROOT))
+    for p in (ROOT / "experiments" / "thesis").rglob("*.yaml")
+    if "kind: tracking" in p.read_text()
+)
 SHORT = ("sim.duration=0.5", "window=null")
 DOC = (ROOT / "docs" / "export.md").read_text()
 
@@ -128,21 +130,25 @@ def _check_against_the_set(run, s) -> None:
     assert _get(s, "ref.sim.signals.dimensions")[0, 0] == 1
     if spec.sensor.filter_hz is not None:  # F(s) = wg^2 / (s + wg)^2, ZOH at Ts
         wg = 2 * math.pi * spec.sensor.filter_hz
-        num, den, _ = scipy.signal.cont2discrete(([wg * wg], [1, 2 * wg, wg * wg]), 1 / fs,
-                                                 method="zoh")
+        num, den, _ = scipy.signal.cont2discrete(
+            ([wg * wg], [1, 2 * wg, wg * wg]), 1 / fs, method="zoh"
+        )
         np.testing.assert_allclose(_get(s, "F.den").ravel(), den, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(_get(s, "F.num").ravel(), np.ravel(num)[-3:], rtol=1e-7,
-                                   atol=1e-12)
-    if str(_get(s, "mode")[0]) in ("feedback", "both") and spec.controller.pi.__class__.\
-            __name__ == "PIDesign" and spec.controller.pi.bandwidth == 31.4:
+        np.testing.assert_allclose(
+            _get(s, "F.num").ravel(), np.ravel(num)[-3:], rtol=1e-7, atol=1e-12
+        )
+    if (
+        str(_get(s, "mode")[0]) in ("feedback", "both")
+        and spec.controller.pi.__class__.__name__ == "PIDesign"
+        and spec.controller.pi.bandwidth == 31.4
+    ):
         # eq. 3.3 (kp = 11272.7, ki = 306084 for the thesis's design, as msmctl design-pi gives)
         assert _get(s, "pi.kp")[0, 0] == pytest.approx(11272.7, rel=1e-5)
 
 
 def test_table5_3_reference_is_the_sine_and_json_h5_hold_the_same_numbers(tmp_path):
     spec = "experiments/thesis/table5_3_tracking.yaml"
-    mat = scipy.io.loadmat(export_spec(spec, SHORT, out=tmp_path / "a.mat"),
-                           simplify_cells=True)
+    mat = scipy.io.loadmat(export_spec(spec, SHORT, out=tmp_path / "a.mat"), simplify_cells=True)
     doc = json.loads(export_spec(spec, SHORT, out=tmp_path / "a.json").read_text())
     export_spec(spec, SHORT, out=tmp_path / "a.h5")
     t = np.arange(1000) / 2000.0
@@ -150,10 +156,19 @@ def test_table5_3_reference_is_the_sine_and_json_h5_hold_the_same_numbers(tmp_pa
         for i, js in enumerate(doc["runs"]):
             m, h = mat[f"run{i + 1}"], f[f"run{i + 1}"]
             amp = 1.1e-4 if "0.22" in m["label"] else 0.5e-4
-            np.testing.assert_allclose(m["ref"]["r"], amp + amp * np.sin(np.pi * t - np.pi / 2),
-                                       rtol=0, atol=1e-19)
-            for path in ("fs", "pi.kp", "pi.ki", "ff.K", "ref.r", "F.A", "model.mpf",
-                         "current_limits"):
+            np.testing.assert_allclose(
+                m["ref"]["r"], amp + amp * np.sin(np.pi * t - np.pi / 2), rtol=0, atol=1e-19
+            )
+            for path in (
+                "fs",
+                "pi.kp",
+                "pi.ki",
+                "ff.K",
+                "ref.r",
+                "F.A",
+                "model.mpf",
+                "current_limits",
+            ):
                 mv, jv, hv = m, js, h
                 for part in path.split("."):
                     mv, jv, hv = mv[part], jv[part], hv[part]
@@ -165,16 +180,26 @@ def test_table5_3_reference_is_the_sine_and_json_h5_hold_the_same_numbers(tmp_pa
 
 def test_bad_export_input_is_one_line_exit_2_and_writes_nothing(cli, tmp_path):
     spec = "experiments/thesis/table5_3_tracking.yaml"
-    for args in (("--format", "xls", "--out", tmp_path / "a.mat"),
-                 ("--format", "json", "--out", tmp_path / "a.mat"),
-                 ("--out", tmp_path / "a.txt"),
-                 ("--set", "sim.duration=-1", "--out", tmp_path / "a.mat"),
-                 ("--out", tmp_path / "nodir" / "a.mat")):
+    for args in (
+        ("--format", "xls", "--out", tmp_path / "a.mat"),
+        ("--format", "json", "--out", tmp_path / "a.mat"),
+        ("--out", tmp_path / "a.txt"),
+        ("--set", "sim.duration=-1", "--out", tmp_path / "a.mat"),
+        ("--out", tmp_path / "nodir" / "a.mat"),
+    ):
         res = cli("export", spec, *args)
         assert res.exit_code == 2, (args, res.stderr)
         assert res.stderr.count("\n") == 1 and res.stderr.startswith("msmctl: error:")
     assert list(tmp_path.iterdir()) == []
-    res = cli("export", spec, "--set", "sim.duration=0.1", "--set", "window=null",
-              "--out", tmp_path / "ok.mat")
+    res = cli(
+        "export",
+        spec,
+        "--set",
+        "sim.duration=0.1",
+        "--set",
+        "window=null",
+        "--out",
+        tmp_path / "ok.mat",
+    )
     assert res.exit_code == 0, res.stderr
     assert [p.name for p in tmp_path.iterdir()] == ["ok.mat"]  # no temporary left

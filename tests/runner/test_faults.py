@@ -22,18 +22,28 @@ from msmctl.store import read_run
 
 
 def _msmctl(*args, cwd=None, timeout=180):
-    return subprocess.run([sys.executable, "-m", "msmctl", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "msmctl", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
 def _hidden(directory: Path) -> list[str]:
-    return sorted(p.name for p in directory.iterdir()
-                  if p.name.startswith(".") and p.name != ".msmctl.lock")
+    return sorted(
+        p.name for p in directory.iterdir() if p.name.startswith(".") and p.name != ".msmctl.lock"
+    )
 
 
 def _grid_spec(tmp_path: Path, seeds: int, duration: float = 0.2) -> Path:
-    spec = {**TINY_SPEC, "sim": {"fs": 2000.0, "duration": duration},
-            "grid": {"seed": list(range(seeds))}}
+    spec = {
+        **TINY_SPEC,
+        "sim": {"fs": 2000.0, "duration": duration},
+        "grid": {"seed": list(range(seeds))},
+    }
     return write_yaml(tmp_path / "grid.yaml", spec)
 
 
@@ -42,8 +52,11 @@ def _mount_tmpfs(path: Path, size: str) -> bool:
     if shutil.which("mount") is None:
         return False
     path.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                         capture_output=True, check=False)
+    res = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+        capture_output=True,
+        check=False,
+    )
     return res.returncode == 0
 
 
@@ -72,8 +85,7 @@ def test_full_disk_stops_with_one_line_and_no_temporary(tmp_path):
         subprocess.run(["umount", str(disk)], check=False)
 
 
-def test_injected_write_fault_stops_with_one_line_and_no_temporary(cli, tmp_path,
-                                                                    monkeypatch):
+def test_injected_write_fault_stops_with_one_line_and_no_temporary(cli, tmp_path, monkeypatch):
     """A filesystem fault injected under h5py (ENOSPC from the third file's write on)."""
     original = store._attach_time_scale
     calls = {"n": 0}
@@ -97,7 +109,8 @@ def test_injected_write_fault_stops_with_one_line_and_no_temporary(cli, tmp_path
 
 # --------------------------------------------------------------------------- Ctrl-C
 def test_ctrl_c_during_the_write_finishes_the_file_and_is_never_swallowed(
-        cli, tmp_path, monkeypatch):
+    cli, tmp_path, monkeypatch
+):
     original = store._attach_time_scale
 
     def interrupting(sig):
@@ -122,12 +135,14 @@ def test_ctrl_c_during_the_write_finishes_the_file_and_is_never_swallowed(
 def test_kill_9_leaves_nothing_the_next_run_does_not_remove(tmp_path):
     spec = _grid_spec(tmp_path, seeds=6, duration=20.0)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "msmctl", "run", str(spec), "--out",
-                             str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "msmctl", "run", str(spec), "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None and \
-                not list(out.glob("*.h5")):
+        while time.monotonic() < deadline and proc.poll() is None and not list(out.glob("*.h5")):
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
@@ -160,8 +175,10 @@ def test_two_commands_into_one_directory_compute_each_run_once(tmp_path, command
     cmd = [sys.executable, "-m", "msmctl", command, str(spec), "--out", str(out), "--json"]
     if command == "sweep":
         cmd += ["--workers", "1"]
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for _ in range(2)]
+    procs = [
+        subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
     outputs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [e[-1000:] for _, e in outputs]
     runs = [r for stdout, _ in outputs for r in json.loads(stdout)["runs"]]
@@ -185,13 +202,13 @@ def test_stored_config_with_a_model_file_reruns_bit_for_bit_elsewhere(tmp_path):
     a, b, elsewhere = tmp_path / "a", tmp_path / "b", tmp_path / "elsewhere"
     for d in (a, b, elsewhere):
         d.mkdir()
-    first = _msmctl("run", write_yaml(a / "model.yaml", TINY_SPEC), "--out", a / "out",
-                    "--json")
+    first = _msmctl("run", write_yaml(a / "model.yaml", TINY_SPEC), "--out", a / "out", "--json")
     model_file = Path(json.loads(first.stdout)["runs"][0]["file"])
     shutil.copy(model_file, b / "model.h5")
     # the path is relative to the spec's own directory, not the working directory
-    spec = write_yaml(b / "reuse.yaml", {**TINY_SPEC, "name": "reuse",
-                                         "model": {"from": "model.h5"}})
+    spec = write_yaml(
+        b / "reuse.yaml", {**TINY_SPEC, "name": "reuse", "model": {"from": "model.h5"}}
+    )
     res = _msmctl("run", spec, "--out", b / "out", "--json", cwd=elsewhere)
     assert res.returncode == 0, res.stderr
     run = json.loads(res.stdout)["runs"][0]
@@ -208,8 +225,13 @@ def test_stored_config_with_a_model_file_reruns_bit_for_bit_elsewhere(tmp_path):
     for name, values in rec.signals.items():
         assert np.array_equal(rerun.signals[name], values), name
     # another model under the same name: another run, and the stored config refuses it
-    other = _msmctl("run", write_yaml(a / "other.yaml", {**TINY_SPEC, "seed": 99}),
-                    "--out", a / "out2", "--json")
+    other = _msmctl(
+        "run",
+        write_yaml(a / "other.yaml", {**TINY_SPEC, "seed": 99}),
+        "--out",
+        a / "out2",
+        "--json",
+    )
     shutil.copy(json.loads(other.stdout)["runs"][0]["file"], b / "model.h5")
     check = _msmctl("validate", spec, "--json")
     assert json.loads(check.stdout)["runs"][0]["config_hash"] != rec.attrs["config_hash"]
@@ -219,8 +241,7 @@ def test_stored_config_with_a_model_file_reruns_bit_for_bit_elsewhere(tmp_path):
     assert len(refused.stderr.strip().splitlines()) == 1
 
 
-def test_report_into_an_unwritable_place_fails_in_one_line_and_leaves_no_temporary(cli,
-                                                                                  tmp_path):
+def test_report_into_an_unwritable_place_fails_in_one_line_and_leaves_no_temporary(cli, tmp_path):
     (tmp_path / "tables").write_text("a file where the tables directory should be")
     res = cli("report", tmp_path)
     assert res.exit_code == 1
@@ -232,14 +253,30 @@ def test_report_into_an_unwritable_place_fails_in_one_line_and_leaves_no_tempora
 
 @pytest.mark.slow  # compiles from a cold cache
 def test_no_writable_home_compiles_in_memory_with_one_note(tmp_path):
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "MSMCTL_NUMBA_CACHE",
-                        "MPLCONFIGDIR")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "MSMCTL_NUMBA_CACHE", "MPLCONFIGDIR")
+    }
     env["HOME"] = "/proc/msmctl-no-home"  # nothing can be created under /proc
     spec = write_yaml(tmp_path / "t.yaml", TINY_SPEC)
-    res = subprocess.run([sys.executable, "-m", "msmctl", "run", str(spec), "--out",
-                          str(tmp_path / "out"), "--json"], env=env, capture_output=True,
-                         text=True, timeout=300, check=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "msmctl",
+            "run",
+            str(spec),
+            "--out",
+            str(tmp_path / "out"),
+            "--json",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     notes = [line for line in res.stderr.splitlines() if "numba cache" in line]
     assert len(notes) == 1 and "compiling in memory" in notes[0]

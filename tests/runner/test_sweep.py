@@ -25,19 +25,35 @@ GRID_SPEC = {**TINY_SPEC, "name": "grid", "grid": {"model.n": [3, 4, 5, 6], "see
 
 #: closed-loop runs long enough (~0.3 s each) to kill a sweep between two of them
 SLOW_TRACKING = {
-    "schema_version": 1, "name": "slow", "kind": "tracking", "seed": 1,
+    "schema_version": 1,
+    "name": "slow",
+    "kind": "tracking",
+    "seed": 1,
     "sim": {"fs": 2000.0, "duration": 10.0},
-    "reference": {"type": "sine", "amplitude": 1e-4, "offset": 1.1e-4, "frequency": 1.0,
-                  "units": "m"},
+    "reference": {
+        "type": "sine",
+        "amplitude": 1e-4,
+        "offset": 1.1e-4,
+        "frequency": 1.0,
+        "units": "m",
+    },
     "controller": {"mode": "both", "feedforward": {"substeps": 20}},
     "grid": {"seed": list(range(1, 13))},
 }
 
 SMALL_TRACKING = {
-    "schema_version": 1, "name": "ksweep", "kind": "tracking", "seed": 1,
+    "schema_version": 1,
+    "name": "ksweep",
+    "kind": "tracking",
+    "seed": 1,
     "sim": {"fs": 2000.0, "duration": 1.0},
-    "reference": {"type": "sine", "amplitude": 1e-4, "offset": 1.1e-4, "frequency": 2.0,
-                  "units": "m"},
+    "reference": {
+        "type": "sine",
+        "amplitude": 1e-4,
+        "offset": 1.1e-4,
+        "frequency": 2.0,
+        "units": "m",
+    },
     "window": [0.5, 1.0],
     "grid": {"controller.mode": ["feedforward", "both"]},
 }
@@ -70,24 +86,35 @@ def local_sweep(tmp_path_factory):
 
 
 # --------------------------------------------------------------------------- parsing, tasks
-@pytest.mark.parametrize("text, expected", [
-    ("1e5,1e6,1e7", [1e5, 1e6, 1e7]),
-    (" 3e6 ", [3e6]),
-    ("1e2:1e7:6", [1e2, 1e3, 1e4, 1e5, 1e6, 1e7]),
-    ("1e2:1e7:11", list(np.logspace(2, 7, 11))),
-    ("5:5:1", [5.0]),
-])
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("1e5,1e6,1e7", [1e5, 1e6, 1e7]),
+        (" 3e6 ", [3e6]),
+        ("1e2:1e7:6", [1e2, 1e3, 1e4, 1e5, 1e6, 1e7]),
+        ("1e2:1e7:11", list(np.logspace(2, 7, 11))),
+        ("5:5:1", [5.0]),
+    ],
+)
 def test_parse_k(text, expected):
     got = ksweep.parse_k(text)
     np.testing.assert_allclose(got, expected, rtol=1e-11)
     assert got[0] == expected[0] and got[-1] == expected[-1]  # exact end points
 
 
-@pytest.mark.parametrize("text, fragment", [
-    ("", "comma-separated"), ("1e5,abc", "comma-separated"), ("1e5,-1", "positive"),
-    ("1e5,1e5", "twice"), ("1e2:1e7", "START:STOP:COUNT"), ("0:1e7:5", "positive"),
-    ("1e2:1e7:0", "COUNT"), ("1e2:1e7:x", "START:STOP:COUNT"),
-])
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("", "comma-separated"),
+        ("1e5,abc", "comma-separated"),
+        ("1e5,-1", "positive"),
+        ("1e5,1e5", "twice"),
+        ("1e2:1e7", "START:STOP:COUNT"),
+        ("0:1e7:5", "positive"),
+        ("1e2:1e7:0", "COUNT"),
+        ("1e2:1e7:x", "START:STOP:COUNT"),
+    ],
+)
 def test_parse_k_bad(text, fragment):
     with pytest.raises(ValueError, match="--k") as info:
         ksweep.parse_k(text)
@@ -100,8 +127,16 @@ def test_chunks_are_coarse_for_short_runs_and_balanced(tiny_spec):
     assert [r for c in chunks for r in c] == runs  # all, in order
     assert len(chunks) >= 2 * sw.TASKS_PER_WORKER
     assert max(len(c) for c in chunks) > 1
-    long_runs = [r.__class__(spec=r.spec.model_copy(update={"sim": r.spec.sim.model_copy(
-        update={"duration": 1000.0})}), params=r.params, label=r.label) for r in runs[:8]]
+    long_runs = [
+        r.__class__(
+            spec=r.spec.model_copy(
+                update={"sim": r.spec.sim.model_copy(update={"duration": 1000.0})}
+            ),
+            params=r.params,
+            label=r.label,
+        )
+        for r in runs[:8]
+    ]
     assert [len(c) for c in sw.chunk_runs(long_runs, workers=2)] == [1] * 8
 
 
@@ -121,11 +156,23 @@ def test_local_pool_matches_serial_run(local_sweep, tmp_path):
 def test_dask_cluster_matches_local_pool(local_sweep, tmp_path, cli):
     distributed = pytest.importorskip("distributed")
     spec, out, _ = local_sweep
-    with distributed.LocalCluster(processes=True, host="127.0.0.1", n_workers=2,
-                                  threads_per_worker=1, dashboard_address=None,
-                                  death_timeout=30) as cluster:
-        result = cli("sweep", spec, "--scheduler", cluster.scheduler_address,
-                     "--out", tmp_path / "dask", "--json")
+    with distributed.LocalCluster(
+        processes=True,
+        host="127.0.0.1",
+        n_workers=2,
+        threads_per_worker=1,
+        dashboard_address=None,
+        death_timeout=30,
+    ) as cluster:
+        result = cli(
+            "sweep",
+            spec,
+            "--scheduler",
+            cluster.scheduler_address,
+            "--out",
+            tmp_path / "dask",
+            "--json",
+        )
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
     assert len(doc["runs"]) == 8 and not any(r["cached"] for r in doc["runs"])
@@ -149,8 +196,9 @@ def test_repeated_sweep_is_all_cached_and_runs_nothing(local_sweep, cli, monkeyp
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
     assert [r["cached"] for r in doc["runs"]] == [True] * 8
-    assert {r["config_hash"] for r in doc["runs"]} == \
-        {read_run(p, load_model=False).attrs["config_hash"] for p in run_files(out)}
+    assert {r["config_hash"] for r in doc["runs"]} == {
+        read_run(p, load_model=False).attrs["config_hash"] for p in run_files(out)
+    }
     after = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in run_files(out)}
     assert after == before
 
@@ -202,13 +250,28 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig, cli):
     # variant (20 sub-steps) while the test waits; with the suite's numba cache (make test)
     # they load it
     warm = {**SLOW_TRACKING, "sim": {"fs": 2000.0, "duration": 0.01}, "grid": {"seed": [1]}}
-    assert cli("run", write_yaml(tmp_path / "warm.yaml", warm), "--out",
-               tmp_path / "warm").exit_code == 0
+    assert (
+        cli("run", write_yaml(tmp_path / "warm.yaml", warm), "--out", tmp_path / "warm").exit_code
+        == 0
+    )
     spec = write_yaml(tmp_path / "slow.yaml", SLOW_TRACKING)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "msmctl", "sweep", str(spec), "--out",
-                             str(out), "--workers", "2", "--json"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "msmctl",
+            "sweep",
+            str(spec),
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--json",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 120
         while not run_files(out) and time.monotonic() < deadline and proc.poll() is None:
@@ -235,14 +298,19 @@ def test_killed_sweep_resumes_with_only_the_missing_runs(tmp_path, sig, cli):
         assert set(run_files(out)) == files_at_end, "a worker wrote after its parent died"
     if sig == signal.SIGINT:
         assert proc.returncode == 130
+
     def hidden():
-        return [p.name for p in out.iterdir() if p.name.startswith(".")
-                and p.name != ".msmctl.lock"]
+        return [
+            p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".msmctl.lock"
+        ]
 
     if sig == signal.SIGINT:  # an orderly stop cleans up after itself
         assert not hidden(), "temporary left"
-    done = {read_run(p, load_model=False).attrs["config_hash"] for p in run_files(out)
-            if read_run(p, load_model=False).status == "completed"}
+    done = {
+        read_run(p, load_model=False).attrs["config_hash"]
+        for p in run_files(out)
+        if read_run(p, load_model=False).status == "completed"
+    }
     assert 0 < len(done) < 12, "the sweep was not stopped midway"
     again = sw.run_sweep(prepare(spec), out, workers=1)
     assert {r.config_hash for r in again.runs if r.cached} == done
@@ -258,8 +326,7 @@ def test_sweep_k_best_k_per_mode_equals_the_run_files(tmp_path, cli):
     out = tmp_path / "out"
     # one worker: the pool is tested above; two fresh workers compiled the loop again
     # (86 s of a cold suite)
-    result = cli("sweep-k", spec, "--k", "1e5:1e7:3", "--out", out, "--workers", "1",
-                 "--json")
+    result = cli("sweep-k", spec, "--k", "1e5:1e7:3", "--out", out, "--workers", "1", "--json")
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
     assert len(doc["runs"]) == 6
@@ -270,7 +337,8 @@ def test_sweep_k_best_k_per_mode_equals_the_run_files(tmp_path, cli):
     for p in run_files(out):
         rec = read_run(p, load_model=False)
         by_mode.setdefault(rec.params["controller.mode"], []).append(
-            (rec.metrics["mse_m2"], rec.params["controller.feedforward.K"]))
+            (rec.metrics["mse_m2"], rec.params["controller.feedforward.K"])
+        )
     assert len(stored["best"]) == 2
     for b in stored["best"]:
         mse, k = min(by_mode[b["group"]["controller.mode"]])
@@ -288,12 +356,15 @@ def test_sweep_k_refuses_a_kind_without_feedforward(tmp_path, cli):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--k", "1e5,x"], "--k"),
-    (["--k", "1e5", "--scheduler", "localhost:8786"], "--scheduler"),
-    (["--k", "1e5", "--workers", "0"], "--workers"),
-    (["--k", "1e5", "--set", "controller.feedforward.K=-3"], "controller.feedforward.K"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--k", "1e5,x"], "--k"),
+        (["--k", "1e5", "--scheduler", "localhost:8786"], "--scheduler"),
+        (["--k", "1e5", "--workers", "0"], "--workers"),
+        (["--k", "1e5", "--set", "controller.feedforward.K=-3"], "controller.feedforward.K"),
+    ],
+)
 def test_sweep_k_bad_input_is_one_line(tmp_path, cli, args, fragment):
     spec = write_yaml(tmp_path / "k.yaml", SMALL_TRACKING)
     result = cli("sweep-k", spec, *args, "--out", tmp_path / "o")

@@ -45,11 +45,14 @@ def test_every_signal_type_has_a_generator():
 def test_include_from_configs_dir_and_spec_dir_with_deep_override(tmp_path):
     (tmp_path / "blocks").mkdir()
     write_yaml(tmp_path / "blocks" / "mine.yaml", {"include": "../base.yaml", "offset": 2.0})
-    write_yaml(tmp_path / "base.yaml", {"type": "sine", "amplitude": 1.0, "frequency": 3.0,
-                                        "offset": 9.0})
-    spec = {**TINY_SPEC,
-            "model": {"include": "hysteresis/thesis_mesh35.yaml", "n": 4},
-            "input": {"include": "blocks/mine.yaml", "frequency": 5.0}}
+    write_yaml(
+        tmp_path / "base.yaml", {"type": "sine", "amplitude": 1.0, "frequency": 3.0, "offset": 9.0}
+    )
+    spec = {
+        **TINY_SPEC,
+        "model": {"include": "hysteresis/thesis_mesh35.yaml", "n": 4},
+        "input": {"include": "blocks/mine.yaml", "frequency": 5.0},
+    }
     (run,) = _load(tmp_path, spec)
     assert run.spec.model.n == 4 and run.spec.model.hi == 4.99  # configs/ block + override
     assert run.spec.input.amplitude == 1.0  # from base.yaml, two includes deep
@@ -67,10 +70,15 @@ def test_include_errors(tmp_path):
 
 
 def test_overrides_parse_yaml_values_and_reach_list_items(tmp_path):
-    spec = {**TINY_SPEC, "input": {"type": "product_sine", "amplitude": 1.0,
-                                   "frequencies": [1.0, 2.0]}}
-    (run,) = _load(tmp_path, spec, ["sim.fs=1e3", "input.frequencies.1=7",
-                                    "model.density=uniform", "input.clip=[0, 5]"])
+    spec = {
+        **TINY_SPEC,
+        "input": {"type": "product_sine", "amplitude": 1.0, "frequencies": [1.0, 2.0]},
+    }
+    (run,) = _load(
+        tmp_path,
+        spec,
+        ["sim.fs=1e3", "input.frequencies.1=7", "model.density=uniform", "input.clip=[0, 5]"],
+    )
     assert run.spec.sim.fs == 1000.0
     assert run.spec.input.frequencies == [1.0, 7.0]
     assert run.spec.model.density == "uniform"
@@ -81,8 +89,10 @@ def test_grid_is_a_cross_product_with_params_and_labels(tmp_path):
     spec = {**TINY_SPEC, "grid": {"model.n": [3, 4, 5], "input.frequency": [1.0, 2.0]}}
     runs = _load(tmp_path, spec)
     assert len(runs) == 6
-    assert [r.params for r in runs[:2]] == [{"model.n": 3, "input.frequency": 1.0},
-                                           {"model.n": 3, "input.frequency": 2.0}]
+    assert [r.params for r in runs[:2]] == [
+        {"model.n": 3, "input.frequency": 1.0},
+        {"model.n": 3, "input.frequency": 2.0},
+    ]
     assert [(r.spec.model.n, r.spec.input.frequency) for r in runs][-1] == (5, 2.0)
     assert runs[0].label == "n=3_frequency=1"
     assert len({r.config_hash for r in runs}) == 6
@@ -110,23 +120,43 @@ def test_grid_over_whole_blocks_uses_labels(tmp_path):
     assert runs[1].spec.input.offset == 2.5
 
 
-@pytest.mark.parametrize("mutate, key, expected", [
-    (lambda d: d.update(nope=1), "nope", "unknown key"),
-    (lambda d: d["model"].update(n="x"), "model.n", "expected an integer"),
-    (lambda d: d.pop("sim"), "sim", "required key is missing"),
-    (lambda d: d["sim"].update(fs=0), "sim.fs", "expected a number > 0"),
-    (lambda d: d["sim"].update(duration=-2), "sim.duration", "expected a number > 0"),
-    (lambda d: d["sim"].update(duration=1e9), "sim", "expected at most"),
-    (lambda d: d["input"].update(type="sinus"), "input.type", "expected one of 'sine'"),
-    (lambda d: d["model"].update(type="x"), "model.type", "expected one of 'preisach'"),
-    (lambda d: d.update(kind="other"), "kind", "expected one of 'hysteresis'"),
-    (lambda d: d["model"].update(alpha=[1.0]), "model", "needs alpha, beta and weights"),
-    (lambda d: d["model"].update(alpha=[1.0], beta=[2.0], weights=[1.0]), "model",
-     "beta <= alpha"),
-    (lambda d: d["input"].update(amplitude=float("nan")), "input.amplitude", "finite"),
-    (lambda d: d.update(name="bad name/"), "name", "expected a string matching"),
-], ids=["unknown", "type", "missing", "fs", "duration", "too-long", "signal-type",
-        "model-type", "kind", "explicit-partial", "beta-alpha", "nan", "name"])
+@pytest.mark.parametrize(
+    "mutate, key, expected",
+    [
+        (lambda d: d.update(nope=1), "nope", "unknown key"),
+        (lambda d: d["model"].update(n="x"), "model.n", "expected an integer"),
+        (lambda d: d.pop("sim"), "sim", "required key is missing"),
+        (lambda d: d["sim"].update(fs=0), "sim.fs", "expected a number > 0"),
+        (lambda d: d["sim"].update(duration=-2), "sim.duration", "expected a number > 0"),
+        (lambda d: d["sim"].update(duration=1e9), "sim", "expected at most"),
+        (lambda d: d["input"].update(type="sinus"), "input.type", "expected one of 'sine'"),
+        (lambda d: d["model"].update(type="x"), "model.type", "expected one of 'preisach'"),
+        (lambda d: d.update(kind="other"), "kind", "expected one of 'hysteresis'"),
+        (lambda d: d["model"].update(alpha=[1.0]), "model", "needs alpha, beta and weights"),
+        (
+            lambda d: d["model"].update(alpha=[1.0], beta=[2.0], weights=[1.0]),
+            "model",
+            "beta <= alpha",
+        ),
+        (lambda d: d["input"].update(amplitude=float("nan")), "input.amplitude", "finite"),
+        (lambda d: d.update(name="bad name/"), "name", "expected a string matching"),
+    ],
+    ids=[
+        "unknown",
+        "type",
+        "missing",
+        "fs",
+        "duration",
+        "too-long",
+        "signal-type",
+        "model-type",
+        "kind",
+        "explicit-partial",
+        "beta-alpha",
+        "nan",
+        "name",
+    ],
+)
 def test_errors_name_the_key_and_what_was_expected(tmp_path, mutate, key, expected):
     data = yaml.safe_load(yaml.safe_dump(TINY_SPEC))
     mutate(data)

@@ -12,8 +12,9 @@ import pytest
 
 from msmctl.backends.msmtarget import binary, build_dir, missing_toolchain, source_dir
 
-pytestmark = pytest.mark.skipif(missing_toolchain() is not None,
-                                reason=f"msmtarget cannot be built: {missing_toolchain()}")
+pytestmark = pytest.mark.skipif(
+    missing_toolchain() is not None, reason=f"msmtarget cannot be built: {missing_toolchain()}"
+)
 
 C_TESTS = sorted(p.stem for p in (source_dir() / "tests").glob("test_*.c"))
 
@@ -26,8 +27,9 @@ def built():
 
 @pytest.mark.parametrize("name", C_TESTS)
 def test_c_unit_tests_pass_under_the_sanitizers(name, built):
-    res = subprocess.run([str(built / name)], capture_output=True, text=True, timeout=120,
-                         check=False)
+    res = subprocess.run(
+        [str(built / name)], capture_output=True, text=True, timeout=120, check=False
+    )
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-3000:]
     assert "runtime error" not in out and "AddressSanitizer" not in out, out[-3000:]

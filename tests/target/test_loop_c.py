@@ -204,9 +204,14 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize(("plant", "mode", "model", "substeps", "build"), [
-    # the first linear case stays in make test-fast
-    c if c == CASES[1] else pytest.param(*c, marks=pytest.mark.slow) for c in CASES])
+@pytest.mark.parametrize(
+    ("plant", "mode", "model", "substeps", "build"),
+    [
+        # the first linear case stays in make test-fast
+        c if c == CASES[1] else pytest.param(*c, marks=pytest.mark.slow)
+        for c in CASES
+    ],
+)
 def test_closed_loop_bit_for_bit(replay, tmp_path, plant, mode, model, substeps, build):
     p = thesis_plant() if plant == "thesis" else linear_plant()
     r = reference() if plant == "thesis" else np.full(N, 1e-4)

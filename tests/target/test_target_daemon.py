@@ -31,8 +31,9 @@ TARGET = ROOT / "target"
 BINARY = TARGET / "build-asan" / "msmtarget"
 
 # protocol v3 kinds
-HELLO, WELCOME, UPLOAD, ARM, START, STOP, STATUS, SWAP, FETCH, LOGINFO, DISCARD, HEARTBEAT, \
-    BYE = range(1, 14)
+HELLO, WELCOME, UPLOAD, ARM, START, STOP, STATUS, SWAP, FETCH, LOGINFO, DISCARD, HEARTBEAT, BYE = (
+    range(1, 14)
+)
 REPLY, TELEMETRY, TELEMETRY_PLAIN = 20, 21, 22
 # reasons, ends, states
 R_HASH, R_TRUNCATED, R_SIZE, R_NONFINITE, R_REPLAY, R_PENDING = 3, 4, 5, 8, 12, 13
@@ -53,8 +54,9 @@ def built():
     # a lock: other test processes may build the same tree
     with open(Path(tempfile.gettempdir()) / "msmtarget-asan-build.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        r = subprocess.run(["make", "-C", str(TARGET), "asan"], capture_output=True, text=True,
-                           timeout=600)
+        r = subprocess.run(
+            ["make", "-C", str(TARGET), "asan"], capture_output=True, text=True, timeout=600
+        )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return BINARY
 
@@ -65,13 +67,43 @@ SET_FIELDS = "dQQdd9d2d4dQq4Q2d3Q2d2Q"  # fields 0..34
 
 def param_set(n=1000, ref=2e-4, heartbeat=2.0, ramp=100.0, every=10, run_id=7, nan_at=None):
     """A feedback-only run (mkind -1: no model arrays) with the identity sensor filter."""
-    fields = [FS, n, 1, 0.0, 5.0,
-              0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,  # F: y = y_meas
-              0.0, 0.0,  # fx0 fx1
-              1000.0, 2e6, 0.0,  # kp ki integ0
-              0.0, 1, -1, 0, 0, 0, 0, 0.0, 0.0,  # K substeps mkind n_m* z0 y0
-              0, 0, 0,  # overrun policy: never disarm (an ASan build on a shared CPU)
-              heartbeat, ramp, every, run_id]
+    fields = [
+        FS,
+        n,
+        1,
+        0.0,
+        5.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        1.0,  # F: y = y_meas
+        0.0,
+        0.0,  # fx0 fx1
+        1000.0,
+        2e6,
+        0.0,  # kp ki integ0
+        0.0,
+        1,
+        -1,
+        0,
+        0,
+        0,
+        0,
+        0.0,
+        0.0,  # K substeps mkind n_m* z0 y0
+        0,
+        0,
+        0,  # overrun policy: never disarm (an ASan build on a shared CPU)
+        heartbeat,
+        ramp,
+        every,
+        run_id,
+    ]
     body = struct.pack("<" + SET_FIELDS, *fields)
     refs = [ref] * n
     if nan_at is not None:
@@ -83,8 +115,28 @@ def param_set(n=1000, ref=2e-4, heartbeat=2.0, ramp=100.0, every=10, run_id=7, n
 
 def plant_file(n_noise=40000):
     """A linear first-order plant at FS: x = 1e-4 m/A in steady state, no noise."""
-    fields = struct.pack("<dq4Q6d2d2dQdQ", FS, -1, 0, 0, 0, 0,
-                         0.95, 0.0, 0.0, 0.0, 0.05, 0.0, 1e-4, 0.0, 0.0, 0.0, 0, 0.0, n_noise)
+    fields = struct.pack(
+        "<dq4Q6d2d2dQdQ",
+        FS,
+        -1,
+        0,
+        0,
+        0,
+        0,
+        0.95,
+        0.0,
+        0.0,
+        0.0,
+        0.05,
+        0.0,
+        1e-4,
+        0.0,
+        0.0,
+        0.0,
+        0,
+        0.0,
+        n_noise,
+    )
     head = struct.pack("<8sIIQ", b"MSMPLNT\0", 1, 256, 256 + 8 * n_noise) + fields
     return head.ljust(256, b"\0") + bytes(8 * n_noise)
 
@@ -106,9 +158,11 @@ class Daemon:
         if not self.plant.exists():
             self.plant.write_bytes(plant_file())
         self.config = tmp / "target.conf"
-        self.config.write_text("# msmtarget test config\nio = sim\nrated_lo = 0\nrated_hi = 5\n"
-                               "heartbeat_min = 0.05\nheartbeat_max = 10\n"
-                               "max_set_bytes = 1000000\n")
+        self.config.write_text(
+            "# msmtarget test config\nio = sim\nrated_lo = 0\nrated_hi = 5\n"
+            "heartbeat_min = 0.05\nheartbeat_max = 10\n"
+            "max_set_bytes = 1000000\n"
+        )
         self.proc = None
         self.port = None
         self.runs = 0
@@ -117,14 +171,33 @@ class Daemon:
         self.runs += 1
         port_file = self.tmp / f"port{self.runs}"
         self.err_path = self.tmp / f"stderr{self.runs}.txt"
-        env = dict(os.environ, ASAN_OPTIONS="detect_leaks=1:abort_on_error=0",
-                   UBSAN_OPTIONS="print_stacktrace=1")
+        env = dict(
+            os.environ,
+            ASAN_OPTIONS="detect_leaks=1:abort_on_error=0",
+            UBSAN_OPTIONS="print_stacktrace=1",
+        )
         self.err = open(self.err_path, "w")
         self.proc = subprocess.Popen(
-            [str(self.binary), "--config", str(self.config), "--bind", "127.0.0.1:0",
-             "--port-file", str(port_file), "--key-file", str(self.key_file),
-             "--log-dir", str(self.log_dir), "--plant", str(self.plant), "--no-rt"],
-            stdout=subprocess.DEVNULL, stderr=self.err, env=env)
+            [
+                str(self.binary),
+                "--config",
+                str(self.config),
+                "--bind",
+                "127.0.0.1:0",
+                "--port-file",
+                str(port_file),
+                "--key-file",
+                str(self.key_file),
+                "--log-dir",
+                str(self.log_dir),
+                "--plant",
+                str(self.plant),
+                "--no-rt",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=self.err,
+            env=env,
+        )
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
             if port_file.exists():
@@ -155,8 +228,11 @@ class Daemon:
         self.err.close()
         text = self.err_path.read_text()
         if check:
-            assert "runtime error" not in text and "AddressSanitizer" not in text \
-                and "LeakSanitizer" not in text, text
+            assert (
+                "runtime error" not in text
+                and "AddressSanitizer" not in text
+                and "LeakSanitizer" not in text
+            ), text
             assert proc.returncode == 0, f"exit {proc.returncode}: {text}"
 
     def kill9(self):
@@ -196,9 +272,15 @@ class Client:
         return hmac.new(self.key, ctx + data, hashlib.sha256).digest()[:16]
 
     def encode(self, kind, payload=b"", seq=None, session=None, forge=False):
-        head = struct.pack("<4sBBHII", b"MSMC", 3, kind, len(payload),
-                           self.session if session is None else session,
-                           self.seq if seq is None else seq)
+        head = struct.pack(
+            "<4sBBHII",
+            b"MSMC",
+            3,
+            kind,
+            len(payload),
+            self.session if session is None else session,
+            self.seq if seq is None else seq,
+        )
         ctx = bytes(16) if kind in (HELLO, WELCOME) else self.ctx
         mac = self.mac(ctx, head + payload)
         if forge:
@@ -212,13 +294,13 @@ class Client:
         _, _, kind, n, session, seq = struct.unpack_from("<4sBBHII", data)
         if kind == TELEMETRY_PLAIN:
             ok = len(data) == 16 + n and self.plain
-            return (kind, seq, data[16:16 + n]) if ok else None
+            return (kind, seq, data[16 : 16 + n]) if ok else None
         if len(data) != 32 + n:
             return None
         ctx = bytes(16) if kind in (HELLO, WELCOME) else self.ctx
-        if not hmac.compare_digest(self.mac(ctx, data[:16 + n]), data[16 + n:]):
+        if not hmac.compare_digest(self.mac(ctx, data[: 16 + n]), data[16 + n :]):
             return None
-        return kind, seq, data[16:16 + n]
+        return kind, seq, data[16 : 16 + n]
 
     def recv(self, timeout):
         self.sock.settimeout(timeout)
@@ -244,10 +326,19 @@ class Client:
                 if status == 0:
                     self.session, self.seq = session, 0
                     self.ctx = struct.pack("<QQ", hn, tn)
-                    (w["rated_lo"], w["rated_hi"], w["fs_min"], w["fs_max"], w["max_samples"],
-                     w["max_set_bytes"], w["hb_min"], w["hb_max"], w["io"], w["pending"]) = \
-                        struct.unpack_from("<4d2Q2d2I", p, 24)
-                    w["pending_hash"] = p[24 + 72:24 + 104]
+                    (
+                        w["rated_lo"],
+                        w["rated_hi"],
+                        w["fs_min"],
+                        w["fs_max"],
+                        w["max_samples"],
+                        w["max_set_bytes"],
+                        w["hb_min"],
+                        w["hb_max"],
+                        w["io"],
+                        w["pending"],
+                    ) = struct.unpack_from("<4d2Q2d2I", p, 24)
+                    w["pending_hash"] = p[24 + 72 : 24 + 104]
                     w["pending_records"], w["pending_end"] = struct.unpack_from("<QI", p, 24 + 104)
                 return w
         raise AssertionError("no WELCOME")
@@ -279,8 +370,23 @@ class Client:
         st, _, _, d = self.request(STATUS)
         assert st == 0
         v = struct.unpack("<2I7Q6I", d)
-        names = ["state", "end", "ticks", "records", "overruns", "row", "clamps", "swaps",
-                 "late", "wp50", "wp99", "wmax", "ep50", "ep99", "emax"]
+        names = [
+            "state",
+            "end",
+            "ticks",
+            "records",
+            "overruns",
+            "row",
+            "clamps",
+            "swaps",
+            "late",
+            "wp50",
+            "wp99",
+            "wmax",
+            "ep50",
+            "ep99",
+            "emax",
+        ]
         return dict(zip(names, v, strict=True))
 
     def upload(self, blob, chunk=4000, skip=None, total=None):
@@ -290,14 +396,16 @@ class Client:
         for i, o in enumerate(range(0, len(blob), chunk)):
             if i == skip:
                 continue  # lost on the way: the next reply says where to resume
-            st, reason, _, d = self.request(UPLOAD, h + struct.pack("<QQ", total, o)
-                                            + blob[o:o + chunk])
+            st, reason, _, d = self.request(
+                UPLOAD, h + struct.pack("<QQ", total, o) + blob[o : o + chunk]
+            )
             assert st == 0, reason
             off = struct.unpack("<Q", d)[0]
             replies.append(off)
         while off < len(blob):  # resume from the contiguous count
-            st, reason, _, d = self.request(UPLOAD, h + struct.pack("<QQ", total, off)
-                                            + blob[off:off + chunk])
+            st, reason, _, d = self.request(
+                UPLOAD, h + struct.pack("<QQ", total, off) + blob[off : off + chunk]
+            )
             assert st == 0, reason
             off = struct.unpack("<Q", d)[0]
             replies.append(off)
@@ -328,8 +436,13 @@ class Client:
         st, _, _, d = self.request(LOGINFO)
         assert st == 0
         h, n, end = struct.unpack_from("<32sQI", d)
-        return {"hash": h, "records": n, "end": end, "sha": d[48:80],
-                "run_id": struct.unpack_from("<Q", d, 80)[0]}
+        return {
+            "hash": h,
+            "records": n,
+            "end": end,
+            "sha": d[48:80],
+            "run_id": struct.unpack_from("<Q", d, 80)[0],
+        }
 
 
 def records(chunks):
@@ -379,8 +492,18 @@ def test_session_busy_replay_forged_and_flood(daemon):
             n = rnd.randrange(0, 300)
             g = bytes(rnd.getrandbits(8) for _ in range(n)) if i % 4 else b""
             if i % 2 and n >= 32:
-                g = struct.pack("<4sBBHII", b"MSMC", 3, rnd.randrange(1, 23), n - 32,
-                                a.session, a.seq + 1 + i) + g[16:]
+                g = (
+                    struct.pack(
+                        "<4sBBHII",
+                        b"MSMC",
+                        3,
+                        rnd.randrange(1, 23),
+                        n - 32,
+                        a.session,
+                        a.seq + 1 + i,
+                    )
+                    + g[16:]
+                )
             junk.sock.sendto(g, junk.addr)
         assert time.monotonic() - t0 < 20
         s = a.status()  # still answering, the session intact
@@ -451,7 +574,7 @@ def test_refusals_truncated_nonfinite_hash_size(daemon, client):
     # bytes that do not hash to the announced value
     wrong = hashlib.sha256(b"other").digest()
     for o in range(0, len(blob), 4000):
-        client.request(UPLOAD, wrong + struct.pack("<QQ", len(blob), o) + blob[o:o + 4000])
+        client.request(UPLOAD, wrong + struct.pack("<QQ", len(blob), o) + blob[o : o + 4000])
     assert client.request(ARM, wrong)[:2] == (1, R_HASH)
     # NaN in the reference: NONFINITE, detail = array 0 (100)
     bad = param_set(n=500, nan_at=17)

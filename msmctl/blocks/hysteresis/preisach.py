@@ -27,8 +27,13 @@ EVALUATORS = ("auto", "fast", "relay")
 def _float_vector(name: str, value: Any) -> np.ndarray:
     # a read-only float64 array is taken as is (the model makes its arrays read-only, so
     # sharing one is safe): Preisach.grid hands its mesh over without a second copy
-    if (isinstance(value, np.ndarray) and value.dtype == np.float64 and value.base is None
-            and not value.flags.writeable and value.flags.c_contiguous):
+    if (
+        isinstance(value, np.ndarray)
+        and value.dtype == np.float64
+        and value.base is None
+        and not value.flags.writeable
+        and value.flags.c_contiguous
+    ):
         arr = value
     else:
         arr = np.array(value, dtype=np.float64, copy=True)
@@ -342,15 +347,20 @@ class Preisach(HysteresisModel):
         na, nb = avals.size, bvals.size
         nt = (na + 1) * (nb + 1)
         pf = np.empty(K.FAST_HEADER_F + nt + na + nb)
-        table = pf[K.FAST_HEADER_F: K.FAST_HEADER_F + nt].reshape(na + 1, nb + 1)
+        table = pf[K.FAST_HEADER_F : K.FAST_HEADER_F + nt].reshape(na + 1, nb + 1)
         # table[a, b]: summed weight of the relays of ranks < a and < b (as np.add.at and
         # cumsum along each axis: the same sums in the same order, so the same bits)
         K.cumulative_table(ia, ib, self.weights, table)
         total = float(self.weights.sum())
-        pf[: K.FAST_HEADER_F] = [self.scale, self.offset, total, _inverse_spacing(avals),
-                                 _inverse_spacing(bvals)]
-        pf[K.FAST_HEADER_F + nt: K.FAST_HEADER_F + nt + na] = avals
-        pf[K.FAST_HEADER_F + nt + na:] = bvals
+        pf[: K.FAST_HEADER_F] = [
+            self.scale,
+            self.offset,
+            total,
+            _inverse_spacing(avals),
+            _inverse_spacing(bvals),
+        ]
+        pf[K.FAST_HEADER_F + nt : K.FAST_HEADER_F + nt + na] = avals
+        pf[K.FAST_HEADER_F + nt + na :] = bvals
         # the stack holds alternating extrema with distinct chain indices in 0..na+nb,
         # plus two sentinels and the slot being written
         cap = na + nb + 4
