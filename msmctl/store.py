@@ -301,28 +301,40 @@ def write_run(
             root.update((k, float(v)) for k, v in result.timing.items())
             _set_attrs(f, root)
             f.create_dataset("config", data=config_text, dtype=h5py.string_dtype("utf-8"))
-            sig = f.create_group("signals")
-            for key, (values, units) in result.signals.items():
-                ds = sig.create_dataset(key, data=np.asarray(values, dtype=np.float64))
-                _set_attrs(ds, {"units": units})
-            _attach_time_scale(sig)
+            _write_signals(f, result.signals)
             met = f.create_group("metrics")
             _set_attrs(met, {key: _attr_value(value) for key, value in result.metrics.items()})
             if result.model is not None:
-                datasets, attrs = result.model.to_arrays()
-                grp = f.create_group("model")
-                _set_attrs(
-                    grp,
-                    {
-                        "class": type(result.model).__name__,
-                        **{key: _attr_value(value) for key, value in attrs.items()},
-                    },
-                )
-                for key, value in datasets.items():
-                    grp.create_dataset(key, data=np.asarray(value))
+                _write_model(f, result.model)
             if started is not None:  # last, so that it covers the writing
                 _set_attrs(f, {"wall_s": float(check_s + time.perf_counter() - started)})
     return path
+
+
+def _write_signals(f: Any, signals: dict[str, tuple[np.ndarray, str]]) -> None:
+    """The ``/signals`` group: one float64 dataset per signal with its ``units``, ``t``
+    attached as their dimension scale."""
+    sig = f.create_group("signals")
+    for key, (values, units) in signals.items():
+        ds = sig.create_dataset(key, data=np.asarray(values, dtype=np.float64))
+        _set_attrs(ds, {"units": units})
+    _attach_time_scale(sig)
+
+
+def _write_model(f: Any, model: Any) -> None:
+    """The ``/model`` group: the model's ``to_arrays()`` datasets and attributes, and its
+    ``class``."""
+    datasets, attrs = model.to_arrays()
+    grp = f.create_group("model")
+    _set_attrs(
+        grp,
+        {
+            "class": type(model).__name__,
+            **{key: _attr_value(value) for key, value in attrs.items()},
+        },
+    )
+    for key, value in datasets.items():
+        grp.create_dataset(key, data=np.asarray(value))
 
 
 def _attach_time_scale(sig: Any) -> None:
