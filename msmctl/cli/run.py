@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from msmctl.cli._common import fail
+
+if TYPE_CHECKING:  # the annotation only: the spec code is imported when a command runs
+    from msmctl.spec import RunConfig
 
 
 class _RichReporter:
@@ -89,71 +92,74 @@ def _table(execution, console) -> None:
     console.print(table)
 
 
-def run(
-    spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
-    set_: Annotated[
-        list[str] | None,
-        typer.Option("--set", help="Override: key.path=value (value parsed as YAML)."),
-    ] = None,
-    out: Annotated[
-        Path | None, typer.Option("--out", help="Output directory (default results/<name>).")
-    ] = None,
-    json_: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document on stdout.")
-    ] = False,
-    backend: Annotated[
-        str,
-        typer.Option(
-            "--backend", help="sim (numba simulation) or udp (a real-time target over UDP)."
-        ),
-    ] = "sim",
-    target: Annotated[
-        str | None, typer.Option("--target", help="HOST:PORT of the target (udp backend).")
-    ] = None,
-    link: Annotated[
-        str,
-        typer.Option(
-            "--link",
-            help="udp: authenticated (every datagram carries a MAC) or dedicated-link "
-            "(telemetry without MAC, for an isolated link; the control plane stays "
-            "authenticated).",
-        ),
-    ] = "authenticated",
-    start_timeout: Annotated[
-        float,
-        typer.Option(
-            "--start-timeout",
-            min=0.1,
-            max=600,
-            help="udp: seconds to wait for the target's WELCOME (a target still serving a host "
-            "that died answers BUSY until its heartbeat timeout).",
-        ),
-    ] = 10.0,
-    key_file: Annotated[
-        Path | None,
-        typer.Option(
-            "--key-file",
-            help="udp: the key shared with the target (default: "
-            "$MSMCTL_KEY_FILE or ~/.config/msmctl/target.key).",
-        ),
-    ] = None,
-    force: Annotated[
-        bool,
-        typer.Option(
-            "--force", help="Recompute runs whose result is already stored in the output directory."
-        ),
-    ] = False,
-) -> None:
-    """Run an experiment spec and write one HDF5 run file per grid point."""
-    from rich.console import Console
+_Spec = Annotated[Path, typer.Argument(help="Experiment spec (YAML).")]
+_Set = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override: key.path=value (value parsed as YAML)."),
+]
+_Out = Annotated[
+    Path | None, typer.Option("--out", help="Output directory (default results/<name>).")
+]
+_Json = Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout.")]
+_Backend = Annotated[
+    str,
+    typer.Option("--backend", help="sim (numba simulation) or udp (a real-time target over UDP)."),
+]
+_Target = Annotated[
+    str | None, typer.Option("--target", help="HOST:PORT of the target (udp backend).")
+]
+_Link = Annotated[
+    str,
+    typer.Option(
+        "--link",
+        help="udp: authenticated (every datagram carries a MAC) or dedicated-link "
+        "(telemetry without MAC, for an isolated link; the control plane stays "
+        "authenticated).",
+    ),
+]
+_StartTimeout = Annotated[
+    float,
+    typer.Option(
+        "--start-timeout",
+        min=0.1,
+        max=600,
+        help="udp: seconds to wait for the target's WELCOME (a target still serving a host "
+        "that died answers BUSY until its heartbeat timeout).",
+    ),
+]
+_KeyFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--key-file",
+        help="udp: the key shared with the target (default: "
+        "$MSMCTL_KEY_FILE or ~/.config/msmctl/target.key).",
+    ),
+]
+_Force = Annotated[
+    bool,
+    typer.Option(
+        "--force", help="Recompute runs whose result is already stored in the output directory."
+    ),
+]
 
+
+def _prepare(
+    spec: Path,
+    sets: list[str],
+    backend: str,
+    target: str | None,
+    link: str,
+    start_timeout: float,
+    key_file: Path | None,
+    json_: bool,
+) -> list[RunConfig]:
+    """The spec's runs, checked before any starts (and, for ``udp``, the link's settings);
+    a bad spec or setting, or Ctrl-C, ends the command here with nothing run."""
     from msmctl.errors import SpecError
-    from msmctl.resources import resolve_spec_path
-    from msmctl.runner.execute import execute, prepare
+    from msmctl.runner.execute import prepare
 
-    spec = resolve_spec_path(spec)  # a shipped spec from any working directory
     try:
-        runs = prepare(spec, set_ or [], backend)
+        runs = prepare(spec, sets, backend)
         if backend == "udp":
             from msmctl.runner.execute import hardware_link
 
@@ -167,6 +173,46 @@ def run(
             typer.echo(json.dumps({"runs": []}))
         typer.echo("msmctl: interrupted before any run started", err=True)
         raise typer.Exit(130) from None
+    return runs
+
+
+def _finish(execution, json_: bool, err) -> None:
+    """The summary table (on stderr beside ``--json``'s document on stdout), a line per
+    run that did not complete, and the execution's exit code."""
+    from rich.console import Console
+
+    if json_:
+        typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
+        _table(execution, err)
+    else:
+        _table(execution, Console())
+    for r in execution.runs:
+        if r.status != "completed":
+            typer.echo(f"msmctl: {r.status}: {r.file}: {r.message}", err=True)
+    if execution.exit_code:
+        raise typer.Exit(execution.exit_code)
+
+
+def run(
+    spec: _Spec,
+    set_: _Set = None,
+    out: _Out = None,
+    json_: _Json = False,
+    backend: _Backend = "sim",
+    target: _Target = None,
+    link: _Link = "authenticated",
+    start_timeout: _StartTimeout = 10.0,
+    key_file: _KeyFile = None,
+    force: _Force = False,
+) -> None:
+    """Run an experiment spec and write one HDF5 run file per grid point."""
+    from rich.console import Console
+
+    from msmctl.resources import resolve_spec_path
+    from msmctl.runner.execute import execute
+
+    spec = resolve_spec_path(spec)  # a shipped spec from any working directory
+    runs = _prepare(spec, set_ or [], backend, target, link, start_timeout, key_file, json_)
     err = Console(stderr=True)
     reporter = _RichReporter(err)
     with reporter.bar:
@@ -184,13 +230,4 @@ def run(
             force=force,
             on_wait=lambda m: err.print(f"msmctl: {m}", markup=False),
         )
-    if json_:
-        typer.echo(json.dumps({"runs": [r.to_json() for r in execution.runs]}))
-        _table(execution, err)
-    else:
-        _table(execution, Console())
-    for r in execution.runs:
-        if r.status != "completed":
-            typer.echo(f"msmctl: {r.status}: {r.file}: {r.message}", err=True)
-    if execution.exit_code:
-        raise typer.Exit(execution.exit_code)
+    _finish(execution, json_, err)
