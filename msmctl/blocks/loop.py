@@ -693,6 +693,33 @@ def allocate_outputs(n: int, identifier: bool = False) -> dict[str, np.ndarray]:
     return dict(zip(names, block, strict=True))
 
 
+def _output_sink(
+    out: dict[str, np.ndarray] | None, offset: int, n: int, with_error: bool
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """:func:`run_closed_loop`'s output arrays: ``(signals, e)``, :data:`OUTPUT_NAMES`
+    (``n`` samples each, views of ``out`` from ``offset`` if given) and the identifier's
+    e(k) (zero-length unless ``with_error``)."""
+    if out is None:
+        # empty, not zeros: the kernel writes every sample up to the count returned, and
+        # the signals are cut there
+        return {k: np.empty(n) for k in OUTPUT_NAMES}, np.empty(n if with_error else 0)
+    sink = {}
+    for k in OUTPUT_NAMES + (("diff_error",) if with_error else ()):
+        a = out[k]
+        if (
+            a.dtype != np.float64
+            or a.ndim != 1
+            or not a.flags.c_contiguous
+            or not 0 <= offset <= a.size - n
+        ):
+            raise ValueError(
+                f"out[{k!r}]: expected a C-contiguous float64 vector of at "
+                f"least {offset + n} samples"
+            )
+        sink[k] = a[offset : offset + n]
+    return sink, sink.pop("diff_error") if with_error else _NO_ERROR
+
+
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
@@ -746,29 +773,7 @@ def run_closed_loop(
         raise ValueError(f"noise: expected shape {r.shape}, got {noise.shape}")
     n = r.size
     ka = _NO_IDENTIFIER if identifier is None else _identifier_arrays(controller, identifier)
-    if out is None:
-        # empty, not zeros: the kernel writes every sample up to the count returned, and
-        # the signals are cut there
-        sink = {k: np.empty(n) for k in OUTPUT_NAMES}
-        e = np.empty(n if identifier is not None else 0)
-    else:
-        offset = int(offset)
-        keys = OUTPUT_NAMES + (("diff_error",) if identifier is not None else ())
-        sink = {}
-        for k in keys:
-            a = out[k]
-            if (
-                a.dtype != np.float64
-                or a.ndim != 1
-                or not a.flags.c_contiguous
-                or not 0 <= offset <= a.size - n
-            ):
-                raise ValueError(
-                    f"out[{k!r}]: expected a C-contiguous float64 vector of at "
-                    f"least {offset + n} samples"
-                )
-            sink[k] = a[offset : offset + n]
-        e = sink.pop("diff_error") if identifier is not None else _NO_ERROR
+    sink, e = _output_sink(out, int(offset), n, identifier is not None)
     fil, pi, ff, lim = controller.kernel_args()
     done = simulate(
         controller.use_fb,
@@ -788,12 +793,7 @@ def run_closed_loop(
     )
     if identifier is not None:
         identifier.weights_[:] = ka.w
-    if out is not None:
-        signals = dict(sink)
-        if identifier is not None:
-            signals["diff_error"] = e
-        return {k: v[:done] for k, v in signals.items()}, int(done)
-    signals = {"t": np.arange(n, dtype=np.float64) / controller.fs, "r": r}
+    signals = {} if out is not None else {"t": np.arange(n) / controller.fs, "r": r}
     signals.update(sink)
     if identifier is not None:
         signals["diff_error"] = e
