@@ -132,43 +132,11 @@ def run_simulated(spec: Spec, *, progress=None) -> RunResult:
     fs = spec.sim.fs
     true = build_model(spec.model, seed=spec.seed)
     units = getattr(true, "output_units", "m")
-    ids = spec.identifier
-    if spec.control is not None and ids.duration is None:
-        raise SpecError(
-            "a control phase needs the identification phase's length", key="identifier.duration"
-        )
-    if spec.control is not None and ids.duration >= spec.sim.duration:
-        raise SpecError(
-            f"expected identifier.duration < sim.duration "
-            f"({spec.sim.duration:g} s), got {ids.duration:g}",
-            key="identifier.duration",
-        )
+    _check_control_phase_length(spec)
     lo, hi = current_limits(spec)
     u = np.clip(excitation_input(spec), lo, hi)
     chain = spec_chain(spec)
-    tail = 1 if spec.control is None else 2  # validation, and the control phase
-    fit_steps = [1]  # the fit's own stages, as it reports them (NNLS: 2, refined: 4)
-
-    def fit_progress(done: int, total: int) -> None:
-        fit_steps[0] = total
-        progress(done, total + tail)
-
-    res = identify(
-        true,
-        u,
-        fs,
-        ids,
-        dynamics=chain["dynamics"],
-        noise_std=float(spec.sensor.noise_std),
-        filter_hz=chain["filter_hz"],
-        seed=spec.seed + 7919,
-        delay_s=chain["delay_s"],
-        g_tf=chain["g_tf"],
-        quantisation=float(spec.sensor.quantisation),
-        progress=fit_progress if progress is not None else None,
-    )
-    if progress is not None:
-        progress(fit_steps[0], fit_steps[0] + tail)
+    res = _simulated_fit(spec, true, u, chain, progress)
     model = res["model"]
     metrics: dict[str, Any] = {
         **_method_metrics(spec),
@@ -180,38 +148,100 @@ def run_simulated(spec: Spec, *, progress=None) -> RunResult:
     u_val = validation_input(u, fs, spec.validation.duration, spec.validation.seed)
     metrics.update(validation_metrics(model, true, u_val, units))
     metrics.update(_simulated_measured_validation(spec, true, model, u_val, chain, units))
-    sig = res["signals"]
     signals = {"t": (np.arange(u.size) / fs, "s"), "u": (u, "A")}
-    for name in ("x_h", "y", "y_model", "diff_error"):
-        if name in sig:
-            signals[name] = (sig[name], units)
-    if "weight_error" in sig:
-        signals["weight_error"] = (sig["weight_error"], units)
+    for name in ("x_h", "y", "y_model", "diff_error", "weight_error"):
+        if name in res["signals"]:
+            signals[name] = (res["signals"][name], units)
     status, message = "completed", ""
     if spec.control is not None:
-        adaptive = getattr(ids, "adaptive", False)
-        est = res["estimator"] if adaptive else None
-        if adaptive and not isinstance(est, (RecursivePreisachIdentifier, RecursiveNNLSIdentifier)):
-            raise SpecError(
-                "identifier.adaptive: the adaptive mode needs the plain recursive "
-                "identifier (method recursive, plant.dynamics null, "
-                "sensor.filter_hz null) or method rls",
-                key="identifier.adaptive",
-            )
-        ctrl = control_phase(spec, true, model, est, u.size)
-        for name, (v, un) in ctrl["signals"].items():
-            signals[f"ctrl_{name}"] = (v, un)
+        ctrl = _simulated_control(spec, true, res, u.size, u_val, units)
+        signals.update(ctrl["signals"])
         metrics.update(ctrl["metrics"])
-        status, message = ctrl["status"], ctrl["message"]
-        model = ctrl["model"]
-        if adaptive:
-            metrics.update(
-                {f"final_{k}": v for k, v in validation_metrics(model, true, u_val, units).items()}
-            )
+        status, message, model = ctrl["status"], ctrl["message"], ctrl["model"]
     metrics["wall_time_s"] = time.perf_counter() - start
     if progress is not None:
         progress(1, 1)
     return RunResult(signals=signals, metrics=metrics, model=model, status=status, message=message)
+
+
+def _check_control_phase_length(spec: Spec) -> None:
+    """Refuse a control phase without room: it follows ``identifier.duration`` seconds of
+    identification inside ``sim.duration``."""
+    ids = spec.identifier
+    if spec.control is None:
+        return
+    if ids.duration is None:
+        raise SpecError(
+            "a control phase needs the identification phase's length", key="identifier.duration"
+        )
+    if ids.duration >= spec.sim.duration:
+        raise SpecError(
+            f"expected identifier.duration < sim.duration "
+            f"({spec.sim.duration:g} s), got {ids.duration:g}",
+            key="identifier.duration",
+        )
+
+
+def _simulated_fit(
+    spec: Spec, true: Any, u: np.ndarray, chain: dict[str, Any], progress
+) -> dict[str, Any]:
+    """:func:`identify` on the true model's simulated measurement of ``u`` through
+    ``chain``; ``progress`` counts the fit's own stages (as it reports them: NNLS 2,
+    refined 4, else 1), then the validation and the control phase."""
+    tail = 1 if spec.control is None else 2  # validation, and the control phase
+    fit_steps = [1]
+
+    def fit_progress(done: int, total: int) -> None:
+        fit_steps[0] = total
+        progress(done, total + tail)
+
+    res = identify(
+        true,
+        u,
+        spec.sim.fs,
+        spec.identifier,
+        dynamics=chain["dynamics"],
+        noise_std=float(spec.sensor.noise_std),
+        filter_hz=chain["filter_hz"],
+        seed=spec.seed + 7919,
+        delay_s=chain["delay_s"],
+        g_tf=chain["g_tf"],
+        quantisation=float(spec.sensor.quantisation),
+        progress=fit_progress if progress is not None else None,
+    )
+    if progress is not None:
+        progress(fit_steps[0], fit_steps[0] + tail)
+    return res
+
+
+def _simulated_control(
+    spec: Spec, true: Any, res: dict[str, Any], n_ident: int, u_val: np.ndarray, units: str
+) -> dict[str, Any]:
+    """The control phase after a simulated identification (:func:`control_phase`, the
+    result ``res`` of :func:`identify` in the feedforward): its signals as ``ctrl_*``, its
+    metrics (with ``identifier.adaptive``, also ``final_*``: the adapted model validated
+    against the true one), ``model``, ``status`` and ``message``."""
+    adaptive = getattr(spec.identifier, "adaptive", False)
+    est = res["estimator"] if adaptive else None
+    if adaptive and not isinstance(est, (RecursivePreisachIdentifier, RecursiveNNLSIdentifier)):
+        raise SpecError(
+            "identifier.adaptive: the adaptive mode needs the plain recursive "
+            "identifier (method recursive, plant.dynamics null, "
+            "sensor.filter_hz null) or method rls",
+            key="identifier.adaptive",
+        )
+    ctrl = control_phase(spec, true, res["model"], est, n_ident)
+    metrics = dict(ctrl["metrics"])
+    if adaptive:
+        final = validation_metrics(ctrl["model"], true, u_val, units)
+        metrics.update({f"final_{k}": v for k, v in final.items()})
+    return {
+        "signals": {f"ctrl_{name}": (v, un) for name, (v, un) in ctrl["signals"].items()},
+        "metrics": metrics,
+        "model": ctrl["model"],
+        "status": ctrl["status"],
+        "message": ctrl["message"],
+    }
 
 
 def _simulated_measured_validation(
