@@ -326,20 +326,57 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
     marked once per source.
     """
     factor = float(spec["si_factor"])
-    si, stated = spec["si_units"], spec["stated_units"]
-    metric = spec["metric"]
     thesis_rows = {
         thesis_key({"technique": spec.get("mode", "feedforward"), **e}): float(e["value"])
         for e in spec["rows"]
     }
     thesis_si = {k: v * factor for k, v in thesis_rows.items()}
-    by_k = spec.get("key") == "K"
     groups = _groups(runs, name)
     sources = run_sources([r for g in groups.values() for r in g])
     multi = len(sources) > 1
+    rows: list[list[Any]] = []
+    verdicts: list[Verdict] = []
+    order: list[tuple[str, tuple[int, Any, int]]] = []
+    seen: set[Key] = set()
+    for label, group in groups.items():
+        values, cells = _group_cells(group, spec, thesis_rows, sources)
+        for key, by_src in cells:
+            seen.add(key)
+            order.append((label, _order(key, thesis_rows)))
+            rows.append(_row(key, by_src, label, sources, spec, thesis_rows, thesis_si))
+        for src in sources:
+            mine = [r for r in group if r.backend == src]
+            if mine:
+                verdicts += _thesis_verdicts(
+                    name, spec, label, src if multi else "", mine, values[src], thesis_si
+                )
+    # thesis rows no run stands for: shown, so the thesis column is whole
+    for key, value in thesis_rows.items():
+        if key not in seen:
+            row = [TECHNIQUES.get(key[0], key[0])]
+            row += [_k_text(key[1]), None] if spec.get("key") == "K" else [key[1]]
+            order.append(("~", _order(key, thesis_rows)))
+            rows.append(
+                row
+                + ["(no run)", None, None, value, thesis_si[key]]
+                + ["-", "-", ""] * (len(sources) if multi else 1)
+            )
+    rows = [row for _, row in sorted(zip(order, rows, strict=True), key=lambda p: p[0])]
+    if not groups:
+        verdicts = _unmeasured_verdicts(name, spec, thesis_si)
+    notes = _recorded_notes([r for g in groups.values() for r in g])
+    stated, si = spec["stated_units"], spec["si_units"]
+    title = spec["title"] + f" (thesis {stated} read as {si}: {spec['reading']})"
+    return Comparison(Table(name, title, _header(spec, sources), rows), verdicts, notes)
+
+
+def _header(spec: dict[str, Any], sources: Sequence[str]) -> list[str]:
+    """A thesis table's columns: the row's key and run, the thesis value as printed and
+    read in SI, then a value, ratio and run file column (per source, for several)."""
+    si, stated = spec["si_units"], spec["stated_units"]
     header = (
         ["Technique", "K (thesis) [as printed]", "K (msmctl) [A/(m s)]"]
-        if by_k
+        if spec.get("key") == "K"
         else ["Technique", "Reference signal"]
     )
     header += [
@@ -349,116 +386,99 @@ def compare_table(name: str, spec: dict[str, Any], runs: Sequence[Run]) -> Compa
         f"thesis [{stated}, as printed]",
         f"thesis read as [{si}]",
     ]
-    if multi:
-        for src in sources:
-            header += [f"msmctl {src} [{si}]", f"msmctl {src} / thesis [1]", f"{src} run file"]
-    else:
-        header += [f"msmctl [{si}]", "msmctl / thesis [1]", "run file"]
-    rows: list[list[Any]] = []
-    verdicts: list[Verdict] = []
-    keys_seen: set[Key] = set()
-    order: list[tuple[str, tuple[int, Any, int]]] = []
-    for label, group in groups.items():
-        values: dict[str, dict[Key, float]] = {src: {} for src in sources}
-        cells: dict[Key, dict[str, Run]] = {}
-        for r in group:
-            key = _series_key(r, spec)
-            v = r.metrics.get(metric)
-            if key is None:
-                continue
-            match = next(
-                (
-                    k
-                    for k in thesis_rows
-                    if k[0] == key[0] and (_same_k(k[1], key[1]) if by_k else k[1] == key[1])
-                ),
-                None,
-            )
-            key = match or key
-            if isinstance(v, int | float):
-                values[r.backend][key] = float(v)
-            keys_seen.add(key)
-            if multi:
-                cells.setdefault(key, {}).setdefault(r.backend, r)
-                continue
-            t_si = thesis_si.get(key)
-            ratio = float(v) / t_si if isinstance(v, int | float) and t_si else None
-            row = [TECHNIQUES.get(key[0], key[0])]
-            row += [_k_text(key[1]), run_k(r)] if by_k else [key[1]]
-            order.append((label, _order(key, thesis_rows)))
-            row += [
-                label,
-                _get(r.config, "sim.duration"),
-                _window(r),
-                _fmt(thesis_rows.get(key)),
-                _fmt(t_si),
-                _fmt(v),
-                _fmt(ratio),
-                _file_cell(r),
-            ]
-            rows.append(row)
-        for key, by_src in cells.items():  # several sources: one row, a column each
-            first = next(by_src[s] for s in sources if s in by_src)
-            t_si = thesis_si.get(key)
-            row = [TECHNIQUES.get(key[0], key[0])]
-            row += [_k_text(key[1]), run_k(first)] if by_k else [key[1]]
-            row += [
-                label,
-                _get(first.config, "sim.duration"),
-                _window(first),
-                _fmt(thesis_rows.get(key)),
-                _fmt(t_si),
-            ]
-            for src in sources:
-                r = by_src.get(src)
-                v = r.metrics.get(metric) if r is not None else None
-                ratio = float(v) / t_si if isinstance(v, int | float) and t_si else None
-                row += [_fmt(v), _fmt(ratio), _file_cell(r) if r is not None else ""]
-            order.append((label, _order(key, thesis_rows)))
-            rows.append(row)
-        for src in sources:
-            mine = [r for r in group if r.backend == src]
-            if mine:
-                verdicts += _thesis_verdicts(
-                    name, spec, label, src if multi else "", mine, values[src], thesis_si
-                )
-    # thesis rows no run stands for: shown, so the thesis column is whole
-    for key, value in thesis_rows.items():
-        if key not in keys_seen:
-            row = [TECHNIQUES.get(key[0], key[0])]
-            row += [_k_text(key[1]), None] if by_k else [key[1]]
-            order.append(("~", _order(key, thesis_rows)))
-            rows.append(
-                row
-                + ["(no run)", None, None, value, thesis_si[key]]
-                + ["-", "-", ""] * (len(sources) if multi else 1)
-            )
-    rows = [row for _, row in sorted(zip(order, rows, strict=True), key=lambda p: p[0])]
-    if not groups:
-        for c in spec.get("conclusions", []):
-            t_holds, _ = evaluate(c["check"], thesis_si)
-            verdicts.append(
-                Verdict(
-                    name,
-                    c["id"],
-                    c["text"],
-                    "(no runs)",
-                    NOT_MEASURED,
-                    t_holds,
-                    f"no runs named {name}*",
-                )
-            )
-    notes = _recorded_notes([r for g in groups.values() for r in g])
-    return Comparison(
-        Table(
-            name,
-            spec["title"] + f" (thesis {stated} read as {si}: {spec['reading']})",
-            header,
-            rows,
-        ),
-        verdicts,
-        notes,
+    if len(sources) <= 1:
+        return header + [f"msmctl [{si}]", "msmctl / thesis [1]", "run file"]
+    for src in sources:
+        header += [f"msmctl {src} [{si}]", f"msmctl {src} / thesis [1]", f"{src} run file"]
+    return header
+
+
+def _run_key(r: Run, spec: dict[str, Any], thesis_rows: dict[Key, float]) -> Key | None:
+    """The table row a run stands for: the thesis row of its key (K compared as
+    :func:`_same_k` does), else its own key; None if it stands for none."""
+    key = _series_key(r, spec)
+    if key is None:
+        return None
+    by_k = spec.get("key") == "K"
+    match = (
+        k
+        for k in thesis_rows
+        if k[0] == key[0] and (_same_k(k[1], key[1]) if by_k else k[1] == key[1])
     )
+    return next(match, None) or key
+
+
+def _group_cells(
+    group: Sequence[Run],
+    spec: dict[str, Any],
+    thesis_rows: dict[Key, float],
+    sources: Sequence[str],
+) -> tuple[dict[str, dict[Key, float]], list[tuple[Key, dict[str, Run]]]]:
+    """A group's metric values per source and key, and its rows as (key, run per
+    source): one per run for runs of one source, one per key (its first run of each
+    source) for several."""
+    values: dict[str, dict[Key, float]] = {src: {} for src in sources}
+    single: list[tuple[Key, dict[str, Run]]] = []
+    merged: dict[Key, dict[str, Run]] = {}
+    for r in group:
+        key = _run_key(r, spec, thesis_rows)
+        if key is None:
+            continue
+        v = r.metrics.get(spec["metric"])
+        if isinstance(v, int | float):
+            values[r.backend][key] = float(v)
+        single.append((key, {r.backend: r}))
+        merged.setdefault(key, {}).setdefault(r.backend, r)
+    return values, single if len(sources) <= 1 else list(merged.items())
+
+
+def _row(
+    key: Key,
+    by_src: dict[str, Run],
+    label: str,
+    sources: Sequence[str],
+    spec: dict[str, Any],
+    thesis_rows: dict[Key, float],
+    thesis_si: dict[Key, float],
+) -> list[Any]:
+    """One table row: the key, the group and its first run's settings, the thesis value,
+    then each source's value, ratio to the thesis and run file."""
+    first = next(by_src[s] for s in sources if s in by_src)
+    t_si = thesis_si.get(key)
+    row = [TECHNIQUES.get(key[0], key[0])]
+    row += [_k_text(key[1]), run_k(first)] if spec.get("key") == "K" else [key[1]]
+    row += [
+        label,
+        _get(first.config, "sim.duration"),
+        _window(first),
+        _fmt(thesis_rows.get(key)),
+        _fmt(t_si),
+    ]
+    for src in sources:
+        r = by_src.get(src)
+        v = r.metrics.get(spec["metric"]) if r is not None else None
+        ratio = float(v) / t_si if isinstance(v, int | float) and t_si else None
+        row += [_fmt(v), _fmt(ratio), _file_cell(r) if r is not None else ""]
+    return row
+
+
+def _unmeasured_verdicts(
+    name: str, spec: dict[str, Any], thesis_si: dict[Key, float]
+) -> list[Verdict]:
+    """Each conclusion of a table no run stands for: not measured, and whether it holds
+    on the thesis's own numbers."""
+    return [
+        Verdict(
+            name,
+            c["id"],
+            c["text"],
+            "(no runs)",
+            NOT_MEASURED,
+            evaluate(c["check"], thesis_si)[0],
+            f"no runs named {name}*",
+        )
+        for c in spec.get("conclusions", [])
+    ]
 
 
 def _k_text(k: Any) -> Any:
