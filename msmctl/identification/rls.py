@@ -5,8 +5,9 @@ refinement of the mesh around the relays that carry the weight.
 Why a new identifier: :class:`~msmctl.identification.FilteredPreisachIdentifier` corrects
 the weights from the measurement's *increments*. Behind the 10 Hz sensor filter an
 increment is tiny next to the noise, and only the few samples right after a switch carry
-any information, so it stalls at ~23 um on the actuator (fig4_8). Least squares on the
-level uses every sample of a held level too, like the offline NNLS does -- but online.
+any information, so it stalls far above the noise floor on the actuator (the
+fig4_8_actuator report table shows it). Least squares on the level uses every sample of a
+held level too, like the offline NNLS does -- but online.
 """
 
 from __future__ import annotations
