@@ -66,9 +66,8 @@ test: $(STAMP_DEV)
 	exit $$status
 
 # the development loop: what make test runs in parallel, less the tests marked slow (over
-# ~20 s each on 2 cores) and the realtime ones. Its length is set by numba's compiles: it
-# took 4 min 49 s with a warm cache and 7 min 42 s after kernel edits, on 2 cores
-# shared with other jobs (load ~3; the workers had about half the CPU)
+# ~20 s each on 2 cores) and the realtime ones. Its length is set by numba's compiles
+# (benchmarks/RESULTS.md, "make test")
 test-fast: $(STAMP_DEV)
 	@export NUMBA_CACHE_DIR="$${NUMBA_CACHE_DIR:-$(CURDIR)/.pytest_cache/numba}" MSMCTL_NUMBA_CACHE=1; \
 	$(PYTEST) -n $(TEST_WORKERS) --dist loadfile -m 'not slow and not realtime'
